@@ -1,0 +1,190 @@
+"""The topic contract of the pneumatic_control graph.
+
+This module is the only place that knows topic names, message types, QoS and field layout. Every
+node, the harness, the recorder, the replayer and the bag analyser go through it.
+
+Standard interfaces only: each topic is a ``sensor_msgs/msg/JointState`` used as a *stamped,
+labelled vector* -- ``header.stamp`` is the sample time, ``name[i]`` labels entry ``i`` and
+``position[i]`` holds its value in SI units (``velocity`` and ``effort`` stay empty). JointState is
+the one stamped, named float64 vector in ``common_interfaces``, every ROS tool decodes it
+(``ros2 topic echo``, Foxglove, PlotJuggler shows ``/<topic>/<label>/position``), and one message per
+sample keeps each sample atomic. Node code never indexes by position: it uses the NamedTuples below.
+
+Topic names are relative, so ``--ros-args -r __ns:=/cyl_a`` puts a whole graph in a namespace and
+``-r measurement:=...`` remaps as usual. ``/clock`` is absolute (ROS convention).
+
+Stamps: ``measurement`` is stamped with the sample instant of the plant's sampling grid
+(``t_start + k * Ts`` on the plant node's clock). ``estimate``, ``valve_command`` and
+``controller/diagnostics`` carry the stamp of the measurement they answer; ``reference`` carries the
+time its values are evaluated at. ``plant/truth`` and ``plant/timing`` share the measurement's stamp.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, Sequence
+
+from builtin_interfaces.msg import Time as TimeMsg
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import JointState
+
+from pneumatic_msgs_py.samples import (
+    Command, Estimate, Measurement, Reference, Timing, Truth)
+
+#: Nominal sample rate of the loop (dSPACE DS1104 in the paper: 0.2 kHz).
+RATE_HZ = 200.0
+
+#: QoS of every 200 Hz topic: reliable (the recorder must lose nothing), keep last 10, volatile.
+#: Reliable on both ends: a best-effort publisher would never match a reliable subscriber.
+CONTROL_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=10,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.VOLATILE,
+)
+
+
+@dataclass(frozen=True)
+class Topic:
+    """One entry of the contract."""
+
+    name: str  #: relative topic name (namespaces and remaps apply)
+    fields: tuple[str, ...]  #: labels, in wire order
+    units: tuple[str, ...]  #: SI unit of each label
+    publisher: str
+    subscribers: tuple[str, ...]
+    rate_hz: float
+    description: str
+    row: type | None = None  #: NamedTuple class of one sample; None: labels vary (diagnostics)
+    type_name: str = "sensor_msgs/msg/JointState"
+    msg_type: type = JointState
+    qos: QoSProfile = field(default_factory=lambda: CONTROL_QOS)
+
+
+def _units(row: type, units: Sequence[str]) -> tuple[tuple[str, ...], tuple[str, ...]]:
+    fields = tuple(row._fields)
+    if len(fields) != len(units):
+        raise AssertionError(f"{row.__name__}: {len(fields)} fields, {len(units)} units")
+    return fields, tuple(units)
+
+
+def _topic(name: str, row: type, units: Sequence[str], **kw: Any) -> Topic:
+    fields, u = _units(row, units)
+    return Topic(name=name, fields=fields, units=u, row=row, **kw)
+
+
+MEASUREMENT = _topic(
+    "measurement", Measurement, ("m", "Pa", "Pa", "V"),
+    publisher="plant_node", subscribers=("eso_node", "controller_node", "reference_node"),
+    rate_hz=RATE_HZ, description="encoder position, chamber pressures, held valve voltage")
+TRUTH = _topic(
+    "plant/truth", Truth, ("m", "m/s", "m/s^2", "Pa", "Pa", "V", "N", "N"),
+    publisher="plant_node", subscribers=("harness", "recorder"), rate_hz=RATE_HZ,
+    description="simulated plant's true state (evaluation only)")
+TIMING = _topic(
+    "plant/timing", Timing, ("s", "1", "s", "s"),
+    publisher="plant_node", subscribers=("harness", "recorder"), rate_hz=RATE_HZ,
+    description="command latency, late flag, timer lateness and period")
+ESTIMATE = _topic(
+    "estimate", Estimate, ("m", "m/s", "m/s^2", "m/s^3", "N"),
+    publisher="eso_node", subscribers=("controller_node",), rate_hz=RATE_HZ,
+    description="ESO estimate, stamped with the measurement it used")
+REFERENCE = _topic(
+    "reference", Reference, ("m", "m/s", "m/s^2", "m/s^3"),
+    publisher="reference_node", subscribers=("controller_node",), rate_hz=RATE_HZ,
+    description="desired position and derivatives, stamped with their time")
+VALVE_COMMAND = _topic(
+    "valve_command", Command, ("V", "V"),
+    publisher="controller_node", subscribers=("plant_node",), rate_hz=RATE_HZ,
+    description="valve voltage, stamped with the measurement it answers")
+CONTROLLER_DIAGNOSTICS = Topic(
+    name="controller/diagnostics", fields=(), units=(), row=None,
+    publisher="controller_node", subscribers=("harness", "recorder"), rate_hz=RATE_HZ,
+    description="controller internals; labels per controller (see DIAGNOSTIC_FIELDS)")
+
+#: Labels and units of ``controller/diagnostics`` for each controller.
+DIAGNOSTIC_FIELDS: dict[str, tuple[tuple[str, str], ...]] = {
+    "bsmc": (("e1", "m"), ("e2", "m/s"), ("e3", "m/s^2"), ("s", "m/s^2"),
+             ("unsaturated_voltage", "V"), ("saturated", "1")),
+    "pid": (("error", "m"), ("p", "V"), ("i", "V"), ("d", "V"),
+            ("unsaturated_voltage", "V"), ("saturated", "1")),
+}
+
+#: Every topic of one cylinder's graph, in a stable order.
+TOPICS: tuple[Topic, ...] = (
+    MEASUREMENT, TRUTH, TIMING, ESTIMATE, REFERENCE, VALVE_COMMAND, CONTROLLER_DIAGNOSTICS)
+TOPICS_BY_NAME: dict[str, Topic] = {t.name: t for t in TOPICS}
+
+#: ``/clock`` (rosgraph_msgs/msg/Clock) is published by ``pneumatic replay --clock`` only.
+CLOCK_TOPIC = "/clock"
+CLOCK_TYPE_NAME = "rosgraph_msgs/msg/Clock"
+
+
+class ContractError(ValueError):
+    """A message does not match the contract (wrong labels or length)."""
+
+
+def stamp_to_ns(stamp: TimeMsg) -> int:
+    """``builtin_interfaces/Time`` to integer nanoseconds."""
+    return stamp.sec * 1_000_000_000 + stamp.nanosec
+
+
+def ns_to_stamp(ns: int) -> TimeMsg:
+    """Integer nanoseconds to ``builtin_interfaces/Time``."""
+    sec, nsec = divmod(int(ns), 1_000_000_000)
+    return TimeMsg(sec=sec, nanosec=nsec)
+
+
+def encode(topic: Topic, values: Sequence[float], stamp_ns: int,
+           fields: Sequence[str] | None = None) -> JointState:
+    """Build the message of ``topic`` from one sample.
+
+    Args:
+        topic: contract entry.
+        values: one value per field, SI units, in ``topic.fields`` order (a row NamedTuple works).
+        stamp_ns: header stamp, ns.
+        fields: labels, only for topics whose labels vary (``controller/diagnostics``).
+    """
+    labels = topic.fields if fields is None else tuple(fields)
+    if len(values) != len(labels):
+        raise ContractError(f"{topic.name}: {len(values)} values for {len(labels)} fields")
+    msg = JointState()
+    msg.header.stamp = ns_to_stamp(stamp_ns)
+    msg.name = list(labels)
+    msg.position = [float(v) for v in values]
+    return msg
+
+
+def decode(topic: Topic, msg: JointState) -> tuple[int, Any]:
+    """Read one sample of ``topic``: ``(stamp_ns, row)``.
+
+    ``row`` is the topic's NamedTuple, or a ``dict`` label -> value for topics whose labels vary.
+
+    Raises:
+        ContractError: the labels or lengths differ from the contract.
+    """
+    stamp = stamp_to_ns(msg.header.stamp)
+    names = tuple(msg.name)
+    values = msg.position
+    if len(names) != len(values):
+        raise ContractError(f"{topic.name}: {len(names)} names but {len(values)} values")
+    if topic.row is None:
+        return stamp, dict(zip(names, values))
+    if names != topic.fields:
+        raise ContractError(f"{topic.name}: labels {list(names)}, expected {list(topic.fields)}")
+    return stamp, topic.row(*values)
+
+
+def markdown_table() -> str:
+    """The contract as a Markdown table (README)."""
+    head = ("| topic | type | publisher | subscribers | rate | fields (unit) | QoS |\n"
+            "|---|---|---|---|---|---|---|\n")
+    rows = []
+    for t in TOPICS:
+        if t.row is None:
+            f = "; ".join(f"{c}: " + ", ".join(f"{n} ({u})" for n, u in fl)
+                          for c, fl in DIAGNOSTIC_FIELDS.items())
+        else:
+            f = ", ".join(f"{n} ({u})" for n, u in zip(t.fields, t.units))
+        rows.append(f"| `{t.name}` | `{t.type_name}` | {t.publisher} | {', '.join(t.subscribers)} "
+                    f"| {t.rate_hz:g} Hz | {f} | reliable, keep last {t.qos.depth}, volatile |")
+    return head + "\n".join(rows) + "\n"
