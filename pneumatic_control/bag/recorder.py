@@ -131,23 +131,6 @@ class RecorderNode(Node):
         return self.writer.close()
 
 
-def add_arguments(p: argparse.ArgumentParser) -> None:
-    """The recorder's options (shared by ``pneumatic record`` and ``-m ...recorder``)."""
-    p.add_argument("out_dir", metavar="OUT_DIR", type=Path, help="bag directory to create")
-    p.add_argument("--namespace", default="/", help="namespace of the graph (default: /)")
-    p.add_argument("--topics", nargs="+", metavar="TOPIC",
-                   help="contract topics to record (default: all), e.g. measurement valve_command")
-    p.add_argument("--duration", type=float, default=None, metavar="S",
-                   help="stop after S seconds (default: until SIGINT/SIGTERM)")
-    p.add_argument("--force", action="store_true", help="replace an existing bag directory")
-    p.add_argument("--meta", action="append", metavar="KEY=VALUE",
-                   help="run description stored in the bag (repeatable), e.g. case=1")
-    p.add_argument("--depth", type=int, default=1000,
-                   help="subscription history per topic, samples (default 1000)")
-    p.add_argument("--chunk-interval", type=float, default=0.5, metavar="S",
-                   help="write a chunk at least every S seconds (default 0.5 s)")
-
-
 def record(args: argparse.Namespace) -> int:
     """Run the recorder until SIGINT/SIGTERM (or ``--duration``); returns the exit status."""
     if args.duration is not None and not args.duration > 0:
@@ -210,7 +193,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         argv, ros_args = argv[:i], argv[i:]
     parser = argparse.ArgumentParser(prog="pneumatic_control.bag.recorder",
                                      description="Record the project's topics to a rosbag2 MCAP bag.")
-    add_arguments(parser)
+    from pneumatic_control.cli_bag import add_record_arguments
+    add_record_arguments(parser)
     args = parser.parse_args(argv)
     args.ros_args = ros_args
     try:

@@ -38,6 +38,7 @@ class BagWriter:
         chunk_size: bytes; a chunk is written out when its uncompressed size exceeds this.
         compression: ``'zstd'``, ``'lz4'`` or ``'none'``.
         threaded: queue :meth:`write` calls to a writer thread (True) or write inline (False).
+        mcap_name: storage file name (default ``<dir name>_0.mcap``, as rosbag2 names it).
 
     Raises:
         UsageError: ``path`` exists and ``force`` is False (nothing is touched).
@@ -46,7 +47,7 @@ class BagWriter:
     def __init__(self, path: str | Path, topics: Sequence[fmt.TopicSpec], *, force: bool = False,
                  run_info: Mapping[str, str] | None = None, chunk_interval: float = 0.5,
                  chunk_size: int = 512 * 1024, compression: str = "zstd",
-                 threaded: bool = True) -> None:
+                 threaded: bool = True, mcap_name: str | None = None) -> None:
         if chunk_interval <= 0:
             raise ValueError(f"chunk_interval must be > 0 s, got {chunk_interval}")
         comp = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4,
@@ -61,7 +62,7 @@ class BagWriter:
         self.run_info = {str(k): str(v) for k, v in (run_info or {}).items()}
         self.chunk_interval = float(chunk_interval)
         self.path.mkdir()
-        self.mcap_path = self.path / fmt.mcap_file_name(self.path)
+        self.mcap_path = self.path / (mcap_name or fmt.mcap_file_name(self.path))
         self._file = open(self.mcap_path, "xb")  # noqa: SIM115 -- closed in close()/abort()
         self._mcap = McapWriter(self._file, chunk_size=chunk_size, compression=comp,
                                 enable_crcs=True)
