@@ -263,3 +263,42 @@ def recorded_bag(tmp_path: Path, start_recorder, contract_publisher) -> tuple[Pa
     rc, err = rec.finish()
     assert rc == 0, err
     return out, report
+
+
+def write_synthetic_bag(path: Path, *, ticks: int = 400, namespace: str = "/rt",
+                        topics: Sequence[str] | None = None, rate: float = 200.0,
+                        chunk_size: int = 8 * 1024, run_info: dict[str, str] | None = None,
+                        t0_ns: int = 1_700_000_000_000_000_000) -> Path:
+    """A bag written directly with BagWriter: every contract topic on an exact ``rate`` Hz grid of
+    log times (stamp = log time), small chunks. Value of tick ``k``: ``k + 0.25 i`` for field i."""
+    from rclpy.serialization import serialize_message
+
+    from pneumatic_control.bag import format as fmt
+    from pneumatic_control.bag.writer import BagWriter
+    from pneumatic_msgs_py import topics as tp
+
+    chosen = [tp.TOPICS_BY_NAME[n] for n in topics] if topics else list(tp.TOPICS)
+    specs = [fmt.TopicSpec(name=fmt.join_topic(namespace, t.name), type_name=t.type_name,
+                           qos=(fmt.qos_dict(depth=10),)) for t in chosen]
+    labels = [f for f, _ in tp.DIAGNOSTIC_FIELDS["bsmc"]]
+    period = int(round(1e9 / rate))
+    with BagWriter(path, specs, threaded=False, chunk_size=chunk_size,
+                   run_info=run_info or {"case": "1"}) as w:
+        for k in range(ticks):
+            stamp = t0_ns + k * period
+            for i, t in enumerate(chosen):
+                if t.row is None:
+                    msg = tp.encode(t, [k, 0.0, 0.0, 1.0, 2.0, 0.0], stamp, fields=labels)
+                else:
+                    msg = tp.encode(t, [k + 0.25 * j for j in range(len(t.fields))], stamp)
+                w.write(i, stamp, stamp, serialize_message(msg))
+    return path
+
+
+@pytest.fixture
+def synthetic_bag(tmp_path: Path):
+    """Factory: ``synthetic_bag(name='syn', **kw)`` -> a fresh bag directory under tmp_path."""
+
+    def make(name: str = "syn", **kw: object) -> Path:
+        return write_synthetic_bag(tmp_path / name, **kw)
+    return make
