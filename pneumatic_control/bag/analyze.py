@@ -1,0 +1,344 @@
+"""A recorded run's metrics, timing and observer check, computed from the bag alone.
+
+:func:`analyze_bag` decodes the contract topics through ``topics.decode``, turns them into the
+sample arrays the live harness collects, and computes the metrics with the same pure functions
+(:mod:`pneumatic_control.run_metrics` when present), so the numbers equal the live run's.
+
+``rerun_observer=True`` feeds the recorded measurements, in stamp order, into a fresh
+:class:`~pneumatic_control.eso.ESO` built from the run description stored in the bag (case /
+plant parameters, observer bandwidth, sample time) and compares its estimates with the recorded
+``estimate`` topic, sample by sample (matched by stamp): a regression check of the observer on
+recorded data.
+"""
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Mapping
+
+import numpy as np
+
+from pneumatic_control.bag.reader import Bag, TopicSamples
+from pneumatic_control.errors import BagError
+from pneumatic_msgs_py import topics as tp
+
+#: Units of the estimate fields (for the comparison table).
+ESTIMATE_UNITS = dict(zip(tp.ESTIMATE.fields, tp.ESTIMATE.units))
+#: Pass/fail of the observer re-run: |offline - recorded| <= ABS + REL * |recorded|, per field.
+#: The node and the offline run execute the same compiled kernel on the same float64 inputs, so
+#: anything above rounding means the observer (or its inputs) changed.
+RERUN_REL_TOL = 1e-9
+RERUN_ABS_TOL = {"position": 1e-12, "velocity": 1e-9, "acceleration": 1e-6, "disturbance": 1e-3,
+                 "disturbance_force": 1e-6}
+
+
+@dataclass
+class ObserverComparison:
+    """Offline ESO vs the recorded ``estimate``, per field."""
+
+    samples: int  #: estimates compared (matched by stamp)
+    unmatched: int  #: recorded estimates without a measurement of the same stamp
+    resets: int  #: times the offline observer restarted (first sample, gaps in the stamps)
+    bandwidth: float  #: rad/s
+    dt: float  #: s
+    source: str  #: where the model parameters came from
+    max_abs: dict[str, float] = field(default_factory=dict)  #: field -> max |diff| (field's unit)
+    rms: dict[str, float] = field(default_factory=dict)  #: field -> RMS diff (field's unit)
+    tolerance: dict[str, float] = field(default_factory=dict)  #: field -> abs. tolerance used
+    failed: dict[str, int] = field(default_factory=dict)  #: field -> samples out of tolerance
+
+    @property
+    def passed(self) -> bool:
+        """True if every field of every compared sample is within tolerance."""
+        return self.samples > 0 and not any(self.failed.values())
+
+
+@dataclass
+class AnalysisResult:
+    """Everything ``pneumatic analyze`` reports."""
+
+    bag: str
+    namespace: str
+    run: dict[str, str]
+    counts: dict[str, int]  #: contract topic -> messages
+    duration: float  #: s of recording (log time)
+    metrics: dict[str, float]  #: tracking metrics (metrics.METRIC_UNITS)
+    timing: dict[str, float]  #: loop timing summary (units in the key suffix)
+    samples: int  #: samples the metrics use
+    observer: ObserverComparison | None = None
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-friendly form."""
+        d = {k: v for k, v in self.__dict__.items() if k != "observer"}
+        if self.observer is not None:
+            d["observer"] = dict(self.observer.__dict__, passed=self.observer.passed)
+        return d
+
+    def format_text(self) -> str:
+        """Human-readable report, every number with its unit."""
+        from pneumatic_control.metrics import METRIC_UNITS
+
+        lines = [f"bag        {self.bag} (namespace {self.namespace}, {self.duration:.3f} s recorded)"]
+        if self.run:
+            lines.append("run        " + ", ".join(f"{k}={v}" for k, v in sorted(self.run.items())
+                                                 if k in ("case", "controller", "seed", "duration")))
+        lines.append("messages   " + ", ".join(f"{k} {v}" for k, v in self.counts.items()))
+        lines.append(f"metrics    ({self.samples} samples)")
+        for k, v in self.metrics.items():
+            lines.append(f"  {k:<22} {_num(v)} {METRIC_UNITS.get(k, '')}")
+        if self.timing:
+            lines.append("timing")
+            for k, v in self.timing.items():
+                lines.append(f"  {k:<22} {_num(v)}")
+        if self.observer is not None:
+            o = self.observer
+            lines.append(f"observer   re-run of ESO (w = {o.bandwidth:g} rad/s, dt = {o.dt:g} s, "
+                         f"model from {o.source}) on {o.samples} recorded measurements, "
+                         f"{o.resets} reset(s), {o.unmatched} estimate(s) without a measurement")
+            for f in o.max_abs:
+                u = ESTIMATE_UNITS.get(f, "")
+                lines.append(f"  {f:<18} max |diff| {o.max_abs[f]:.3e} {u}, RMS {o.rms[f]:.3e} {u}, "
+                             f"tolerance {o.tolerance[f]:.1e} {u} + {RERUN_REL_TOL:.0e} rel, "
+                             f"{o.failed[f]} out of tolerance")
+            lines.append(f"  result: {'PASS' if o.passed else 'FAIL'}")
+        return "\n".join(lines)
+
+
+def _num(v: float) -> str:
+    return "nan" if v is None or (isinstance(v, float) and not math.isfinite(v)) else f"{v:.6g}"
+
+
+def _optional(bag: Bag, name: str, namespace: str) -> TopicSamples | None:
+    mapping = bag.contract_topics(namespace)
+    return bag.samples(name, namespace) if name in mapping else None
+
+
+def _require(bag: Bag, name: str, namespace: str) -> TopicSamples:
+    s = _optional(bag, name, namespace)
+    if s is None or len(s) == 0:
+        have = [k for k, v in bag.contract_topics(namespace).items() if bag.counts.get(v, 0)]
+        raise BagError(f"{bag.path}: no {name} messages, needed for the metrics "
+                       f"(topics with messages: {', '.join(have) or 'none'})")
+    return s
+
+
+def match_by_stamp(base: np.ndarray, other: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Indices ``(i, j)`` with ``base[i] == other[j]`` (first occurrence of each stamp in ``other``)."""
+    order = np.argsort(other, kind="stable")
+    sorted_other = other[order]
+    pos = np.searchsorted(sorted_other, base)
+    pos_c = np.clip(pos, 0, max(0, len(other) - 1))
+    hit = (pos < len(other)) & (sorted_other[pos_c] == base) if len(other) else np.zeros(len(base), bool)
+    return np.nonzero(hit)[0], order[pos_c[hit]]
+
+
+def run_arrays(bag: Bag, namespace: str | None = None) -> dict[str, Any]:
+    """The per-sample arrays of a run, as the harness collects them live.
+
+    Keys: ``t`` (s from the first measurement stamp), ``stamp_ns``, ``position`` (m, measured),
+    ``reference`` (m), ``voltage`` (V) -- all on the measurement samples that have a reference
+    and a valve command of the same stamp -- plus ``timing`` (rows of plant/timing, SI) when recorded.
+    """
+    ns = namespace if namespace is not None else (bag.namespaces() or ["/"])[0]
+    meas = _require(bag, "measurement", ns)
+    ref = _require(bag, "reference", ns)
+    cmd = _require(bag, "valve_command", ns)
+    i_r, j_r = match_by_stamp(meas.stamp_ns, ref.stamp_ns)
+    keep = np.zeros(len(meas), bool)
+    keep[i_r] = True
+    ref_pos = np.full(len(meas), np.nan)
+    ref_pos[i_r] = ref.column("position")[j_r]
+    i_c, j_c = match_by_stamp(meas.stamp_ns, cmd.stamp_ns)
+    volt = np.full(len(meas), np.nan)
+    volt[i_c] = cmd.column("voltage")[j_c]
+    keep &= np.isfinite(volt)
+    if keep.sum() < 2:
+        raise BagError(f"{bag.path}: fewer than 2 measurements have a reference and a valve "
+                       f"command of the same stamp ({len(meas)} measurements, {len(ref)} references, "
+                       f"{len(cmd)} commands)")
+    stamps = meas.stamp_ns[keep]
+    out: dict[str, Any] = {
+        "stamp_ns": stamps,
+        "t": (stamps - stamps[0]) / 1e9,
+        "position": meas.column("position")[keep],
+        "reference": ref_pos[keep],
+        "voltage": volt[keep],
+        "measurements": len(meas),
+    }
+    timing = _optional(bag, "plant/timing", ns)
+    if timing is not None and len(timing):
+        out["timing"] = {f: timing.column(f) for f in timing.fields}
+    return out
+
+
+def _u_max(run: Mapping[str, str]) -> float:
+    plant = _plant_params(run)[0]
+    return float(plant.u_max) if plant is not None else 10.0
+
+
+def _timing_summary(timing: Mapping[str, np.ndarray] | None) -> dict[str, float]:
+    if not timing:
+        return {}
+    lat = np.asarray(timing["command_latency"], float)
+    lat = lat[np.isfinite(lat)]
+    per = np.asarray(timing["tick_period"], float)
+    per = per[np.isfinite(per) & (per > 0)]
+    out = {
+        "ticks": float(len(timing["command_latency"])),
+        "late_commands": float(np.nansum(timing["command_late"])),
+    }
+    if lat.size:
+        out.update({"latency_p50_ms": 1e3 * float(np.percentile(lat, 50)),
+                    "latency_p99_ms": 1e3 * float(np.percentile(lat, 99)),
+                    "latency_max_ms": 1e3 * float(lat.max())})
+    if per.size:
+        out.update({"tick_period_p99_ms": 1e3 * float(np.percentile(per, 99)),
+                    "tick_period_max_ms": 1e3 * float(per.max())})
+    return out
+
+
+def compute_metrics(arrays: Mapping[str, Any], run: Mapping[str, str]) -> tuple[dict[str, float], dict[str, float]]:
+    """``(tracking metrics, timing summary)`` of the arrays; the live harness's functions when
+    :mod:`pneumatic_control.run_metrics` exists."""
+    import importlib
+    try:
+        run_metrics = importlib.import_module("pneumatic_control.run_metrics")  # the harness's own
+    except ModuleNotFoundError as exc:
+        if exc.name != "pneumatic_control.run_metrics":
+            raise
+        run_metrics = None
+    if run_metrics is not None and hasattr(run_metrics, "metrics_from_arrays"):
+        return run_metrics.metrics_from_arrays(arrays, u_max=_u_max(run))
+    from pneumatic_control.metrics import tracking_metrics
+    m = tracking_metrics(arrays["t"], arrays["position"], arrays["reference"], arrays["voltage"],
+                         u_max=_u_max(run))
+    return m, _timing_summary(arrays.get("timing"))
+
+
+def analyze_bag(bag: Bag, *, namespace: str | None = None, rerun_observer: bool = False) -> AnalysisResult:
+    """Metrics, timing and (optionally) the observer re-run of one recorded run.
+
+    Raises:
+        BagError: topics needed for the metrics are missing or do not line up.
+    """
+    mapping = bag.contract_topics(namespace)
+    ns = namespace if namespace is not None else (bag.namespaces() or ["/"])[0]
+    arrays = run_arrays(bag, ns)
+    metrics, timing = compute_metrics(arrays, bag.run_info)
+    res = AnalysisResult(
+        bag=str(bag.path), namespace=ns, run=dict(bag.run_info),
+        counts={k: bag.counts.get(v, 0) for k, v in mapping.items()}, duration=bag.duration,
+        metrics=metrics, timing=timing, samples=int(len(arrays["t"])))
+    if rerun_observer:
+        res.observer = rerun_eso(bag, ns)
+    return res
+
+
+def _plant_params(run: Mapping[str, str]) -> tuple[Any, str]:
+    """Design-model plant parameters of the run: ``plant`` JSON in the run description, else the
+    named case's plant; ``(None, reason)`` if neither is there."""
+    from pneumatic_sim.params import PlantParams
+
+    for key in ("model_params", "plant_params", "plant"):
+        text = run.get(key)
+        if text:
+            try:
+                return PlantParams(**json.loads(text)), f"run.{key}"
+            except (ValueError, TypeError) as exc:
+                raise BagError(f"run description {key!r} is not plant parameters: {exc}") from None
+    case = run.get("case")
+    if case:
+        from pneumatic_control.scenarios import get_scenario
+        return get_scenario(case).plant, f"case {case}"
+    return None, "nothing (no case or plant parameters in the bag)"
+
+
+def rerun_eso(bag: Bag, namespace: str | None = None) -> ObserverComparison:
+    """Feed the recorded measurements into a fresh ESO and compare with the recorded estimates.
+
+    The ESO starts with ``reset(first measurement)``; each later measurement is an ``update``
+    with the nominal ``dt``; a gap in the stamps (not one sample period) restarts it, as a node
+    that lost samples would have to.
+
+    Raises:
+        BagError: no measurements or estimates, or no model parameters in the bag.
+    """
+    from pneumatic_control.eso import DEFAULT_BANDWIDTH, ESO
+    from pneumatic_control.model import DesignModel
+    from pneumatic_msgs_py.samples import Measurement
+
+    ns = namespace if namespace is not None else (bag.namespaces() or ["/"])[0]
+    meas = _require(bag, "measurement", ns)
+    est = _require(bag, "estimate", ns)
+    plant, source = _plant_params(bag.run_info)
+    if plant is None:
+        raise BagError(f"{bag.path}: cannot rebuild the observer: the bag stores {source}")
+    bw = float(bag.run_info.get("eso_bandwidth", DEFAULT_BANDWIDTH))
+    dt = float(bag.run_info.get("dt", 0.005))
+    eso = ESO(DesignModel.from_plant(plant), bandwidth=bw, dt=dt)
+    order = np.argsort(meas.stamp_ns, kind="stable")
+    stamps = meas.stamp_ns[order]
+    rows = meas.values[order]
+    offline = np.empty((len(rows), len(tp.ESTIMATE.fields)))
+    resets = 0
+    prev = None
+    dt_ns = dt * 1e9
+    for k, (s, row) in enumerate(zip(stamps, rows)):
+        m = Measurement(*row)
+        if prev is None or abs((s - prev) - dt_ns) > 0.01 * dt_ns:
+            e = eso.reset(m)
+            resets += 1
+        else:
+            e = eso.update(m, dt)
+        offline[k] = e
+        prev = s
+    i, j = match_by_stamp(est.stamp_ns, stamps)
+    rec = est.values[i]
+    off = offline[j]
+    cmp = ObserverComparison(samples=int(len(i)), unmatched=int(len(est) - len(i)), resets=resets,
+                             bandwidth=bw, dt=dt, source=source)
+    for col, f in enumerate(tp.ESTIMATE.fields):
+        d = off[:, col] - rec[:, col]
+        ok = np.isfinite(rec[:, col]) | np.isfinite(off[:, col])  # both NaN counts as equal
+        d = np.where(ok, d, 0.0)
+        tol = RERUN_ABS_TOL[f] + RERUN_REL_TOL * np.abs(np.nan_to_num(rec[:, col]))
+        cmp.max_abs[f] = float(np.nanmax(np.abs(d))) if d.size else math.nan
+        cmp.rms[f] = float(np.sqrt(np.nanmean(d * d))) if d.size else math.nan
+        cmp.tolerance[f] = RERUN_ABS_TOL[f]
+        cmp.failed[f] = int(np.sum(~(np.abs(d) <= tol)))
+    return cmp
+
+
+def plot_bag(bag: Bag, path: str | Path, *, namespace: str | None = None,
+             result: AnalysisResult | None = None) -> Path:
+    """Figure of the recorded run (tracking, error, voltage, estimates vs the plant's truth)."""
+    from pneumatic_control.plotting import plot_run
+
+    ns = namespace if namespace is not None else (bag.namespaces() or ["/"])[0]
+    arrays = run_arrays(bag, ns)
+    stamps = arrays["stamp_ns"]
+    signals: dict[str, np.ndarray] = {"position": arrays["position"],
+                                      "ref_position": arrays["reference"],
+                                      "voltage": arrays["voltage"]}
+    for name, prefix, fields in (("estimate", "est_", {"position": "position", "velocity": "velocity",
+                                                      "acceleration": "acceleration",
+                                                      "disturbance": "disturbance",
+                                                      "disturbance_force": "force"}),
+                                 ("plant/truth", "true_", {"position": "position",
+                                                           "velocity": "velocity",
+                                                           "acceleration": "acceleration"})):
+        s = _optional(bag, name, ns)
+        if s is None or not len(s):
+            continue
+        i, j = match_by_stamp(stamps, s.stamp_ns)
+        for src, dst in fields.items():
+            col = np.full(len(stamps), np.nan)
+            col[i] = s.column(src)[j]
+            signals[prefix + dst] = col
+    title = f"{bag.path.name}: " + ", ".join(f"{k} {v}" for k, v in bag.run_info.items()
+                                            if k in ("case", "controller"))
+    if result is not None:
+        title += f" -- RMSE {result.metrics.get('rmse_m', math.nan) * 1e3:.3f} mm"
+    return plot_run(path, arrays["t"], signals, title=title)
