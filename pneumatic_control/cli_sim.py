@@ -1,0 +1,296 @@
+"""``pneumatic simulate``, ``pneumatic compare`` and ``pneumatic tune``: the offline simulator."""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import platform
+import sys
+import time
+from typing import Any, Sequence
+
+from pneumatic_control.errors import UsageError
+
+PAPER_TABLE6 = {  # Table 6 "RMSE" (Eq. 34) as printed; the paper gives no unit
+    "pid": {"1": 5.9e-2, "2": 7.18e-2, "3": 7.32e-2, "4": 6.4e-2, "average": 6.7e-2},
+    "bsmc": {"1": 8.5e-3, "2": 9.73e-3, "3": 3.23e-2, "4": 1.1e-2, "average": 1.54e-2},
+}
+PAPER_TABLE3 = {  # simulation, Table 3 (MAE, Eq. 34, ITAE) as printed
+    "pid": {"mae": 1.325e-3, "paper_rmse": 5.213e-3, "itae": 18.72},
+    "bsmc": {"mae": 6.562e-5, "paper_rmse": 1.519e-4, "itae": 1.323},
+}
+PAPER_REDUCTION = 77.04  #: as stated (abstract, Sec. 4.5); (6.7 - 1.54) / 6.7 of the rounded averages = 77.01
+
+
+def parse_gains(items: Sequence[str] | None) -> dict[str, float]:
+    """``["kp=100", "ki=2e3"]`` -> ``{"kp": 100.0, "ki": 2000.0}`` (non-finite values refused)."""
+    out: dict[str, float] = {}
+    for item in items or ():
+        name, sep, value = item.partition("=")
+        if not sep or not name:
+            raise UsageError(f"--gain expects NAME=VALUE, got {item!r}")
+        try:
+            v = float(value)
+        except ValueError:
+            raise UsageError(f"--gain {name}: {value!r} is not a number") from None
+        if not math.isfinite(v):
+            raise UsageError(f"--gain {name} must be finite, got {value}")
+        out[name.strip()] = v
+    return out
+
+
+def _positive_float(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not (math.isfinite(v) and v > 0.0):
+        raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {text}")
+    return v
+
+
+def _mm(v: float) -> str:
+    return "nan" if not math.isfinite(v) else f"{v * 1e3:.4f}"
+
+
+def metrics_table(m: dict[str, float]) -> str:
+    rows = [
+        ("RMSE (usual)", _mm(m["rmse_m"]), "mm"),
+        ("RMSE (paper Eq. 34: std of |e|)", _mm(m["paper_rmse_m"]), "mm"),
+        ("MAE (Eq. 33)", _mm(m["mae_m"]), "mm"),
+        ("ITAE (Eq. 35)", f"{m['itae_m_s']:.4g}", "m s"),
+        ("MEP", f"{m['mep_percent']:.3f}", "%"),
+        ("max |error|", _mm(m["max_error_m"]), "mm"),
+        ("valve saturated", f"{100.0 * m['saturation_fraction']:.2f}", "% of samples"),
+    ]
+    w = max(len(r[0]) for r in rows)
+    return "\n".join(f"  {a:<{w}}  {b:>10} {c}" for a, b, c in rows)
+
+
+def machine() -> str:
+    import os
+
+    return f"{platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}, {platform.system()}"
+
+
+# --- simulate -----------------------------------------------------------------------------
+def cmd_simulate(args: argparse.Namespace) -> int:
+    from pneumatic_control.scenarios import get_scenario
+    from pneumatic_control.simulate import simulate
+
+    sc = get_scenario(args.case)
+    if args.duration is not None:
+        sc = sc.with_duration(args.duration)
+    t0 = time.perf_counter()
+    res = simulate(sc, args.controller, preset=args.preset, gains=parse_gains(args.gain),
+                   eso_bandwidth=args.eso_bandwidth, seed=args.seed)
+    wall = time.perf_counter() - t0
+    if args.plot:
+        from pneumatic_control.plotting import plot_run
+
+        keys = ("position", "ref_position", "voltage", "est_position", "est_velocity", "est_acceleration",
+                "est_disturbance", "est_force", "true_position", "true_velocity", "true_acceleration",
+                "true_disturbance", "true_force")
+        sig = {k: res[k] for k in keys}
+        if args.controller != "bsmc":
+            for k in keys:
+                if k.startswith("est_"):
+                    sig.pop(k)
+        plot_run(args.plot, res["t"], sig, title=f"case {sc.name}, {args.controller} ({res.gains_label})")
+    if args.json:
+        print(json.dumps({"case": sc.name, "controller": args.controller, "preset": res.preset,
+                          "gains": res.gains, "eso_bandwidth_rad_s": res.eso_bandwidth, "seed": args.seed,
+                          "duration_s": sc.duration, "dt_s": sc.dt, "metrics": res.metrics,
+                          "wall_time_s": wall, "plot": args.plot}, indent=2))
+        return 0
+    print(f"case {sc.name}: {sc.title}")
+    print(f"controller {args.controller}, preset {res.preset}: {res.gains_label}")
+    if args.controller == "bsmc":
+        print(f"observer bandwidth {res.eso_bandwidth:g} rad/s")
+    print(f"{sc.duration:g} s at {1.0 / sc.dt:g} Hz, seed {args.seed}, simulated in {wall * 1e3:.0f} ms wall")
+    print(metrics_table(res.metrics))
+    if args.plot:
+        print(f"figure: {args.plot}")
+    return 0
+
+
+# --- compare ------------------------------------------------------------------------------
+def run_comparison(cases: Sequence[str], *, seed: int = 0, paper_gains: bool = True) -> dict[str, Any]:
+    """Every controller row on every case, the per-case reductions and the averages."""
+    from pneumatic_control.metrics import rmse_reduction_percent
+    from pneumatic_control.scenarios import EXPERIMENT_CASES, get_scenario
+    from pneumatic_control.simulate import simulate
+
+    rows = []
+    for case in cases:
+        sc = get_scenario(case)
+        runs = [("bsmc", None), ("pid", None)]
+        if paper_gains:
+            runs += [("bsmc", sc.paper_preset), ("pid", sc.paper_preset)]
+        for ctl, preset in runs:
+            r = simulate(sc, ctl, preset=preset, seed=seed)
+            rows.append({"case": sc.name, "controller": ctl, "preset": r.preset, "gains": r.gains,
+                         "eso_bandwidth_rad_s": r.eso_bandwidth if ctl == "bsmc" else None,
+                         "metrics": r.metrics})
+
+    def get(case, ctl, preset_kind):
+        for row in rows:
+            if row["case"] == case and row["controller"] == ctl and \
+                    (row["preset"].startswith("paper") == (preset_kind == "paper")):
+                return row
+        return None
+
+    reductions = {}
+    for case in cases:
+        c = get_scenario(case).name
+        b, p = get(c, "bsmc", "tuned"), get(c, "pid", "tuned")
+        reductions[c] = {
+            "rmse_reduction_percent": rmse_reduction_percent(p["metrics"]["rmse_m"], b["metrics"]["rmse_m"]),
+            "paper_rmse_reduction_percent": rmse_reduction_percent(p["metrics"]["paper_rmse_m"],
+                                                                   b["metrics"]["paper_rmse_m"]),
+        }
+    exp = [get_scenario(c).name for c in cases if get_scenario(c).name in EXPERIMENT_CASES]
+    summary = {}
+    if exp:
+        for key in ("rmse_m", "paper_rmse_m"):
+            pb = sum(get(c, "pid", "tuned")["metrics"][key] for c in exp) / len(exp)
+            bb = sum(get(c, "bsmc", "tuned")["metrics"][key] for c in exp) / len(exp)
+            summary[key] = {"pid_average_m": pb, "bsmc_average_m": bb,
+                            "reduction_of_averages_percent": rmse_reduction_percent(pb, bb),
+                            "mean_of_case_reductions_percent": sum(
+                                reductions[c]["rmse_reduction_percent" if key == "rmse_m"
+                                              else "paper_rmse_reduction_percent"] for c in exp) / len(exp)}
+        summary["cases"] = exp
+    return {"seed": seed, "rows": rows, "reductions": reductions, "average_over_experiment_cases": summary,
+            "paper": {"table3_simulation": PAPER_TABLE3, "table6_experiment": PAPER_TABLE6,
+                      "reduction_percent": PAPER_REDUCTION}}
+
+
+def comparison_markdown(cmp: dict[str, Any]) -> str:
+    out = ["| case | controller | gains preset | RMSE mm | Eq.34 mm | MAE mm | ITAE m s | MEP % | max mm "
+           "| sat % | paper Eq.34 |",
+           "|---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
+    for r in cmp["rows"]:
+        m = r["metrics"]
+        paper = ""
+        if not r["preset"].startswith("paper"):
+            if r["case"] == "sim":
+                paper = f"{PAPER_TABLE3[r['controller']]['paper_rmse']:.3g}"
+            else:
+                paper = f"{PAPER_TABLE6[r['controller']][r['case']]:.3g}"
+        out.append(f"| {r['case']} | {r['controller']} | {r['preset']} | {_mm(m['rmse_m'])} | "
+                   f"{_mm(m['paper_rmse_m'])} | {_mm(m['mae_m'])} | {m['itae_m_s']:.4g} | "
+                   f"{m['mep_percent']:.3g} | {_mm(m['max_error_m'])} | "
+                   f"{100 * m['saturation_fraction']:.1f} | {paper} |")
+    out.append("")
+    out.append("| case | RMSE reduction BSMC vs PID % | Eq.34 reduction % |")
+    out.append("|---|---:|---:|")
+    for c, v in cmp["reductions"].items():
+        out.append(f"| {c} | {v['rmse_reduction_percent']:.2f} | {v['paper_rmse_reduction_percent']:.2f} |")
+    s = cmp["average_over_experiment_cases"]
+    if s:
+        r, q = s["rmse_m"], s["paper_rmse_m"]
+        out.append(f"| average of cases {','.join(s['cases'])} (reduction of the averages, as the paper) | "
+                   f"{r['reduction_of_averages_percent']:.2f} | {q['reduction_of_averages_percent']:.2f} |")
+        out.append(f"| mean of the per-case reductions | {r['mean_of_case_reductions_percent']:.2f} | "
+                   f"{q['mean_of_case_reductions_percent']:.2f} |")
+        out.append(f"| paper (Sec. 4.5, Table 6: (6.7 - 1.54) / 6.7) | | {PAPER_REDUCTION:.2f} |")
+    return "\n".join(out)
+
+
+def cmd_compare(args: argparse.Namespace) -> int:
+    cases = [c.strip() for c in args.cases.split(",") if c.strip()]
+    if not cases:
+        raise UsageError("--cases is empty")
+    t0 = time.perf_counter()
+    cmp = run_comparison(cases, seed=args.seed, paper_gains=not args.no_paper_gains)
+    cmp["wall_time_s"] = time.perf_counter() - t0
+    if args.json:
+        print(json.dumps(cmp, indent=2))
+        return 0
+    print(f"pneumatic compare --cases {','.join(cases)} --seed {args.seed}   ({machine()})")
+    print("RMSE = usual root-mean-square of (measured position - reference); Eq.34 = the paper's 'RMSE'.")
+    print("Tuned presets: bsmc/pid '200hz' (bench plant), '200hz-sim' (simulation plant); "
+          "'paper-*' rows are the paper's gains (Tables 2, 5) run at 200 Hz.")
+    print(comparison_markdown(cmp))
+    print(f"({cmp['wall_time_s']:.1f} s wall)")
+    return 0
+
+
+# --- tune ---------------------------------------------------------------------------------
+def cmd_tune(args: argparse.Namespace) -> int:
+    from pneumatic_control.tuning import tune
+
+    cases = [c.strip() for c in args.cases.split(",") if c.strip()]
+    from pneumatic_control.scenarios import get_scenario
+
+    for c in cases:
+        get_scenario(c)
+    if args.samples < 1 or args.refine < 0:
+        raise UsageError("--samples must be >= 1 and --refine >= 0")
+    t0 = time.perf_counter()
+    log = (lambda s: print(s, file=sys.stderr, flush=True)) if not args.quiet else None
+    r = tune(args.controller, cases, samples=args.samples, refine=args.refine,
+             max_saturation=args.max_saturation, seed=args.seed, progress=log)
+    out = dict(r.__dict__)
+    out["wall_time_s"] = time.perf_counter() - t0
+    if args.json:
+        print(json.dumps(out, indent=2))
+        return 0
+    from pneumatic_control.controllers import GAIN_UNITS
+
+    print(f"{args.controller} tuned on cases {','.join(cases)} ({r.evaluated} candidates, "
+          f"{out['wall_time_s']:.1f} s wall, {machine()})")
+    for k, v in r.gains.items():
+        print(f"  {k:<18} {v:12.6g} {GAIN_UNITS[k]}")
+    if args.controller == "bsmc":
+        print(f"  {'eso_bandwidth':<18} {r.eso_bandwidth:12.6g} rad/s")
+    print("  RMSE per case: " + ", ".join(f"{c}: {v * 1e3:.4f} mm" for c, v in r.rmse_per_case.items()))
+    print(f"  mean RMSE {r.mean_rmse * 1e3:.4f} mm; max saturation {100 * r.saturation_per_case['max']:.2f} %")
+    return 0
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    from pneumatic_control.controllers import CONTROLLER_NAMES
+    from pneumatic_control.scenarios import SCENARIO_NAMES
+
+    p = sub.add_parser("simulate", help="run one case offline (closed loop at 200 Hz) and print metrics",
+                       description="Run one scenario in closed loop with the offline simulator "
+                                   "(plant + ESO + BSMC or PID at 200 Hz); deterministic for a seed.")
+    p.add_argument("--case", default="1", help=f"scenario: {', '.join(SCENARIO_NAMES)} (default 1)")
+    p.add_argument("--controller", default="bsmc", choices=CONTROLLER_NAMES)
+    p.add_argument("--preset", default=None,
+                   help="gain preset: 200hz, 200hz-sim, paper-sim, paper-experiment (default: the case's)")
+    p.add_argument("--gain", action="append", metavar="NAME=VALUE",
+                   help="override one gain (repeatable), e.g. --gain k3=80 --gain kp=120 (SI units)")
+    p.add_argument("--eso-bandwidth", type=_positive_float, default=None, metavar="RAD_S",
+                   help="observer bandwidth w_o in rad/s (default: the preset's)")
+    p.add_argument("--duration", type=float, default=None, metavar="S", help="override the duration, s")
+    p.add_argument("--seed", type=int, default=0, help="sensor-noise seed (default 0)")
+    p.add_argument("--plot", metavar="PNG", help="write the paper's figures (Figs. 4-10) for this run")
+    p.add_argument("--json", action="store_true", help="exact figures as JSON")
+    p.set_defaults(func=cmd_simulate)
+
+    p = sub.add_parser("compare", help="BSMC+ESO vs PID on every case, next to the paper's tables",
+                       description="Run BSMC+ESO and PID (tuned presets, and the paper's own gains) on "
+                                   "the simulation case and cases 1-4; print every metric, the RMSE "
+                                   "reduction per case and on average, and the paper's Tables 3 and 6.")
+    p.add_argument("--cases", default="sim,1,2,3,4", help="comma-separated cases (default sim,1,2,3,4)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--no-paper-gains", action="store_true", help="skip the rows with the paper's gains")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_compare)
+
+    p = sub.add_parser("tune", help="tune BSMC or PID gains on the offline simulator",
+                       description="Random search + local refinement of the gains on the mean RMSE "
+                                   "over the cases (same budget for both controllers).")
+    p.add_argument("controller", choices=CONTROLLER_NAMES)
+    p.add_argument("--cases", default="1,2,3,4")
+    p.add_argument("--samples", type=int, default=800, help="random candidates (default 800)")
+    p.add_argument("--refine", type=int, default=200, help="local refinement candidates (default 200)")
+    p.add_argument("--max-saturation", type=float, default=0.08,
+                   help="largest allowed share of saturated samples in any case (default 0.08)")
+    p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_tune)

@@ -1,0 +1,294 @@
+"""Backstepping sliding-mode controller (Eq. 25) and the PID baseline.
+
+BSMC (Sec. 3.3). Errors and virtual controls (Eqs. 15-23), with ``z`` the ESO estimate::
+
+    e1 = y - z1d                      z2d = -k1 e1 + dz1d            e2 = z2 - z2d
+    z3d = -k2 e2 + dz2d - e1          e3 = z3 - z3d                  s  = c1 e1 + c2 e2 + e3
+    dz2d = -k1 (z2 - dz1d) + ddz1d    ddz2d = -k1 (z3 - ddz1d) + dddz1d
+    de1 = z2 - dz1d                   de2 = z3 - dz2d
+    dz3d = -k2 de2 + ddz2d - de1
+
+Control law (Eq. 25), which is ``ds/dt = -k3 s``::
+
+    u = -(c1 de1 + c2 de2 + R1 z2 + R2 z3 + z4 - dz3d + k3 s) / R3
+
+``R3`` depends on the sign of ``u`` (Eqs. 8-9). Both branches are positive, so
+``sign(u) = -sign(numerator)``: the branch is chosen from the numerator's sign, which is always
+consistent. ``u`` is then saturated to the valve range. There is no switching term (the paper's
+Eq. 25 has none): the "sliding mode" part is the reaching law ``-k3 s``.
+
+Closed loop (exact model and estimates): ``s = e1'' + a1 e1' + a0 e1`` with ``a1 = k1 + k2 + c2``,
+``a0 = c1 + 1 + k1 (k2 + c2)``, so the error poles are the roots of
+``(l + k3)(l^2 + a1 l + a0)``. :func:`bsmc_gains_for_bandwidth` puts all three at ``-lambda``.
+Table 2's gains give -10.1, -1000, -1009.9 rad/s; at 200 Hz (Nyquist 628 rad/s) they cannot be
+realised and saturate the valve (kept as the ``paper-sim`` / ``paper-experiment`` presets).
+
+PID (baseline): on the position error ``e = z1d - y`` (m)::
+
+    u = Kp e + Ki integral(e) + Kd de_f/dt,   de_f/dt: derivative through a first-order filter tau_d
+
+Gain units: ``Kp`` V/m, ``Ki`` V/(m s), ``Kd`` V s/m. Anti-windup by back-calculation with
+tracking time ``tau_t``: ``I += dt (Ki e + (u_sat - u) / tau_t)``.
+Output clamped to +-u_max. Table 2's ``Kp = 15, Ki = 1, Kd = 3`` are read as V/mm (V per m would
+give 0.15 V at 10 mm: no motion); preset ``paper-sim`` is therefore ``15000 V/m, 1000 V/(m s),
+3000 V s/m``.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Mapping, NamedTuple, Sequence
+
+import numpy as np
+
+from pneumatic_sim._jit import jit
+
+from pneumatic_control.errors import UsageError
+from pneumatic_control.model import DesignModel, r_terms
+from pneumatic_msgs_py.samples import Estimate, Measurement, Reference
+
+
+CONTROLLER_NAMES = ("bsmc", "pid")
+BSMC_GAIN_NAMES = ("k1", "k2", "k3", "c1", "c2")
+PID_GAIN_NAMES = ("kp", "ki", "kd", "derivative_filter", "tracking_time")
+GAIN_UNITS = {
+    "k1": "1/s", "k2": "1/s", "k3": "1/s", "c1": "1/s^2", "c2": "1/s",
+    "kp": "V/m", "ki": "V/(m s)", "kd": "V s/m", "derivative_filter": "s", "tracking_time": "s",
+}
+
+
+def bsmc_gains_for_bandwidth(bandwidth: float) -> dict[str, float]:
+    """Gains putting all three closed-loop poles at ``-bandwidth`` (rad/s).
+
+    ``k3 = L``, ``k1 = k2 = L/2``, ``c2 = L``, ``c1 = L^2/4 - 1`` give ``a1 = 2L``, ``a0 = L^2``.
+    """
+    lam = float(bandwidth)
+    if not (math.isfinite(lam) and lam > 2.0):
+        raise UsageError(f"BSMC bandwidth must be finite and > 2 rad/s, got {bandwidth}")
+    return {"k1": lam / 2.0, "k2": lam / 2.0, "k3": lam, "c1": lam * lam / 4.0 - 1.0, "c2": lam}
+
+
+def bsmc_poles(g: Mapping[str, float]) -> np.ndarray:
+    """Closed-loop error poles (rad/s) of the BSMC gains ``g``: roots of (l + k3)(l^2 + a1 l + a0)."""
+    a1 = g["k1"] + g["k2"] + g["c2"]
+    a0 = g["c1"] + 1.0 + g["k1"] * (g["k2"] + g["c2"])
+    return np.sort(np.concatenate([[-g["k3"]], np.roots([1.0, a1, a0])]).real)
+
+
+#: BSMC presets. ``paper-sim``: Table 2. ``paper-experiment``: Table 5 (both cannot be realised at
+#: 200 Hz: see the module docstring). ``200hz`` (bench plant, cases 1-4) and ``200hz-sim`` (the
+#: simulation plant): tuned at 200 Hz by ``pneumatic tune bsmc --cases 1,2,3,4`` and
+#: ``--cases sim`` (same search budget as the PID; docs/RESULTS.md), rounded to 3 digits.
+#: ``bandwidth-100``: all three poles at -100 rad/s (``bsmc_gains_for_bandwidth``), the simple
+#: one-number design.
+BSMC_PRESETS: dict[str, dict[str, float]] = {
+    "paper-sim": {"k1": 10.0, "k2": 10.0, "k3": 1.0e3, "c1": 1.0e2, "c2": 1.0e3},
+    "paper-experiment": {"k1": 50.0, "k2": 50.0, "k3": 1.0e3, "c1": 5.0e2, "c2": 1.0e3},
+    "200hz": {"k1": 125.0, "k2": 35.4, "k3": 79.9, "c1": 3.79e4, "c2": 67.8},
+    "200hz-sim": {"k1": 74.2, "k2": 55.3, "k3": 97.3, "c1": 7.27e4, "c2": 61.8},
+    "bandwidth-100": bsmc_gains_for_bandwidth(100.0),
+}
+#: PID presets. ``paper-sim`` / ``paper-experiment``: Tables 2 / 5 read as V/mm.
+#: ``200hz`` (bench) and ``200hz-sim`` (simulation plant): tuned at 200 Hz by
+#: ``pneumatic tune pid`` (random search + refinement on the mean RMSE; docs/RESULTS.md).
+PID_PRESETS: dict[str, dict[str, float]] = {
+    "paper-sim": {"kp": 15.0e3, "ki": 1.0e3, "kd": 3.0e3, "derivative_filter": 0.005, "tracking_time": 0.1},
+    "paper-experiment": {"kp": 15.0e3, "ki": 10.0e3, "kd": 0.3e3, "derivative_filter": 0.005,
+                         "tracking_time": 0.1},
+    "200hz": {"kp": 100.0, "ki": 2830.0, "kd": 0.0, "derivative_filter": 0.0216, "tracking_time": 0.107},
+    "200hz-sim": {"kp": 478.0, "ki": 3480.0, "kd": 14.0, "derivative_filter": 0.00347,
+                  "tracking_time": 1.46},
+    "bandwidth-100": {"kp": 100.0, "ki": 2830.0, "kd": 0.0, "derivative_filter": 0.0216,
+                      "tracking_time": 0.107},
+}
+#: Observer bandwidth (rad/s) that goes with each BSMC preset (the paper's Table 2: 100 rad/s).
+ESO_BANDWIDTH_PRESETS: dict[str, float] = {
+    "paper-sim": 100.0, "paper-experiment": 100.0, "200hz": 49.6, "200hz-sim": 58.7,
+    "bandwidth-100": 100.0}
+DEFAULT_PRESET = "200hz"
+PRESETS = {"bsmc": BSMC_PRESETS, "pid": PID_PRESETS}
+
+
+class ControlOutput(NamedTuple):
+    voltage: float  #: saturated valve voltage, V
+    unsaturated_voltage: float  #: control law before saturation, V
+    diagnostics: tuple[float, ...]  #: values of ``diagnostic_fields``
+
+
+@jit
+def bsmc_law(P: np.ndarray, g: np.ndarray, y: float, p1: float, p2: float,
+             z2: float, z3: float, z4: float,
+             r0: float, r1d: float, r2d: float, r3d: float, u_max: float) -> tuple:
+    """Eq. (25). ``g = (k1, k2, k3, c1, c2)``; ``y`` measured position (m), ``z2..z4`` the ESO
+    estimate; ``r0..r3d`` the reference and its three derivatives.
+
+    Returns:
+        (u_sat V, u V, e1 m, e2 m/s, e3 m/s^2, s m/s^2)
+    """
+    k1, k2, k3, c1, c2 = g[0], g[1], g[2], g[3], g[4]
+    R1, R2, r3p, r3n = r_terms(P, y, p1, p2)
+    e1 = y - r0
+    de1 = z2 - r1d
+    e2 = de1 + k1 * e1                 # z2 - z2d
+    dz2d = -k1 * de1 + r2d
+    de2 = z3 - dz2d
+    e3 = de2 + k2 * e2 + e1            # z3 - z3d
+    s = c1 * e1 + c2 * e2 + e3
+    dde1 = z3 - r2d
+    ddz2d = -k1 * dde1 + r3d
+    dz3d = -k2 * de2 + ddz2d - de1
+    num = c1 * de1 + c2 * de2 + R1 * z2 + R2 * z3 + z4 - dz3d + k3 * s
+    r3 = r3n if num > 0.0 else r3p     # sign(u) = -sign(num)
+    u = -num / r3
+    us = min(max(u, -u_max), u_max)
+    return us, u, e1, e2, e3, s
+
+
+@jit
+def pid_law(state: np.ndarray, g: np.ndarray, e: float, dt: float, u_max: float) -> tuple:
+    """One PID sample in place. ``state = (integral V, previous error m, filtered derivative m/s,
+    initialised flag)``; ``g = (kp, ki, kd, tau_d, tau_t)``.
+
+    Returns:
+        (u_sat V, u V, p V, i V, d V)
+    """
+    kp, ki, kd, tau_d, tau_t = g[0], g[1], g[2], g[3], g[4]
+    if state[3] == 0.0:
+        state[1] = e
+        state[3] = 1.0
+    raw = (e - state[1]) / dt
+    alpha = dt / (tau_d + dt)
+    state[2] += alpha * (raw - state[2])
+    state[1] = e
+    p = kp * e
+    d = kd * state[2]
+    i = state[0]
+    u = p + i + d
+    us = min(max(u, -u_max), u_max)
+    state[0] = i + dt * (ki * e + (us - u) / tau_t)  # back-calculation anti-windup
+    return us, u, p, i, d
+
+
+def _validate_gains(name: str, gains: Mapping[str, float], names: Sequence[str]) -> np.ndarray:
+    unknown = set(gains) - set(names)
+    if unknown:
+        raise UsageError(f"unknown {name} gain(s) {sorted(unknown)}; known: {list(names)}")
+    out = []
+    for n in names:
+        v = float(gains[n])
+        if not math.isfinite(v):
+            raise UsageError(f"{name} gain {n} must be finite, got {v}")
+        if v < 0.0 or (v == 0.0 and n in ("k3", "derivative_filter", "tracking_time")):
+            raise UsageError(f"{name} gain {n} must be > 0 {GAIN_UNITS[n]}, got {v}")
+        out.append(v)
+    return np.array(out, dtype=np.float64)
+
+
+def resolve_gains(controller: str, preset: str | None = None,
+                  gains: Mapping[str, float] | None = None) -> dict[str, float]:
+    """Preset (default ``200hz``) overlaid with explicit ``gains``; validated."""
+    if controller not in PRESETS:
+        raise UsageError(f"unknown controller {controller!r}; choose one of {list(CONTROLLER_NAMES)}")
+    table = PRESETS[controller]
+    preset = DEFAULT_PRESET if preset is None else preset
+    if preset not in table:
+        raise UsageError(f"unknown {controller} preset {preset!r}; choose one of {sorted(table)}")
+    merged = dict(table[preset])
+    merged.update(gains or {})
+    names = BSMC_GAIN_NAMES if controller == "bsmc" else PID_GAIN_NAMES
+    _validate_gains(controller, merged, names)
+    return merged
+
+
+def _check_dt(dt: float) -> None:
+    if not (math.isfinite(dt) and dt > 0.0):
+        raise ValueError(f"dt must be finite and > 0 s, got {dt}")
+
+
+def _check_finite(what: str, values: Sequence[float]) -> None:
+    if not all(math.isfinite(v) for v in values):
+        raise ValueError(f"{what} must be finite, got {tuple(values)}")
+
+
+class BSMC:
+    """Backstepping sliding-mode controller of Eq. (25) (needs the ESO estimate)."""
+
+    name = "bsmc"
+    needs_estimate = True
+    diagnostic_fields = ("e1", "e2", "e3", "s", "unsaturated_voltage", "saturated")
+
+    def __init__(self, model: DesignModel, gains: Mapping[str, float]) -> None:
+        self.model = model
+        self.gains = dict(gains)
+        self._g = _validate_gains("bsmc", gains, BSMC_GAIN_NAMES)
+        self.u_max = model.u_max
+
+    def reset(self) -> None:
+        """Stateless: nothing to reset."""
+
+    def step(self, ref: Reference, meas: Measurement, est: Estimate | None, dt: float) -> ControlOutput:
+        _check_dt(dt)
+        if est is None:
+            raise ValueError("bsmc needs the ESO estimate")
+        _check_finite("reference", ref)
+        _check_finite("measurement", meas)
+        _check_finite("estimate", est[:4])
+        us, u, e1, e2, e3, s = bsmc_law(self.model.array, self._g, meas.position, meas.pressure_1,
+                                        meas.pressure_2, est.velocity, est.acceleration, est.disturbance,
+                                        ref.position, ref.velocity, ref.acceleration, ref.jerk, self.u_max)
+        return ControlOutput(us, u, (e1, e2, e3, s, u, float(us != u)))
+
+
+class PID:
+    """PID on the measured position with filtered derivative, back-calculation anti-windup and
+    output clamp (gains in V/m, V/(m s), V s/m)."""
+
+    name = "pid"
+    needs_estimate = False
+    diagnostic_fields = ("error", "p", "i", "d", "unsaturated_voltage", "saturated")
+
+    def __init__(self, gains: Mapping[str, float], *, u_max: float = 10.0) -> None:
+        self.gains = dict(gains)
+        self._g = _validate_gains("pid", gains, PID_GAIN_NAMES)
+        self.u_max = float(u_max)
+        self._state = np.zeros(4)
+
+    def reset(self) -> None:
+        self._state[:] = 0.0
+
+    def step(self, ref: Reference, meas: Measurement, est: Estimate | None, dt: float) -> ControlOutput:
+        _check_dt(dt)
+        _check_finite("reference", ref)
+        _check_finite("measurement", meas)
+        e = ref.position - meas.position
+        us, u, p, i, d = pid_law(self._state, self._g, e, dt, self.u_max)
+        return ControlOutput(us, u, (e, p, i, d, u, float(us != u)))
+
+
+Controller = BSMC | PID
+
+
+def make_controller(name: str, *, model: DesignModel, preset: str | None = None,
+                    gains: Mapping[str, float] | None = None) -> Controller:
+    """Build ``bsmc`` or ``pid`` from a preset (default ``200hz``) and optional gain overrides."""
+    merged = resolve_gains(name, preset, gains)
+    if name == "bsmc":
+        return BSMC(model, merged)
+    return PID(merged, u_max=model.u_max)
+
+
+@dataclass(frozen=True)
+class ControllerSpec:
+    """What the offline simulator needs to build a controller (picklable)."""
+
+    name: str
+    gains: dict
+
+    @classmethod
+    def resolve(cls, name: str, preset: str | None = None, gains: Mapping[str, float] | None = None
+                ) -> "ControllerSpec":
+        return cls(name, resolve_gains(name, preset, gains))
+
+    def array(self) -> np.ndarray:
+        names = BSMC_GAIN_NAMES if self.name == "bsmc" else PID_GAIN_NAMES
+        return np.array([self.gains[n] for n in names], dtype=np.float64)

@@ -1,0 +1,185 @@
+"""Extended state observer of Eq. (12), discretised for a 200 Hz loop.
+
+Continuous form (Eq. 12), ``e = y - z1_hat``::
+
+    dz1/dt = z2 + q1 e
+    dz2/dt = z3 + q2 e
+    dz3/dt = R1 z2 + R2 z3 + R3 u + z4 + q3 e
+    dz4/dt = q4 e
+
+Bandwidth parameterisation: ``q = (4 w, 6 w^2, 4 w^3, w^4)`` puts all four poles of the error
+matrix at ``-w`` for ``R1 = R2 = 0``. Table 2's ``q = (4e2, 6e4, 4e6, 1e8)`` is ``w = 100 rad/s``.
+
+Discretisation (what runs here): a *current estimator* with exact model prediction.
+
+1. Predict over the sample ``T`` with the applied (saturated, held) voltage ``u``: integrate the
+   model part of Eq. (11), ``dz/dt = A(R1, R2) z + B(R3) u`` with ``R1, R2, R3`` frozen at the
+   previous measurement, by RK4 with ``PREDICTION_SUBSTEPS`` sub-steps (the pneumatic spring
+   ``sqrt(-R1)`` reaches 250+ rad/s near the stroke ends: an Euler step at 5 ms is unstable there).
+2. Correct with the new position: ``z_hat = z_bar + L (y_k - z_bar_1)``, ``L`` placing all four
+   eigenvalues of ``(I - L C) Phi_0`` at ``exp(-w T)`` for the integrator chain ``Phi_0``
+   (Ackermann; the discrete counterpart of the bandwidth parameterisation).
+
+The error dynamics ``(I - L C) Phi(R1, R2)`` are checked to have spectral radius < 1 for
+``w`` in [30, 400] rad/s and ``R1`` in [-4e5, 0] 1/s^2 (test_eso.py). A forward-Euler version of Eq.
+(12) with Table 2's gains is unstable at 200 Hz (``w T = 0.5`` with ``q1 T = 2``).
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from pneumatic_sim._jit import jit
+
+from pneumatic_control.model import DesignModel, lumped_force, r_terms
+from pneumatic_msgs_py.samples import Estimate, Measurement
+
+
+#: RK4 sub-steps of the prediction over one sample.
+PREDICTION_SUBSTEPS = 4
+#: Default observer bandwidth, rad/s (Table 2's gains).
+DEFAULT_BANDWIDTH = 100.0
+
+
+def paper_gains(bandwidth: float) -> tuple[float, float, float, float]:
+    """Continuous gains ``(4w, 6w^2, 4w^3, w^4)`` of Eq. (12) for bandwidth ``w`` (rad/s)."""
+    w = bandwidth
+    return 4.0 * w, 6.0 * w * w, 4.0 * w**3, w**4
+
+
+def chain_transition(dt: float) -> np.ndarray:
+    """Phi_0 = exp(A_0 T) of the 4-state integrator chain."""
+    t = dt
+    return np.array([[1.0, t, t * t / 2.0, t**3 / 6.0],
+                     [0.0, 1.0, t, t * t / 2.0],
+                     [0.0, 0.0, 1.0, t],
+                     [0.0, 0.0, 0.0, 1.0]])
+
+
+def discrete_gains(bandwidth: float, dt: float) -> np.ndarray:
+    """Current-estimator gains L: eig((I - L C) Phi_0) = exp(-w T) (four times), by Ackermann."""
+    if not (math.isfinite(bandwidth) and bandwidth > 0.0):
+        raise ValueError(f"observer bandwidth must be finite and > 0 rad/s, got {bandwidth}")
+    if not (math.isfinite(dt) and dt > 0.0):
+        raise ValueError(f"dt must be finite and > 0 s, got {dt}")
+    phi = chain_transition(dt)
+    h = phi[0:1, :]  # C Phi
+    obs = np.vstack([h @ np.linalg.matrix_power(phi, i) for i in range(4)])
+    coeffs = np.poly([math.exp(-bandwidth * dt)] * 4)
+    a_phi = sum(c * np.linalg.matrix_power(phi, 4 - i) for i, c in enumerate(coeffs))
+    return a_phi @ np.linalg.solve(obs, np.array([0.0, 0.0, 0.0, 1.0]))
+
+
+def error_matrix(bandwidth: float, dt: float, r1: float, r2: float) -> np.ndarray:
+    """The discrete error matrix ``(I - L C) Phi(R1, R2)`` (for stability checks)."""
+    import scipy.linalg
+
+    a = np.array([[0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0], [0.0, r1, r2, 1.0], [0.0, 0.0, 0.0, 0.0]])
+    L = discrete_gains(bandwidth, dt)
+    return (np.eye(4) - np.outer(L, [1.0, 0.0, 0.0, 0.0])) @ scipy.linalg.expm(a * dt)
+
+
+def continuous_error_matrix(q: tuple[float, float, float, float], r1: float, r2: float = 0.0) -> np.ndarray:
+    """The matrix A of Eq. (14) (with R2 on the diagonal; Eq. 14 omits it)."""
+    q1, q2, q3, q4 = q
+    return np.array([[-q1, 1.0, 0.0, 0.0], [-q2, 0.0, 1.0, 0.0], [-q3, r1, r2, 1.0], [-q4, 0.0, 0.0, 0.0]])
+
+
+@jit
+def _f(z0, z1, z2, z3, r1, r2, bu) -> tuple:
+    return z1, z2, r1 * z1 + r2 * z2 + bu + z3, 0.0
+
+
+@jit
+def eso_update(z: np.ndarray, y: float, bu: float, r1: float, r2: float, L: np.ndarray,
+               dt: float, substeps: int) -> None:
+    """One observer sample in place: predict ``z`` over ``dt`` with input term ``bu = R3 u``
+    (m/s^3) and frozen ``r1, r2``; then correct with the measured position ``y`` (m)."""
+    h = dt / substeps
+    a0, a1, a2, a3 = z[0], z[1], z[2], z[3]
+    for _ in range(substeps):
+        k10, k11, k12, k13 = _f(a0, a1, a2, a3, r1, r2, bu)
+        k20, k21, k22, k23 = _f(a0 + 0.5 * h * k10, a1 + 0.5 * h * k11, a2 + 0.5 * h * k12,
+                                a3 + 0.5 * h * k13, r1, r2, bu)
+        k30, k31, k32, k33 = _f(a0 + 0.5 * h * k20, a1 + 0.5 * h * k21, a2 + 0.5 * h * k22,
+                                a3 + 0.5 * h * k23, r1, r2, bu)
+        k40, k41, k42, k43 = _f(a0 + h * k30, a1 + h * k31, a2 + h * k32, a3 + h * k33, r1, r2, bu)
+        a0 += h / 6.0 * (k10 + 2.0 * k20 + 2.0 * k30 + k40)
+        a1 += h / 6.0 * (k11 + 2.0 * k21 + 2.0 * k31 + k41)
+        a2 += h / 6.0 * (k12 + 2.0 * k22 + 2.0 * k32 + k42)
+        a3 += h / 6.0 * (k13 + 2.0 * k23 + 2.0 * k33 + k43)
+    e = y - a0
+    z[0] = a0 + L[0] * e
+    z[1] = a1 + L[1] * e
+    z[2] = a2 + L[2] * e
+    z[3] = a3 + L[3] * e
+
+
+@jit
+def input_term(P: np.ndarray, y: float, p1: float, p2: float, u: float) -> tuple:
+    """(R1, R2, R3(sign u) * u) at the start of an interval."""
+    r1, r2, r3p, r3n = r_terms(P, y, p1, p2)
+    return r1, r2, (r3p if u >= 0.0 else r3n) * u
+
+
+class ESO:
+    """The observer of Eq. (12) at a fixed sample time.
+
+    Args:
+        model: design model (R1, R2, R3 of Eq. 10).
+        bandwidth: observer bandwidth ``w_o``, rad/s (all poles at ``exp(-w_o T)``).
+        dt: nominal sample time, s (the gains are computed for it; ``update`` checks ``dt``).
+    """
+
+    def __init__(self, model: DesignModel, *, bandwidth: float = DEFAULT_BANDWIDTH, dt: float = 0.005) -> None:
+        self.model = model
+        self.bandwidth = float(bandwidth)
+        self.dt = float(dt)
+        self.L = discrete_gains(self.bandwidth, self.dt)
+        self._z = np.zeros(4)
+        self._last: Measurement | None = None
+
+    def reset(self, meas: Measurement | None = None) -> Estimate:
+        """Start from rest at the measured position (or 0 m without a measurement)."""
+        self._z[:] = 0.0
+        self._last = None
+        if meas is not None:
+            _check(meas)
+            self._z[0] = meas.position
+            self._last = meas
+        return self.estimate(meas)
+
+    def update(self, meas: Measurement, dt: float) -> Estimate:
+        """One sample: ``meas.applied_voltage`` is the voltage held over the ``dt`` that ended at
+        ``meas``; the model terms come from the previous measurement.
+
+        Raises:
+            ValueError: non-finite measurement or ``dt`` not within 1 % of the nominal sample time.
+        """
+        _check(meas)
+        if not (math.isfinite(dt) and dt > 0.0):
+            raise ValueError(f"dt must be finite and > 0 s, got {dt}")
+        if abs(dt - self.dt) > 0.01 * self.dt:
+            raise ValueError(f"dt {dt} s differs from the observer's sample time {self.dt} s")
+        if self._last is None:
+            return self.reset(meas)
+        last = self._last
+        r1, r2, bu = input_term(self.model.array, last.position, last.pressure_1, last.pressure_2,
+                                meas.applied_voltage)
+        eso_update(self._z, meas.position, bu, r1, r2, self.L, self.dt, PREDICTION_SUBSTEPS)
+        self._last = meas
+        return self.estimate(meas)
+
+    def estimate(self, meas: Measurement | None = None) -> Estimate:
+        """The current estimate (with the lumped force F_L of Eq. 1 if a measurement is given)."""
+        z = self._z
+        force = math.nan
+        if meas is not None:
+            force = lumped_force(self.model.array, meas.pressure_1, meas.pressure_2, z[1], z[2])
+        return Estimate(float(z[0]), float(z[1]), float(z[2]), float(z[3]), float(force))
+
+
+def _check(meas: Measurement) -> None:
+    if not all(math.isfinite(v) for v in meas):
+        raise ValueError(f"measurement must be finite, got {meas}")

@@ -1,0 +1,135 @@
+"""The controller's design model: the terms R1, R2, R3 of Eq. (10).
+
+With ``x = (y, dy/dt, d2y/dt2)`` the paper writes the cylinder as a chain of integrators
+(Eq. 10)::
+
+    dx3/dt = R1 x2 + R2 x3 + R3 u + xi
+    R1 = -(beta1 A1^2 / (V01 + A1 y) + beta2 A2^2 / (V02 - A2 y)) / m
+    R2 = -b_p / m
+    R3 = (beta1 A1 / (V01 + A1 y) g R11 + beta2 A2 / (V02 - A2 y) g R22) / m
+
+(Eq. 10 prints ``R1, R2`` inside ``R3``; they are ``R11, R22`` of Eqs. 8-9.) ``R11, R22`` and so
+``R3`` depend on the sign of ``u``; both branches are positive (a positive voltage fills chamber 1
+and empties chamber 2; a negative one does the reverse), so the sign of ``u`` equals the sign of
+the control law's numerator and each controller picks the branch from it (see ``controllers``).
+
+``beta_i`` is ``kappa p_i`` (adiabatic gas modulus) or a constant ``beta_e``.
+
+Two flow laws give ``g R11`` and ``g R22`` (volume flow per volt):
+    * ``paper``: Eqs. (4)-(9), ``g sqrt(ps - p1)`` etc.
+    * ``gas`` (default when the plant is the ``gas`` model): the plant's own ISO 6358 mass flow per
+      volt at full-open slope, divided by the chamber density ``p / (R T)``, so that ``beta/V * q``
+      equals the polytropic chamber law ``n R T / V * qm``. Same structure as Eq. (10), consistent
+      with the plant it controls.
+
+The model is a :class:`~pneumatic_sim.params.PlantParams` (the controller's belief about the
+plant; it can differ from the simulated plant for robustness studies).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from pneumatic_sim._jit import jit
+
+from pneumatic_sim.dynamics import chamber_volumes, iso6358_flow, sqrt_reg
+from pneumatic_sim.params import IDX, PlantParams
+
+
+_MODEL = IDX["model"]
+_MODULUS = IDX["modulus"]
+_A1 = IDX["_area_1"]
+_A2 = IDX["_area_2"]
+_M = IDX["mass"]
+_B = IDX["viscous_friction"]
+_KAPPA = IDX["kappa"]
+_BETA = IDX["beta_e"]
+_PS = IDX["supply_pressure"]
+_PR = IDX["exhaust_pressure"]
+_C = IDX["sonic_conductance"]
+_UMAX = IDX["u_max"]
+_G = IDX["paper_flow_gain"]
+_R = IDX["gas_constant"]
+_T = IDX["temperature"]
+_PA = IDX["ambient_pressure"]
+
+#: Floor of R3 (m/s^3 per V): keeps u = -N/R3 finite if both chambers' flows vanish.
+R3_MIN = 1.0
+
+
+@jit
+def r_terms(P: np.ndarray, y: float, p1: float, p2: float) -> tuple:
+    """(R1 1/s^2, R2 1/s, R3 for u >= 0, R3 for u < 0 in m/s^3/V) of Eq. (10) at (y, p1, p2)."""
+    v1, v2 = chamber_volumes(y, P)
+    a1 = P[_A1]
+    a2 = P[_A2]
+    m = P[_M]
+    ps = P[_PS]
+    pr = P[_PR]
+    p1c = min(max(p1, pr), ps)
+    p2c = min(max(p2, pr), ps)
+    if P[_MODULUS] == 0.0 or P[_MODEL] == 0.0:
+        b1 = P[_KAPPA] * p1c
+        b2 = P[_KAPPA] * p2c
+    else:
+        b1 = P[_BETA]
+        b2 = P[_BETA]
+    r1 = -(b1 * a1 * a1 / v1 + b2 * a2 * a2 / v2) / m
+    r2 = -P[_B] / m
+    if P[_MODEL] == 0.0:
+        # volume flow per volt = (dqm/du) * R T / p, with dqm/du = qm(full open) / u_max
+        k = P[_R] * P[_T] / P[_UMAX]
+        c = P[_C]
+        q11p = iso6358_flow(ps, p1c, c, P) * k / p1c  # fill 1
+        q22p = iso6358_flow(p2c, pr, c, P) * k / p2c  # empty 2
+        q11n = iso6358_flow(p1c, pr, c, P) * k / p1c  # empty 1
+        q22n = iso6358_flow(ps, p2c, c, P) * k / p2c  # fill 2
+    else:
+        g = P[_G]
+        delta = 1.0e-3 * ps
+        q11p = g * sqrt_reg(ps - p1c, delta)
+        q22p = g * sqrt_reg(p2c - pr, delta)
+        q11n = g * sqrt_reg(p1c - pr, delta)
+        q22n = g * sqrt_reg(ps - p2c, delta)
+    r3p = (b1 * a1 / v1 * q11p + b2 * a2 / v2 * q22p) / m
+    r3n = (b1 * a1 / v1 * q11n + b2 * a2 / v2 * q22n) / m
+    return r1, r2, max(r3p, R3_MIN), max(r3n, R3_MIN)
+
+
+@jit
+def lumped_force(P: np.ndarray, p1: float, p2: float, velocity: float, acceleration: float) -> float:
+    """F_L of Eq. (1) implied by pressures and motion: ``p1 A1 - p2 A2 - m a - b v``, N
+    (minus the ambient force on the rod section in the ``gas`` model)."""
+    f = p1 * P[_A1] - p2 * P[_A2] - P[_M] * acceleration - P[_B] * velocity
+    if P[_MODEL] == 0.0:
+        f -= P[_PA] * (P[_A1] - P[_A2])
+    return f
+
+
+@dataclass(frozen=True)
+class DesignModel:
+    """The controller's model of the plant (nominal parameters)."""
+
+    params: PlantParams
+
+    @classmethod
+    def from_plant(cls, params: PlantParams) -> "DesignModel":
+        """The nominal model of a plant: the same parameters (and the same flow law)."""
+        return cls(params=params)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "_array", self.params.to_array())
+
+    @property
+    def array(self) -> np.ndarray:
+        """Packed parameter vector for the compiled kernels."""
+        return self._array  # type: ignore[attr-defined]
+
+    @property
+    def u_max(self) -> float:
+        return self.params.u_max
+
+    def r_terms(self, y: float, p1: float, p2: float) -> tuple[float, float, float, float]:
+        """(R1, R2, R3+, R3-) of Eq. (10); see :func:`r_terms`."""
+        return r_terms(self.array, float(y), float(p1), float(p2))

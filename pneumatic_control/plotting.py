@@ -1,0 +1,71 @@
+"""Figures of one run, after the paper's Figs. 4-10 (matplotlib, no display needed)."""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Mapping
+
+import numpy as np
+
+
+def plot_run(path: str | Path, t: np.ndarray, signals: Mapping[str, np.ndarray], *, title: str) -> Path:
+    """Write a PNG with tracking, error, valve command and the ESO estimates against the truth.
+
+    ``signals`` keys (missing ones are skipped): ``position``, ``ref_position``, ``voltage``,
+    ``est_position``, ``est_velocity``, ``est_acceleration``, ``est_disturbance``, ``est_force``
+    and their ``true_*`` counterparts (``true_disturbance`` for xi, ``true_force`` for F_L).
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    path = Path(path)
+    fig, axes = plt.subplots(4, 2, figsize=(13, 12), sharex=True)
+    ax = axes.ravel()
+    mm = 1e3
+
+    def line(a, key, label, scale=1.0, **kw):
+        if key in signals and signals[key] is not None and np.size(signals[key]):
+            a.plot(t, np.asarray(signals[key]) * scale, label=label, lw=1.0, **kw)
+
+    line(ax[0], "ref_position", "reference", mm, color="k", ls="--")
+    line(ax[0], "position", "measured", mm, color="C0")
+    ax[0].set_ylabel("position, mm")
+    ax[0].set_title("Tracking (Fig. 4)")
+    if "position" in signals and "ref_position" in signals:
+        ax[1].plot(t, (np.asarray(signals["position"]) - np.asarray(signals["ref_position"])) * mm,
+                   lw=0.8, color="C3")
+    ax[1].set_ylabel("error, mm")
+    ax[1].set_title("Tracking error (Fig. 5)")
+    line(ax[2], "voltage", "valve command", color="C2")
+    ax[2].set_ylabel("voltage, V")
+    ax[2].set_title("Controller output (Fig. 6)")
+    panels = [
+        (ax[3], "position", "Position estimate (Fig. 7)", "mm", mm),
+        (ax[4], "velocity", "Velocity estimate (Fig. 8)", "m/s", 1.0),
+        (ax[5], "acceleration", "Acceleration estimate (Fig. 9)", "m/s^2", 1.0),
+        (ax[6], "force", "Disturbance force F_L (Fig. 10 / 13)", "N", 1.0),
+        (ax[7], "disturbance", "Compound disturbance xi = z4", "m/s^3", 1.0),
+    ]
+    for a, key, ttl, unit, sc in panels:
+        line(a, f"true_{key}", "plant (true)", sc, color="k", alpha=0.7)
+        line(a, f"est_{key}", "ESO", sc, color="C1", ls="--")
+        a.set_title(ttl)
+        a.set_ylabel(unit)
+    for a in ax:
+        a.grid(alpha=0.3)
+        if a.get_legend_handles_labels()[0]:
+            a.legend(loc="upper right", fontsize=8)
+    for a in axes[-1]:
+        a.set_xlabel("time, s")
+    lo, hi = np.nanpercentile(np.asarray(signals.get("true_disturbance", [0.0])), [1, 99]) \
+        if "true_disturbance" in signals else (None, None)
+    if lo is not None and np.isfinite(lo) and hi > lo:
+        pad = 0.5 * (hi - lo)
+        ax[7].set_ylim(lo - pad, hi + pad)
+    fig.suptitle(title)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

@@ -1,0 +1,314 @@
+"""Offline closed-loop simulator: plant + ESO + BSMC/PID at 200 Hz, compiled with numba.
+
+One sample ``k`` (time ``t_k = k Ts``), as the ROS graph does it::
+
+    reference r_k = z1d(t_k) ...       controller u_k from (r_k, measurement_k, estimate_k)
+    plant integrates [t_k, t_k+1] holding sat(u_k)  ->  measurement_k+1 (encoder, noisy pressures)
+    ESO: predict with sat(u_k), correct with measurement_k+1  ->  estimate_k+1
+
+The per-sample functions are the same compiled kernels the ROS nodes call (``rk4_sample``,
+``eso_update``, ``bsmc_law``, ``pid_law``, ``trajectories.evaluate``), so the offline run and the ROS
+run of a scenario differ only by transport timing. Pressure noise comes from
+:func:`pneumatic_sim.plant.noise_stream` (the same stream a :class:`Plant` with the same seed draws).
+
+:func:`simulate` returns every signal of one run; :func:`simulate_batch` runs many parameter sets
+(plant, design model, gains, observer bandwidth per row) in parallel threads and returns metrics only.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Mapping, Sequence
+
+import numba as nb
+import numpy as np
+
+from pneumatic_sim._jit import jit, pjit
+
+from pneumatic_control import eso as eso_mod
+from pneumatic_control.controllers import ESO_BANDWIDTH_PRESETS, ControllerSpec, bsmc_law, pid_law
+from pneumatic_control.errors import UsageError
+from pneumatic_control.metrics import tracking_metrics
+from pneumatic_control.model import DesignModel, lumped_force, r_terms
+from pneumatic_control.scenarios import Scenario
+from pneumatic_control.trajectories import evaluate
+from pneumatic_sim import dynamics as dyn
+from pneumatic_sim.params import IDX, PlantParams
+from pneumatic_sim.plant import DEFAULT_SUBSTEPS, noise_stream
+
+
+#: Columns of the per-sample output of :func:`closed_loop`.
+COLUMNS = (
+    "t", "position", "pressure_1", "pressure_2",
+    "ref_position", "ref_velocity", "ref_acceleration", "ref_jerk",
+    "voltage", "unsaturated_voltage",
+    "est_position", "est_velocity", "est_acceleration", "est_disturbance", "est_force",
+    "true_position", "true_velocity", "true_acceleration", "true_pressure_1", "true_pressure_2",
+    "true_spool", "true_friction", "true_load", "true_jerk", "true_disturbance", "true_force",
+    "diag_0", "diag_1", "diag_2", "diag_3",
+)
+COL = {name: i for i, name in enumerate(COLUMNS)}
+N_COLS = len(COLUMNS)
+CTRL_BSMC = 0
+CTRL_PID = 1
+_ENC = IDX["_encoder_resolution"]
+_NOISE = IDX["pressure_noise_std"]
+_UMAX = IDX["u_max"]
+_Y0 = IDX["initial_position"]
+_A1 = IDX["_area_1"]
+_A2 = IDX["_area_2"]
+#: Step (s) of the central difference along the vector field that gives the true jerk.
+JERK_STEP = 1.0e-5
+
+
+@jit
+def _true_jerk(t: float, x: np.ndarray, u: float, P: np.ndarray, work: np.ndarray) -> float:
+    """d(acceleration)/dt along the trajectory: central difference along the vector field."""
+    k = work[0]
+    xs = work[1]
+    ka = work[2]
+    dyn.dynamics(t, x, u, P, k)
+    for j in range(dyn.N_STATES):
+        xs[j] = x[j] + JERK_STEP * k[j]
+    dyn.dynamics(t + JERK_STEP, xs, u, P, ka)
+    ap = ka[1]
+    for j in range(dyn.N_STATES):
+        xs[j] = x[j] - JERK_STEP * k[j]
+    dyn.dynamics(t - JERK_STEP, xs, u, P, ka)
+    return (ap - ka[1]) / (2.0 * JERK_STEP)
+
+
+@jit
+def closed_loop(P: np.ndarray, PM: np.ndarray, ref_kind: int, ref_p: np.ndarray, ctrl: int,
+                gains: np.ndarray, L: np.ndarray, noise: np.ndarray, n: int, dt: float,
+                substeps: int, out: np.ndarray) -> None:
+    """Run ``n`` samples; row ``k`` of ``out`` (columns :data:`COLUMNS`) is sample ``k``."""
+    x = np.zeros(dyn.N_STATES)
+    work = np.zeros((5, dyn.N_STATES))
+    dx = np.zeros(dyn.N_STATES)
+    y0 = P[_Y0]
+    p1e, p2e = dyn.equilibrium_pressures(P, y0)
+    x[0] = y0
+    x[2] = p1e
+    x[3] = p2e
+    enc = P[_ENC]
+    sn = P[_NOISE]
+    umax = P[_UMAX]
+    z = np.zeros(4)
+    pid_state = np.zeros(4)
+    ym = dyn.quantize(x[0], enc)
+    p1m = x[2] + sn * noise[0, 0]
+    p2m = x[3] + sn * noise[0, 1]
+    z[0] = ym
+    for k in range(n):
+        t = k * dt
+        r0, r1, r2, r3 = evaluate(ref_kind, ref_p, t)
+        if ctrl == CTRL_BSMC:
+            us, u, d0, d1, d2, d3 = bsmc_law(PM, gains, ym, p1m, p2m, z[1], z[2], z[3],
+                                             r0, r1, r2, r3, umax)
+        else:
+            d0 = r0 - ym
+            us, u, d1, d2, d3 = pid_law(pid_state, gains, d0, dt, umax)
+        row = out[k]
+        row[0] = t
+        row[1] = ym
+        row[2] = p1m
+        row[3] = p2m
+        row[4] = r0
+        row[5] = r1
+        row[6] = r2
+        row[7] = r3
+        row[8] = us
+        row[9] = u
+        row[10] = z[0]
+        row[11] = z[1]
+        row[12] = z[2]
+        row[13] = z[3]
+        row[14] = lumped_force(PM, p1m, p2m, z[1], z[2])
+        # truth at t_k, with u_k in force
+        dyn.dynamics(t, x, us, P, dx)
+        f_load = dyn.load_force(t, P)
+        f_ext = dyn.pressure_force(x[2], x[3], P) - f_load
+        ff, _ = dyn.friction_and_accel(x[1], f_ext, P)
+        row[15] = x[0]
+        row[16] = x[1]
+        row[17] = dx[1]
+        row[18] = x[2]
+        row[19] = x[3]
+        row[20] = x[4]
+        row[21] = ff
+        row[22] = f_load
+        jerk = _true_jerk(t, x, us, P, work)
+        R1t, R2t, r3pt, r3nt = r_terms(PM, x[0], x[2], x[3])
+        row[23] = jerk
+        row[24] = jerk - R1t * x[1] - R2t * dx[1] - (r3pt if us >= 0.0 else r3nt) * us
+        row[25] = lumped_force(PM, x[2], x[3], x[1], dx[1])
+        row[26] = d0
+        row[27] = d1
+        row[28] = d2
+        row[29] = d3
+        # plant over [t_k, t_k+1], then the measurement at k+1 and the observer update
+        r1m, r2m, bu = eso_mod.input_term(PM, ym, p1m, p2m, us)
+        dyn.rk4_sample(t, x, us, dt, substeps, P, work)
+        ym = dyn.quantize(x[0], enc)
+        p1m = x[2] + sn * noise[k + 1, 0]
+        p2m = x[3] + sn * noise[k + 1, 1]
+        if ctrl == CTRL_BSMC:
+            eso_mod.eso_update(z, ym, bu, r1m, r2m, L, dt, eso_mod.PREDICTION_SUBSTEPS)
+
+
+@jit
+def _metrics_row(out: np.ndarray, n: int, umax: float, res: np.ndarray) -> None:
+    """(rmse, mae, max |e|, saturation fraction, paper rmse) of one run into ``res``."""
+    s2 = 0.0
+    s1 = 0.0
+    mx = 0.0
+    sat = 0.0
+    for k in range(n):
+        e = out[k, 1] - out[k, 4]
+        a = abs(e)
+        s2 += e * e
+        s1 += a
+        if a > mx:
+            mx = a
+        if abs(out[k, 8]) >= umax * (1.0 - 1e-9):
+            sat += 1.0
+    mae = s1 / n
+    v = 0.0
+    for k in range(n):
+        d = abs(out[k, 1] - out[k, 4]) - mae
+        v += d * d
+    res[0] = math.sqrt(s2 / n)
+    res[1] = mae
+    res[2] = mx
+    res[3] = sat / n
+    res[4] = math.sqrt(v / n)
+
+
+BATCH_METRICS = ("rmse_m", "mae_m", "max_error_m", "saturation_fraction", "paper_rmse_m")
+
+
+@pjit
+def _batch(P: np.ndarray, PM: np.ndarray, ref_kind: int, ref_p: np.ndarray, ctrl: int,
+           G: np.ndarray, L: np.ndarray, noise: np.ndarray, n: int, dt: float, substeps: int,
+           res: np.ndarray) -> None:
+    for i in nb.prange(P.shape[0]):
+        out = np.empty((n, N_COLS))
+        closed_loop(P[i], PM[i], ref_kind, ref_p, ctrl, G[i], L[i], noise, n, dt, substeps, out)
+        _metrics_row(out, n, P[i, _UMAX], res[i])
+
+
+@dataclass
+class SimResult:
+    """Every signal of one offline run (arrays of length ``n``), metrics and settings."""
+
+    scenario: str
+    controller: str
+    preset: str
+    gains: dict
+    eso_bandwidth: float
+    seed: int
+    data: np.ndarray
+    metrics: dict = field(default_factory=dict)
+
+    @property
+    def gains_label(self) -> str:
+        from pneumatic_control.controllers import GAIN_UNITS
+
+        return ", ".join(f"{k} = {v:.6g} {GAIN_UNITS[k]}" for k, v in self.gains.items())
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        return self.data[:, COL[name]]
+
+    @property
+    def diagnostic_fields(self) -> tuple[str, ...]:
+        if self.controller == "bsmc":
+            return ("e1", "e2", "e3", "s")
+        return ("error", "p", "i", "d")
+
+
+def _check_common(scenario: Scenario, eso_bandwidth: float, substeps: int) -> None:
+    if not (math.isfinite(eso_bandwidth) and eso_bandwidth > 0.0):
+        raise UsageError(f"observer bandwidth must be finite and > 0 rad/s, got {eso_bandwidth}")
+    if substeps < 1:
+        raise UsageError(f"substeps must be >= 1, got {substeps}")
+    if not (scenario.duration > 0.0):
+        raise UsageError(f"duration must be > 0 s, got {scenario.duration}")
+
+
+def simulate(scenario: Scenario, controller: str = "bsmc", *, preset: str | None = None,
+             gains: Mapping[str, float] | None = None, eso_bandwidth: float | None = None,
+             seed: int = 0, duration: float | None = None, model: DesignModel | None = None,
+             substeps: int = DEFAULT_SUBSTEPS, plant: PlantParams | None = None) -> SimResult:
+    """Run one scenario in closed loop.
+
+    Args:
+        scenario: the case (plant, reference, duration, sample time).
+        controller: ``bsmc`` or ``pid``.
+        preset: gain preset (default: the scenario's ``controller_preset``).
+        gains: gain overrides (names in ``controllers.BSMC_GAIN_NAMES`` / ``PID_GAIN_NAMES``).
+        eso_bandwidth: observer bandwidth, rad/s (default: the preset's, see
+            ``controllers.ESO_BANDWIDTH_PRESETS``).
+        seed: pressure-noise seed.
+        duration: override of the scenario's duration, s.
+        model: controller's design model (default: the scenario's plant, nominal).
+        substeps: plant RK4 sub-steps per sample.
+        plant: override of the simulated plant's parameters.
+    """
+    if duration is not None:
+        scenario = scenario.with_duration(duration)
+    preset = preset or scenario.controller_preset
+    if eso_bandwidth is None:
+        eso_bandwidth = ESO_BANDWIDTH_PRESETS.get(preset, eso_mod.DEFAULT_BANDWIDTH)
+    _check_common(scenario, eso_bandwidth, substeps)
+    spec = ControllerSpec.resolve(controller, preset, gains)
+    plant_p = plant or scenario.plant
+    model = model or DesignModel.from_plant(plant_p)
+    n = scenario.n_samples
+    out = np.empty((n, N_COLS))
+    L = eso_mod.discrete_gains(eso_bandwidth, scenario.dt)
+    closed_loop(plant_p.to_array(), model.array, scenario.reference.kind_id, scenario.reference.array,
+                CTRL_BSMC if controller == "bsmc" else CTRL_PID, spec.array(), L,
+                noise_stream(seed, n + 1), n, scenario.dt, int(substeps), out)
+    res = SimResult(scenario.name, controller, preset, spec.gains, float(eso_bandwidth), int(seed), out)
+    res.metrics = tracking_metrics(out[:, COL["t"]], out[:, COL["position"]], out[:, COL["ref_position"]],
+                                   out[:, COL["voltage"]], u_max=plant_p.u_max)
+    return res
+
+
+def simulate_batch(scenario: Scenario, controller: str, *, plants: Sequence[PlantParams] | None = None,
+                   gains: Sequence[Mapping[str, float]] | None = None,
+                   eso_bandwidths: Sequence[float] | None = None, models: Sequence[PlantParams] | None = None,
+                   preset: str | None = None, seed: int = 0, substeps: int = DEFAULT_SUBSTEPS
+                   ) -> dict[str, np.ndarray]:
+    """Run many parameter sets of one scenario in parallel (numba threads), metrics only.
+
+    Each of ``plants``, ``gains`` (overrides on ``preset``), ``eso_bandwidths`` and ``models`` is
+    either None (the scenario's default for every row) or a sequence of the common length ``N``.
+    The design model defaults to each row's plant (nominal). All rows share the noise of ``seed``.
+
+    Returns:
+        ``{metric name: array (N,)}`` for :data:`BATCH_METRICS`.
+    """
+    lengths = {len(s) for s in (plants, gains, eso_bandwidths, models) if s is not None}
+    if len(lengths) > 1:
+        raise UsageError(f"batch sequences differ in length: {sorted(lengths)}")
+    count = lengths.pop() if lengths else 1
+    plants = list(plants) if plants is not None else [scenario.plant] * count
+    models = list(models) if models is not None else plants
+    gsets = list(gains) if gains is not None else [{}] * count
+    preset = preset or scenario.controller_preset
+    default_bw = ESO_BANDWIDTH_PRESETS.get(preset, eso_mod.DEFAULT_BANDWIDTH)
+    bws = list(eso_bandwidths) if eso_bandwidths is not None else [default_bw] * count
+    for bw in bws:
+        _check_common(scenario, bw, substeps)
+    P = np.stack([p.to_array() for p in plants])
+    PM = np.stack([p.to_array() for p in models])
+    G = np.stack([ControllerSpec.resolve(controller, preset, g).array() for g in gsets])
+    L = np.stack([eso_mod.discrete_gains(bw, scenario.dt) for bw in bws])
+    n = scenario.n_samples
+    res = np.empty((count, len(BATCH_METRICS)))
+    _batch(P, PM, scenario.reference.kind_id, scenario.reference.array,
+           CTRL_BSMC if controller == "bsmc" else CTRL_PID, G, L, noise_stream(seed, n + 1), n,
+           scenario.dt, int(substeps), res)
+    return {name: res[:, i].copy() for i, name in enumerate(BATCH_METRICS)}
