@@ -31,6 +31,8 @@ def add_record_arguments(p: argparse.ArgumentParser) -> None:
                    help="run description stored in the bag (repeatable), e.g. case=1")
     p.add_argument("--depth", type=int, default=1000,
                    help="subscription history per topic, samples (default 1000)")
+    p.add_argument("--poll-interval", type=float, default=0.01, metavar="S",
+                   help="take waiting messages every S seconds (default 0.01 s)")
     p.add_argument("--chunk-interval", type=float, default=0.5, metavar="S",
                    help="write a chunk at least every S seconds (default 0.5 s)")
 

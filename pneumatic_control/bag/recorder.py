@@ -2,19 +2,24 @@
 
 ``python -m pneumatic_control.bag.recorder OUT_DIR [--namespace NS] [--topics T ...]`` (and
 ``pneumatic record``) subscribes to every topic of :data:`pneumatic_msgs_py.topics.TOPICS` in
-namespace ``NS`` with ``raw=True``: callbacks get the serialized CDR bytes, read the header stamp
-from bytes 4..11 (``int32 sec, uint32 nanosec`` right after the CDR encapsulation header) and hand
-``(topic, receive time, stamp, bytes)`` to the :class:`~pneumatic_control.bag.writer.BagWriter`
-queue; a writer thread does the MCAP work. Nothing is decoded in the hot path.
+namespace ``NS`` with ``raw=True``. Every ``--poll-interval`` (10 ms) it takes all waiting messages
+as serialized CDR bytes, reads the header stamp from bytes 4..11 (``int32 sec, uint32 nanosec``
+right after the 4-byte CDR encapsulation header) and hands ``(topic, DDS receive time, stamp,
+bytes)`` to the :class:`~pneumatic_control.bag.writer.BagWriter` queue; a writer thread does the
+MCAP work. Nothing is decoded in the hot path.
 
-It prints ``recording <path>`` once its subscriptions exist. SIGINT or SIGTERM stops it: it takes
+It prints ``recording <path>`` once its subscriptions exist, and ``matched <n> topics`` once every
+recorded topic has a publisher matched to it: DDS discovery takes from milliseconds to seconds
+on a loaded machine and a volatile reader gets nothing published before it matched, so a run
+whose every sample must be in the bag starts after that line. SIGINT or SIGTERM stops it: it takes
 what is still queued in DDS (until 0.2 s pass without a message), closes the bag (summary,
 indexes, metadata.yaml) and exits 0. After a SIGKILL, the chunks written so far (one every
 ``--chunk-interval`` s) stay readable and ``pneumatic recover`` rebuilds the bag.
 
 QoS: reliability and durability of the contract; the subscription's history is deeper than the
-contract's (``--depth``, default 1000 samples per topic) so a stalled executor does not drop samples
-that DDS already acknowledged.
+contract's (``--depth``, default 1000 samples = 5 s per topic at 200 Hz): it holds the messages
+between polls, and DDS acknowledges a sample once it is in that history, so publishers never
+block or drop because of the recorder.
 """
 from __future__ import annotations
 
@@ -27,7 +32,7 @@ from pathlib import Path
 from typing import Any, Mapping, Sequence
 
 import rclpy
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
 from rclpy.signals import SignalHandlerOptions
@@ -78,6 +83,12 @@ def parse_meta(items: Sequence[str] | None) -> dict[str, str]:
 class RecorderNode(Node):
     """Subscribes (raw) to the contract topics and feeds a :class:`BagWriter`.
 
+    No executor runs the subscriptions: :meth:`poll` takes every message waiting in each reader's
+    DDS history (``take`` without deserialisation) and queues it with its DDS receive timestamp.
+    Polling every ``poll_interval`` s costs ~4x less CPU per message than one executor callback
+    per message (bench/bench_record.py) and the history (``depth``) buffers the messages between
+    polls, so nothing is lost.
+
     Args:
         out_dir: bag directory to create.
         topics: contract topics to record.
@@ -92,6 +103,7 @@ class RecorderNode(Node):
                  run_info: Mapping[str, str] | None = None, depth: int = 1000,
                  chunk_interval: float = 0.5, node_name: str = "pneumatic_recorder",
                  **kwargs: Any) -> None:
+        kwargs.setdefault("start_parameter_services", False)  # nothing spins this node
         super().__init__(node_name, **kwargs)
         self.received = 0
         self._last_rx = time.monotonic()
@@ -107,28 +119,55 @@ class RecorderNode(Node):
         self.writer = BagWriter(out_dir, specs, force=force, run_info=info,
                                 chunk_interval=chunk_interval, threaded=True)
         self.topic_names = [s.name for s in specs]
-        for i, (t, q) in enumerate(zip(topics, qos)):
-            self.create_subscription(t.msg_type, t.name, self._callback(i), q, raw=True)
+        self._subs = [self.create_subscription(t.msg_type, t.name, _never_called, q, raw=True)
+                      for t, q in zip(topics, qos)]
 
-    def _callback(self, index: int):
-        put = self.writer.write
-        now = time.time_ns
-        stamp = fmt.stamp_from_cdr
+    def poll(self) -> int:
+        """Take every message waiting in the subscriptions, queue them in receive-time order.
 
-        def on_message(data: bytes) -> None:
-            t = now()
-            put(index, t, stamp(data, t), data)
-            self.received += 1
-            self._last_rx = time.monotonic()
-        return on_message
+        Log time = the DDS receive timestamp (system clock, ns); publish time = header stamp.
+        Returns the number of messages taken.
+        """
+        batch = []
+        for i, sub in enumerate(self._subs):
+            handle, msg_type = sub.handle, sub.msg_type
+            with handle:
+                while True:
+                    got = handle.take_message(msg_type, True)
+                    if got is None:
+                        break
+                    data, info = got
+                    t = info.get("received_timestamp") or time.time_ns()
+                    batch.append((t, i, data))
+        if not batch:
+            return 0
+        batch.sort(key=_first)
+        put, stamp = self.writer.write, fmt.stamp_from_cdr
+        for t, i, data in batch:
+            put(i, t, stamp(data, t), data)
+        self.received += len(batch)
+        self._last_rx = time.monotonic()
+        return len(batch)
+
+    def all_matched(self) -> bool:
+        """True once every recorded topic has at least one publisher matched to our reader."""
+        return all(sub.get_publisher_count() > 0 for sub in self._subs)
 
     def seconds_since_last_message(self) -> float:
-        """s since the last message arrived (or since start)."""
+        """s since the last message was taken (or since start)."""
         return time.monotonic() - self._last_rx
 
     def close(self) -> Path:
         """Close the bag (summary, indexes, metadata.yaml); returns its directory."""
         return self.writer.close()
+
+
+def _never_called(_msg: Any) -> None:  # the recorder takes messages itself (RecorderNode.poll)
+    raise AssertionError("recorder subscriptions are not spun by an executor")
+
+
+def _first(item: tuple) -> Any:
+    return item[0]
 
 
 def record(args: argparse.Namespace) -> int:
@@ -137,6 +176,8 @@ def record(args: argparse.Namespace) -> int:
         raise UsageError(f"--duration must be > 0 s, got {args.duration}")
     if not 1 <= args.depth <= 100000:
         raise UsageError(f"--depth must be in 1..100000, got {args.depth}")
+    if not 0.001 <= args.poll_interval <= 0.5:
+        raise UsageError(f"--poll-interval must be in 0.001..0.5 s, got {args.poll_interval}")
     if not 0.01 <= args.chunk_interval <= 60:
         raise UsageError(f"--chunk-interval must be in 0.01..60 s, got {args.chunk_interval}")
     topics = select_topics(args.topics)
@@ -156,17 +197,26 @@ def record(args: argparse.Namespace) -> int:
         node = RecorderNode(args.out_dir, topics=topics, force=args.force, run_info=run_info,
                                   depth=args.depth, chunk_interval=args.chunk_interval,
                                   namespace=namespace)
-        executor = SingleThreadedExecutor()
-        executor.add_node(node)
         print(f"recording {node.writer.path}", flush=True)
         deadline = None if args.duration is None else time.monotonic() + args.duration
+        interval = args.poll_interval
+        matched = False
+        next_check = 0.0
         try:
             while not stop.is_set() and (deadline is None or time.monotonic() < deadline):
-                executor.spin_once(timeout_sec=0.1)
-            t_drain = time.monotonic()
+                node.poll()
+                if not matched and time.monotonic() >= next_check:
+                    next_check = time.monotonic() + 0.05
+                    if node.all_matched():
+                        matched = True
+                        print(f"matched {len(node.topic_names)} topics", flush=True)
+                stop.wait(interval)
+            t_drain = time.monotonic()  # take what DDS still holds, until it goes quiet
+            node.poll()
             while (node.seconds_since_last_message() < _DRAIN_QUIET
                    and time.monotonic() - t_drain < _DRAIN_MAX):
-                executor.spin_once(timeout_sec=0.05)
+                time.sleep(interval)
+                node.poll()
         except (KeyboardInterrupt, ExternalShutdownException):
             pass
         path = node.close()

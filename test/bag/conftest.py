@@ -256,8 +256,11 @@ def recorded_bag(tmp_path: Path, start_recorder, contract_publisher) -> tuple[Pa
     out = tmp_path / "live"
     rec = start_recorder(out, "--meta", "case=1", "--meta", "controller=bsmc")
     pub = contract_publisher("/rt")
+    # the recording window: the recorder matched every topic (reader side) and every publisher
+    # has its subscription (writer side); no warm-up ticks needed then
+    assert rec.wait_line("matched ") == "matched 7 topics"
     pub.wait_matched()
-    report = pub.publish(400)
+    report = pub.publish(400, warmup=0)
     assert report.acked
     rec.signal(signal.SIGINT)
     rc, err = rec.finish()
