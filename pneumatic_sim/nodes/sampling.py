@@ -1,0 +1,133 @@
+"""The plant node's sampling grid and command bookkeeping (pure Python, no rclpy).
+
+The plant samples like a DAQ with a hardware sample clock: measurement ``k`` is stamped
+``stamp_k = t_first + k * Ts`` on the node clock, whatever the timer's jitter. If a timer callback
+comes so late that later grid instants have passed too, the plant catches up in that callback:
+it integrates and publishes every missed sample in order (so the observer still sees one sample
+period between measurements; their commands are then late, and counted).
+
+:class:`CommandTracker` matches each ``valve_command`` (stamped with the measurement it answers)
+to the publication of that measurement and produces the ``plant/timing`` row of sample ``k``:
+
+* ``command_latency``: s from publishing measurement ``k`` to receiving its command (monotonic
+  clock); NaN if the command never came (a later command arrived first);
+* ``command_late``: 1.0 if that command had not arrived when the tick of sample ``k + 1`` started;
+* ``tick_lateness``: s the timer callback that published ``k`` ran after ``stamp_k``;
+* ``tick_period``: s between that callback and the previous one (0 for catch-up samples
+  published by the same callback).
+
+A row is final when its command arrives (or a newer one does), so it is emitted then.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from pneumatic_msgs_py.samples import Timing
+
+
+class SampleGrid:
+    """Ideal sampling instants ``t_first + k * period`` (integer ns).
+
+    Args:
+        t_first_ns: stamp of sample 0, ns.
+        rate_hz: sample rate, Hz.
+    """
+
+    def __init__(self, t_first_ns: int, rate_hz: float) -> None:
+        if not (math.isfinite(rate_hz) and rate_hz > 0.0):
+            raise ValueError(f"rate must be finite and > 0 Hz, got {rate_hz}")
+        self.t_first_ns = int(t_first_ns)
+        self.period_ns = int(round(1e9 / rate_hz))
+        #: sample period, s (exactly ``period_ns`` ns, so stamps and plant time agree).
+        self.period = self.period_ns / 1e9
+
+    def stamp(self, k: int) -> int:
+        """Stamp of sample ``k``, ns."""
+        return self.t_first_ns + k * self.period_ns
+
+    def due(self, now_ns: int) -> int:
+        """Index of the newest sample whose instant has passed at ``now_ns`` (-1 before sample 0)."""
+        return (int(now_ns) - self.t_first_ns) // self.period_ns
+
+    def index(self, stamp_ns: int) -> int | None:
+        """Sample index of a stamp on this grid, or None if it is not a grid instant."""
+        k, rem = divmod(int(stamp_ns) - self.t_first_ns, self.period_ns)
+        return k if rem == 0 and k >= 0 else None
+
+
+@dataclass
+class _Pending:
+    published_ns: int
+    lateness: float
+    period: float
+    late: bool = False
+
+
+class CommandTracker:
+    """Publication time of each measurement, matched to the command that answers it."""
+
+    def __init__(self, *, max_wait: int = 200) -> None:
+        #: samples after which a missing command is given up on (reported lost)
+        self.max_wait = int(max_wait)
+        self._pending: dict[int, _Pending] = {}
+        self.answered = 0  #: commands that matched a published measurement
+        self.late = 0  #: of those (and the lost ones), how many missed the next tick
+        self.lost = 0  #: measurements whose command never came (a newer one came first)
+        self.unmatched = 0  #: commands for no pending measurement (duplicates, other graphs)
+        self.latencies: list[float] = []  #: s, of every answered command
+
+    def published(self, k: int, published_ns: int, *, lateness: float, period: float) -> None:
+        """Measurement ``k`` went out at ``published_ns`` (monotonic ns)."""
+        self._pending[k] = _Pending(int(published_ns), float(lateness), float(period))
+
+    def tick(self, k: int) -> list[tuple[int, Timing]]:
+        """The tick of sample ``k`` started: every command still missing for ``j < k`` is late.
+
+        Returns:
+            Rows of samples given up on (no command within ``max_wait`` samples), as lost.
+        """
+        for j, p in self._pending.items():
+            if j < k:
+                p.late = True
+        old = sorted(j for j in self._pending if j < k - self.max_wait)
+        return [(j, self._lost_row(j)) for j in old]
+
+    def received(self, k: int, received_ns: int) -> list[tuple[int, Timing]]:
+        """The command for sample ``k`` arrived at ``received_ns`` (monotonic ns).
+
+        Returns:
+            The final timing rows ``(sample index, Timing)`` this settles, oldest first: the
+            samples before ``k`` whose command is now known to be lost, then ``k`` itself.
+            Empty if ``k`` is not pending.
+        """
+        p = self._pending.pop(k, None)
+        if p is None:
+            self.unmatched += 1
+            return []
+        rows = [(j, self._lost_row(j)) for j in sorted(j for j in self._pending if j < k)]
+        self.answered += 1
+        self.late += int(p.late)
+        latency = (received_ns - p.published_ns) / 1e9
+        self.latencies.append(latency)
+        rows.append((k, Timing(latency, float(p.late), p.lateness, p.period)))
+        return rows
+
+    def latency_percentiles(self) -> tuple[float, float, float]:
+        """(p50, p99, max) of the command latency, s (NaN without commands)."""
+        if not self.latencies:
+            return math.nan, math.nan, math.nan
+        x = sorted(self.latencies)
+        pick = lambda q: x[min(len(x) - 1, int(math.ceil(q * len(x))) - 1)]  # noqa: E731
+        return pick(0.5), pick(0.99), x[-1]
+
+    def _lost_row(self, j: int) -> Timing:
+        p = self._pending.pop(j)
+        self.lost += 1
+        self.late += 1
+        return Timing(math.nan, 1.0, p.lateness, p.period)
+
+    @property
+    def pending(self) -> int:
+        """Measurements still waiting for their command."""
+        return len(self._pending)
