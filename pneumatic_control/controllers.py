@@ -84,8 +84,8 @@ def bsmc_poles(g: Mapping[str, float]) -> np.ndarray:
 BSMC_PRESETS: dict[str, dict[str, float]] = {
     "paper-sim": {"k1": 10.0, "k2": 10.0, "k3": 1.0e3, "c1": 1.0e2, "c2": 1.0e3},
     "paper-experiment": {"k1": 50.0, "k2": 50.0, "k3": 1.0e3, "c1": 5.0e2, "c2": 1.0e3},
-    "200hz": {"k1": 125.0, "k2": 35.4, "k3": 79.9, "c1": 3.79e4, "c2": 67.8},
-    "200hz-sim": {"k1": 74.2, "k2": 55.3, "k3": 97.3, "c1": 7.27e4, "c2": 61.8},
+    "200hz": {"k1": 43.8, "k2": 29.8, "k3": 74.9, "c1": 2.26e4, "c2": 131.0},
+    "200hz-sim": {"k1": 102.0, "k2": 60.7, "k3": 112.0, "c1": 4.95e4, "c2": 89.7},
     "bandwidth-100": bsmc_gains_for_bandwidth(100.0),
 }
 #: PID presets. ``paper-sim`` / ``paper-experiment``: Tables 2 / 5 read as V/mm.
@@ -95,18 +95,18 @@ PID_PRESETS: dict[str, dict[str, float]] = {
     "paper-sim": {"kp": 15.0e3, "ki": 1.0e3, "kd": 3.0e3, "derivative_filter": 0.005, "tracking_time": 0.1},
     "paper-experiment": {"kp": 15.0e3, "ki": 10.0e3, "kd": 0.3e3, "derivative_filter": 0.005,
                          "tracking_time": 0.1},
-    "200hz": {"kp": 100.0, "ki": 2830.0, "kd": 0.0, "derivative_filter": 0.0216, "tracking_time": 0.107},
-    "200hz-sim": {"kp": 478.0, "ki": 3480.0, "kd": 14.0, "derivative_filter": 0.00347,
-                  "tracking_time": 1.46},
-    "bandwidth-100": {"kp": 100.0, "ki": 2830.0, "kd": 0.0, "derivative_filter": 0.0216,
-                      "tracking_time": 0.107},
+    "200hz": {"kp": 91.6, "ki": 2380.0, "kd": 0.0, "derivative_filter": 0.018, "tracking_time": 0.108},
+    "200hz-sim": {"kp": 326.0, "ki": 4290.0, "kd": 11.1, "derivative_filter": 0.00419,
+                  "tracking_time": 0.315},
 }
 #: Observer bandwidth (rad/s) that goes with each BSMC preset (the paper's Table 2: 100 rad/s).
 ESO_BANDWIDTH_PRESETS: dict[str, float] = {
-    "paper-sim": 100.0, "paper-experiment": 100.0, "200hz": 49.6, "200hz-sim": 58.7,
+    "paper-sim": 100.0, "paper-experiment": 100.0, "200hz": 74.7, "200hz-sim": 101.0,
     "bandwidth-100": 100.0}
 DEFAULT_PRESET = "200hz"
 PRESETS = {"bsmc": BSMC_PRESETS, "pid": PID_PRESETS}
+#: The ``bandwidth-100`` preset names a BSMC design only; a PID asked for it gets ``200hz``.
+PID_PRESETS["bandwidth-100"] = dict(PID_PRESETS["200hz"])
 
 
 class ControlOutput(NamedTuple):

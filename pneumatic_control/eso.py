@@ -20,9 +20,14 @@ Discretisation (what runs here): a *current estimator* with exact model predicti
    eigenvalues of ``(I - L C) Phi_0`` at ``exp(-w T)`` for the integrator chain ``Phi_0``
    (Ackermann; the discrete counterpart of the bandwidth parameterisation).
 
-The error dynamics ``(I - L C) Phi(R1, R2)`` are checked to have spectral radius < 1 for
-``w`` in [30, 400] rad/s and ``R1`` in [-4e5, 0] 1/s^2 (test_eso.py). A forward-Euler version of Eq.
-(12) with Table 2's gains is unstable at 200 Hz (``w T = 0.5`` with ``q1 T = 2``).
+The error dynamics ``(I - L C) Phi(R1, R2)`` have spectral radius < 1 (test_eso.py) for
+``w <= 100`` rad/s over every ``R1`` the plants can reach (``model.r1_lower_bound``: down to
+-2.9e5 1/s^2, the cap chamber at its dead volume and supply pressure), and for ``w <= 200`` rad/s
+over the working range of every case (``|y| <= 0.9 L/2``). The limit is sampling: the stability
+threshold on R1 is -3.05e5 (w = 100), -2.41e5 (150), -1.90e5 (200) 1/s^2; a pneumatic spring of
+sqrt(3e5) = 550 rad/s is close to the 628 rad/s Nyquist frequency. A forward-Euler version of Eq.
+(12) with Table 2's gains is unstable at 200 Hz as soon as ``R1 <= -1e4`` 1/s^2 (already the case
+mid-stroke at 2 MPa): spectral radius of ``I + T A`` 1.004 at ``R1 = -1e4``, 1.35 at ``-3e4``.
 """
 from __future__ import annotations
 

@@ -107,6 +107,15 @@ def lumped_force(P: np.ndarray, p1: float, p2: float, velocity: float, accelerat
     return f
 
 
+def r1_lower_bound(params: PlantParams, *, stroke_fraction: float = 1.0) -> float:
+    """Most negative R1 (1/s^2) over ``|y| <= stroke_fraction * L/2``: both chambers at supply
+    pressure with the piston at the edge of that range (smallest volume on one side)."""
+    a = params.to_array()
+    ps = params.supply_pressure
+    h = stroke_fraction * params.half_stroke
+    return min(r_terms(a, y, ps, ps)[0] for y in (-h, 0.0, h))
+
+
 @dataclass(frozen=True)
 class DesignModel:
     """The controller's model of the plant (nominal parameters)."""

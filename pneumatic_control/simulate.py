@@ -84,7 +84,7 @@ def closed_loop(P: np.ndarray, PM: np.ndarray, ref_kind: int, ref_p: np.ndarray,
                 substeps: int, out: np.ndarray) -> None:
     """Run ``n`` samples; row ``k`` of ``out`` (columns :data:`COLUMNS`) is sample ``k``."""
     x = np.zeros(dyn.N_STATES)
-    work = np.zeros((5, dyn.N_STATES))
+    work = np.zeros((6, dyn.N_STATES))
     dx = np.zeros(dyn.N_STATES)
     y0 = P[_Y0]
     p1e, p2e = dyn.equilibrium_pressures(P, y0)

@@ -40,6 +40,9 @@ Valve spool (Table 4: 80 Hz), second order with the input saturated to +-u_max::
 
     d2xv/dt2 = wn^2 (sat(u) - xv) - 2 zeta wn dxv/dt
 
+Velocity reversals are located within each sub-step (see :func:`rk4_sample`), so sticking and
+the friction's sign change happen at the right time whatever the step size.
+
 Hard end stops: after each sub-step the position is projected onto ``[-L/2, L/2]`` and an outward
 velocity is removed (an inelastic stop); pressures are projected onto ``[p_exhaust, p_supply]``.
 """
@@ -51,7 +54,7 @@ import numpy as np
 
 from pneumatic_sim._jit import jit
 
-from pneumatic_sim.params import IDX, P_ATM, RHO_ANR, T_ANR
+from pneumatic_sim.params import IDX, P_ATM
 
 # Indices into the packed parameter vector (compile-time constants for numba).
 _MODEL = IDX["model"]
@@ -87,6 +90,7 @@ _G = IDX["paper_flow_gain"]
 _FLOAD = IDX["load_force"]
 _FDIST = IDX["disturbance_amplitude"]
 _FDIST_HZ = IDX["disturbance_frequency"]
+_FLOW_K = IDX["_flow_coefficient"]
 
 #: Time constant with which a stuck piston's residual velocity decays inside the stick band, s.
 #: ASSUMPTION (numerical): slow enough for 1 ms RK4 sub-steps, fast against the loop's 5 ms.
@@ -100,8 +104,10 @@ _TWO_PI = 2.0 * math.pi
 @jit
 def iso6358_flow(pu: float, pd: float, conductance: float, P: np.ndarray) -> float:
     """Mass flow from ``pu`` to ``pd`` through an ISO 6358 orifice, kg/s (negative if pd > pu)."""
+    sign = 1.0
     if pu < pd:
-        return -iso6358_flow(pd, pu, conductance, P)
+        pu, pd = pd, pu
+        sign = -1.0
     if pu <= 0.0 or conductance <= 0.0:
         return 0.0
     r = pd / pu
@@ -115,7 +121,7 @@ def iso6358_flow(pu: float, pd: float, conductance: float, P: np.ndarray) -> flo
     else:
         ql = (rl - b) / (1.0 - b)
         phi = math.sqrt(1.0 - ql * ql) * (1.0 - r) / (1.0 - rl)
-    return conductance * RHO_ANR * pu * math.sqrt(T_ANR / P[_T]) * phi
+    return sign * conductance * P[_FLOW_K] * pu * phi
 
 
 @jit
@@ -188,6 +194,8 @@ def paper_volume_flows(p1: float, p2: float, xv: float, P: np.ndarray) -> tuple:
 @jit
 def load_force(t: float, P: np.ndarray) -> float:
     """External force opposing extension at time ``t``, N."""
+    if P[_FDIST] == 0.0:
+        return P[_FLOAD]
     return P[_FLOAD] + P[_FDIST] * math.sin(_TWO_PI * P[_FDIST_HZ] * t)
 
 
@@ -213,8 +221,10 @@ def friction_and_accel(v: float, f_ext: float, P: np.ndarray) -> tuple:
         ff = fs if f_ext > 0.0 else -fs
         return ff, (f_ext - ff) / m
     fc = P[_FC]
-    x = v / P[_VS]
-    level = fc + (fs - fc) * math.exp(-x * x)
+    level = fc
+    if fs != fc:
+        x = v / P[_VS]
+        level += (fs - fc) * math.exp(-x * x)
     ff = (level if v > 0.0 else -level) + P[_B] * v
     return ff, (f_ext - ff) / m
 
@@ -289,33 +299,79 @@ def project(x: np.ndarray, P: np.ndarray) -> None:
 
 
 @jit
-def rk4_sample(t: float, x: np.ndarray, u: float, dt: float, substeps: int, P: np.ndarray,
-               work: np.ndarray) -> None:
-    """Advance ``x`` in place from ``t`` to ``t + dt`` with ``u`` held (zero-order hold), using
-    ``substeps`` classical RK4 steps, projecting onto the constraints after each.
+def stick_check(t: float, x: np.ndarray, P: np.ndarray) -> None:
+    """Karnopp stick band: below ``stick_velocity`` with the other forces under static friction
+    the piston is at rest (v = 0)."""
+    if abs(x[1]) < P[_VSTICK]:
+        f_ext = pressure_force(x[2], x[3], P) - load_force(t, P)
+        if abs(f_ext) <= P[_FS]:
+            x[1] = 0.0
 
-    ``work`` is a (5, 6) scratch array (k1..k4 and the stage state).
-    """
-    h = dt / substeps
+
+@jit
+def rk4_step(t: float, x: np.ndarray, u: float, h: float, P: np.ndarray, work: np.ndarray) -> None:
+    """One classical RK4 step of length ``h`` in place; ``work[0]`` must hold dx/dt at (t, x)
+    (rows 1-4 are scratch)."""
     k1 = work[0]
     k2 = work[1]
     k3 = work[2]
     k4 = work[3]
     xs = work[4]
+    for j in range(N_STATES):
+        xs[j] = x[j] + 0.5 * h * k1[j]
+    dynamics(t + 0.5 * h, xs, u, P, k2)
+    for j in range(N_STATES):
+        xs[j] = x[j] + 0.5 * h * k2[j]
+    dynamics(t + 0.5 * h, xs, u, P, k3)
+    for j in range(N_STATES):
+        xs[j] = x[j] + h * k3[j]
+    dynamics(t + h, xs, u, P, k4)
+    for j in range(N_STATES):
+        x[j] += h / 6.0 * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])
+
+
+@jit
+def rk4_sample(t: float, x: np.ndarray, u: float, dt: float, substeps: int, P: np.ndarray,
+               work: np.ndarray) -> None:
+    """Advance ``x`` in place from ``t`` to ``t + dt`` with ``u`` held (zero-order hold), using
+    ``substeps`` classical RK4 steps.
+
+    Velocity reversals are events: when ``v`` would change sign within a step (explicit-Euler
+    prediction, or found after the step), the step is split at the estimated reversal instant,
+    ``v`` is set to 0 there and the rest of the step starts from rest -- so the friction's jump
+    (stick, or slip the other way) happens at the right time whatever the step size. After each
+    step the stick band and the constraints (end stops, pressure bounds, spool travel) apply.
+
+    ``work`` is a (6, 6) scratch array.
+    """
+    h = dt / substeps
+    x0 = work[5]
+    k1 = work[0]
     for i in range(substeps):
         ti = t + i * h
-        dynamics(ti, x, u, P, k1)
         for j in range(N_STATES):
-            xs[j] = x[j] + 0.5 * h * k1[j]
-        dynamics(ti + 0.5 * h, xs, u, P, k2)
-        for j in range(N_STATES):
-            xs[j] = x[j] + 0.5 * h * k2[j]
-        dynamics(ti + 0.5 * h, xs, u, P, k3)
-        for j in range(N_STATES):
-            xs[j] = x[j] + h * k3[j]
-        dynamics(ti + h, xs, u, P, k4)
-        for j in range(N_STATES):
-            x[j] += h / 6.0 * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])
+            x0[j] = x[j]
+        v0 = x0[1]
+        dynamics(ti, x0, u, P, k1)
+        a0 = k1[1]
+        if v0 != 0.0 and v0 * (v0 + h * a0) < 0.0:
+            theta = -v0 / (a0 * h)  # Euler estimate of the reversal instant, in (0, 1)
+        else:
+            rk4_step(ti, x, u, h, P, work)
+            if v0 * x[1] >= 0.0:
+                stick_check(ti + h, x, P)
+                project(x, P)
+                continue
+            theta = v0 / (v0 - x[1])  # reversal found after the step: interpolate
+            for j in range(N_STATES):
+                x[j] = x0[j]
+            dynamics(ti, x, u, P, k1)
+        rk4_step(ti, x, u, theta * h, P, work)
+        x[1] = 0.0
+        t_c = ti + theta * h
+        dynamics(t_c, x, u, P, k1)
+        rk4_step(t_c, x, u, (1.0 - theta) * h, P, work)
+        stick_check(ti + h, x, P)
         project(x, P)
 
 

@@ -48,9 +48,11 @@ class PlantParams:
     #: Coulomb friction level, N. ASSUMPTION for the bench (40 mm seals at up to 4 MPa); the
     #: paper's simulation uses 1000 N (S_f = -(2000/pi) atan(1000 v), bounded by 1000 N).
     coulomb_friction: float = 40.0
-    #: static (breakaway) friction, N; Stribeck curve from static to Coulomb. ASSUMPTION: 1.5x Coulomb.
-    static_friction: float = 60.0
-    stribeck_velocity: float = 0.01  #: Stribeck velocity, m/s. ASSUMPTION (typical seal value).
+    #: static (breakaway) friction, N; Stribeck curve from static to Coulomb. ASSUMPTION: 1.2x Coulomb.
+    static_friction: float = 48.0
+    #: Stribeck velocity, m/s. ASSUMPTION (typical seal value, 5-50 mm/s). With 1.2x and 20 mm/s the
+    #: curve's negative slope stays below 300 N s/m, so stick-slip does not make trajectories chaotic.
+    stribeck_velocity: float = 0.02
     #: below this speed the piston can stick (Karnopp stick band), m/s. ASSUMPTION (numerical).
     stick_velocity: float = 1.0e-4
     # --- gas (Table 1) --------------------------------------------------------------------
@@ -155,6 +157,11 @@ class PlantParams:
         return self.dead_volume_2 + self.area_2 * self.half_stroke
 
     @property
+    def flow_coefficient(self) -> float:
+        """rho_0 sqrt(T_0 / T) of the ISO 6358 flow law, kg/m^3."""
+        return RHO_ANR * math.sqrt(T_ANR / self.temperature)
+
+    @property
     def encoder_resolution(self) -> float:
         """Position quantum of the encoder, m (0.127 mm, or 0.03175 mm with x4 decoding)."""
         return 1.0 / (self.encoder_lines_per_m * (4.0 if self.encoder_quadrature else 1.0))
@@ -187,7 +194,7 @@ def _as_float(p: PlantParams, name: str) -> float:
 #: Field order of :meth:`PlantParams.to_array`: every dataclass field, then derived values
 #: (prefixed ``_``) that the kernels need.
 ARRAY_FIELDS: tuple[str, ...] = tuple(f.name for f in fields(PlantParams)) + (
-    "_area_1", "_area_2", "_half_stroke", "_v01", "_v02", "_encoder_resolution")
+    "_area_1", "_area_2", "_half_stroke", "_v01", "_v02", "_encoder_resolution", "_flow_coefficient")
 #: Index of each name in the packed vector (the kernels use these as compile-time constants).
 IDX: dict[str, int] = {name: i for i, name in enumerate(ARRAY_FIELDS)}
 

@@ -16,8 +16,8 @@ from pneumatic_sim import dynamics as dyn
 from pneumatic_sim.errors import PlantError
 from pneumatic_sim.params import PlantParams
 
-#: RK4 sub-steps per sample by default: 5 ms / 5 = 1 ms (convergence: test_plant.py, bench).
-DEFAULT_SUBSTEPS = 5
+#: RK4 sub-steps per sample by default: 5 ms / 8 = 0.625 ms (convergence: test_dynamics.py, bench).
+DEFAULT_SUBSTEPS = 8
 #: Pressure noise is drawn in blocks of this many samples from one numpy Generator, so a Plant and
 #: the offline simulator with the same seed see the same noise sequence.
 NOISE_BLOCK = 4096
@@ -45,7 +45,7 @@ class Plant:
         self._P = params.to_array()
         self._x = np.zeros(dyn.N_STATES)
         self._dx = np.zeros(dyn.N_STATES)
-        self._work = np.zeros((5, dyn.N_STATES))
+        self._work = np.zeros((6, dyn.N_STATES))
         self.seed = int(seed)
         self.reset()
 

@@ -84,7 +84,7 @@ def test_newton_eq_1_and_stribeck_friction():
     np.testing.assert_allclose(dx[1], (f_p - level - P.viscous_friction * v) / P.mass)
 
 
-@pytest.mark.parametrize("f_ext, stuck", [(30.0, True), (-59.0, True), (61.0, False), (-100.0, False)])
+@pytest.mark.parametrize("f_ext, stuck", [(30.0, True), (-47.0, True), (49.0, False), (-100.0, False)])
 def test_karnopp_stick_band(f_ext, stuck):
     ff, a = dyn.friction_and_accel(0.0, f_ext, PA)
     if stuck:
@@ -111,7 +111,7 @@ def test_end_stops_and_pressure_bounds():
 
 def test_piston_stays_in_cylinder_under_full_command():
     x = np.array([0.0, 0.0, 1e6, 1e6, 0.0, 0.0])
-    work = np.zeros((5, 6))
+    work = np.zeros((6, 6))
     for k in range(400):
         dyn.rk4_sample(k * 0.005, x, 10.0 if k < 200 else -10.0, 0.005, 5, PA, work)
         assert -0.25 <= x[0] <= 0.25
@@ -140,14 +140,34 @@ def test_quantize():
     np.testing.assert_allclose(dyn.quantize(-0.0002, res), -2 * res)
 
 
-def test_substep_convergence_10s():
-    """Halving the RK4 sub-step changes a 10 s closed-loop trajectory by < 0.05 mm (max)."""
+#: Stated tolerances of the sub-step convergence check (m): halving the default sub-step changes
+#: a 10 s trajectory by less than this. The paper's simulation plant sticks at every reversal
+#: against 1000 N of Coulomb friction; each stick event is located to within a sub-step, hence the
+#: looser bound there (it drops to ~0.01 mm for the next halving; docs/RESULTS.md).
+CONVERGENCE_TOLERANCE = {"sim": 1.0e-3, "1": 0.02e-3, "2": 0.02e-3, "3": 0.02e-3, "4": 0.02e-3}
+
+
+def replay(P, u, substeps):
+    """Open-loop plant driven by a recorded command sequence (one value per 5 ms sample)."""
+    x = np.array([0.0, 0.0, *dyn.equilibrium_pressures(P, 0.0), 0.0, 0.0])
+    work = np.zeros((6, 6))
+    ys = np.empty(len(u))
+    for k, uk in enumerate(u):
+        dyn.rk4_sample(k * 0.005, x, uk, 0.005, substeps, P, work)
+        ys[k] = x[0]
+    return ys
+
+
+@pytest.mark.parametrize("case", ["sim", "1", "2", "3", "4"])
+def test_substep_convergence_10s(case):
+    """The closed loop's 10 s command sequence replayed open loop: halving the sub-step (8 -> 16
+    per 5 ms sample) moves the piston trajectory by less than CONVERGENCE_TOLERANCE[case]."""
     from pneumatic_control.scenarios import get_scenario
     from pneumatic_control.simulate import simulate
+    from pneumatic_sim.plant import DEFAULT_SUBSTEPS
 
-    sc = get_scenario("1")
-    runs = [simulate(sc, "bsmc", duration=10.0, substeps=n) for n in (5, 10, 20)]
-    d1 = np.max(np.abs(runs[0]["true_position"] - runs[1]["true_position"]))
-    d2 = np.max(np.abs(runs[1]["true_position"] - runs[2]["true_position"]))
-    assert d1 < 5e-5, d1
-    assert d2 <= d1 + 1e-9
+    sc = get_scenario(case)
+    u = simulate(sc, "bsmc", duration=10.0)["voltage"]
+    P = sc.plant.to_array()
+    d = np.max(np.abs(replay(P, u, DEFAULT_SUBSTEPS) - replay(P, u, 2 * DEFAULT_SUBSTEPS)))
+    assert d < CONVERGENCE_TOLERANCE[case], d

@@ -1,0 +1,45 @@
+# One-command set-up and runs. `make run` = main job, `make test` = whole test suite.
+# Both create the venv (.venv, Python 3.11) and install everything on first use.
+SHELL := /bin/bash
+PYTHON ?= python3.11
+VENV := .venv
+PY := $(VENV)/bin/python
+STAMP := $(VENV)/.installed
+# ROS discovery stays on this host; each run gets its own domain unless one is given.
+export ROS_AUTOMATIC_DISCOVERY_RANGE := LOCALHOST
+export AMENT_PREFIX_PATH := $(abspath $(VENV))
+# Loopback-only network namespace for anything that starts ROS nodes (see scripts/isolated).
+ISOLATE := scripts/isolated
+
+.PHONY: install run test test-core bench compare results clean
+
+$(STAMP): requirements.txt setup.py setup.cfg package.xml $(wildcard config/*.yaml) $(wildcard scripts/*)
+	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install -q --upgrade pip
+	$(PY) -m pip install -q -r requirements.txt
+	$(PY) -m pip install -q --no-deps --force-reinstall .
+	@touch $(STAMP)
+
+install: $(STAMP)
+
+# Main job: the default scenario (case 1, BSMC + ESO) offline, metrics and the paper's figures.
+run: $(STAMP)
+	$(VENV)/bin/pneumatic simulate --case 1 --controller bsmc --plot out/case1_bsmc.png
+
+compare: $(STAMP)
+	$(VENV)/bin/pneumatic compare
+
+# Whole test suite (real rclpy + Fast DDS, inside a loopback-only network namespace when root).
+test: $(STAMP)
+	$(ISOLATE) $(PY) -m pytest -q
+
+test-core: $(STAMP)
+	$(PY) -m pytest -q test/pneumatic_sim test/pneumatic_control
+
+bench: $(STAMP)
+	$(PY) bench/bench_sim.py
+	$(ISOLATE) $(PY) bench/bench_loop.py
+	$(ISOLATE) $(PY) bench/bench_record.py
+
+clean:
+	rm -rf $(VENV) build *.egg-info out .pytest_cache

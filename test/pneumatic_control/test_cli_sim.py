@@ -1,0 +1,52 @@
+"""``pneumatic simulate / compare / tune`` from the command line, as a user runs them."""
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+
+def run(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "pneumatic_control.cli", *args],
+                          capture_output=True, text=True, timeout=300)
+
+
+def test_simulate_json_and_plot(tmp_path):
+    png = tmp_path / "run.png"
+    r = run("simulate", "--case", "1", "--controller", "bsmc", "--duration", "3", "--json", "--plot", str(png))
+    assert r.returncode == 0, r.stderr
+    out = json.loads(r.stdout)
+    assert out["case"] == "1" and out["metrics"]["rmse_m"] < 0.01
+    assert png.stat().st_size > 20_000
+
+
+def test_simulate_table_has_units():
+    r = run("simulate", "--case", "2", "--controller", "pid", "--duration", "2")
+    assert r.returncode == 0, r.stderr
+    assert "RMSE (usual)" in r.stdout and " mm" in r.stdout and "% of samples" in r.stdout
+
+
+@pytest.mark.parametrize("args, message", [
+    (("simulate", "--case", "9"), "unknown case"),
+    (("simulate", "--controller", "lqr"), "invalid choice"),
+    (("simulate", "--duration", "-3"), "duration must be > 0"),
+    (("simulate", "--gain", "k3=nan"), "must be finite"),
+    (("simulate", "--gain", "k3"), "NAME=VALUE"),
+    (("simulate", "--eso-bandwidth", "inf"), "finite number > 0"),
+    (("compare", "--cases", "1,x"), "unknown case"),
+    (("tune", "pid", "--cases", "zz"), "unknown case"),
+])
+def test_bad_input_one_line_exit_2(args, message):
+    r = run(*args)
+    assert r.returncode == 2
+    assert message in r.stderr
+    assert "Traceback" not in r.stderr
+    assert len(r.stderr.strip().splitlines()) <= 2  # argparse adds a usage line
+
+
+def test_help_everywhere():
+    for cmd in ("simulate", "compare", "tune"):
+        r = run(cmd, "--help")
+        assert r.returncode == 0 and "usage:" in r.stdout

@@ -1,0 +1,133 @@
+"""ESO (Eq. 12): gains, Hurwitz condition (Eq. 14), discrete stability, convergence."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from pneumatic_control.controllers import make_controller
+from pneumatic_control.eso import (ESO, continuous_error_matrix, discrete_gains, error_matrix,
+                                   chain_transition, paper_gains)
+from pneumatic_control.model import DesignModel, r1_lower_bound
+from pneumatic_control.scenarios import get_scenario
+from pneumatic_control.simulate import simulate
+from pneumatic_msgs_py.samples import Measurement
+from pneumatic_sim.plant import Plant
+
+T = 0.005
+
+
+def test_table2_gains_are_bandwidth_100():
+    np.testing.assert_allclose(paper_gains(100.0), (4e2, 6e4, 4e6, 1e8))
+
+
+@pytest.mark.parametrize("r1", [0.0, -1e3, -1e4, -5e4, -1e5, -4e5])
+def test_eq14_hurwitz_for_negative_r1(r1):
+    """Eq. (14)'s A with Table 2's gains is Hurwitz for every R1 <= 0 (Routh-Hurwitz holds)."""
+    eig = np.linalg.eigvals(continuous_error_matrix(paper_gains(100.0), r1, -50.0 / 1.6))
+    assert eig.real.max() < 0.0
+
+
+def test_eq14_not_hurwitz_for_large_positive_r1():
+    """R1 > q2 breaks the Hurwitz condition: the paper's stability hinges on R1 < 0."""
+    eig = np.linalg.eigvals(continuous_error_matrix(paper_gains(100.0), 2e5))
+    assert eig.real.max() > 0.0
+
+
+@pytest.mark.parametrize("w", [50.0, 100.0, 150.0, 300.0])
+def test_discrete_gains_place_poles(w):
+    L = discrete_gains(w, T)
+    e = (np.eye(4) - np.outer(L, [1, 0, 0, 0])) @ chain_transition(T)
+    np.testing.assert_allclose(np.poly(e), np.poly([np.exp(-w * T)] * 4), atol=1e-9)
+
+
+@pytest.mark.parametrize("case", ["sim", "1", "4"])
+@pytest.mark.parametrize("w, stroke_fraction", [
+    (30.0, 1.0), (50.0, 1.0), (100.0, 1.0),        # anywhere, end stops included
+    (150.0, 0.9), (200.0, 0.9),                    # the working range |y| <= 0.9 L/2 of every case
+])
+def test_discrete_observer_stable_over_operating_range(case, w, stroke_fraction):
+    """Spectral radius < 1 for every R1 the plant reaches in that range (both chambers up to
+    supply pressure)."""
+    r1_min = r1_lower_bound(get_scenario(case).plant, stroke_fraction=stroke_fraction)
+    assert r1_min < -5e4  # the range is not trivially small
+    for r1 in np.linspace(r1_min, 0.0, 41):
+        for r2 in (0.0, -50.0 / 1.6):
+            rho = max(abs(np.linalg.eigvals(error_matrix(w, T, r1, r2))))
+            assert rho < 1.0, (w, r1, rho)
+
+
+def test_forward_euler_of_eq12_is_unstable_at_200hz():
+    a = continuous_error_matrix(paper_gains(100.0), -1e4)
+    assert max(abs(np.linalg.eigvals(np.eye(4) + T * a))) > 1.0
+
+
+@pytest.mark.parametrize("case", ["sim", "1", "3"])
+def test_estimates_converge_in_closed_loop(case):
+    """After the start transient, velocity and the lumped disturbance force F_L (Eq. 1: friction
+    + load, what Fig. 13 shows) follow the plant's true values."""
+    r = simulate(get_scenario(case), "bsmc")
+    m = r["t"] > 2.0
+    dv = r["est_velocity"][m] - r["true_velocity"][m]
+    f, fh = r["true_force"][m], r["est_force"][m]
+    if case != "sim":  # the simulation plant's 1000 N stick-slip makes velocity jump by ~1 m/s
+        assert np.sqrt(np.mean(dv**2)) < 0.1 * np.sqrt(np.mean(r["true_velocity"][m] ** 2))
+    assert np.sqrt(np.mean((fh - f) ** 2)) < 0.2 * np.sqrt(np.mean(f**2))
+    assert np.corrcoef(f, fh)[0, 1] > 0.98
+
+
+@pytest.mark.parametrize("case", ["sim", "1"])
+def test_disturbance_estimate_follows_xi(case):
+    """z4_hat against the true compound disturbance xi of Eq. (10). The true xi carries impulses
+    (-dF/dt / m at every friction reversal) that a 100 rad/s observer cannot follow, so both are
+    compared through the same 80 ms moving average."""
+    r = simulate(get_scenario(case), "bsmc")
+    m = r["t"] > 5.0
+    k = np.ones(16) / 16
+    xi = np.convolve(r["true_disturbance"], k, mode="same")[m]
+    z4 = np.convolve(r["est_disturbance"], k, mode="same")[m]
+    assert np.corrcoef(xi, z4)[0, 1] > 0.45
+    assert np.sqrt(np.mean((z4 - xi) ** 2)) < np.sqrt(np.mean(xi**2))
+
+
+def test_class_matches_compiled_loop():
+    """Plant + ESO + BSMC objects step by step give the offline simulator's numbers exactly."""
+    sc = get_scenario("1").with_duration(2.0)
+    off = simulate(sc, "bsmc", seed=3)
+    model = DesignModel.from_plant(sc.plant)
+    plant = Plant(sc.plant, seed=3)
+    from pneumatic_control.controllers import ESO_BANDWIDTH_PRESETS
+
+    eso = ESO(model, bandwidth=ESO_BANDWIDTH_PRESETS[sc.controller_preset])
+    ctl = make_controller("bsmc", model=model, preset=sc.controller_preset)
+    meas = plant.reset()
+    est = eso.reset(meas)
+    us = []
+    for k in range(sc.n_samples):
+        out = ctl.step(sc.reference.sample(k * sc.dt), meas, est, sc.dt)
+        us.append(out.voltage)
+        meas = plant.step(out.voltage, sc.dt)
+        est = eso.update(meas, sc.dt)
+    np.testing.assert_allclose(us, off["voltage"], rtol=0, atol=1e-9)
+
+
+@pytest.mark.parametrize("meas, dt, match", [
+    (Measurement(float("nan"), 1e6, 1e6, 0.0), 0.005, "finite"),
+    (Measurement(0.0, 1e6, 1e6, 0.0), 0.0, "dt must be"),
+    (Measurement(0.0, 1e6, 1e6, 0.0), 0.01, "differs from the observer"),
+])
+def test_update_errors(meas, dt, match):
+    eso = ESO(DesignModel.from_plant(get_scenario("1").plant))
+    eso.reset(Measurement(0.0, 1e6, 1e6, 0.0))
+    with pytest.raises(ValueError, match=match):
+        eso.update(meas, dt)
+
+
+def test_bad_bandwidth():
+    with pytest.raises(ValueError, match="bandwidth"):
+        discrete_gains(float("inf"), T)
+
+
+def test_reset_initialises_from_measurement():
+    eso = ESO(DesignModel.from_plant(get_scenario("1").plant))
+    est = eso.reset(Measurement(0.012, 1e6, 1e6, 0.0))
+    assert est.position == 0.012 and est.velocity == 0.0 and est.disturbance == 0.0

@@ -1,0 +1,82 @@
+"""Reference trajectories: analytic derivatives against finite differences, C3 shaping."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from pneumatic_control import trajectories as tr
+from pneumatic_control.scenarios import SCENARIOS
+
+TRAJS = {
+    "paper-sim": tr.paper_sim(0.2, 2.0, 0.01),
+    "sine": tr.sine(0.2, 0.25, 1.0),
+    "ramps": tr.ramps((0.5, 10.5, 20.5), (0.02, -0.02, 0.0), 1.0),
+    "steps": tr.steps(0.0, 0.2, 0.25, 0.4, 0.5),
+}
+
+
+@pytest.mark.parametrize("name", list(TRAJS))
+def test_derivatives_match_finite_differences(name):
+    traj = TRAJS[name]
+    h = 1e-6
+    for t in np.linspace(0.01, 11.97, 157):
+        r = traj.sample(t)
+        rp, rm = traj.sample(t + h), traj.sample(t - h)
+        np.testing.assert_allclose((rp.position - rm.position) / (2 * h), r.velocity, atol=1e-6)
+        np.testing.assert_allclose((rp.velocity - rm.velocity) / (2 * h), r.acceleration, atol=1e-5)
+        np.testing.assert_allclose((rp.acceleration - rm.acceleration) / (2 * h), r.jerk, atol=2e-4 * (1 + abs(r.jerk)))
+
+
+def test_paper_sim_formula():
+    r = TRAJS["paper-sim"].sample(3.0)
+    np.testing.assert_allclose(r.position, 0.2 * math.sin(6.0) * (1 - math.exp(-0.27)))
+
+
+def test_sine_after_fade_in_is_the_papers_case1():
+    r = TRAJS["sine"].sample(1.7)
+    np.testing.assert_allclose(r.position, 0.2 * math.sin(0.5 * math.pi * 1.7))
+    np.testing.assert_allclose(r.velocity, 0.2 * 0.5 * math.pi * math.cos(0.5 * math.pi * 1.7))
+
+
+def test_ramps_slope_20mm_per_s():
+    r = TRAJS["ramps"].sample(5.0)
+    np.testing.assert_allclose(r.velocity, 0.02)
+    np.testing.assert_allclose(TRAJS["ramps"].sample(15.0).velocity, -0.02)
+
+
+def test_steps_levels_and_period():
+    s = TRAJS["steps"]
+    assert s.sample(0.2).position == 0.0
+    np.testing.assert_allclose(s.sample(1.5).position, 0.2)
+    np.testing.assert_allclose(s.sample(3.5).position, 0.0, atol=1e-15)
+    np.testing.assert_allclose(s.sample(5.5).position, 0.2)
+
+
+def test_smoothstep_is_c3_at_both_ends():
+    for x in (0.0, 1.0):
+        for side in (-1e-9, 1e-9):
+            s = tr.smoothstep(x + side)
+            np.testing.assert_allclose(s[1:], 0.0, atol=1e-5)
+    np.testing.assert_allclose(tr.smoothstep_integral(1.0), 0.5)
+
+
+@pytest.mark.parametrize("name", list(SCENARIOS))
+def test_every_scenario_stays_inside_the_stroke(name):
+    sc = SCENARIOS[name]
+    assert sc.reference.peak(sc.duration) <= sc.plant.half_stroke * 0.9
+
+
+@pytest.mark.parametrize("kw, match", [
+    ({"kind": "spiral", "params": ()}, "unknown trajectory kind"),
+    ({"kind": "sine", "params": (float("nan"), 1.0, 1.0)}, "finite"),
+])
+def test_bad_trajectory(kw, match):
+    with pytest.raises(ValueError, match=match):
+        tr.Trajectory(**kw)
+
+
+def test_sample_rejects_nan_time():
+    with pytest.raises(ValueError, match="finite"):
+        TRAJS["sine"].sample(float("nan"))
