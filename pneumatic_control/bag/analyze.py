@@ -89,9 +89,10 @@ class AnalysisResult:
         for k, v in self.metrics.items():
             lines.append(f"  {k:<22} {_num(v)} {METRIC_UNITS.get(k, '')}")
         if self.timing:
+            from pneumatic_control.run_metrics import TIMING_UNITS
             lines.append("timing")
             for k, v in self.timing.items():
-                lines.append(f"  {k:<22} {_num(v)}")
+                lines.append(f"  {k:<22} {_num(v)} {TIMING_UNITS.get(k, '')}")
         if self.observer is not None:
             o = self.observer
             lines.append(f"observer   re-run of ESO (w = {o.bandwidth:g} rad/s, dt = {o.dt:g} s, "
@@ -124,53 +125,35 @@ def _require(bag: Bag, name: str, namespace: str) -> TopicSamples:
     return s
 
 
-def match_by_stamp(base: np.ndarray, other: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Indices ``(i, j)`` with ``base[i] == other[j]`` (first occurrence of each stamp in ``other``)."""
-    order = np.argsort(other, kind="stable")
-    sorted_other = other[order]
-    pos = np.searchsorted(sorted_other, base)
-    pos_c = np.clip(pos, 0, max(0, len(other) - 1))
-    hit = (pos < len(other)) & (sorted_other[pos_c] == base) if len(other) else np.zeros(len(base), bool)
-    return np.nonzero(hit)[0], order[pos_c[hit]]
+def _rows(s: TopicSamples, row: type) -> list[tuple[int, Any]]:
+    """``(stamp_ns, NamedTuple)`` pairs in recorded order (what a live subscriber collects)."""
+    return [(int(st), row(*v)) for st, v in zip(s.stamp_ns, s.values)]
 
 
 def run_arrays(bag: Bag, namespace: str | None = None) -> dict[str, Any]:
-    """The per-sample arrays of a run, as the harness collects them live.
+    """The per-sample arrays of a run, built by the harness's own
+    :func:`pneumatic_control.run_metrics.arrays_from_samples` from the recorded samples.
 
-    Keys: ``t`` (s from the first measurement stamp), ``stamp_ns``, ``position`` (m, measured),
-    ``reference`` (m), ``voltage`` (V) -- all on the measurement samples that have a reference
-    and a valve command of the same stamp -- plus ``timing`` (rows of plant/timing, SI) when recorded.
+    ``measurement_receive_ns`` are the recorder's receive times (log times) of the measurements.
+
+    Raises:
+        BagError: measurement, reference or valve_command missing, or not lining up by stamp.
     """
+    from pneumatic_control import run_metrics
+    from pneumatic_msgs_py.samples import Command, Measurement, Reference, Timing
+
     ns = namespace if namespace is not None else (bag.namespaces() or ["/"])[0]
     meas = _require(bag, "measurement", ns)
     ref = _require(bag, "reference", ns)
     cmd = _require(bag, "valve_command", ns)
-    i_r, j_r = match_by_stamp(meas.stamp_ns, ref.stamp_ns)
-    keep = np.zeros(len(meas), bool)
-    keep[i_r] = True
-    ref_pos = np.full(len(meas), np.nan)
-    ref_pos[i_r] = ref.column("position")[j_r]
-    i_c, j_c = match_by_stamp(meas.stamp_ns, cmd.stamp_ns)
-    volt = np.full(len(meas), np.nan)
-    volt[i_c] = cmd.column("voltage")[j_c]
-    keep &= np.isfinite(volt)
-    if keep.sum() < 2:
-        raise BagError(f"{bag.path}: fewer than 2 measurements have a reference and a valve "
-                       f"command of the same stamp ({len(meas)} measurements, {len(ref)} references, "
-                       f"{len(cmd)} commands)")
-    stamps = meas.stamp_ns[keep]
-    out: dict[str, Any] = {
-        "stamp_ns": stamps,
-        "t": (stamps - stamps[0]) / 1e9,
-        "position": meas.column("position")[keep],
-        "reference": ref_pos[keep],
-        "voltage": volt[keep],
-        "measurements": len(meas),
-    }
     timing = _optional(bag, "plant/timing", ns)
-    if timing is not None and len(timing):
-        out["timing"] = {f: timing.column(f) for f in timing.fields}
-    return out
+    try:
+        return run_metrics.arrays_from_samples(
+            _rows(meas, Measurement), _rows(ref, Reference), _rows(cmd, Command),
+            _rows(timing, Timing) if timing is not None and len(timing) else (),
+            measurement_receive_ns=[int(x) for x in meas.log_ns])
+    except ValueError as exc:
+        raise BagError(f"{bag.path}: {exc}") from None
 
 
 def _u_max(run: Mapping[str, str]) -> float:
@@ -178,43 +161,18 @@ def _u_max(run: Mapping[str, str]) -> float:
     return float(plant.u_max) if plant is not None else 10.0
 
 
-def _timing_summary(timing: Mapping[str, np.ndarray] | None) -> dict[str, float]:
-    if not timing:
-        return {}
-    lat = np.asarray(timing["command_latency"], float)
-    lat = lat[np.isfinite(lat)]
-    per = np.asarray(timing["tick_period"], float)
-    per = per[np.isfinite(per) & (per > 0)]
-    out = {
-        "ticks": float(len(timing["command_latency"])),
-        "late_commands": float(np.nansum(timing["command_late"])),
-    }
-    if lat.size:
-        out.update({"latency_p50_ms": 1e3 * float(np.percentile(lat, 50)),
-                    "latency_p99_ms": 1e3 * float(np.percentile(lat, 99)),
-                    "latency_max_ms": 1e3 * float(lat.max())})
-    if per.size:
-        out.update({"tick_period_p99_ms": 1e3 * float(np.percentile(per, 99)),
-                    "tick_period_max_ms": 1e3 * float(per.max())})
-    return out
+def _rate(run: Mapping[str, str]) -> float | None:
+    try:
+        return float(run["rate_hz"]) if run.get("rate_hz") else None
+    except ValueError:
+        raise BagError(f"run description rate_hz={run['rate_hz']!r} is not a number") from None
 
 
 def compute_metrics(arrays: Mapping[str, Any], run: Mapping[str, str]) -> tuple[dict[str, float], dict[str, float]]:
-    """``(tracking metrics, timing summary)`` of the arrays; the live harness's functions when
-    :mod:`pneumatic_control.run_metrics` exists."""
-    import importlib
-    try:
-        run_metrics = importlib.import_module("pneumatic_control.run_metrics")  # the harness's own
-    except ModuleNotFoundError as exc:
-        if exc.name != "pneumatic_control.run_metrics":
-            raise
-        run_metrics = None
-    if run_metrics is not None and hasattr(run_metrics, "metrics_from_arrays"):
-        return run_metrics.metrics_from_arrays(arrays, u_max=_u_max(run))
-    from pneumatic_control.metrics import tracking_metrics
-    m = tracking_metrics(arrays["t"], arrays["position"], arrays["reference"], arrays["voltage"],
-                         u_max=_u_max(run))
-    return m, _timing_summary(arrays.get("timing"))
+    """``(tracking metrics, timing summary)``: :func:`pneumatic_control.run_metrics.metrics_from_arrays`,
+    the function the live harness reports with, with the run's valve range and sample rate."""
+    from pneumatic_control import run_metrics
+    return run_metrics.metrics_from_arrays(arrays, u_max=_u_max(run), rate_hz=_rate(run))
 
 
 def analyze_bag(bag: Bag, *, namespace: str | None = None, rerun_observer: bool = False) -> AnalysisResult:
@@ -237,11 +195,12 @@ def analyze_bag(bag: Bag, *, namespace: str | None = None, rerun_observer: bool 
 
 
 def _plant_params(run: Mapping[str, str]) -> tuple[Any, str]:
-    """Design-model plant parameters of the run: ``plant`` JSON in the run description, else the
-    named case's plant; ``(None, reason)`` if neither is there."""
+    """Design-model plant parameters of the run: ``model_params``/``plant_params`` JSON in the
+    run description, else the named case's plant (what eso_node uses); ``(None, reason)`` if
+    neither is there."""
     from pneumatic_sim.params import PlantParams
 
-    for key in ("model_params", "plant_params", "plant"):
+    for key in ("model_params", "plant_params"):
         text = run.get(key)
         if text:
             try:
@@ -251,21 +210,41 @@ def _plant_params(run: Mapping[str, str]) -> tuple[Any, str]:
     case = run.get("case")
     if case:
         from pneumatic_control.scenarios import get_scenario
-        return get_scenario(case).plant, f"case {case}"
+        try:
+            return get_scenario(case).plant, f"case {case}"
+        except ValueError as exc:
+            raise BagError(f"run description case={case!r}: {exc}") from None
     return None, "nothing (no case or plant parameters in the bag)"
+
+
+def _bandwidth(run: Mapping[str, str]) -> float:
+    """Observer bandwidth of the run, rad/s: ``eso_bandwidth``, else the preset's (eso_node's rule)."""
+    from pneumatic_control.controllers import ESO_BANDWIDTH_PRESETS
+    from pneumatic_control.scenarios import get_scenario
+
+    if run.get("eso_bandwidth"):
+        try:
+            return float(run["eso_bandwidth"])
+        except ValueError:
+            raise BagError(f"run description eso_bandwidth={run['eso_bandwidth']!r} is not a number") from None
+    preset = run.get("preset") or (get_scenario(run["case"]).controller_preset if run.get("case") else "")
+    if preset not in ESO_BANDWIDTH_PRESETS:
+        raise BagError(f"cannot tell the observer bandwidth: no eso_bandwidth in the bag and preset "
+                       f"{preset!r} is not one of {sorted(ESO_BANDWIDTH_PRESETS)}")
+    return float(ESO_BANDWIDTH_PRESETS[preset])
 
 
 def rerun_eso(bag: Bag, namespace: str | None = None) -> ObserverComparison:
     """Feed the recorded measurements into a fresh ESO and compare with the recorded estimates.
 
-    The ESO starts with ``reset(first measurement)``; each later measurement is an ``update``
-    with the nominal ``dt``; a gap in the stamps (not one sample period) restarts it, as a node
-    that lost samples would have to.
+    Same rules as ``eso_node``: measurements in the order they were recorded; the first one and
+    any one after a gap in the stamps (not one sample period, 1 %) reset the observer, the others
+    are updates with the nominal period; a stamp not newer than the previous is dropped.
 
     Raises:
         BagError: no measurements or estimates, or no model parameters in the bag.
     """
-    from pneumatic_control.eso import DEFAULT_BANDWIDTH, ESO
+    from pneumatic_control.eso import ESO
     from pneumatic_control.model import DesignModel
     from pneumatic_msgs_py.samples import Measurement
 
@@ -275,40 +254,52 @@ def rerun_eso(bag: Bag, namespace: str | None = None) -> ObserverComparison:
     plant, source = _plant_params(bag.run_info)
     if plant is None:
         raise BagError(f"{bag.path}: cannot rebuild the observer: the bag stores {source}")
-    bw = float(bag.run_info.get("eso_bandwidth", DEFAULT_BANDWIDTH))
-    dt = float(bag.run_info.get("dt", 0.005))
+    bw = _bandwidth(bag.run_info)
+    rate = _rate(bag.run_info) or tp.RATE_HZ
+    dt = 1.0 / rate
     eso = ESO(DesignModel.from_plant(plant), bandwidth=bw, dt=dt)
-    order = np.argsort(meas.stamp_ns, kind="stable")
-    stamps = meas.stamp_ns[order]
-    rows = meas.values[order]
-    offline = np.empty((len(rows), len(tp.ESTIMATE.fields)))
+    stamps, offline = [], []
     resets = 0
-    prev = None
-    dt_ns = dt * 1e9
-    for k, (s, row) in enumerate(zip(stamps, rows)):
+    last = None
+    for s, row in zip(meas.stamp_ns, meas.values):
+        s = int(s)
+        if last is not None and s <= last:
+            continue
         m = Measurement(*row)
-        if prev is None or abs((s - prev) - dt_ns) > 0.01 * dt_ns:
-            e = eso.reset(m)
-            resets += 1
-        else:
-            e = eso.update(m, dt)
-        offline[k] = e
-        prev = s
-    i, j = match_by_stamp(est.stamp_ns, stamps)
+        try:
+            if last is None or abs((s - last) * 1e-9 - dt) > 0.01 * dt:
+                e = eso.reset(m)
+                resets += 1
+            else:
+                e = eso.update(m, dt)
+        except ValueError:  # non-finite measurement: the node drops it too
+            continue
+        last = s
+        stamps.append(s)
+        offline.append(tuple(e))
+    st = np.asarray(stamps, dtype=np.int64)
+    off_all = np.asarray(offline, dtype=float).reshape(len(offline), len(tp.ESTIMATE.fields))
+    i, j = match_by_stamp(est.stamp_ns, st)
     rec = est.values[i]
-    off = offline[j]
+    off = off_all[j]
     cmp = ObserverComparison(samples=int(len(i)), unmatched=int(len(est) - len(i)), resets=resets,
                              bandwidth=bw, dt=dt, source=source)
     for col, f in enumerate(tp.ESTIMATE.fields):
-        d = off[:, col] - rec[:, col]
-        ok = np.isfinite(rec[:, col]) | np.isfinite(off[:, col])  # both NaN counts as equal
-        d = np.where(ok, d, 0.0)
-        tol = RERUN_ABS_TOL[f] + RERUN_REL_TOL * np.abs(np.nan_to_num(rec[:, col]))
-        cmp.max_abs[f] = float(np.nanmax(np.abs(d))) if d.size else math.nan
-        cmp.rms[f] = float(np.sqrt(np.nanmean(d * d))) if d.size else math.nan
+        a, b = off[:, col], rec[:, col]
+        both_nan = np.isnan(a) & np.isnan(b)
+        d = np.where(both_nan, 0.0, a - b)
+        tol = RERUN_ABS_TOL[f] + RERUN_REL_TOL * np.abs(np.nan_to_num(b))
+        cmp.max_abs[f] = float(np.max(np.abs(d))) if d.size else math.nan
+        cmp.rms[f] = float(np.sqrt(np.mean(d * d))) if d.size else math.nan
         cmp.tolerance[f] = RERUN_ABS_TOL[f]
         cmp.failed[f] = int(np.sum(~(np.abs(d) <= tol)))
     return cmp
+
+
+def match_by_stamp(base: np.ndarray, other: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Indices ``(i, j)`` with ``base[i] == other[j]`` (run_metrics.match_stamps)."""
+    from pneumatic_control.run_metrics import match_stamps
+    return match_stamps(base, other)
 
 
 def plot_bag(bag: Bag, path: str | Path, *, namespace: str | None = None,
