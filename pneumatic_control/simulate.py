@@ -81,8 +81,9 @@ def _true_jerk(t: float, x: np.ndarray, u: float, P: np.ndarray, work: np.ndarra
 @jit
 def closed_loop(P: np.ndarray, PM: np.ndarray, ref_kind: int, ref_p: np.ndarray, ctrl: int,
                 gains: np.ndarray, L: np.ndarray, noise: np.ndarray, n: int, dt: float,
-                substeps: int, out: np.ndarray) -> None:
-    """Run ``n`` samples; row ``k`` of ``out`` (columns :data:`COLUMNS`) is sample ``k``."""
+                substeps: int, out: np.ndarray, truth: bool = True) -> None:
+    """Run ``n`` samples; row ``k`` of ``out`` (columns :data:`COLUMNS`) is sample ``k``.
+    With ``truth=False`` the plant's true-state columns (15-25) are left unset (batch runs)."""
     x = np.zeros(dyn.N_STATES)
     work = np.zeros((6, dyn.N_STATES))
     dx = np.zeros(dyn.N_STATES)
@@ -125,24 +126,24 @@ def closed_loop(P: np.ndarray, PM: np.ndarray, ref_kind: int, ref_p: np.ndarray,
         row[12] = z[2]
         row[13] = z[3]
         row[14] = lumped_force(PM, p1m, p2m, z[1], z[2])
-        # truth at t_k, with u_k in force
-        dyn.dynamics(t, x, us, P, dx)
-        f_load = dyn.load_force(t, P)
-        f_ext = dyn.pressure_force(x[2], x[3], P) - f_load
-        ff, _ = dyn.friction_and_accel(x[1], f_ext, P)
-        row[15] = x[0]
-        row[16] = x[1]
-        row[17] = dx[1]
-        row[18] = x[2]
-        row[19] = x[3]
-        row[20] = x[4]
-        row[21] = ff
-        row[22] = f_load
-        jerk = _true_jerk(t, x, us, P, work)
-        R1t, R2t, r3pt, r3nt = r_terms(PM, x[0], x[2], x[3])
-        row[23] = jerk
-        row[24] = jerk - R1t * x[1] - R2t * dx[1] - (r3pt if us >= 0.0 else r3nt) * us
-        row[25] = lumped_force(PM, x[2], x[3], x[1], dx[1])
+        if truth:  # the plant's true state at t_k, with u_k in force
+            dyn.dynamics(t, x, us, P, dx)
+            f_load = dyn.load_force(t, P)
+            f_ext = dyn.pressure_force(x[2], x[3], P) - f_load
+            ff, _ = dyn.friction_and_accel(x[1], f_ext, P)
+            row[15] = x[0]
+            row[16] = x[1]
+            row[17] = dx[1]
+            row[18] = x[2]
+            row[19] = x[3]
+            row[20] = x[4]
+            row[21] = ff
+            row[22] = f_load
+            jerk = _true_jerk(t, x, us, P, work)
+            R1t, R2t, r3pt, r3nt = r_terms(PM, x[0], x[2], x[3])
+            row[23] = jerk
+            row[24] = jerk - R1t * x[1] - R2t * dx[1] - (r3pt if us >= 0.0 else r3nt) * us
+            row[25] = lumped_force(PM, x[2], x[3], x[1], dx[1])
         row[26] = d0
         row[27] = d1
         row[28] = d2
@@ -194,7 +195,7 @@ def _batch(P: np.ndarray, PM: np.ndarray, ref_kind: int, ref_p: np.ndarray, ctrl
            res: np.ndarray) -> None:
     for i in nb.prange(P.shape[0]):
         out = np.empty((n, N_COLS))
-        closed_loop(P[i], PM[i], ref_kind, ref_p, ctrl, G[i], L[i], noise, n, dt, substeps, out)
+        closed_loop(P[i], PM[i], ref_kind, ref_p, ctrl, G[i], L[i], noise, n, dt, substeps, out, False)
         _metrics_row(out, n, P[i, _UMAX], res[i])
 
 
@@ -269,7 +270,7 @@ def simulate(scenario: Scenario, controller: str = "bsmc", *, preset: str | None
     L = eso_mod.discrete_gains(eso_bandwidth, scenario.dt)
     closed_loop(plant_p.to_array(), model.array, scenario.reference.kind_id, scenario.reference.array,
                 CTRL_BSMC if controller == "bsmc" else CTRL_PID, spec.array(), L,
-                noise_stream(seed, n + 1), n, scenario.dt, int(substeps), out)
+                noise_stream(seed, n + 1), n, scenario.dt, int(substeps), out, True)
     res = SimResult(scenario.name, controller, preset, spec.gains, float(eso_bandwidth), int(seed), out)
     res.metrics = tracking_metrics(out[:, COL["t"]], out[:, COL["position"]], out[:, COL["ref_position"]],
                                    out[:, COL["voltage"]], u_max=plant_p.u_max)
