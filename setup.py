@@ -30,7 +30,6 @@ setup(
     maintainer_email="maintainers@pneumatic-control.invalid",
     description="ESO + backstepping sliding-mode position control of a pneumatic cylinder (ROS 2 Jazzy)",
     license="Apache-2.0",
-    tests_require=["pytest"],
     entry_points={
         "console_scripts": [
             "pneumatic = pneumatic_control.cli:main",
