@@ -81,6 +81,11 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     sc = get_scenario(args.case)
     if args.duration is not None:
         sc = sc.with_duration(args.duration)
+    if args.plant_model or args.modulus:
+        from dataclasses import replace as dc_replace
+
+        changes = {k: v for k, v in (("model", args.plant_model), ("modulus", args.modulus)) if v}
+        sc = dc_replace(sc, plant=sc.plant.replace(**changes))
     t0 = time.perf_counter()
     res = simulate(sc, args.controller, preset=args.preset, gains=parse_gains(args.gain),
                    eso_bandwidth=args.eso_bandwidth, seed=args.seed)
@@ -104,6 +109,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
                           "wall_time_s": wall, "plot": args.plot}, indent=2))
         return 0
     print(f"case {sc.name}: {sc.title}")
+    print(f"plant model {sc.plant.model}" + (f" (modulus {sc.plant.modulus})" if sc.plant.model == "paper" else ""))
     print(f"controller {args.controller}, preset {res.preset}: {res.gains_label}")
     if args.controller == "bsmc":
         print(f"observer bandwidth {res.eso_bandwidth:g} rad/s")
@@ -266,6 +272,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--eso-bandwidth", type=_positive_float, default=None, metavar="RAD_S",
                    help="observer bandwidth w_o in rad/s (default: the preset's)")
     p.add_argument("--duration", type=float, default=None, metavar="S", help="override the duration, s")
+    p.add_argument("--plant-model", choices=("gas", "paper"), default=None,
+                   help="plant physics: gas (ISO 6358 mass flow, default) or paper (Eqs. 1-9)")
+    p.add_argument("--modulus", choices=("kappa_p", "constant"), default=None,
+                   help="paper model's bulk modulus: kappa*p per chamber or constant beta_e")
     p.add_argument("--seed", type=int, default=0, help="sensor-noise seed (default 0)")
     p.add_argument("--plot", metavar="PNG", help="write the paper's figures (Figs. 4-10) for this run")
     p.add_argument("--json", action="store_true", help="exact figures as JSON")

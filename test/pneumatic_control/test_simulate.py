@@ -81,3 +81,13 @@ def test_batch_length_mismatch():
     sc = get_scenario("1")
     with pytest.raises(UsageError, match="differ in length"):
         simulate_batch(sc, "pid", plants=[sc.plant], gains=[{}, {}])
+
+
+@pytest.mark.parametrize("modulus", ["kappa_p", "constant"])
+def test_paper_plant_model_tracks(modulus):
+    """The paper's own model (Eqs. 1-9) as the plant, with the matching design model."""
+    from dataclasses import replace
+
+    sc = get_scenario("1").with_duration(6.0)
+    sc = replace(sc, plant=sc.plant.replace(model="paper", modulus=modulus))
+    assert simulate(sc, "bsmc").metrics["rmse_m"] < 1e-3
