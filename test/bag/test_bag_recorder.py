@@ -15,6 +15,8 @@ from pneumatic_control.bag.recover import recover_bag
 from pneumatic_control.errors import BagError
 from pneumatic_msgs_py import topics as tp
 
+from bagtest_helpers import read_with_mcap, read_with_rosbags
+
 pytestmark = pytest.mark.ros
 
 NS = "/rt"
@@ -22,33 +24,6 @@ NS = "/rt"
 
 def _bag_topic(name: str) -> str:
     return f"{NS}/{name}"
-
-
-def read_with_rosbags(bag: Path) -> dict[str, list[tuple[int, object]]]:
-    """Every message via rosbags (its own MCAP reader and CDR decoder): topic -> (log time, msg)."""
-    from rosbags.rosbag2 import Reader
-    from rosbags.typesys import Stores, get_typestore
-
-    store = get_typestore(Stores.ROS2_JAZZY)
-    out: dict[str, list[tuple[int, object]]] = {}
-    with Reader(bag) as reader:
-        for conn, t, raw in reader.messages():
-            out.setdefault(conn.topic, []).append((t, store.deserialize_cdr(raw, conn.msgtype)))
-    return out
-
-
-def read_with_mcap(mcap_file: Path) -> dict[str, list[tuple[int, int, object]]]:
-    """Every message via mcap + mcap_ros2's decoder: topic -> (log time, publish time, msg)."""
-    from mcap.reader import make_reader
-    from mcap_ros2.decoder import DecoderFactory
-
-    out: dict[str, list[tuple[int, int, object]]] = {}
-    with open(mcap_file, "rb") as fh:
-        reader = make_reader(fh, decoder_factories=[DecoderFactory()])
-        for schema, channel, message, decoded in reader.iter_decoded_messages(log_time_order=False):
-            assert schema.encoding == "ros2msg" and channel.message_encoding == "cdr"
-            out.setdefault(channel.topic, []).append((message.log_time, message.publish_time, decoded))
-    return out
 
 
 def test_round_trip_every_message_decodes_with_two_readers(recorded_bag):

@@ -93,63 +93,6 @@ def test_play_refuses_bad_rate(synthetic_bag, rate):
 
 
 # -- the real thing --------------------------------------------------------------------------------
-class Listener:
-    """rclpy node in the test process: raw subscriptions, receive time of every message."""
-
-    def __init__(self, context, names, *, clock: bool = False) -> None:
-        from rclpy.executors import SingleThreadedExecutor
-        from rclpy.node import Node
-        from rclpy.qos import QoSProfile, ReliabilityPolicy
-
-        self.node = Node("replay_listener", context=context)
-        self.rx: dict[str, list[tuple[float, bytes]]] = {n: [] for n in names}
-        qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
-        for n in names:
-            self.node.create_subscription(
-                tp.JointState, n, lambda d, n=n: self.rx[n].append((time.monotonic(), d)), qos, raw=True)
-        self.clock: list[int] = []
-        if clock:
-            from rosgraph_msgs.msg import Clock
-            self.node.create_subscription(
-                Clock, "/clock", lambda m: self.clock.append(tp.stamp_to_ns(m.clock)), 100)
-        self.ex = SingleThreadedExecutor(context=context)
-        self.ex.add_node(self.node)
-        self._stop = threading.Event()
-        self._t = threading.Thread(target=self._spin, daemon=True)
-        self._t.start()
-
-    def _spin(self) -> None:
-        while not self._stop.is_set():
-            self.ex.spin_once(timeout_sec=0.05)
-
-    def wait_counts(self, want: dict[str, int], timeout: float = 20.0) -> dict[str, int]:
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            if all(len(self.rx[n]) >= c for n, c in want.items()):
-                break
-            time.sleep(0.02)
-        return {n: len(v) for n, v in self.rx.items()}
-
-    def close(self) -> None:
-        self._stop.set()
-        self._t.join(timeout=5)
-        self.ex.shutdown()
-        self.node.destroy_node()
-
-
-@pytest.fixture
-def listener(ros_context):
-    made = []
-
-    def make(names, **kw):
-        lst = Listener(ros_context, names, **kw)
-        made.append(lst)
-        return lst
-    yield make
-    for lst in made:
-        lst.close()
-
-
 def _slope(t_rx: np.ndarray, t_bag: np.ndarray) -> float:
     return float(np.polyfit(t_bag, t_rx, 1)[0])
 
