@@ -128,12 +128,18 @@ def _ros_args(namespace: str, params: Mapping[str, Any], params_file: str | None
 
 
 class _Monitor:
-    """In-process subscriber of every graph topic (own context, own executor thread)."""
+    """In-process reader of every graph topic, in its own context.
 
-    def __init__(self, domain_id: int, namespace: str, env: Mapping[str, str]) -> None:
+    No executor: a thread takes every waiting message (serialized, not decoded) from each reader
+    every ``poll_interval`` s, with its DDS receive time, as the recorder does -- a few times less
+    CPU per message than executor callbacks, which matters on two cores. The readers' history
+    (1000 samples) holds the messages between polls.
+    """
+
+    def __init__(self, domain_id: int, namespace: str, env: Mapping[str, str], *,
+                 poll_interval: float = 0.01) -> None:
         import rclpy
         from rclpy.context import Context
-        from rclpy.executors import SingleThreadedExecutor
         from rclpy.node import Node
         from rclpy.qos import QoSProfile
         from rclpy.signals import SignalHandlerOptions
@@ -157,22 +163,37 @@ class _Monitor:
                 else:
                     os.environ[k] = v
         self.received: dict[str, list[tuple[int, bytes]]] = {t.name: [] for t in MONITORED}
-        self.subs = {}
-        for t in MONITORED:
-            box = self.received[t.name]
-            self.subs[t.name] = self.node.create_subscription(
-                t.msg_type, t.name, lambda data, box=box: box.append((time.time_ns(), data)),
+        self.subs = {
+            t.name: self.node.create_subscription(
+                t.msg_type, t.name, _never_called,
                 QoSProfile(history=t.qos.history, depth=1000, reliability=t.qos.reliability,
-                              durability=t.qos.durability), raw=True)
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
+                           durability=t.qos.durability), raw=True)
+            for t in MONITORED}
+        self.poll_interval = float(poll_interval)
+        self._lock = threading.Lock()
         self._stop = threading.Event()
-        self.thread = threading.Thread(target=self._spin, name="pneumatic-monitor", daemon=True)
+        self.thread = threading.Thread(target=self._run, name="pneumatic-monitor", daemon=True)
         self.thread.start()
 
-    def _spin(self) -> None:
-        while not self._stop.is_set() and self.context.ok():
-            self.executor.spin_once(timeout_sec=0.05)
+    def poll(self) -> int:
+        """Take every waiting message; returns how many."""
+        n = 0
+        with self._lock:
+            for name, sub in self.subs.items():
+                box = self.received[name]
+                with sub.handle:
+                    while True:
+                        got = sub.handle.take_message(sub.msg_type, True)
+                        if got is None:
+                            break
+                        data, info = got
+                        box.append((info.get("received_timestamp") or time.time_ns(), data))
+                        n += 1
+        return n
+
+    def _run(self) -> None:
+        while not self._stop.wait(self.poll_interval):
+            self.poll()
 
     def count(self, topic: str) -> int:
         return len(self.received[topic])
@@ -191,9 +212,13 @@ class _Monitor:
 
         self._stop.set()
         self.thread.join(timeout=5.0)
-        self.executor.shutdown()
+        self.poll()
         self.node.destroy_node()
         rclpy.try_shutdown(context=self.context)
+
+
+def _never_called(_msg: Any) -> None:  # the monitor takes messages itself (_Monitor.poll)
+    raise AssertionError("no executor spins the monitor")
 
 
 def _decode(topic: tp.Topic, raw: Sequence[tuple[int, bytes]]) -> tuple[list[tuple[int, Any]], list[int]]:

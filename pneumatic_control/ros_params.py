@@ -23,6 +23,7 @@ from __future__ import annotations
 import math
 import os
 import sys
+import threading
 from dataclasses import dataclass
 from typing import Any, Callable, Mapping, Sequence
 
@@ -271,7 +272,7 @@ def run_node(factory: Callable[..., Any], prog: str, args: Sequence[str] | None 
         0 after a clean stop, 2 on bad startup input, 1 on another failure of the package.
     """
     import rclpy
-    from rclpy.executors import ExternalShutdownException
+    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 
     argv = list(sys.argv if args is None else args)
     try:
@@ -296,14 +297,46 @@ def run_node(factory: Callable[..., Any], prog: str, args: Sequence[str] | None 
         print(f"{prog}: error: {exc}", file=sys.stderr, flush=True)
         rclpy.try_shutdown()
         return 1
+    from pneumatic_control.nodes.hotloop import HotGroup, HotLoop
+
+    hot = any(isinstance(e.callback_group, HotGroup) for e in (*node.subscriptions, *node.timers))
+    executor = loop = thread = None
     try:
-        rclpy.spin(node)
+        if not hot:
+            rclpy.spin(node)
+        else:  # 200 Hz callbacks in this thread, the rest (parameter services...) in another
+            executor = SingleThreadedExecutor()
+            executor.add_node(node)
+            thread = threading.Thread(target=_spin_quietly, args=(executor,), daemon=True,
+                                      name=f"{prog}-executor")
+            thread.start()
+            loop = HotLoop(node)
+            loop.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
+        if loop is not None:
+            loop.stop()
+        if executor is not None:
+            executor.shutdown(timeout_sec=1.0)
+            thread.join(timeout=1.0)
         summary = getattr(node, "summary", None)
         if callable(summary):  # after shutdown the logger cannot reach /rosout: plain stderr
             print(f"[{prog}] {summary()}", file=sys.stderr, flush=True)
+        if loop is not None:
+            loop.close()
         node.destroy_node()
         rclpy.try_shutdown()
     return 0
+
+
+def _spin_quietly(executor: Any) -> None:
+    from rclpy.executors import ExternalShutdownException
+
+    try:
+        executor.spin()
+    except (ExternalShutdownException, KeyboardInterrupt):
+        pass
+    except RuntimeError:  # the context shut down while the executor built its wait set
+        if executor.context.ok():
+            raise

@@ -21,6 +21,7 @@ from pneumatic_control.controllers import (
 from pneumatic_control.errors import UsageError
 from pneumatic_control.model import DesignModel
 from pneumatic_control.nodes.matching import Ready, SampleMatcher
+from pneumatic_control.nodes.hotloop import HotGroup
 from pneumatic_control.ros_params import ParameterTable, ParamSpec, run_node
 from pneumatic_control.scenarios import SCENARIO_NAMES, get_scenario
 from pneumatic_msgs_py import topics as tp
@@ -58,18 +59,18 @@ class ControllerNode(Node):
         self.params.on_change(self._apply_gains)
         self.dt = 1.0 / p["rate_hz"]
         self.matcher = SampleMatcher(needs_estimate=self.ctl.needs_estimate)
-        qos = tp.CONTROL_QOS
+        qos, hot = tp.CONTROL_QOS, HotGroup()  # the 200 Hz path: served by HotLoop
         self.pub_cmd = self.create_publisher(tp.VALVE_COMMAND.msg_type, tp.VALVE_COMMAND.name, qos)
         self.pub_diag = self.create_publisher(tp.CONTROLLER_DIAGNOSTICS.msg_type,
                                               tp.CONTROLLER_DIAGNOSTICS.name, qos)
         m = self.matcher
-        self.create_subscription(tp.REFERENCE.msg_type, tp.REFERENCE.name,
-                                 lambda msg: self._answer(m.reference(*tp.decode(tp.REFERENCE, msg))), qos)
-        self.create_subscription(tp.MEASUREMENT.msg_type, tp.MEASUREMENT.name,
-                                 lambda msg: self._answer(m.measurement(*tp.decode(tp.MEASUREMENT, msg))), qos)
-        if self.ctl.needs_estimate:
-            self.create_subscription(tp.ESTIMATE.msg_type, tp.ESTIMATE.name,
-                                     lambda msg: self._answer(m.estimate(*tp.decode(tp.ESTIMATE, msg))), qos)
+        inputs = [(tp.REFERENCE, m.reference), (tp.MEASUREMENT, m.measurement)]
+        inputs += [(tp.ESTIMATE, m.estimate)] if self.ctl.needs_estimate else []
+        for topic, add in inputs:
+            self.create_subscription(
+                topic.msg_type, topic.name,
+                lambda msg, topic=topic, add=add: self._answer(add(*tp.decode(topic, msg))),
+                qos, callback_group=hot)
         self.prev_stamp: int | None = None
         self.failed = 0
 

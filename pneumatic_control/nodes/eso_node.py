@@ -16,6 +16,7 @@ from rclpy.node import Node
 from pneumatic_control.controllers import ESO_BANDWIDTH_PRESETS
 from pneumatic_control.eso import ESO
 from pneumatic_control.model import DesignModel
+from pneumatic_control.nodes.hotloop import HotGroup
 from pneumatic_control.ros_params import ParameterTable, ParamSpec, run_node
 from pneumatic_control.scenarios import SCENARIO_NAMES, get_scenario
 from pneumatic_msgs_py import topics as tp
@@ -45,7 +46,7 @@ class EsoNode(Node):
         self.updates = self.resets = self.dropped = 0
         self.pub = self.create_publisher(tp.ESTIMATE.msg_type, tp.ESTIMATE.name, tp.CONTROL_QOS)
         self.create_subscription(tp.MEASUREMENT.msg_type, tp.MEASUREMENT.name, self.on_measurement,
-                                 tp.CONTROL_QOS)
+                                 tp.CONTROL_QOS, callback_group=HotGroup())
 
     def on_measurement(self, msg: Any) -> None:
         stamp, meas = tp.decode(tp.MEASUREMENT, msg)

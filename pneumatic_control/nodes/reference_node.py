@@ -11,6 +11,7 @@ from typing import Any
 
 from rclpy.node import Node
 
+from pneumatic_control.nodes.hotloop import HotGroup
 from pneumatic_control.ros_params import ParameterTable, ParamSpec, run_node
 from pneumatic_control.scenarios import SCENARIO_NAMES, get_scenario
 from pneumatic_msgs_py import topics as tp
@@ -32,7 +33,7 @@ class ReferenceNode(Node):
         self.published = 0
         self.pub = self.create_publisher(tp.REFERENCE.msg_type, tp.REFERENCE.name, tp.CONTROL_QOS)
         self.create_subscription(tp.MEASUREMENT.msg_type, tp.MEASUREMENT.name, self.on_measurement,
-                                 tp.CONTROL_QOS)
+                                 tp.CONTROL_QOS, callback_group=HotGroup())
 
     def on_measurement(self, msg: Any) -> None:
         stamp = tp.stamp_to_ns(msg.header.stamp)

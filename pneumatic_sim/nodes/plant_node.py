@@ -15,6 +15,7 @@ from typing import Any
 
 from rclpy.node import Node
 
+from pneumatic_control.nodes.hotloop import HotGroup
 from pneumatic_control.ros_params import ParameterTable, ParamSpec, run_node
 from pneumatic_control.scenarios import SCENARIO_NAMES, get_scenario
 from pneumatic_msgs_py import topics as tp
@@ -65,13 +66,13 @@ class PlantNode(Node):
         self.grid: SampleGrid | None = None
         self.k = 0  # next sample to publish
         self.u, self.u_index, self.last_tick, self.ready_at = 0.0, -1, None, None
-        qos = tp.CONTROL_QOS
+        qos, self.hot = tp.CONTROL_QOS, HotGroup()  # the 200 Hz path: served by HotLoop
         self.pub_meas = self.create_publisher(tp.MEASUREMENT.msg_type, tp.MEASUREMENT.name, qos)
         self.pub_truth = self.create_publisher(tp.TRUTH.msg_type, tp.TRUTH.name, qos)
         self.pub_timing = self.create_publisher(tp.TIMING.msg_type, tp.TIMING.name, qos)
         self.sub_cmd = self.create_subscription(tp.VALVE_COMMAND.msg_type, tp.VALVE_COMMAND.name,
-                                                self.on_command, qos)
-        self.wait_timer = self.create_timer(0.01, self.wait_for_graph)
+                                                self.on_command, qos, callback_group=self.hot)
+        self.wait_timer = self.create_timer(0.01, self.wait_for_graph, callback_group=self.hot)
 
     def wait_for_graph(self) -> None:
         need = self.cfg["wait_for_subscribers"]
@@ -83,9 +84,9 @@ class PlantNode(Node):
             return
         self.destroy_timer(self.wait_timer)
         rate = self.cfg["rate_hz"]
+        self.get_logger().info(f"starting: {rate:g} Hz, {self.plant.params.supply_pressure:.4g} Pa supply")
         self.grid = SampleGrid(self.get_clock().now().nanoseconds + int(round(1e9 / rate)), rate)
-        self.timer = self.create_timer(self.grid.period, self.on_tick)
-        self.get_logger().info(f"started: {rate:g} Hz, {self.plant.params.supply_pressure:.4g} Pa supply")
+        self.timer = self.create_timer(self.grid.period, self.on_tick, callback_group=self.hot)
 
     def on_tick(self) -> None:
         now_ns = self.get_clock().now().nanoseconds

@@ -1,0 +1,121 @@
+"""A lean loop for a node's 200 Hz callbacks; rclpy's executor keeps everything else.
+
+rclpy's (Jazzy) executors rebuild their wait set and wrap every callback in a task on each
+wake-up: about 0.2-0.3 ms of CPU per message on this class of machine, three times per sample
+along plant -> ESO -> controller -> plant. The subscriptions and the timer on that path are
+created in :data:`HOT` callback groups (:class:`HotGroup`), which no rclpy executor runs
+(``can_execute`` is False); :class:`HotLoop` waits on exactly those entities with one rcl wait set
+and calls their callbacks directly, taking every message that is waiting. Parameter services,
+other timers and the rest of the node are spun by a ``SingleThreadedExecutor`` in a background
+thread, as usual (so ``ros2 param set`` and the on-set callbacks work unchanged).
+
+Used by :func:`pneumatic_control.ros_params.run_node` when the node has hot entities.
+"""
+from __future__ import annotations
+
+import threading
+from typing import Any
+
+from rclpy.callback_groups import CallbackGroup
+from rclpy.exceptions import InvalidHandle
+from rclpy.guard_condition import GuardCondition
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+from rclpy.signals import SignalHandlerGuardCondition
+
+
+class HotGroup(CallbackGroup):
+    """A callback group that rclpy executors leave alone: :class:`HotLoop` serves it."""
+
+    def can_execute(self, entity: Any) -> bool:
+        return False
+
+    def beginning_execution(self, entity: Any) -> bool:
+        return False
+
+    def ending_execution(self, entity: Any) -> None:
+        pass
+
+
+class HotLoop:
+    """Serve the subscriptions and timers of ``node`` that are in a :class:`HotGroup`.
+
+    Args:
+        node: the node (its other entities are left to an executor).
+        timeout_sec: the longest wait before entities are looked up again, s (new hot timers or
+            subscriptions are picked up within it).
+    """
+
+    def __init__(self, node: Any, *, timeout_sec: float = 0.1) -> None:
+        self.node = node
+        self.context = node.context
+        self.timeout_ns = int(timeout_sec * 1e9)
+        self._wake = GuardCondition(None, None, context=self.context)
+        self._sigint = SignalHandlerGuardCondition(context=self.context)
+        self.context.on_shutdown(self.wake)
+        self._stop = threading.Event()
+
+    def wake(self) -> None:
+        """Make the loop look again (after a new hot entity, or to stop)."""
+        try:
+            self._wake.trigger()
+        except InvalidHandle:
+            pass
+
+    def stop(self) -> None:
+        self._stop.set()
+        self.wake()
+
+    def _entities(self) -> tuple[list, list]:
+        subs = [s for s in self.node.subscriptions if isinstance(s.callback_group, HotGroup)]
+        timers = [t for t in self.node.timers if isinstance(t.callback_group, HotGroup)]
+        return subs, timers
+
+    def spin(self) -> None:
+        """Run until the context shuts down or :meth:`stop` (SIGINT stops it via rclpy's handler)."""
+        ws = None
+        size = None
+        while self.context.ok() and not self._stop.is_set():
+            subs, timers = self._entities()  # a callback may have added or destroyed some
+            if ws is None or (len(subs), len(timers)) != size:
+                size = (len(subs), len(timers))
+                ws = _rclpy.WaitSet(len(subs), 2, len(timers), 0, 0, 0, self.context.handle)
+            ws.clear_entities()
+            for s in subs:
+                ws.add_subscription(s.handle)
+            for t in timers:
+                ws.add_timer(t.handle)
+            ws.add_guard_condition(self._wake.handle)
+            ws.add_guard_condition(self._sigint.handle)
+            ws.wait(self.timeout_ns)
+            if self._stop.is_set() or not self.context.ok():
+                break
+            if timers:
+                ready_t = ws.get_ready_entities("timer")
+                for t in timers:
+                    if t.handle.pointer in ready_t:
+                        try:
+                            with t.handle:
+                                t.handle.call_timer()
+                        except (InvalidHandle, RuntimeError):  # cancelled or destroyed meanwhile
+                            continue
+                        t.callback()
+            ready_s = ws.get_ready_entities("subscription")
+            for s in subs:
+                if s.handle.pointer not in ready_s:
+                    continue
+                while True:
+                    try:
+                        with s.handle:
+                            got = s.handle.take_message(s.msg_type, s.raw)
+                    except InvalidHandle:
+                        break
+                    if got is None:
+                        break
+                    s.callback(got[0])
+
+    def close(self) -> None:
+        for gc in (self._sigint, self._wake):
+            try:
+                gc.destroy()
+            except (InvalidHandle, ValueError):
+                pass
