@@ -180,3 +180,18 @@ def test_recorder_never_overwrites_without_force(recorded_bag, tool):
     rc, err = pr.finish()
     assert rc == 2 and "exists; not overwriting it (pass --force" in err
     assert {p.name: p.read_bytes() for p in bag_dir.iterdir()} == before
+
+
+def test_pneumatic_record_cli_with_duration(tmp_path, tool, contract_publisher, count_window):
+    out = tmp_path / "cli"
+    pr = tool("pneumatic_control.cli", "record", out, "--namespace", NS, "--duration", "3",
+              "--topics", "measurement", "--meta", "case=1")
+    assert pr.wait_line("recording ") == f"recording {out}"
+    pub = contract_publisher(NS, topics=["measurement"])
+    assert pr.wait_line("matched ") == "matched 1 topics"
+    pub.wait_matched()
+    assert pub.publish(100, warmup=0).acked
+    rc, err = pr.finish()  # stops by itself after --duration
+    assert rc == 0, err
+    assert count_window(out) == {"measurement": 100}
+    assert open_bag(out).run_info["case"] == "1"

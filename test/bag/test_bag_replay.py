@@ -11,7 +11,6 @@ import pytest
 from pneumatic_control.bag import replay
 from pneumatic_control.bag.reader import open_bag
 from pneumatic_control.errors import UsageError
-from pneumatic_msgs_py import topics as tp
 
 TICKS = 400  # 2 s at 200 Hz, 7 topics
 
