@@ -163,12 +163,13 @@ class _Monitor:
                 else:
                     os.environ[k] = v
         self.received: dict[str, list[tuple[int, bytes]]] = {t.name: [] for t in MONITORED}
-        self.subs = {
-            t.name: self.node.create_subscription(
-                t.msg_type, t.name, _never_called,
-                QoSProfile(history=t.qos.history, depth=1000, reliability=t.qos.reliability,
-                           durability=t.qos.durability), raw=True)
-            for t in MONITORED}
+        self._qos = {t.name: QoSProfile(history=t.qos.history, depth=1000, reliability=t.qos.reliability,
+                                        durability=t.qos.durability) for t in MONITORED}
+        # measurement last (open_gate): the plant starts when it has every subscriber, so the
+        # monitor's other readers are matched before the first sample
+        self.subs = {t.name: self.node.create_subscription(t.msg_type, t.name, _never_called,
+                                                           self._qos[t.name], raw=True)
+                     for t in MONITORED if t is not tp.MEASUREMENT}
         self.poll_interval = float(poll_interval)
         self._lock = threading.Lock()
         self._stop = threading.Event()
@@ -190,6 +191,23 @@ class _Monitor:
                         box.append((info.get("received_timestamp") or time.time_ns(), data))
                         n += 1
         return n
+
+    def unmatched(self, subscribers: Mapping[str, int]) -> list[str]:
+        """Topics not ready yet: no publisher matched to our reader, or (graph view) fewer
+        subscribers than ``subscribers[topic]`` besides the monitor."""
+        out = [n for n, sub in self.subs.items() if sub.get_publisher_count() < 1]
+        for name, need in subscribers.items():
+            have = self.node.count_subscribers(self.node.resolve_topic_name(name)) - (name in self.subs)
+            if have < need:
+                out.append(f"{name} ({have} of {need} subscribers)")
+        return out
+
+    def open_gate(self) -> None:
+        """Subscribe to ``measurement`` (the plant counts this subscriber before it starts)."""
+        t = tp.MEASUREMENT
+        with self._lock:
+            self.subs[t.name] = self.node.create_subscription(t.msg_type, t.name, _never_called,
+                                                              self._qos[t.name], raw=True)
 
     def _run(self) -> None:
         while not self._stop.wait(self.poll_interval):
@@ -372,6 +390,21 @@ def run_graph(case: str, controller: str, *, duration: float, seed: int = 0, pre
                                      f"{_last_line(logs / (name + '.log'))}")
 
         deadline = time.monotonic() + start_timeout
+        need = {tp.VALVE_COMMAND.name: 1, tp.REFERENCE.name: 1}
+        if controller == "bsmc":
+            need[tp.ESTIMATE.name] = 1
+        while True:  # every reader matched (ours, the recorder's, the controller's) before the start
+            check_alive("while the graph connects")
+            missing = monitor.unmatched(need)
+            if recorder is not None and b"matched" not in (logs / "recorder.log").read_bytes():
+                missing.append("recorder")
+            if not missing:
+                break
+            if time.monotonic() > deadline:
+                raise GraphError(f"graph not connected within {start_timeout:g} s: waiting for "
+                                 f"{', '.join(missing)} (logs: {logs})")
+            time.sleep(0.05)
+        monitor.open_gate()
         while monitor.count(tp.MEASUREMENT.name) == 0:
             check_alive("before the first measurement")
             if time.monotonic() > deadline:
@@ -379,14 +412,20 @@ def run_graph(case: str, controller: str, *, duration: float, seed: int = 0, pre
             time.sleep(0.05)
         # the run itself: plant time, with a generous allowance for a loaded machine
         deadline = time.monotonic() + 2.0 * duration + 30.0
-        while not (monitor.count(tp.MEASUREMENT.name) >= n_samples and monitor.count(tp.TIMING.name) >= n_samples
-                   and monitor.count(tp.VALVE_COMMAND.name) >= n_samples):
+        while monitor.count(tp.MEASUREMENT.name) < n_samples:
             check_alive("during the run")
             if time.monotonic() > deadline:
-                if monitor.count(tp.MEASUREMENT.name) >= n_samples:
-                    break  # some commands never came: that is a result, not a failure
                 raise GraphError(f"run incomplete: {monitor.count(tp.MEASUREMENT.name)} of {n_samples} "
                                  f"measurements (logs: {logs})")
+            time.sleep(0.05)
+        # then the answers to the last samples; what has not come after 2 s quiet never will
+        last, quiet_since = -1, time.monotonic()
+        while True:
+            counts = tuple(monitor.count(t.name) for t in MONITORED)
+            if min(counts) >= n_samples or time.monotonic() - quiet_since > 2.0:
+                break
+            if counts != last:
+                last, quiet_since = counts, time.monotonic()
             time.sleep(0.05)
         info = monitor.topic_info()
         exits = _stop(procs, grace)

@@ -1,0 +1,123 @@
+"""``pneumatic run``: the ROS 2 graph, headless, for one case (:func:`pneumatic_control.harness.run_graph`)."""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+
+from pneumatic_control.errors import UsageError
+
+
+def _fmt(v: float, spec: str = ".3f") -> str:
+    return "nan" if v is None or not math.isfinite(v) else format(v, spec)
+
+
+def timing_table(t: dict[str, float]) -> str:
+    """The loop-timing summary as aligned lines, every number with its unit."""
+    rows = [
+        ("measurement rate", f"{_fmt(t.get('rate_hz', math.nan), '.2f')} Hz "
+                             f"(nominal {_fmt(t.get('nominal_rate_hz', math.nan), 'g')} Hz)"),
+        ("command latency p50 / p99 / max",
+         f"{_fmt(t.get('latency_p50_ms', math.nan))} / {_fmt(t.get('latency_p99_ms', math.nan))} / "
+         f"{_fmt(t.get('latency_max_ms', math.nan))} ms"),
+        ("late commands (missed next tick)",
+         f"{int(t.get('late_commands', 0))} of {int(t.get('timing_rows', 0))} "
+         f"({100.0 * t.get('late_fraction', math.nan):.3f} %), {int(t.get('lost_commands', 0))} never came"),
+        ("timer period std / p99 / max",
+         f"{_fmt(t.get('period_std_ms', math.nan))} / {_fmt(t.get('period_p99_ms', math.nan))} / "
+         f"{_fmt(t.get('period_max_ms', math.nan))} ms"),
+        ("timer jitter p99 |period - Ts|", f"{_fmt(t.get('jitter_p99_ms', math.nan))} ms"),
+        ("stalls (period > 2 Ts)", f"{int(t.get('stalls', 0))}, "
+                                   f"{int(t.get('catch_up_samples', 0))} samples caught up"),
+        ("missing measurements", f"{int(t.get('missing_samples', 0))} of {int(t.get('measurements', 0))}"),
+    ]
+    w = max(len(a) for a, _ in rows)
+    return "\n".join(f"  {a:<{w}}  {b}" for a, b in rows)
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    from pneumatic_control.cli_sim import metrics_table
+    from pneumatic_control.harness import run_graph
+    from pneumatic_control.scenarios import get_scenario
+
+    sc = get_scenario(args.case)
+    if not (args.duration > 0 and math.isfinite(args.duration)):
+        raise UsageError(f"--duration must be > 0 s, got {args.duration}")
+    if args.record is not None and Path(args.record).exists() and not args.force:
+        raise UsageError(f"{args.record} exists; use --force to replace it")
+    res = run_graph(sc.name, args.controller, duration=args.duration, seed=args.seed, preset=args.preset,
+                    rate_hz=args.rate, namespace=args.namespace, domain_id=args.domain_id,
+                    record_dir=args.record, record_force=args.force)
+    if args.json:
+        print(json.dumps(res.to_dict(), indent=2, default=str))
+        return 0 if res.clean_stop else 1
+    print(f"case {sc.name}: {sc.title}")
+    print(f"controller {res.controller}, preset {res.preset}, seed {res.seed}; {res.duration:g} s at "
+          f"{res.rate_hz:g} Hz over ROS 2 (namespace {res.namespace}, ROS_DOMAIN_ID {res.domain_id}, "
+          f"localhost only); {res.wall_s:.1f} s wall")
+    print(f"tracking ({int(len(res.arrays['t']))} samples)")
+    print(metrics_table(res.metrics))
+    print("loop timing")
+    print(timing_table(res.timing))
+    stops = ", ".join(f"{n.name} {n.stop_s:.2f} s ({n.signal}, status {n.returncode}"
+                      f"{', TRACEBACK' if n.traceback else ''})" for n in res.nodes)
+    print(f"stopped: {stops}")
+    if res.bag:
+        print(f"bag: {res.bag}")
+    if not res.clean_stop:
+        print("pneumatic run: warning: not every node stopped cleanly on SIGINT; logs: "
+              + ", ".join(n.log for n in res.nodes if n.signal != 'SIGINT' or n.traceback or n.returncode),
+              file=sys.stderr)
+        return 1
+    return 0
+
+
+def _positive(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not (math.isfinite(v) and v > 0):
+        raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {text}")
+    return v
+
+
+def _domain(text: str) -> int:
+    from pneumatic_control.ros_env import DOMAIN_RANGE
+
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    if not 0 <= v <= 232:
+        raise argparse.ArgumentTypeError(f"must be in 0..232 (default: random in {DOMAIN_RANGE}), got {v}")
+    return v
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    """Add ``pneumatic run``."""
+    from pneumatic_control.controllers import CONTROLLER_NAMES
+
+    p = sub.add_parser(
+        "run", help="run a case over ROS 2 (plant, ESO, controller, reference as processes)",
+        description="Start the node graph headless (one process per node, as `ros2 run` would), run "
+                    "one case, stop every node with SIGINT and print the tracking metrics of "
+                    "`pneumatic simulate` plus the loop timing. DDS stays on this host "
+                    "(ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST) on a ROS_DOMAIN_ID of its own.")
+    p.add_argument("--case", default="1", help="sim, 1, 2, 3 or 4 (default 1)")
+    p.add_argument("--controller", default="bsmc", choices=CONTROLLER_NAMES)
+    p.add_argument("--preset", default=None, help="gain preset (default: the case's)")
+    p.add_argument("--duration", type=_positive, default=20.0, metavar="S",
+                   help="s of plant time (default 20 s)")
+    p.add_argument("--seed", type=int, default=0, help="pressure-noise seed (default 0)")
+    p.add_argument("--rate", type=_positive, default=200.0, metavar="HZ", help="sample rate (default 200 Hz)")
+    p.add_argument("--namespace", default="/", help="namespace of the graph (default /)")
+    p.add_argument("--domain-id", type=_domain, default=None, metavar="N",
+                   help="ROS_DOMAIN_ID of the run (default: a random free-looking one)")
+    p.add_argument("--record", type=Path, default=None, metavar="OUT_DIR",
+                   help="also record every topic into this rosbag2 (MCAP) directory")
+    p.add_argument("--force", action="store_true", help="replace an existing --record directory")
+    p.add_argument("--json", action="store_true", help="print exact figures as JSON")
+    p.set_defaults(func=cmd_run)
