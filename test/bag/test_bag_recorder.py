@@ -184,7 +184,7 @@ def test_recorder_never_overwrites_without_force(recorded_bag, tool):
 
 def test_pneumatic_record_cli_with_duration(tmp_path, tool, contract_publisher, count_window):
     out = tmp_path / "cli"
-    pr = tool("pneumatic_control.cli", "record", out, "--namespace", NS, "--duration", "3",
+    pr = tool("pneumatic_control.cli", "record", out, "--namespace", NS, "--duration", "6",
               "--topics", "measurement", "--meta", "case=1")
     assert pr.wait_line("recording ") == f"recording {out}"
     pub = contract_publisher(NS, topics=["measurement"])
