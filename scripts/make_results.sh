@@ -42,6 +42,11 @@ if [ "${1:-}" != "--no-tune" ]; then
     run $PN tune $args --quiet
   done
 fi
+cat <<'BW'
+
+## The one-number design (`bandwidth-100`: all three BSMC poles at -100 rad/s, w_o = 100 rad/s)
+BW
+for c in 1 2 3 4 sim; do run $PN simulate --case $c --preset bandwidth-100; done
 cat <<'SPEED'
 
 ## Speed of the offline simulator (issue 2)
