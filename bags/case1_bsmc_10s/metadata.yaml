@@ -4,9 +4,9 @@ rosbag2_bagfile_information:
   relative_file_paths:
   - case1_bsmc_10s_0.mcap
   duration:
-    nanoseconds: 9973419508
+    nanoseconds: 9995525025
   starting_time:
-    nanoseconds_since_epoch: 1797053916240036620
+    nanoseconds_since_epoch: 1797054469676766594
   message_count: 14000
   topics_with_message_count:
   - topic_metadata:
@@ -168,9 +168,9 @@ rosbag2_bagfile_information:
   files:
   - path: case1_bsmc_10s_0.mcap
     starting_time:
-      nanoseconds_since_epoch: 1797053916240036620
+      nanoseconds_since_epoch: 1797054469676766594
     duration:
-      nanoseconds: 9973419508
+      nanoseconds: 9995525025
     message_count: 14000
   custom_data:
     pneumatic_control.namespace: /

@@ -4,9 +4,9 @@ rosbag2_bagfile_information:
   relative_file_paths:
   - case1_pid_10s_0.mcap
   duration:
-    nanoseconds: 9974357948
+    nanoseconds: 9995965564
   starting_time:
-    nanoseconds_since_epoch: 1797053933016872659
+    nanoseconds_since_epoch: 1797054484828352561
   message_count: 14000
   topics_with_message_count:
   - topic_metadata:
@@ -168,9 +168,9 @@ rosbag2_bagfile_information:
   files:
   - path: case1_pid_10s_0.mcap
     starting_time:
-      nanoseconds_since_epoch: 1797053933016872659
+      nanoseconds_since_epoch: 1797054484828352561
     duration:
-      nanoseconds: 9974357948
+      nanoseconds: 9995965564
     message_count: 14000
   custom_data:
     pneumatic_control.namespace: /

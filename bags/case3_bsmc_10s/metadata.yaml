@@ -4,9 +4,9 @@ rosbag2_bagfile_information:
   relative_file_paths:
   - case3_bsmc_10s_0.mcap
   duration:
-    nanoseconds: 9978543926
+    nanoseconds: 9995427987
   starting_time:
-    nanoseconds_since_epoch: 1797053949733692850
+    nanoseconds_since_epoch: 1797054501614999161
   message_count: 14000
   topics_with_message_count:
   - topic_metadata:
@@ -168,9 +168,9 @@ rosbag2_bagfile_information:
   files:
   - path: case3_bsmc_10s_0.mcap
     starting_time:
-      nanoseconds_since_epoch: 1797053949733692850
+      nanoseconds_since_epoch: 1797054501614999161
     duration:
-      nanoseconds: 9978543926
+      nanoseconds: 9995427987
     message_count: 14000
   custom_data:
     pneumatic_control.namespace: /

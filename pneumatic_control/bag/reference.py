@@ -23,11 +23,8 @@ REFERENCE_RUNS: dict[str, tuple[str, str, float]] = {
     "case1_pid_10s": ("1", "pid", 10.0),
     "case3_bsmc_10s": ("3", "bsmc", 10.0),
 }
-#: s the plant waits after its subscribers matched: DDS discovery between the recorder and the
-#: eso/controller publishers can take ~2 s on a loaded 2-core machine, and a volatile reader
-#: gets nothing sent before it matched (run_graph only waits for measurement's subscribers).
-START_DELAY = 4.0
-#: Runs tried per bag before giving up on a complete one (every topic duration * 200 samples).
+#: Runs tried per bag before giving up on a complete one (every topic duration * 200 samples;
+#: run_graph starts the run once the recorder matched every topic, so the first one should do).
 ATTEMPTS = 3
 #: Size limit of one reference bag, bytes.
 MAX_BYTES = 5_000_000
@@ -57,7 +54,7 @@ def make(out: Path, *, force: bool, names: Sequence[str] | None = None) -> list[
         want = int(round(duration * 200.0))
         for attempt in range(1, ATTEMPTS + 1):
             res = run_graph(case, controller, duration=duration, seed=0, record_dir=bag_dir,
-                            record_force=force or attempt > 1, start_delay=START_DELAY)
+                            record_force=force or attempt > 1)
             bag = open_bag(bag_dir)
             short = {t: c for t, c in bag.counts.items() if c != want}
             if not short:

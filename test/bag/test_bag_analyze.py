@@ -132,9 +132,8 @@ def test_replay_reference_bag_delivers_every_message(listener, tool):
 def live_run(tmp_path_factory):
     from pneumatic_control.harness import run_graph
     out = tmp_path_factory.mktemp("live") / "case1_bsmc"
-    # start_delay: the recording window opens once DDS discovery between the recorder and every
-    # publisher is done (run_graph itself only waits for measurement's subscribers)
-    res = run_graph("1", "bsmc", duration=10.0, seed=0, record_dir=out, start_delay=4.0)
+    # run_graph opens the recording window once the recorder printed "matched 7 topics"
+    res = run_graph("1", "bsmc", duration=10.0, seed=0, record_dir=out)
     return res, out
 
 
