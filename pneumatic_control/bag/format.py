@@ -261,15 +261,3 @@ def join_topic(namespace: str, name: str) -> str:
     """Absolute topic name of contract topic ``name`` in ``namespace`` (``/`` or ``/ns``)."""
     ns = "/" + namespace.strip("/") if namespace.strip("/") else ""
     return f"{ns}/{name}"
-
-
-def ensure_bag_dir(path: Path) -> Path:
-    """Resolve a user-given bag path: a bag directory, or an ``.mcap`` file inside one.
-
-    Raises:
-        BagError: nothing at ``path``.
-    """
-    p = Path(path)
-    if not p.exists():
-        raise BagError(f"{p}: no such file or directory")
-    return p
