@@ -140,8 +140,8 @@ class ParameterTable:
                 got = overrides[s.name].value if s.name in overrides else None
                 raise UsageError(f"parameter {s.name} must be a {s.kind.__name__}, got {got!r}") from None
             except InvalidParameterValueException as exc:
-                reason = str(exc).split("Reason: ", 1)[-1]
-                raise UsageError(f"parameter {s.name}: {reason}") from None
+                reason = str(exc).split("Reason: ", 1)[-1].removesuffix(f": {s.name}")
+                raise UsageError(reason if s.name in reason else f"parameter {s.name}: {reason}") from None
             self.values[s.name] = p.value
         return {s.name: self.values[s.name] for s in specs}
 

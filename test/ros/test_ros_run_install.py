@@ -1,0 +1,131 @@
+"""``ros2 run`` resolution after a pip install (non-editable) into a venv prefix.
+
+The prefix is a fresh venv that shares the ROS wheels of the project's venv (its site-packages
+and lib/ entries are symlinks, so the wheels' bootstrapper finds its libraries under sys.prefix as
+in a real venv). The package is installed into it with pip; each executable is then resolved the
+way ``ros2 run pneumatic_control <exe>`` does -- ament_index_python's package prefix, then
+``lib/pneumatic_control/<exe>`` -- and the four are started as a graph, with ``--ros-args``.
+"""
+from __future__ import annotations
+
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from rostest_helpers import REPO, child_env
+
+pytestmark = pytest.mark.ros
+
+EXES = ("plant_node", "eso_node", "controller_node", "reference_node")
+SOURCES = ("setup.py", "setup.cfg", "package.xml", "resource", "scripts", "config",
+           "pneumatic_control", "pneumatic_sim", "pneumatic_msgs_py")
+
+
+def _venv_like_ours(prefix: Path) -> None:
+    base = Path(sys.prefix)
+    subprocess.run([sys.executable, "-m", "venv", "--without-pip", str(prefix)], check=True)
+    py = f"python{sys.version_info.major}.{sys.version_info.minor}"
+    site = prefix / "lib" / py / "site-packages"
+    for e in (base / "lib" / py / "site-packages").iterdir():
+        if not e.name.startswith(("pneumatic_", "__pycache__")) and not (site / e.name).exists():
+            (site / e.name).symlink_to(e)
+    for e in (base / "lib").iterdir():
+        if e.name not in (py, "pneumatic_control") and not (prefix / "lib" / e.name).exists():
+            (prefix / "lib" / e.name).symlink_to(e)
+
+
+@pytest.fixture(scope="module")
+def prefix(tmp_path_factory) -> Path:
+    root = tmp_path_factory.mktemp("install")
+    src = root / "src"
+    for name in SOURCES:
+        p = REPO / name
+        if p.is_dir():
+            shutil.copytree(p, src / name, ignore=shutil.ignore_patterns("__pycache__", "*.pyc"))
+        else:
+            src.mkdir(exist_ok=True)
+            shutil.copy2(p, src / name)
+    pfx = root / "venv"
+    _venv_like_ours(pfx)
+    r = subprocess.run([sys.executable, "-m", "pip", "install", "-q", "--no-deps", "--no-build-isolation",
+                        "--no-index", "--prefix", str(pfx), str(src)], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr[-2000:]
+    return pfx
+
+
+def _env(domain_id: int, pfx: Path) -> dict[str, str]:
+    env = child_env(domain_id)
+    env.pop("PYTHONPATH", None)  # the installed copy, not the checkout
+    env.pop("_ROS_WHEELS_BOOTSTRAP_COMPLETE", None)
+    env.pop("LD_LIBRARY_PATH", None)
+    env["AMENT_PREFIX_PATH"] = os.pathsep.join([str(pfx), sys.prefix])
+    env["PATH"] = "/usr/bin:/bin"  # the launchers must not depend on a python3 on PATH
+    return env
+
+
+def test_install_layout_and_resolution(prefix, monkeypatch):
+    from ament_index_python.packages import get_package_prefix, get_package_share_directory
+
+    monkeypatch.setenv("AMENT_PREFIX_PATH", os.pathsep.join([str(prefix), sys.prefix]))
+    assert Path(get_package_prefix("pneumatic_control")) == prefix
+    share = Path(get_package_share_directory("pneumatic_control"))
+    assert (share / "package.xml").is_file()
+    assert sorted(p.name for p in (share / "config").glob("*.yaml")) == sorted(
+        p.name for p in (REPO / "config").glob("*.yaml"))
+    for exe in EXES:
+        path = Path(get_package_prefix("pneumatic_control")) / "lib" / "pneumatic_control" / exe
+        assert path.is_file() and os.access(path, os.X_OK), path
+
+
+def test_ros2_run_executables_run_the_graph(prefix, domain_id, tmp_path):
+    from ament_index_python.packages import get_package_prefix
+
+    env = _env(domain_id, prefix)
+    os.environ["AMENT_PREFIX_PATH"], old = env["AMENT_PREFIX_PATH"], os.environ.get("AMENT_PREFIX_PATH")
+    try:
+        lib = Path(get_package_prefix("pneumatic_control")) / "lib" / "pneumatic_control"
+    finally:
+        if old is None:
+            os.environ.pop("AMENT_PREFIX_PATH")
+        else:
+            os.environ["AMENT_PREFIX_PATH"] = old
+    r = subprocess.run([str(prefix / "bin" / "python3"), "-c", "import pneumatic_control; print(pneumatic_control.__file__)"],
+                       env=env, capture_output=True, text=True, timeout=60, cwd=tmp_path)
+    assert r.stdout.strip().startswith(str(prefix)), r.stdout + r.stderr
+    args = {"plant_node": ["-p", "duration:=1.0", "-p", "wait_for_subscribers:=3", "-p", "case:=2"],
+            "controller_node": ["-p", "controller:=pid", "-p", "case:=2"],
+            "eso_node": ["-p", "case:=2"], "reference_node": ["-p", "case:=2"]}
+    procs, logs = {}, {}
+    try:
+        for exe in EXES:
+            logs[exe] = tmp_path / f"{exe}.log"
+            with open(logs[exe], "wb") as f:
+                procs[exe] = subprocess.Popen([str(lib / exe), "--ros-args", *args[exe]], env=env,
+                                              stdout=f, stderr=subprocess.STDOUT, cwd=tmp_path)
+        deadline = time.monotonic() + 60.0
+        while b"finished: 200 samples" not in logs["plant_node"].read_bytes():
+            assert time.monotonic() < deadline, logs["plant_node"].read_text()
+            assert all(p.poll() is None for p in procs.values()), {e: logs[e].read_text() for e in EXES}
+            time.sleep(0.1)
+        time.sleep(0.5)  # the last command
+        t0 = time.monotonic()
+        for p in procs.values():
+            p.send_signal(signal.SIGINT)
+        for exe, p in procs.items():
+            assert p.wait(timeout=5.0) == 0, logs[exe].read_text()
+        assert time.monotonic() - t0 < 2.0
+    finally:
+        for p in procs.values():
+            if p.poll() is None:
+                p.kill()
+                p.wait()
+    for exe in EXES:
+        text = logs[exe].read_text()
+        assert "Traceback" not in text, text
+    assert "200 samples, 200 commands" in logs["plant_node"].read_text()
