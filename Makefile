@@ -11,7 +11,7 @@ export AMENT_PREFIX_PATH := $(abspath $(VENV))
 # Loopback-only network namespace for anything that starts ROS nodes (see scripts/isolated).
 ISOLATE := scripts/isolated
 
-.PHONY: install run test test-core bench compare results clean
+.PHONY: install run test test-core bench bench-record reference-bags compare results clean
 
 SOURCES := $(shell find pneumatic_control pneumatic_sim pneumatic_msgs_py -name '*.py' 2>/dev/null)
 
@@ -44,6 +44,17 @@ bench: $(STAMP)
 	$(PY) bench/bench_sim.py
 	$(ISOLATE) $(PY) bench/bench_loop.py
 	$(ISOLATE) $(PY) bench/bench_record.py
+
+bench-record: $(STAMP)
+	$(ISOLATE) $(PY) bench/bench_record.py
+
+# The small reference bags in bags/ (test fixtures), from the live graph.
+reference-bags: $(STAMP)
+	$(ISOLATE) scripts/make_reference_bags.sh --force
+
+# docs/RESULTS.md from the commands it quotes.
+results: $(STAMP)
+	scripts/make_results.sh
 
 clean:
 	rm -rf $(VENV) build *.egg-info out .pytest_cache
