@@ -76,4 +76,5 @@ for case in ("sim", "1", "2", "3", "4"):
 PYEOF
 } > "$tmp"
 mv "$tmp" "$out"
+chmod 644 "$out"
 echo "wrote $out"
