@@ -286,7 +286,8 @@ def run_graph(case: str, controller: str, *, duration: float, seed: int = 0, pre
               params_file: str | Path | None = None, record_dir: str | Path | None = None,
               record_force: bool = False, env: Mapping[str, str] | None = None, domain_id: int | None = None,
               start_delay: float = 0.5, start_timeout: float = 60.0, grace: float = 2.0,
-              log_dir: str | Path | None = None, python: str = sys.executable) -> RunResult:
+              log_dir: str | Path | None = None, python: str = sys.executable,
+              rt_priority: int | None = None) -> RunResult:
     """Start the graph, run one case for ``duration`` s of plant time, stop it, measure it.
 
     Args:
@@ -310,6 +311,8 @@ def run_graph(case: str, controller: str, *, duration: float, seed: int = 0, pre
         log_dir: where the processes' logs go (default: a temporary directory, removed unless
             a process failed).
         python: interpreter of the node processes.
+        rt_priority: run the four nodes with SCHED_FIFO at this priority (1-99; needs
+            CAP_SYS_NICE, else they warn and run normally). None: the normal scheduler.
 
     Raises:
         UsageError: bad arguments (unknown case or controller, duration <= 0).
@@ -335,6 +338,12 @@ def run_graph(case: str, controller: str, *, duration: float, seed: int = 0, pre
     root = str(Path(__file__).resolve().parent.parent)  # works from a checkout and an install
     env["PYTHONPATH"] = os.pathsep.join([root] + [p for p in env.get("PYTHONPATH", "").split(os.pathsep) if p])
     dom = int(env["ROS_DOMAIN_ID"])
+    node_env = dict(env)
+    if rt_priority is not None:
+        if not 1 <= int(rt_priority) <= 99:
+            raise UsageError(f"rt_priority must be in 1..99, got {rt_priority}")
+        from pneumatic_control.ros_params import RT_PRIORITY_ENV
+        node_env[RT_PRIORITY_ENV] = str(int(rt_priority))
     n_samples = int(round(duration * rate_hz))
     subscribers = 4 + (record_dir is not None)
     common = {"case": sc.name}
@@ -379,7 +388,7 @@ def run_graph(case: str, controller: str, *, duration: float, seed: int = 0, pre
                                                       str(params_file) if params_file else None)
             f = open(logs / f"{name}.log", "wb")
             files.append(f)
-            procs[name] = subprocess.Popen(cmd, env=env, stdout=f, stderr=subprocess.STDOUT,
+            procs[name] = subprocess.Popen(cmd, env=node_env, stdout=f, stderr=subprocess.STDOUT,
                                            stdin=subprocess.DEVNULL, preexec_fn=_pdeathsig)
         everyone = dict(procs, **({"recorder": recorder} if recorder else {}))
 

@@ -281,6 +281,7 @@ def run_node(factory: Callable[..., Any], prog: str, args: Sequence[str] | None 
     except UsageError as exc:
         print(f"{prog}: error: {exc}", file=sys.stderr, flush=True)
         return EXIT_USAGE
+    _realtime(prog)
     try:
         rclpy.init(args=argv)
     except Exception as exc:  # rcl refused the arguments (RCLError has no public class)
@@ -328,6 +329,25 @@ def run_node(factory: Callable[..., Any], prog: str, args: Sequence[str] | None 
         node.destroy_node()
         rclpy.try_shutdown()
     return 0
+
+
+#: Environment variable: SCHED_FIFO priority (1-99) for the node process, set before rclpy starts
+#: its threads (so the DDS threads inherit it). Unset: the normal scheduler.
+RT_PRIORITY_ENV = "PNEUMATIC_RT_PRIORITY"
+
+
+def _realtime(prog: str) -> None:
+    text = os.environ.get(RT_PRIORITY_ENV, "").strip()
+    if not text:
+        return
+    try:
+        prio = int(text)
+        if not 1 <= prio <= 99:
+            raise ValueError(f"must be 1..99, got {prio}")
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(prio))
+    except (ValueError, OSError) as exc:  # not permitted here: run with the normal scheduler
+        print(f"{prog}: warning: {RT_PRIORITY_ENV}={text!r} not applied ({exc}); normal scheduling",
+              file=sys.stderr, flush=True)
 
 
 def _spin_quietly(executor: Any) -> None:
