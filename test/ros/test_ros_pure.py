@@ -1,0 +1,94 @@
+"""Pure parts of the graph (no rclpy): sample matching, reference extrapolation, plant command
+bookkeeping and the run metrics."""
+from __future__ import annotations
+
+import itertools
+import math
+
+import numpy as np
+import pytest
+
+from pneumatic_control.nodes.matching import ReferenceBuffer, SampleMatcher, extrapolate
+from pneumatic_control.run_metrics import arrays_from_samples, metrics_from_arrays
+from pneumatic_control.scenarios import get_scenario
+from pneumatic_msgs_py.samples import Command, Estimate, Measurement, Reference, Timing
+from pneumatic_sim.nodes.sampling import CommandTracker, SampleGrid
+
+TS = 5_000_000
+
+
+@pytest.mark.parametrize("case", ["1", "2", "3", "sim"])
+def test_extrapolation_matches_the_trajectory(case):
+    traj = get_scenario(case).reference
+    for t in (0.3, 1.7, 5.05):
+        got = extrapolate(traj.sample(t), 0.005)
+        want = traj.sample(t + 0.005)
+        assert got.position == pytest.approx(want.position, abs=1e-7)
+
+
+def test_reference_buffer_exact_and_nearest_earlier():
+    buf = ReferenceBuffer(4)
+    assert buf.at(0) is None
+    for k in range(6):
+        buf.add(k * TS, Reference(float(k), 1.0, 0.0, 0.0))
+    assert len(buf) == 4
+    assert buf.at(5 * TS) == (Reference(5.0, 1.0, 0.0, 0.0), True)
+    ref, exact = buf.at(7 * TS)
+    assert not exact and ref.position == pytest.approx(5.0 + 2 * 0.005)
+
+
+@pytest.mark.parametrize("order", list(itertools.permutations("mer")))
+def test_matcher_answers_once_whatever_the_arrival_order(order):
+    m = SampleMatcher(needs_estimate=True)
+    meas, est, ref = Measurement(0.1, 3e5, 3e5, 0.0), Estimate(0.1, 0, 0, 0, 0), Reference(0.2, 0, 0, 0)
+    out = []
+    for kind in order:
+        out += {"m": lambda: m.measurement(TS, meas), "e": lambda: m.estimate(TS, est),
+                "r": lambda: m.reference(TS, ref)}[kind]()
+    assert len(out) == 1 and out[0].stamp_ns == TS
+    assert out[0].exact_reference  # before its inputs, or waited for (empty buffer at start-up)
+    assert m.waited == int(order[-1] == "r")
+    assert m.measurement(TS, meas) == [] and m.stale == 1
+
+
+def test_pid_matcher_extrapolates_when_the_reference_is_behind():
+    m = SampleMatcher(needs_estimate=False)
+    m.reference(0, Reference(0.0, 1.0, 0.0, 0.0))
+    (r,) = m.measurement(TS, Measurement(0.0, 3e5, 3e5, 0.0))
+    assert not r.exact_reference and r.reference.position == pytest.approx(0.005)
+    assert m.extrapolated == 1
+
+
+def test_command_tracker_late_and_lost():
+    tr = CommandTracker()
+    for k in range(3):
+        tr.tick(k)
+        tr.published(k, k * TS, lateness=0.0, period=0.005)
+    (row0,) = tr.received(0, 1_000_000)  # before tick 1? no: tick(1) and tick(2) already ran
+    assert row0[1].command_late == 1.0 and row0[1].command_latency == pytest.approx(0.001)
+    rows = tr.received(2, 2 * TS + 500_000)  # 1 never came
+    assert [k for k, _ in rows] == [1, 2]
+    assert math.isnan(rows[0][1].command_latency) and rows[1][1].command_late == 0.0
+    assert (tr.answered, tr.lost, tr.late) == (2, 1, 2)
+
+
+def test_grid_index_and_due():
+    g = SampleGrid(1_000, 200.0)
+    assert g.stamp(3) == 1_000 + 3 * TS and g.index(g.stamp(3)) == 3 and g.index(g.stamp(3) + 1) is None
+    assert g.due(1_000 - 1) == -1 and g.due(1_000 + 2 * TS + 7) == 2
+
+
+def test_run_metrics_from_samples():
+    n = 200
+    meas = [(k * TS, Measurement(0.001 * (k % 2), 3e5, 3e5, 0.0)) for k in range(n)]
+    ref = [(k * TS, Reference(0.0, 0.0, 0.0, 0.0)) for k in range(n) if k != 5]
+    cmd = [(k * TS, Command(1.0, 1.0)) for k in range(n)]
+    tim = [(k * TS, Timing(0.001 if k != 7 else math.nan, float(k in (7, 9)), 1e-4, 0.005 + (0.02 if k == 50 else 0)))
+           for k in range(n)]
+    arrays = arrays_from_samples(meas, ref, cmd, tim, measurement_receive_ns=[s + 10 for s, _ in meas])
+    m, t = metrics_from_arrays(arrays, rate_hz=200.0)
+    assert len(arrays["t"]) == n - 1  # the sample without a reference is left out
+    assert m["rmse_m"] == pytest.approx(np.sqrt(0.5) * 1e-3, rel=0.02)
+    assert t["late_commands"] == 2 and t["lost_commands"] == 1 and t["late_fraction"] == pytest.approx(0.01)
+    assert t["latency_p50_ms"] == pytest.approx(1.0) and t["stalls"] == 1
+    assert t["rate_hz"] == pytest.approx(200.0) and t["missing_samples"] == 0
