@@ -8,6 +8,10 @@ Fast DDS on localhost, a domain of its own) and prints the measured measurement 
 latency p50/p99/max, late fraction, timer period jitter and stalls, plus the RMSE over ROS divided
 by the offline simulator's RMSE for the same case and seed. Targets: rate within 1 % of 200 Hz,
 latency p99 < 2.5 ms (goal 1.5 ms), < 0.1 % late, RMSE ratio <= 1.25.
+
+First it measures the machine itself (``--baseline`` s, no ROS): a bare Python loop sleeping to
+absolute 5 ms deadlines, and how late it wakes up. A virtual machine whose vCPUs are descheduled
+by the host shows stalls there that no ROS setting can remove; read the ROS figures against it.
 """
 from __future__ import annotations
 
@@ -17,6 +21,7 @@ import os
 import platform
 import shlex
 import sys
+import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
@@ -38,6 +43,28 @@ def machine() -> str:
             f"Python {platform.python_version()}, {platform.platform()}")
 
 
+def sleep_baseline(seconds: float, period: float = 0.005) -> dict[str, float]:
+    """Wake-up lateness of a bare ``time.sleep`` loop at absolute deadlines ``t0 + k period``.
+
+    Returns:
+        p50/p99/max lateness (ms), and how many wake-ups were more than 2.5 ms / 10 ms late.
+    """
+    n = max(1, int(round(seconds / period)))
+    t0 = time.monotonic()
+    late = []
+    for k in range(1, n + 1):
+        target = t0 + k * period
+        d = target - time.monotonic()
+        if d > 0:
+            time.sleep(d)
+        late.append(time.monotonic() - target)
+    late.sort()
+    pick = lambda q: late[min(n - 1, int(q * n))]  # noqa: E731
+    return {"wakeups": n, "late_p50_ms": 1e3 * pick(0.5), "late_p99_ms": 1e3 * pick(0.99),
+            "late_max_ms": 1e3 * late[-1], "over_2_5_ms": sum(x > 0.0025 for x in late),
+            "over_10_ms": sum(x > 0.010 for x in late)}
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--case", default="1")
@@ -47,8 +74,14 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--repeats", type=int, default=1)
     p.add_argument("--rt-priority", type=int, default=None, metavar="N",
                    help="run the nodes with SCHED_FIFO priority N (default: normal scheduler)")
+    p.add_argument("--catch-up", choices=("lockstep", "hold"), default="lockstep",
+                   help="plant_node's catch-up after its own late tick (default lockstep)")
+    p.add_argument("--baseline", type=float, default=10.0, metavar="S",
+                   help="s of the bare sleep-loop measurement of the machine first (default 10, 0 = skip)")
     p.add_argument("--json", action="store_true", help="also print every figure as JSON")
     a = p.parse_args(argv)
+    if a.repeats < 1 or not a.duration > 0 or a.baseline < 0:
+        p.error("--repeats must be >= 1, --duration > 0 s and --baseline >= 0 s")
     print(f"machine: {machine()}")
     print(f"command: {shlex.join([sys.executable] + sys.argv)}")
     try:
@@ -56,6 +89,14 @@ def main(argv: list[str] | None = None) -> int:
         print(f"load average before: {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}")
     except OSError:
         pass
+    base = None
+    if a.baseline > 0:
+        base = sleep_baseline(a.baseline)
+        print(f"machine baseline (bare 200 Hz sleep loop, {a.baseline:g} s, no ROS): wake-up lateness "
+              f"p50 {base['late_p50_ms']:.3f} ms, p99 {base['late_p99_ms']:.3f} ms, max "
+              f"{base['late_max_ms']:.3f} ms; {base['over_2_5_ms']} of {base['wakeups']} > 2.5 ms, "
+              f"{base['over_10_ms']} > 10 ms", flush=True)
+    print(f"plant catch-up after its own late ticks: {a.catch_up}")
     print(f"scheduling: {'SCHED_FIFO priority %d for the four nodes' % a.rt_priority if a.rt_priority else 'normal (SCHED_OTHER)'}")
     sc = get_scenario(a.case)
     offline = simulate(sc, a.controller, seed=a.seed, duration=a.duration).metrics
@@ -63,7 +104,8 @@ def main(argv: list[str] | None = None) -> int:
           f"RMSE {offline['rmse_m'] * 1e3:.4f} mm")
     rows = []
     for i in range(a.repeats):
-        res = run_graph(sc.name, a.controller, duration=a.duration, seed=a.seed, rt_priority=a.rt_priority)
+        res = run_graph(sc.name, a.controller, duration=a.duration, seed=a.seed, rt_priority=a.rt_priority,
+                        params={"plant_node": {"catch_up": a.catch_up}})
         t = res.timing
         row = {
             "repeat": i + 1, "rate_hz": t.get("rate_hz"), "rate_err": abs(t.get("rate_hz", 0.0) / 200.0 - 1.0),
@@ -97,7 +139,8 @@ def main(argv: list[str] | None = None) -> int:
         shown = ", ".join(f"{100 * v:.3f} %" if key in ("rate_err", "late_fraction") else f"{v:.3f}" for v in vals)
         print(f"  {'PASS' if ok else 'MISS'}  {label:<30} {shown}  (target {limit})")
     if a.json:
-        print(json.dumps({"machine": machine(), "command": sys.argv, "offline": offline, "runs": rows}, indent=2))
+        print(json.dumps({"machine": machine(), "command": sys.argv, "baseline": base, "offline": offline,
+                          "runs": rows}, indent=2))
     return 0 if ok_all else 1
 
 

@@ -49,7 +49,8 @@ def cmd_run(args: argparse.Namespace) -> int:
         raise UsageError(f"{args.record} exists; use --force to replace it")
     res = run_graph(sc.name, args.controller, duration=args.duration, seed=args.seed, preset=args.preset,
                     rate_hz=args.rate, namespace=args.namespace, domain_id=args.domain_id,
-                    record_dir=args.record, record_force=args.force)
+                    record_dir=args.record, record_force=args.force,
+                    params={"plant_node": {"catch_up": args.catch_up}})
     if args.json:
         print(json.dumps(res.to_dict(), indent=2, default=str))
         return 0 if res.clean_stop else 1
@@ -119,5 +120,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--record", type=Path, default=None, metavar="OUT_DIR",
                    help="also record every topic into this rosbag2 (MCAP) directory")
     p.add_argument("--force", action="store_true", help="replace an existing --record directory")
+    p.add_argument("--catch-up", choices=("lockstep", "hold"), default="lockstep",
+                   help="the simulated plant after its own late tick: lockstep (each missed sample "
+                        "waits for the previous one's command; default) or hold (all at once with "
+                        "the held command); docs/ROS.md")
     p.add_argument("--json", action="store_true", help="print exact figures as JSON")
     p.set_defaults(func=cmd_run)

@@ -49,6 +49,17 @@ def _positive_float(text: str) -> float:
     return v
 
 
+def _latencies(text: str) -> tuple[float, ...]:
+    """``"0,0.005"`` -> (0.0, 0.005) s; UsageError on anything else (range checked by the simulator)."""
+    try:
+        vals = tuple(float(x) for x in text.split(",") if x.strip())
+    except ValueError:
+        raise UsageError(f"--latencies: {text!r} is not a comma-separated list of seconds") from None
+    if not vals or not all(math.isfinite(v) and v >= 0.0 for v in vals):
+        raise UsageError(f"--latencies: need one or more finite values >= 0 s, got {text!r}")
+    return vals
+
+
 def _mm(v: float) -> str:
     return "nan" if not math.isfinite(v) else f"{v * 1e3:.4f}"
 
@@ -88,7 +99,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         sc = dc_replace(sc, plant=sc.plant.replace(**changes))
     t0 = time.perf_counter()
     res = simulate(sc, args.controller, preset=args.preset, gains=parse_gains(args.gain),
-                   eso_bandwidth=args.eso_bandwidth, seed=args.seed)
+                   eso_bandwidth=args.eso_bandwidth, seed=args.seed, latency=args.latency)
     wall = time.perf_counter() - t0
     if args.plot:
         from pneumatic_control.plotting import plot_run
@@ -105,7 +116,8 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps({"case": sc.name, "controller": args.controller, "preset": res.preset,
                           "gains": res.gains, "eso_bandwidth_rad_s": res.eso_bandwidth, "seed": args.seed,
-                          "duration_s": sc.duration, "dt_s": sc.dt, "metrics": res.metrics,
+                          "duration_s": sc.duration, "dt_s": sc.dt, "latency_s": args.latency,
+                          "metrics": res.metrics,
                           "wall_time_s": wall, "plot": args.plot}, indent=2))
         return 0
     print(f"case {sc.name}: {sc.title}")
@@ -113,7 +125,8 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     print(f"controller {args.controller}, preset {res.preset}: {res.gains_label}")
     if args.controller == "bsmc":
         print(f"observer bandwidth {res.eso_bandwidth:g} rad/s")
-    print(f"{sc.duration:g} s at {1.0 / sc.dt:g} Hz, seed {args.seed}, simulated in {wall * 1e3:.0f} ms wall")
+    print(f"{sc.duration:g} s at {1.0 / sc.dt:g} Hz, seed {args.seed}, command latency "
+          f"{1e3 * args.latency:g} ms, simulated in {wall * 1e3:.0f} ms wall")
     print(metrics_table(res.metrics))
     if args.plot:
         print(f"figure: {args.plot}")
@@ -135,9 +148,10 @@ def run_comparison(cases: Sequence[str], *, seed: int = 0, paper_gains: bool = T
             runs += [("bsmc", sc.paper_preset), ("pid", sc.paper_preset)]
         for ctl, preset in runs:
             r = simulate(sc, ctl, preset=preset, seed=seed)
+            late = simulate(sc, ctl, preset=preset, seed=seed, latency=sc.dt)
             rows.append({"case": sc.name, "controller": ctl, "preset": r.preset, "gains": r.gains,
                          "eso_bandwidth_rad_s": r.eso_bandwidth if ctl == "bsmc" else None,
-                         "metrics": r.metrics})
+                         "metrics": r.metrics, "rmse_one_sample_late_m": late.metrics["rmse_m"]})
 
     def get(case, ctl, preset_kind):
         for row in rows:
@@ -174,8 +188,8 @@ def run_comparison(cases: Sequence[str], *, seed: int = 0, paper_gains: bool = T
 
 def comparison_markdown(cmp: dict[str, Any]) -> str:
     out = ["| case | controller | gains preset | RMSE mm | Eq.34 mm | MAE mm | ITAE m s | MEP % | max mm "
-           "| sat % | paper Eq.34 |",
-           "|---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
+           "| sat % | paper Eq.34 | RMSE mm, 1 sample late |",
+           "|---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
     for r in cmp["rows"]:
         m = r["metrics"]
         paper = ""
@@ -187,7 +201,7 @@ def comparison_markdown(cmp: dict[str, Any]) -> str:
         out.append(f"| {r['case']} | {r['controller']} | {r['preset']} | {_mm(m['rmse_m'])} | "
                    f"{_mm(m['paper_rmse_m'])} | {_mm(m['mae_m'])} | {m['itae_m_s']:.4g} | "
                    f"{m['mep_percent']:.3g} | {_mm(m['max_error_m'])} | "
-                   f"{100 * m['saturation_fraction']:.1f} | {paper} |")
+                   f"{100 * m['saturation_fraction']:.1f} | {paper} | {_mm(r['rmse_one_sample_late_m'])} |")
     out.append("")
     out.append("| case | RMSE reduction BSMC vs PID % | Eq.34 reduction % |")
     out.append("|---|---:|---:|")
@@ -218,6 +232,8 @@ def cmd_compare(args: argparse.Namespace) -> int:
     print("RMSE = usual root-mean-square of (measured position - reference); Eq.34 = the paper's 'RMSE'.")
     print("Tuned presets: bsmc/pid '200hz' (bench plant), '200hz-sim' (simulation plant); "
           "'paper-*' rows are the paper's gains (Tables 2, 5) run at 200 Hz.")
+    print("Commands take effect at their sample instant (the paper's assumption); the last column "
+          "reruns each row with every command one 5 ms sample late (simulate --latency 0.005).")
     print(comparison_markdown(cmp))
     print(f"({cmp['wall_time_s']:.1f} s wall)")
     return 0
@@ -236,8 +252,9 @@ def cmd_tune(args: argparse.Namespace) -> int:
         raise UsageError("--samples must be >= 1 and --refine >= 0")
     t0 = time.perf_counter()
     log = (lambda s: print(s, file=sys.stderr, flush=True)) if not args.quiet else None
+    latencies = _latencies(args.latencies)
     r = tune(args.controller, cases, samples=args.samples, refine=args.refine,
-             max_saturation=args.max_saturation, seed=args.seed, progress=log)
+             max_saturation=args.max_saturation, seed=args.seed, latencies=latencies, progress=log)
     out = dict(r.__dict__)
     out["wall_time_s"] = time.perf_counter() - t0
     if args.json:
@@ -245,13 +262,14 @@ def cmd_tune(args: argparse.Namespace) -> int:
         return 0
     from pneumatic_control.controllers import GAIN_UNITS
 
-    print(f"{args.controller} tuned on cases {','.join(cases)} ({r.evaluated} candidates, "
+    print(f"{args.controller} tuned on cases {','.join(cases)} at command latencies "
+          f"{', '.join(f'{1e3 * x:g}' for x in r.latencies)} ms ({r.evaluated} candidates, "
           f"{out['wall_time_s']:.1f} s wall, {machine()})")
     for k, v in r.gains.items():
         print(f"  {k:<18} {v:12.6g} {GAIN_UNITS[k]}")
     if args.controller == "bsmc":
         print(f"  {'eso_bandwidth':<18} {r.eso_bandwidth:12.6g} rad/s")
-    print("  RMSE per case: " + ", ".join(f"{c}: {v * 1e3:.4f} mm" for c, v in r.rmse_per_case.items()))
+    print("  RMSE per case@latency: " + ", ".join(f"{c}: {v * 1e3:.4f} mm" for c, v in r.rmse_per_case.items()))
     print(f"  mean RMSE {r.mean_rmse * 1e3:.4f} mm; max saturation {100 * r.saturation_per_case['max']:.2f} %")
     return 0
 
@@ -277,6 +295,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--modulus", choices=("kappa_p", "constant"), default=None,
                    help="paper model's bulk modulus: kappa*p per chamber or constant beta_e")
     p.add_argument("--seed", type=int, default=0, help="sensor-noise seed (default 0)")
+    p.add_argument("--latency", type=float, default=0.0, metavar="S",
+                   help="s from each sample to the valve receiving its command, 0 .. one sample "
+                        "(default 0: the paper's instantaneous controller; 0.005 = one sample late)")
     p.add_argument("--plot", metavar="PNG", help="write the paper's figures (Figs. 4-10) for this run")
     p.add_argument("--json", action="store_true", help="exact figures as JSON")
     p.set_defaults(func=cmd_simulate)
@@ -300,6 +321,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--refine", type=int, default=200, help="local refinement candidates (default 200)")
     p.add_argument("--max-saturation", type=float, default=0.08,
                    help="largest allowed share of saturated samples in any case (default 0.08)")
+    p.add_argument("--latencies", default="0,0.005", metavar="S,S",
+                   help="command latencies the objective averages over, s, each 0 .. one sample "
+                        "(default 0,0.005: on time, and every command one 5 ms sample late)")
     p.add_argument("--seed", type=int, default=1)
     p.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
     p.add_argument("--json", action="store_true")

@@ -78,30 +78,33 @@ def bsmc_poles(g: Mapping[str, float]) -> np.ndarray:
 #: BSMC presets. ``paper-sim``: Table 2. ``paper-experiment``: Table 5 (both cannot be realised at
 #: 200 Hz: see the module docstring). ``200hz`` (bench plant, cases 1-4) and ``200hz-sim`` (the
 #: simulation plant): tuned at 200 Hz by ``pneumatic tune bsmc --cases 1,2,3,4`` and
-#: ``--cases sim`` (same search budget as the PID; docs/RESULTS.md), rounded to 3 digits.
+#: ``--cases sim`` (same search budget as the PID; docs/RESULTS.md), rounded to 3 digits. The
+#: objective averages commands on time and one sample (5 ms) late (``tuning.DEFAULT_LATENCIES``),
+#: so a late command over ROS costs accuracy, not stability.
 #: ``bandwidth-100``: all three poles at -100 rad/s (``bsmc_gains_for_bandwidth``), the simple
 #: one-number design.
 BSMC_PRESETS: dict[str, dict[str, float]] = {
     "paper-sim": {"k1": 10.0, "k2": 10.0, "k3": 1.0e3, "c1": 1.0e2, "c2": 1.0e3},
     "paper-experiment": {"k1": 50.0, "k2": 50.0, "k3": 1.0e3, "c1": 5.0e2, "c2": 1.0e3},
-    "200hz": {"k1": 43.8, "k2": 29.8, "k3": 74.9, "c1": 2.26e4, "c2": 131.0},
-    "200hz-sim": {"k1": 102.0, "k2": 60.7, "k3": 112.0, "c1": 4.95e4, "c2": 89.7},
+    "200hz": {"k1": 54.5, "k2": 31.3, "k3": 63.5, "c1": 8.98e3, "c2": 35.3},
+    "200hz-sim": {"k1": 59.6, "k2": 47.8, "k3": 29.0, "c1": 2.12e4, "c2": 33.4},
     "bandwidth-100": bsmc_gains_for_bandwidth(100.0),
 }
 #: PID presets. ``paper-sim`` / ``paper-experiment``: Tables 2 / 5 read as V/mm.
 #: ``200hz`` (bench) and ``200hz-sim`` (simulation plant): tuned at 200 Hz by
-#: ``pneumatic tune pid`` (random search + refinement on the mean RMSE; docs/RESULTS.md).
+#: ``pneumatic tune pid`` (random search + refinement on the mean RMSE, on time and one sample
+#: late, as the BSMC; docs/RESULTS.md).
 PID_PRESETS: dict[str, dict[str, float]] = {
     "paper-sim": {"kp": 15.0e3, "ki": 1.0e3, "kd": 3.0e3, "derivative_filter": 0.005, "tracking_time": 0.1},
     "paper-experiment": {"kp": 15.0e3, "ki": 10.0e3, "kd": 0.3e3, "derivative_filter": 0.005,
                          "tracking_time": 0.1},
-    "200hz": {"kp": 91.6, "ki": 2380.0, "kd": 0.0, "derivative_filter": 0.018, "tracking_time": 0.108},
-    "200hz-sim": {"kp": 326.0, "ki": 4290.0, "kd": 11.1, "derivative_filter": 0.00419,
-                  "tracking_time": 0.315},
+    "200hz": {"kp": 92.5, "ki": 2180.0, "kd": 0.0, "derivative_filter": 0.0307, "tracking_time": 0.0621},
+    "200hz-sim": {"kp": 243.0, "ki": 1430.0, "kd": 5.33, "derivative_filter": 0.00142,
+                  "tracking_time": 0.0133},
 }
 #: Observer bandwidth (rad/s) that goes with each BSMC preset (the paper's Table 2: 100 rad/s).
 ESO_BANDWIDTH_PRESETS: dict[str, float] = {
-    "paper-sim": 100.0, "paper-experiment": 100.0, "200hz": 74.7, "200hz-sim": 101.0,
+    "paper-sim": 100.0, "paper-experiment": 100.0, "200hz": 92.3, "200hz-sim": 200.0,
     "bandwidth-100": 100.0}
 DEFAULT_PRESET = "200hz"
 PRESETS = {"bsmc": BSMC_PRESETS, "pid": PID_PRESETS}
@@ -226,6 +229,12 @@ class BSMC:
     def reset(self) -> None:
         """Stateless: nothing to reset."""
 
+    def set_gains(self, gains: Mapping[str, float]) -> None:
+        """Replace some or all gains (validated together first; on error nothing changes)."""
+        merged = {**self.gains, **gains}
+        self._g = _validate_gains("bsmc", merged, BSMC_GAIN_NAMES)
+        self.gains = merged
+
     def step(self, ref: Reference, meas: Measurement, est: Estimate | None, dt: float) -> ControlOutput:
         _check_dt(dt)
         if est is None:
@@ -254,7 +263,15 @@ class PID:
         self._state = np.zeros(4)
 
     def reset(self) -> None:
+        """Zero the integrator, the derivative filter and the previous error."""
         self._state[:] = 0.0
+
+    def set_gains(self, gains: Mapping[str, float]) -> None:
+        """Replace some or all gains, keeping the integrator and filter state (bumpless as far as
+        the integral term goes); validated together first, on error nothing changes."""
+        merged = {**self.gains, **gains}
+        self._g = _validate_gains("pid", merged, PID_GAIN_NAMES)
+        self.gains = merged
 
     def step(self, ref: Reference, meas: Measurement, est: Estimate | None, dt: float) -> ControlOutput:
         _check_dt(dt)

@@ -372,10 +372,9 @@ def run_graph(case: str, controller: str, *, duration: float, seed: int = 0, pre
         if record_dir is not None:
             meta = {"case": sc.name, "controller": controller, "preset": preset, "seed": seed,
                     "duration": duration, "dt": 1.0 / rate_hz, "rate_hz": rate_hz}
-            if controller == "bsmc":
-                from pneumatic_control.controllers import ESO_BANDWIDTH_PRESETS
-                bw = node_params["eso_node"].get("bandwidth", ESO_BANDWIDTH_PRESETS.get(preset))
-                meta["eso_bandwidth"] = bw
+            from pneumatic_control.controllers import ESO_BANDWIDTH_PRESETS  # eso_node runs with either
+
+            meta["eso_bandwidth"] = node_params["eso_node"].get("bandwidth", ESO_BANDWIDTH_PRESETS.get(preset))
             cmd = [python, "-m", RECORDER_MODULE, str(record_dir), "--namespace", namespace]
             cmd += [a for k, v in meta.items() for a in ("--meta", f"{k}={v}")]
             cmd += ["--force"] if record_force else []

@@ -81,9 +81,16 @@ def _true_jerk(t: float, x: np.ndarray, u: float, P: np.ndarray, work: np.ndarra
 @jit
 def closed_loop(P: np.ndarray, PM: np.ndarray, ref_kind: int, ref_p: np.ndarray, ctrl: int,
                 gains: np.ndarray, L: np.ndarray, noise: np.ndarray, n: int, dt: float,
-                substeps: int, out: np.ndarray, truth: bool = True) -> None:
+                substeps: int, out: np.ndarray, truth: bool = True, latency: float = 0.0) -> None:
     """Run ``n`` samples; row ``k`` of ``out`` (columns :data:`COLUMNS`) is sample ``k``.
-    With ``truth=False`` the plant's true-state columns (15-25) are left unset (batch runs)."""
+    With ``truth=False`` the plant's true-state columns (15-25) are left unset (batch runs).
+
+    ``latency`` (s, ``0 <= latency <= dt``) is the time from the sample instant ``t_k`` to the
+    valve receiving the command ``u_k`` computed from it: over ``[t_k, t_k + latency]`` the
+    plant still holds ``u_{k-1}``, then ``u_k`` until ``t_{k+1}``. ``latency = dt`` is a
+    command one whole sample late (every sample). The observer is fed the time average of
+    what was held over the interval (the measurement's ``applied_voltage`` over ROS).
+    """
     x = np.zeros(dyn.N_STATES)
     work = np.zeros((6, dyn.N_STATES))
     dx = np.zeros(dyn.N_STATES)
@@ -101,6 +108,10 @@ def closed_loop(P: np.ndarray, PM: np.ndarray, ref_kind: int, ref_p: np.ndarray,
     p1m = x[2] + sn * noise[0, 0]
     p2m = x[3] + sn * noise[0, 1]
     z[0] = ym
+    u_prev = 0.0
+    m1 = 0
+    if latency > 0.0:
+        m1 = min(substeps, max(1, int(round(substeps * latency / dt))))
     for k in range(n):
         t = k * dt
         r0, r1, r2, r3 = evaluate(ref_kind, ref_p, t)
@@ -126,8 +137,9 @@ def closed_loop(P: np.ndarray, PM: np.ndarray, ref_kind: int, ref_p: np.ndarray,
         row[12] = z[2]
         row[13] = z[3]
         row[14] = lumped_force(PM, p1m, p2m, z[1], z[2])
-        if truth:  # the plant's true state at t_k, with u_k in force
-            dyn.dynamics(t, x, us, P, dx)
+        if truth:  # the plant's true state at t_k, with u_k in force (u_{k-1} with latency)
+            u_now = us if latency <= 0.0 else u_prev
+            dyn.dynamics(t, x, u_now, P, dx)
             f_load = dyn.load_force(t, P)
             f_ext = dyn.pressure_force(x[2], x[3], P) - f_load
             ff, _ = dyn.friction_and_accel(x[1], f_ext, P)
@@ -139,18 +151,28 @@ def closed_loop(P: np.ndarray, PM: np.ndarray, ref_kind: int, ref_p: np.ndarray,
             row[20] = x[4]
             row[21] = ff
             row[22] = f_load
-            jerk = _true_jerk(t, x, us, P, work)
+            jerk = _true_jerk(t, x, u_now, P, work)
             R1t, R2t, r3pt, r3nt = r_terms(PM, x[0], x[2], x[3])
             row[23] = jerk
-            row[24] = jerk - R1t * x[1] - R2t * dx[1] - (r3pt if us >= 0.0 else r3nt) * us
+            row[24] = jerk - R1t * x[1] - R2t * dx[1] - (r3pt if u_now >= 0.0 else r3nt) * u_now
             row[25] = lumped_force(PM, x[2], x[3], x[1], dx[1])
         row[26] = d0
         row[27] = d1
         row[28] = d2
         row[29] = d3
         # plant over [t_k, t_k+1], then the measurement at k+1 and the observer update
-        r1m, r2m, bu = eso_mod.input_term(PM, ym, p1m, p2m, us)
-        dyn.rk4_sample(t, x, us, dt, substeps, P, work)
+        if latency <= 0.0:
+            u_held = us
+            dyn.rk4_sample(t, x, us, dt, substeps, P, work)
+        elif m1 >= substeps or latency >= dt:
+            u_held = u_prev
+            dyn.rk4_sample(t, x, u_prev, dt, substeps, P, work)
+        else:
+            u_held = (latency * u_prev + (dt - latency) * us) / dt
+            dyn.rk4_sample(t, x, u_prev, latency, m1, P, work)
+            dyn.rk4_sample(t + latency, x, us, dt - latency, substeps - m1, P, work)
+        u_prev = us
+        r1m, r2m, bu = eso_mod.input_term(PM, ym, p1m, p2m, u_held)
         ym = dyn.quantize(x[0], enc)
         p1m = x[2] + sn * noise[k + 1, 0]
         p2m = x[3] + sn * noise[k + 1, 1]
@@ -192,10 +214,11 @@ BATCH_METRICS = ("rmse_m", "mae_m", "max_error_m", "saturation_fraction", "paper
 @pjit
 def _batch(P: np.ndarray, PM: np.ndarray, ref_kind: int, ref_p: np.ndarray, ctrl: int,
            G: np.ndarray, L: np.ndarray, noise: np.ndarray, n: int, dt: float, substeps: int,
-           res: np.ndarray) -> None:
+           res: np.ndarray, latency: float) -> None:
     for i in nb.prange(P.shape[0]):
         out = np.empty((n, N_COLS))
-        closed_loop(P[i], PM[i], ref_kind, ref_p, ctrl, G[i], L[i], noise, n, dt, substeps, out, False)
+        closed_loop(P[i], PM[i], ref_kind, ref_p, ctrl, G[i], L[i], noise, n, dt, substeps, out,
+                    False, latency)
         _metrics_row(out, n, P[i, _UMAX], res[i])
 
 
@@ -228,7 +251,10 @@ class SimResult:
         return ("error", "p", "i", "d")
 
 
-def _check_common(scenario: Scenario, eso_bandwidth: float, substeps: int) -> None:
+def _check_common(scenario: Scenario, eso_bandwidth: float, substeps: int,
+                  latency: float = 0.0) -> None:
+    if not (math.isfinite(latency) and 0.0 <= latency <= scenario.dt):
+        raise UsageError(f"latency must be within 0 .. {scenario.dt:g} s (one sample), got {latency}")
     if not (math.isfinite(eso_bandwidth) and eso_bandwidth > 0.0):
         raise UsageError(f"observer bandwidth must be finite and > 0 rad/s, got {eso_bandwidth}")
     if substeps < 1:
@@ -240,7 +266,8 @@ def _check_common(scenario: Scenario, eso_bandwidth: float, substeps: int) -> No
 def simulate(scenario: Scenario, controller: str = "bsmc", *, preset: str | None = None,
              gains: Mapping[str, float] | None = None, eso_bandwidth: float | None = None,
              seed: int = 0, duration: float | None = None, model: DesignModel | None = None,
-             substeps: int = DEFAULT_SUBSTEPS, plant: PlantParams | None = None) -> SimResult:
+             substeps: int = DEFAULT_SUBSTEPS, plant: PlantParams | None = None,
+             latency: float = 0.0) -> SimResult:
     """Run one scenario in closed loop.
 
     Args:
@@ -255,13 +282,16 @@ def simulate(scenario: Scenario, controller: str = "bsmc", *, preset: str | None
         model: controller's design model (default: the scenario's plant, nominal).
         substeps: plant RK4 sub-steps per sample.
         plant: override of the simulated plant's parameters.
+        latency: s from a sample instant to the valve receiving the command computed from it
+            (``0 <= latency <= dt``; 0 = the paper's instantaneous controller, ``dt`` = every
+            command one sample late). See :func:`closed_loop`.
     """
     if duration is not None:
         scenario = scenario.with_duration(duration)
     preset = preset or scenario.controller_preset
     if eso_bandwidth is None:
         eso_bandwidth = ESO_BANDWIDTH_PRESETS.get(preset, eso_mod.DEFAULT_BANDWIDTH)
-    _check_common(scenario, eso_bandwidth, substeps)
+    _check_common(scenario, eso_bandwidth, substeps, latency)
     spec = ControllerSpec.resolve(controller, preset, gains)
     plant_p = plant or scenario.plant
     model = model or DesignModel.from_plant(plant_p)
@@ -270,7 +300,7 @@ def simulate(scenario: Scenario, controller: str = "bsmc", *, preset: str | None
     L = eso_mod.discrete_gains(eso_bandwidth, scenario.dt)
     closed_loop(plant_p.to_array(), model.array, scenario.reference.kind_id, scenario.reference.array,
                 CTRL_BSMC if controller == "bsmc" else CTRL_PID, spec.array(), L,
-                noise_stream(seed, n + 1), n, scenario.dt, int(substeps), out, True)
+                noise_stream(seed, n + 1), n, scenario.dt, int(substeps), out, True, float(latency))
     res = SimResult(scenario.name, controller, preset, spec.gains, float(eso_bandwidth), int(seed), out)
     res.metrics = tracking_metrics(out[:, COL["t"]], out[:, COL["position"]], out[:, COL["ref_position"]],
                                    out[:, COL["voltage"]], u_max=plant_p.u_max)
@@ -280,13 +310,14 @@ def simulate(scenario: Scenario, controller: str = "bsmc", *, preset: str | None
 def simulate_batch(scenario: Scenario, controller: str, *, plants: Sequence[PlantParams] | None = None,
                    gains: Sequence[Mapping[str, float]] | None = None,
                    eso_bandwidths: Sequence[float] | None = None, models: Sequence[PlantParams] | None = None,
-                   preset: str | None = None, seed: int = 0, substeps: int = DEFAULT_SUBSTEPS
-                   ) -> dict[str, np.ndarray]:
+                   preset: str | None = None, seed: int = 0, substeps: int = DEFAULT_SUBSTEPS,
+                   latency: float = 0.0) -> dict[str, np.ndarray]:
     """Run many parameter sets of one scenario in parallel (numba threads), metrics only.
 
     Each of ``plants``, ``gains`` (overrides on ``preset``), ``eso_bandwidths`` and ``models`` is
     either None (the scenario's default for every row) or a sequence of the common length ``N``.
-    The design model defaults to each row's plant (nominal). All rows share the noise of ``seed``.
+    The design model defaults to each row's plant (nominal). All rows share the noise of ``seed``
+    and the command ``latency`` (s, see :func:`simulate`).
 
     Returns:
         ``{metric name: array (N,)}`` for :data:`BATCH_METRICS`.
@@ -302,7 +333,7 @@ def simulate_batch(scenario: Scenario, controller: str, *, plants: Sequence[Plan
     default_bw = ESO_BANDWIDTH_PRESETS.get(preset, eso_mod.DEFAULT_BANDWIDTH)
     bws = list(eso_bandwidths) if eso_bandwidths is not None else [default_bw] * count
     for bw in bws:
-        _check_common(scenario, bw, substeps)
+        _check_common(scenario, bw, substeps, latency)
     P = np.stack([p.to_array() for p in plants])
     PM = np.stack([p.to_array() for p in models])
     G = np.stack([ControllerSpec.resolve(controller, preset, g).array() for g in gsets])
@@ -311,5 +342,5 @@ def simulate_batch(scenario: Scenario, controller: str, *, plants: Sequence[Plan
     res = np.empty((count, len(BATCH_METRICS)))
     _batch(P, PM, scenario.reference.kind_id, scenario.reference.array,
            CTRL_BSMC if controller == "bsmc" else CTRL_PID, G, L, noise_stream(seed, n + 1), n,
-           scenario.dt, int(substeps), res)
+           scenario.dt, int(substeps), res, float(latency))
     return {name: res[:, i].copy() for i, name in enumerate(BATCH_METRICS)}

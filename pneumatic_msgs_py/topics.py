@@ -33,11 +33,14 @@ from pneumatic_msgs_py.samples import (
 #: Nominal sample rate of the loop (dSPACE DS1104 in the paper: 0.2 kHz).
 RATE_HZ = 200.0
 
-#: QoS of every 200 Hz topic: reliable (the recorder must lose nothing), keep last 10, volatile.
-#: Reliable on both ends: a best-effort publisher would never match a reliable subscriber.
+#: QoS of every 200 Hz topic: reliable (the recorder must lose nothing), keep last 100, volatile.
+#: Reliable on both ends: a best-effort publisher would never match a reliable subscriber. The
+#: depth (0.5 s at 200 Hz) lets a node whose thread stalls (a loaded or virtual machine: stalls of
+#: 50-150 ms are seen on the development VM) work through the backlog instead of losing samples;
+#: with 10, such a stall dropped measurements and restarted the observer.
 CONTROL_QOS = QoSProfile(
     history=HistoryPolicy.KEEP_LAST,
-    depth=10,
+    depth=100,
     reliability=ReliabilityPolicy.RELIABLE,
     durability=DurabilityPolicy.VOLATILE,
 )

@@ -25,7 +25,8 @@ HEAD
 run $PN compare
 cat <<'MID'
 
-Reading: BSMC+ESO has the lower RMSE in every case; the reduction of the average RMSE over cases
+Reading: BSMC+ESO has the lower RMSE in every case, with commands on time and with every command
+one sample late (last column); the reduction of the average RMSE over cases
 1-4 (the paper's way of computing its 77.04 %) is in the table. The `paper-*` rows run Table 2 /
 Table 5 gains at 200 Hz: the BSMC poles of those gains (-10, -1000, -1010 rad/s) lie beyond the
 628 rad/s Nyquist frequency of a 5 ms loop, and the valve is saturated in >90 % of the samples.
@@ -33,8 +34,12 @@ The PID gains of the paper, read as V/mm, saturate the valve as well.
 
 ## How the presets were obtained
 Both controllers were tuned with the same budget (800 random candidates + 200 local refinements,
-mean RMSE over the cases, at most 8 % saturated samples), on the bench plant (cases 1-4) and on
-the simulation plant. The presets in `pneumatic_control/controllers.py` are these results rounded
+at most 8 % saturated samples), on the bench plant (cases 1-4) and on the simulation plant. The
+objective is the mean RMSE over the cases with every command on time and with every command one
+5 ms sample late (`--latencies 0,0.005`, the default): a real-time loop misses a deadline now and
+then, and gains tuned on time only lose their delay margin (the first presets tuned that way gave
+case 1 0.174 mm on time but 11.3 mm with every command late, and oscillated over ROS when a few
+commands were late). The presets in `pneumatic_control/controllers.py` are these results rounded
 to three digits.
 MID
 if [ "${1:-}" != "--no-tune" ]; then

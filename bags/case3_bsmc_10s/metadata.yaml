@@ -4,9 +4,9 @@ rosbag2_bagfile_information:
   relative_file_paths:
   - case3_bsmc_10s_0.mcap
   duration:
-    nanoseconds: 9995427987
+    nanoseconds: 9995403161
   starting_time:
-    nanoseconds_since_epoch: 1797054501614999161
+    nanoseconds_since_epoch: 1797056238323268255
   message_count: 14000
   topics_with_message_count:
   - topic_metadata:
@@ -15,7 +15,7 @@ rosbag2_bagfile_information:
       serialization_format: cdr
       offered_qos_profiles:
       - history: keep_last
-        depth: 10
+        depth: 100
         reliability: reliable
         durability: volatile
         deadline:
@@ -37,7 +37,7 @@ rosbag2_bagfile_information:
       serialization_format: cdr
       offered_qos_profiles:
       - history: keep_last
-        depth: 10
+        depth: 100
         reliability: reliable
         durability: volatile
         deadline:
@@ -59,7 +59,7 @@ rosbag2_bagfile_information:
       serialization_format: cdr
       offered_qos_profiles:
       - history: keep_last
-        depth: 10
+        depth: 100
         reliability: reliable
         durability: volatile
         deadline:
@@ -81,7 +81,7 @@ rosbag2_bagfile_information:
       serialization_format: cdr
       offered_qos_profiles:
       - history: keep_last
-        depth: 10
+        depth: 100
         reliability: reliable
         durability: volatile
         deadline:
@@ -103,7 +103,7 @@ rosbag2_bagfile_information:
       serialization_format: cdr
       offered_qos_profiles:
       - history: keep_last
-        depth: 10
+        depth: 100
         reliability: reliable
         durability: volatile
         deadline:
@@ -125,7 +125,7 @@ rosbag2_bagfile_information:
       serialization_format: cdr
       offered_qos_profiles:
       - history: keep_last
-        depth: 10
+        depth: 100
         reliability: reliable
         durability: volatile
         deadline:
@@ -147,7 +147,7 @@ rosbag2_bagfile_information:
       serialization_format: cdr
       offered_qos_profiles:
       - history: keep_last
-        depth: 10
+        depth: 100
         reliability: reliable
         durability: volatile
         deadline:
@@ -168,9 +168,9 @@ rosbag2_bagfile_information:
   files:
   - path: case3_bsmc_10s_0.mcap
     starting_time:
-      nanoseconds_since_epoch: 1797054501614999161
+      nanoseconds_since_epoch: 1797056238323268255
     duration:
-      nanoseconds: 9995427987
+      nanoseconds: 9995403161
     message_count: 14000
   custom_data:
     pneumatic_control.namespace: /
@@ -181,5 +181,5 @@ rosbag2_bagfile_information:
     pneumatic_control.duration: '10.0'
     pneumatic_control.dt: '0.005'
     pneumatic_control.rate_hz: '200.0'
-    pneumatic_control.eso_bandwidth: '74.7'
+    pneumatic_control.eso_bandwidth: '92.3'
   ros_distro: jazzy

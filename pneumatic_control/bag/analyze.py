@@ -85,14 +85,17 @@ class AnalysisResult:
             lines.append("run        " + ", ".join(f"{k}={v}" for k, v in sorted(self.run.items())
                                                  if k in ("case", "controller", "seed", "duration")))
         lines.append("messages   " + ", ".join(f"{k} {v}" for k, v in self.counts.items()))
-        lines.append(f"metrics    ({self.samples} samples)")
-        for k, v in self.metrics.items():
-            lines.append(f"  {k:<22} {_num(v)} {METRIC_UNITS.get(k, '')}")
+        lines.append(f"tracking ({self.samples} samples; the table of `pneumatic simulate` and `run`)")
+        if {"rmse_m", "paper_rmse_m", "mae_m", "itae_m_s", "mep_percent", "max_error_m",
+                "saturation_fraction"} <= set(self.metrics):
+            from pneumatic_control.cli_sim import metrics_table
+            lines.append(metrics_table(self.metrics))
+        else:
+            lines += [f"  {k:<22} {_num(v)} {METRIC_UNITS.get(k, '')}" for k, v in self.metrics.items()]
         if self.timing:
-            from pneumatic_control.run_metrics import TIMING_UNITS
-            lines.append("timing")
-            for k, v in self.timing.items():
-                lines.append(f"  {k:<22} {_num(v)} {TIMING_UNITS.get(k, '')}")
+            from pneumatic_control.cli_run import timing_table
+            lines.append("loop timing")
+            lines.append(timing_table(self.timing))
         if self.observer is not None:
             o = self.observer
             lines.append(f"observer   re-run of ESO (w = {o.bandwidth:g} rad/s, dt = {o.dt:g} s, "

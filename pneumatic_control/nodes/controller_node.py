@@ -90,12 +90,8 @@ class ControllerNode(Node):
         return None
 
     def _apply_gains(self, changed: Mapping[str, Any]) -> None:
-        new = make_controller(self.name_, model=self.model,
-                              gains=self._gains({k: self.params.values[k] for k in self.gain_params}))
-        if hasattr(self.ctl, "_state"):  # PID: keep the integrator and filter state (bumpless)
-            new._state[:] = self.ctl._state
-        self.ctl = new
-        self.get_logger().info(f"gains changed: {dict(changed)}")
+        self.ctl.set_gains(self._gains({k: self.params.values[k] for k in self.gain_params}))
+        self.get_logger().info(f"gains changed: {dict(changed)}")  # (the PID keeps its integrator)
 
     def _answer(self, ready: list[Ready]) -> None:
         for r in ready:

@@ -6,10 +6,22 @@ answering it arrives) ``plant/timing``, all stamped ``t_first + k / rate_hz`` (s
 :mod:`pneumatic_sim.nodes.sampling`). The plant starts when ``measurement`` has
 ``wait_for_subscribers`` subscribers (and ``valve_command`` a publisher), plus ``start_delay`` s;
 after ``duration`` s (0 = forever) it stops publishing.
+
+Catch-up (``catch_up``): when the plant's own tick comes late (its process, or the whole
+machine, stalled), the samples it missed are published in ``lockstep`` by default: each one once
+the command answering the previous one has come (or ``catch_up_wait`` s have passed; a loop that
+had stopped answering before is not waited for), so a stall
+of the simulator is a pause of the simulated world, not a stretch of held commands the controller
+never had a chance to answer. ``hold`` integrates every missed sample at once with the held
+command (what a physical plant would do if its controller froze). Only the plant's own lateness
+triggers this: with the plant on time, a late command is applied late either way.
+
+Fail-safe: if no fresh command has come for ``command_timeout`` s of samples (the controller or
+the observer died, or stalls), the valve goes to 0 V (closed centre) until one comes
+(:class:`~pneumatic_sim.nodes.sampling.CommandHold`); each trip is logged and counted.
 """
 from __future__ import annotations
 
-import math
 import time
 from typing import Any
 
@@ -19,7 +31,7 @@ from pneumatic_control.nodes.hotloop import HotGroup
 from pneumatic_control.ros_params import ParameterTable, ParamSpec, run_node
 from pneumatic_control.scenarios import SCENARIO_NAMES, get_scenario
 from pneumatic_msgs_py import topics as tp
-from pneumatic_sim.nodes.sampling import CommandTracker, SampleGrid
+from pneumatic_sim.nodes.sampling import CommandHold, CommandTracker, SampleGrid
 from pneumatic_sim.params import PLANT_PRESETS, plant_preset
 from pneumatic_sim.plant import DEFAULT_SUBSTEPS, Plant
 
@@ -39,7 +51,19 @@ LOOP_PARAMS = (
     ParamSpec("wait_for_subscribers", 0, "start once measurement has this many subscribers", 0, 1000),
     ParamSpec("start_delay", 0.0, "extra wait after the subscribers are there, s", 0.0, 600.0),
     ParamSpec("duration", 0.0, "stop publishing after this long, s (0 = run forever)", 0.0, 1.0e6),
+    ParamSpec("catch_up", "lockstep", "after a late tick of the plant itself: lockstep (each missed "
+              "sample waits for the previous one's command) or hold (all at once, held command)",
+              choices=("lockstep", "hold")),
+    ParamSpec("catch_up_wait", 0.005, "longest wait for a command during lockstep catch-up, s",
+              0.0, 1.0),
+    ParamSpec("command_timeout", 0.1, "valve to 0 V after this long without a fresh command, s "
+              "(0 = hold the last command forever)", 0.0, 10.0),
 )
+
+
+#: Lockstep catch-up waits for the command of sample k - 1 only if one of the LOCKSTEP_WINDOW
+#: samples before it was answered (the loop is alive).
+LOCKSTEP_WINDOW = 3
 
 
 class PlantNode(Node):
@@ -65,13 +89,19 @@ class PlantNode(Node):
         self.tracker = CommandTracker()
         self.grid: SampleGrid | None = None
         self.k = 0  # next sample to publish
-        self.u, self.u_index, self.last_tick, self.ready_at = 0.0, -1, None, None
+        timeout = int(round(p["command_timeout"] * p["rate_hz"]))
+        self.hold = CommandHold(max(1, timeout) if p["command_timeout"] > 0 else None)
+        self.last_tick, self.ready_at = None, None
+        self.lockstep = p["catch_up"] == "lockstep"
+        self.wait_ns = int(p["catch_up_wait"] * 1e9)
+        self.catch_up_published = self.catch_up_waits = 0
         qos, self.hot = tp.CONTROL_QOS, HotGroup()  # the 200 Hz path: served by HotLoop
         self.pub_meas = self.create_publisher(tp.MEASUREMENT.msg_type, tp.MEASUREMENT.name, qos)
         self.pub_truth = self.create_publisher(tp.TRUTH.msg_type, tp.TRUTH.name, qos)
         self.pub_timing = self.create_publisher(tp.TIMING.msg_type, tp.TIMING.name, qos)
         self.sub_cmd = self.create_subscription(tp.VALVE_COMMAND.msg_type, tp.VALVE_COMMAND.name,
                                                 self.on_command, qos, callback_group=self.hot)
+        self.timer = None  # the sample timer, once the graph is up
         self.wait_timer = self.create_timer(0.01, self.wait_for_graph, callback_group=self.hot)
 
     def wait_for_graph(self) -> None:
@@ -89,16 +119,31 @@ class PlantNode(Node):
         self.timer = self.create_timer(self.grid.period, self.on_tick, callback_group=self.hot)
 
     def on_tick(self) -> None:
-        now_ns = self.get_clock().now().nanoseconds
         mono = time.monotonic_ns()
         period = (mono - self.last_tick) / 1e9 if self.last_tick is not None else self.grid.period
         self.last_tick = mono
+        self._publish_due(period)
+
+    def _publish_due(self, period: float) -> None:
+        """Publish every sample whose instant has passed; in lockstep catch-up, stop at the first
+        one whose previous command has not come yet (on_command resumes)."""
+        now_ns = self.get_clock().now().nanoseconds
         due = self.grid.due(now_ns)
         while self.k <= due:
             if self.n_samples is not None and self.k >= self.n_samples:
-                self.timer.cancel()
-                self.get_logger().info(f"finished: {self.k} samples published")
+                if self.timer is not None:
+                    self.timer.cancel()
+                    self.timer = None
+                    self.get_logger().info(f"finished: {self.k} samples published")
                 return
+            if self.lockstep and self.k < due and self.k - 1 - LOCKSTEP_WINDOW <= self.hold.index < self.k - 1:
+                # behind, and the loop answered one of the last few samples: give it its chance to
+                # answer k - 1 (a loop that is not answering at all is not waited for)
+                waited = time.monotonic_ns() - self.tracker.published_at(self.k - 1)
+                if waited < self.wait_ns:
+                    self.catch_up_waits += 1
+                    return
+            self.catch_up_published += int(self.k < due)
             self._publish_sample(self.k, now_ns, period)
             period = 0.0
             self.k += 1
@@ -106,7 +151,15 @@ class PlantNode(Node):
     def _publish_sample(self, k: int, now_ns: int, period: float) -> None:
         for j, row in self.tracker.tick(k):
             self.pub_timing.publish(tp.encode(tp.TIMING, row, self.grid.stamp(j)))
-        meas = self.plant.reset() if k == 0 else self.plant.step(self.u, self.grid.period)
+        if k == 0:
+            meas = self.plant.reset()
+        else:
+            u, tripped = self.hold.held(k - 1)
+            if tripped:
+                self.get_logger().warning(
+                    f"no fresh valve command for {self.hold.timeout_samples} samples (newest answers "
+                    f"sample {self.hold.index}): valve to {self.hold.safe:g} V until one comes")
+            meas = self.plant.step(u, self.grid.period)
         stamp = self.grid.stamp(k)
         self.tracker.published(k, time.monotonic_ns(), lateness=(now_ns - stamp) / 1e9, period=period)
         self.pub_meas.publish(tp.encode(tp.MEASUREMENT, meas, stamp))
@@ -119,16 +172,23 @@ class PlantNode(Node):
         if k is None:
             self.tracker.unmatched += 1
             return
-        if k > self.u_index and math.isfinite(cmd.voltage):  # the newest command wins
-            self.u, self.u_index = float(cmd.voltage), k
+        was_tripped = self.hold.tripped
+        if self.hold.command(k, cmd.voltage) and was_tripped:  # the newest finite command wins
+            self.get_logger().info(f"valve command back (sample {k}): watchdog released")
         for j, row in self.tracker.received(k, received):
             self.pub_timing.publish(tp.encode(tp.TIMING, row, self.grid.stamp(j)))
+        if self.lockstep and self.timer is not None and k == self.k - 1:
+            self._publish_due(0.0)  # lockstep catch-up: the next missed sample can go now
 
     def summary(self) -> str:
         t = self.tracker
         p50, p99, pmax = (1e3 * v for v in t.latency_percentiles())
+        h = self.hold
         return (f"{self.k} samples, {t.answered} commands ({t.late} late, {t.lost} lost, "
-                f"{t.unmatched} unmatched), latency p50 {p50:.3f} ms, p99 {p99:.3f} ms, max {pmax:.3f} ms")
+                f"{t.unmatched} unmatched, {h.refused} non-finite refused), latency p50 {p50:.3f} ms, "
+                f"p99 {p99:.3f} ms, max {pmax:.3f} ms; watchdog tripped {h.trips} times, "
+                f"{h.safe_samples} samples at {h.safe:g} V; {self.catch_up_published} samples caught "
+                f"up ({'lockstep' if self.lockstep else 'hold'})")
 
 
 def main(args: list[str] | None = None) -> int:

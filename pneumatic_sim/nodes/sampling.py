@@ -81,6 +81,12 @@ class CommandTracker:
         """Measurement ``k`` went out at ``published_ns`` (monotonic ns)."""
         self._pending[k] = _Pending(int(published_ns), float(lateness), float(period))
 
+    def published_at(self, k: int) -> int:
+        """Monotonic ns at which measurement ``k`` went out, if it still waits for its command
+        (0 otherwise: answered, or given up on)."""
+        p = self._pending.get(k)
+        return p.published_ns if p is not None else 0
+
     def tick(self, k: int) -> list[tuple[int, Timing]]:
         """The tick of sample ``k`` started: every command still missing for ``j < k`` is late.
 
@@ -131,3 +137,57 @@ class CommandTracker:
     def pending(self) -> int:
         """Measurements still waiting for their command."""
         return len(self._pending)
+
+
+class CommandHold:
+    """The valve command the plant holds over each sample interval, with a watchdog.
+
+    Commands are stamped with the sample they answer; the newest one wins (an older one arriving
+    late is ignored) and a non-finite one is refused. The plant holds the newest command over
+    ``[t_k, t_k+1]``; if the newest command answers a sample more than ``timeout_samples``
+    before ``k`` (the controller has stopped answering), the valve goes to ``safe`` (0 V: the
+    closed centre of a 5/3 proportional valve, the piston held by the trapped air) until a fresh
+    command comes. This is the fail-safe of a valve driver with a command watchdog.
+
+    Args:
+        timeout_samples: samples without a fresh command before the watchdog trips (None = never).
+        safe: command held while tripped (and before the first command), V.
+    """
+
+    def __init__(self, timeout_samples: int | None, *, safe: float = 0.0) -> None:
+        if timeout_samples is not None and timeout_samples < 1:
+            raise ValueError(f"timeout must be >= 1 sample or None, got {timeout_samples}")
+        if not math.isfinite(safe):
+            raise ValueError(f"safe command must be finite, got {safe}")
+        self.timeout_samples = timeout_samples
+        self.safe = float(safe)
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget every command: hold ``safe`` until the first one."""
+        self.voltage, self.index = self.safe, -1
+        self.tripped = False
+        self.trips = 0  #: times the watchdog tripped
+        self.safe_samples = 0  #: intervals held at ``safe`` because of the watchdog
+        self.refused = 0  #: non-finite commands refused
+
+    def command(self, k: int, voltage: float) -> bool:
+        """A command answering sample ``k`` arrived; True if it is the one now held."""
+        if not math.isfinite(voltage):
+            self.refused += 1
+            return False
+        if k <= self.index:
+            return False
+        self.voltage, self.index = float(voltage), int(k)
+        return True
+
+    def held(self, k: int) -> tuple[float, bool]:
+        """(command held over ``[t_k, t_k+1]``, V; True if the watchdog tripped just now)."""
+        stale = self.timeout_samples is not None and self.index >= 0 and k - self.index > self.timeout_samples
+        just = stale and not self.tripped
+        self.tripped = stale
+        if stale:
+            self.trips += int(just)
+            self.safe_samples += 1
+            return self.safe, just
+        return (self.voltage if self.index >= 0 else self.safe), False

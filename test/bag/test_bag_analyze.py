@@ -82,7 +82,7 @@ def test_cli_analyze_json_plot_and_rerun(tmp_path, capsys):
     assert "not overwriting" in capsys.readouterr().err
     assert cli_main(["analyze", str(bag)]) == 0
     text = capsys.readouterr().out
-    assert "rmse_m" in text and " m\n" in text and "latency_p99_ms" in text and " ms" in text
+    assert "RMSE (usual)" in text and " mm\n" in text and "command latency p50 / p99 / max" in text and " ms" in text
 
 
 def test_cli_rerun_fails_with_status_1_when_the_observer_differs(tmp_path, capsys):

@@ -93,7 +93,11 @@ def test_play_refuses_bad_rate(synthetic_bag, rate):
 
 # -- the real thing --------------------------------------------------------------------------------
 def _slope(t_rx: np.ndarray, t_bag: np.ndarray) -> float:
-    return float(np.polyfit(t_bag, t_rx, 1)[0])
+    """Receive time per bag time: the median over pairs of messages half the run apart (robust to
+    a burst delayed by a stall of either process, which a least-squares fit is not)."""
+    h = len(t_rx) // 2
+    n = len(t_rx) - h
+    return float(np.median((t_rx[h:] - t_rx[:n]) / (t_bag[h:] - t_bag[:n])))
 
 
 

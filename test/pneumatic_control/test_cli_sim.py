@@ -37,6 +37,9 @@ def test_simulate_table_has_units():
     (("simulate", "--eso-bandwidth", "inf"), "finite number > 0"),
     (("compare", "--cases", "1,x"), "unknown case"),
     (("tune", "pid", "--cases", "zz"), "unknown case"),
+    (("simulate", "--latency", "0.02"), "latency must be within 0 .. 0.005 s"),
+    (("tune", "pid", "--latencies", "0,fast"), "--latencies"),
+    (("tune", "pid", "--samples", "2", "--refine", "0", "--latencies", "0.05"), "latency must be within"),
 ])
 def test_bad_input_one_line_exit_2(args, message):
     r = run(*args)

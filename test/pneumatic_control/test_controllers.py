@@ -107,3 +107,35 @@ def test_step_errors(name):
 def test_bsmc_needs_estimate():
     with pytest.raises(ValueError, match="estimate"):
         make_controller("bsmc", model=MODEL).step(Reference(0, 0, 0, 0), Measurement(0, 1e6, 1e6, 0), None, 0.005)
+
+
+def test_pid_set_gains_keeps_the_integrator():
+    pid = PID({"kp": 100.0, "ki": 1000.0, "kd": 0.0, "derivative_filter": 0.01, "tracking_time": 0.1})
+    meas = Measurement(0.0, 1e6, 1e6, 0.0)
+    for _ in range(3):
+        pid.step(Reference(0.01, 0, 0, 0), meas, None, 0.005)
+    i_before = pid.step(Reference(0.01, 0, 0, 0), meas, None, 0.005).diagnostics[2]
+    pid.set_gains({"kp": 300.0})
+    e, p, i, d, u, sat = pid.step(Reference(0.01, 0, 0, 0), meas, None, 0.005).diagnostics
+    np.testing.assert_allclose(p, 300.0 * 0.01)
+    np.testing.assert_allclose(i, i_before + 1000.0 * 0.01 * 0.005)  # integral carried over
+    assert pid.gains["kp"] == 300.0 and pid.gains["ki"] == 1000.0
+
+
+@pytest.mark.parametrize("name, bad, match", [("bsmc", {"k3": -1.0}, "must be > 0"),
+                                              ("pid", {"kq": 1.0}, "unknown pid gain"),
+                                              ("pid", {"ki": float("inf")}, "must be finite")])
+def test_set_gains_refused_changes_nothing(name, bad, match):
+    ctl = make_controller(name, model=MODEL)
+    before = dict(ctl.gains)
+    with pytest.raises(UsageError, match=match):
+        ctl.set_gains(bad)
+    assert ctl.gains == before
+
+
+def test_bsmc_set_gains_changes_the_law():
+    ctl = make_controller("bsmc", model=MODEL)
+    args = (Reference(0.01, 0.0, 0.0, 0.0), Measurement(0.0, 4e5, 3e5, 0.0), Estimate(0.0, 0.0, 0.0, 0.0, 0.0), 0.005)
+    u0 = ctl.step(*args).unsaturated_voltage
+    ctl.set_gains({"c1": 2.0 * ctl.gains["c1"]})
+    assert ctl.step(*args).unsaturated_voltage != u0

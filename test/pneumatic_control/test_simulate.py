@@ -38,6 +38,15 @@ def test_case1_rmse_under_four_encoder_lines(comparison):
 
 
 @pytest.mark.parametrize("case", ["sim", *EXPERIMENT_CASES])
+def test_tuned_bsmc_survives_every_command_one_sample_late(comparison, case):
+    """The presets keep a delay margin (tuning.DEFAULT_LATENCIES): a command a whole sample late,
+    every sample, costs accuracy (< 1.6x the RMSE) but never stability, and still beats the PID."""
+    b, p = _row(comparison, case, "bsmc"), _row(comparison, case, "pid")
+    assert b["rmse_one_sample_late_m"] < 1.6 * b["metrics"]["rmse_m"]
+    assert b["rmse_one_sample_late_m"] < p["rmse_one_sample_late_m"]
+
+
+@pytest.mark.parametrize("case", ["sim", *EXPERIMENT_CASES])
 def test_papers_gains_saturate_the_valve_at_200hz(comparison, case):
     """READING_NOTES: Table 2/5 BSMC gains drive the valve into saturation nearly all the time."""
     assert _row(comparison, case, "bsmc", paper=True)["metrics"]["saturation_fraction"] > 0.5
@@ -61,8 +70,37 @@ def test_batch_equals_single_runs(ctl):
         np.testing.assert_allclose(b["paper_rmse_m"][i], m["paper_rmse_m"], rtol=1e-9)
 
 
+@pytest.mark.parametrize("ctl", ["bsmc", "pid"])
+def test_latency_is_continuous_at_both_ends(ctl):
+    """A latency of a few ns is the instantaneous loop; one just under a sample is a late command."""
+    sc = get_scenario("1").with_duration(3.0)
+    r0, r_eps = simulate(sc, ctl, latency=0.0), simulate(sc, ctl, latency=1e-9)
+    r_dt, r_dt_eps = simulate(sc, ctl, latency=sc.dt), simulate(sc, ctl, latency=sc.dt - 1e-9)
+    # (the first split sub-step is 1 of 8, and one encoder line flipped by that moves the loop a
+    # little: 0.03 mm for the PID, 0.0002 mm for the BSMC; a late command moves it 1-9 mm)
+    np.testing.assert_allclose(r_eps["true_position"], r0["true_position"], atol=5e-5)
+    np.testing.assert_allclose(r_dt_eps["true_position"], r_dt["true_position"], atol=5e-5)
+    assert np.abs(r0["true_position"] - r_dt["true_position"]).max() > 5e-4
+
+
+def test_latency_one_sample_applies_the_previous_command():
+    """With latency = dt the plant holds u_(k-1) over [t_k, t_k+1]: replaying the recorded commands
+    delayed by one sample open loop gives the same trajectory."""
+    from pneumatic_sim.plant import DEFAULT_SUBSTEPS
+    from test.pneumatic_sim.test_dynamics import replay
+
+    sc = get_scenario("1").with_duration(2.0)
+    r = simulate(sc, "pid", latency=sc.dt)
+    u = np.concatenate([[0.0], r["voltage"][:-1]])  # u_(k-1) held over [t_k, t_k+1]
+    y = replay(sc.plant.to_array(), u, DEFAULT_SUBSTEPS)  # y[k]: position at t_(k+1)
+    np.testing.assert_allclose(y[:-1], r["true_position"][1:], atol=1e-12)
+
+
 @pytest.mark.parametrize("kw, match", [
     ({"duration": -1.0}, "duration must be > 0"),
+    ({"latency": -0.001}, "latency must be within 0 .. 0.005 s"),
+    ({"latency": 0.006}, "latency must be within"),
+    ({"latency": float("nan")}, "latency must be within"),
     ({"eso_bandwidth": float("nan")}, "bandwidth"),
     ({"gains": {"k3": float("inf")}}, "finite"),
     ({"preset": "nope"}, "unknown bsmc preset"),
@@ -91,3 +129,14 @@ def test_paper_plant_model_tracks(modulus):
     sc = get_scenario("1").with_duration(6.0)
     sc = replace(sc, plant=sc.plant.replace(model="paper", modulus=modulus))
     assert simulate(sc, "bsmc").metrics["rmse_m"] < 1e-3
+
+
+def test_tune_objective_is_the_mean_over_cases_and_latencies():
+    from pneumatic_control.tuning import evaluate, tune
+
+    r = tune("pid", ["1", "4"], samples=6, refine=4, latencies=(0.0, 0.005), seed=3)
+    assert list(r.rmse_per_case) == ["1@0ms", "1@5ms", "4@0ms", "4@5ms"]
+    np.testing.assert_allclose(r.mean_rmse, np.mean(list(r.rmse_per_case.values())), rtol=1e-12)
+    mean, sat, per = evaluate("pid", ["1", "4"], [(r.gains, 100.0)], latencies=(0.0, 0.005))
+    np.testing.assert_allclose(per[:, 0], list(r.rmse_per_case.values()), rtol=1e-12)
+    assert sat[0] <= 0.08
