@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 
 from pneumatic_control.errors import UsageError
+from pneumatic_control.cli_sim import _positive_float as _positive
 
 
 def _fmt(v: float, spec: str = ".3f") -> str:
@@ -73,16 +74,6 @@ def cmd_run(args: argparse.Namespace) -> int:
               file=sys.stderr)
         return 1
     return 0
-
-
-def _positive(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-    if not (math.isfinite(v) and v > 0):
-        raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {text}")
-    return v
 
 
 def _domain(text: str) -> int:

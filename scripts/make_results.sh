@@ -47,6 +47,16 @@ if [ "${1:-}" != "--no-tune" ]; then
     run $PN tune $args --quiet
   done
 fi
+cat <<'ONTIME'
+
+### Tuned for on-time commands only (`--latencies 0`)
+The same search without the late-command runs: a lower RMSE on time (the "mean RMSE" line is the
+mean over cases 1-4, so the reduction of the averages is 1 - BSMC mean / PID mean), and no delay
+margin (check one with `pneumatic simulate --case 1 --latency 0.005 --gain ...`).
+ONTIME
+if [ "${1:-}" != "--no-tune" ]; then
+  for c in bsmc pid; do run $PN tune $c --cases 1,2,3,4 --latencies 0 --quiet; done
+fi
 cat <<'BW'
 
 ## The one-number design (`bandwidth-100`: all three BSMC poles at -100 rad/s, w_o = 100 rad/s)

@@ -23,7 +23,7 @@ from bagtest_helpers import BAGS, REPO  # noqa: E402,F401
 
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
 
-from pneumatic_control.ros_env import isolated_env, pick_domain_id  # noqa: E402
+from pneumatic_control.ros_env import isolated_env  # noqa: E402  (domain_id, ros_context: test/conftest.py)
 
 
 def child_env(domain_id: int) -> dict[str, str]:
@@ -31,26 +31,6 @@ def child_env(domain_id: int) -> dict[str, str]:
     env = isolated_env(domain_id)
     env["PYTHONPATH"] = os.pathsep.join(p for p in (str(REPO), env.get("PYTHONPATH", "")) if p)
     return env
-
-
-@pytest.fixture
-def domain_id() -> int:
-    """A fresh ROS domain for this test."""
-    return pick_domain_id()
-
-
-@pytest.fixture
-def ros_context(domain_id: int) -> Iterator[object]:
-    """An initialised rclpy context on ``domain_id`` (shut down afterwards)."""
-    import rclpy
-    from rclpy.context import Context
-
-    ctx = Context()
-    rclpy.init(context=ctx, domain_id=domain_id)
-    try:
-        yield ctx
-    finally:
-        rclpy.try_shutdown(context=ctx)
 
 
 class Proc:
