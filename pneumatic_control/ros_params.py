@@ -321,6 +321,9 @@ def run_node(factory: Callable[..., Any], prog: str, args: Sequence[str] | None 
         if executor is not None:
             executor.shutdown(timeout_sec=1.0)
             thread.join(timeout=1.0)
+            if thread.is_alive():  # (seen once: the process then ended with a C++ terminate)
+                print(f"[{prog}] warning: the parameter-service executor did not stop within 1 s",
+                      file=sys.stderr, flush=True)
         summary = getattr(node, "summary", None)
         if callable(summary):  # after shutdown the logger cannot reach /rosout: plain stderr
             print(f"[{prog}] {summary()}", file=sys.stderr, flush=True)
