@@ -12,7 +12,7 @@ import importlib
 import sys
 from typing import Sequence
 
-from pneumatic_control.errors import PneumaticError, UsageError
+from pneumatic_control.errors import PneumaticError, report
 
 #: Modules that contribute subcommands, in ``--help`` order.
 SUBCOMMAND_MODULES = (
@@ -50,12 +50,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         return int(args.func(args) or 0)
-    except UsageError as exc:
-        print(f"pneumatic {args.command}: error: {exc}", file=sys.stderr)
-        return 2
     except PneumaticError as exc:
-        print(f"pneumatic {args.command}: error: {exc}", file=sys.stderr)
-        return 1
+        return report(f"pneumatic {args.command}", exc)
     except KeyboardInterrupt:
         print(f"pneumatic {args.command}: interrupted", file=sys.stderr)
         return 130

@@ -1,6 +1,8 @@
 """Errors of the pneumatic_control package."""
 from __future__ import annotations
 
+import sys
+
 
 class PneumaticError(Exception):
     """Base class of this package's errors."""
@@ -12,3 +14,9 @@ class UsageError(PneumaticError, ValueError):
 
 class BagError(PneumaticError):
     """A bag cannot be read or written as asked (truncated, not a bag, missing topics)."""
+
+
+def report(prog: str, exc: PneumaticError) -> int:
+    """Print ``exc`` as one line on stderr; the exit status: 2 for a UsageError, else 1."""
+    print(f"{prog}: error: {exc}", file=sys.stderr, flush=True)
+    return 2 if isinstance(exc, UsageError) else 1

@@ -164,7 +164,7 @@ def closed_loop(P: np.ndarray, PM: np.ndarray, ref_kind: int, ref_p: np.ndarray,
         if latency <= 0.0:
             u_held = us
             dyn.rk4_sample(t, x, us, dt, substeps, P, work)
-        elif m1 >= substeps or latency >= dt:
+        elif m1 >= substeps:  # (latency within half a sub-step of dt, or dt itself)
             u_held = u_prev
             dyn.rk4_sample(t, x, u_prev, dt, substeps, P, work)
         else:

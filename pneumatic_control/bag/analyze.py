@@ -78,20 +78,15 @@ class AnalysisResult:
 
     def format_text(self) -> str:
         """Human-readable report, every number with its unit."""
-        from pneumatic_control.metrics import METRIC_UNITS
-
         lines = [f"bag        {self.bag} (namespace {self.namespace}, {self.duration:.3f} s recorded)"]
         if self.run:
             lines.append("run        " + ", ".join(f"{k}={v}" for k, v in sorted(self.run.items())
                                                  if k in ("case", "controller", "seed", "duration")))
         lines.append("messages   " + ", ".join(f"{k} {v}" for k, v in self.counts.items()))
         lines.append(f"tracking ({self.samples} samples; the table of `pneumatic simulate` and `run`)")
-        if {"rmse_m", "paper_rmse_m", "mae_m", "itae_m_s", "mep_percent", "max_error_m",
-                "saturation_fraction"} <= set(self.metrics):
-            from pneumatic_control.cli_sim import metrics_table
-            lines.append(metrics_table(self.metrics))
-        else:
-            lines += [f"  {k:<22} {_num(v)} {METRIC_UNITS.get(k, '')}" for k, v in self.metrics.items()]
+        from pneumatic_control.cli_sim import metrics_table  # metrics.tracking_metrics' keys
+
+        lines.append(metrics_table(self.metrics))
         if self.timing:
             from pneumatic_control.cli_run import timing_table
             lines.append("loop timing")
@@ -108,10 +103,6 @@ class AnalysisResult:
                              f"{o.failed[f]} out of tolerance")
             lines.append(f"  result: {'PASS' if o.passed else 'FAIL'}")
         return "\n".join(lines)
-
-
-def _num(v: float) -> str:
-    return "nan" if v is None or (isinstance(v, float) and not math.isfinite(v)) else f"{v:.6g}"
 
 
 def _optional(bag: Bag, name: str, namespace: str) -> TopicSamples | None:

@@ -39,7 +39,7 @@ from rclpy.signals import SignalHandlerOptions
 
 from pneumatic_control.bag import format as fmt
 from pneumatic_control.bag.writer import BagWriter
-from pneumatic_control.errors import PneumaticError, UsageError
+from pneumatic_control.errors import PneumaticError, UsageError, report
 from pneumatic_msgs_py import topics as tp
 
 #: Drain at stop: keep spinning until this long passes without a message (s), at most _DRAIN_MAX.
@@ -249,12 +249,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     args.ros_args = ros_args
     try:
         return record(args)
-    except UsageError as exc:
-        print(f"recorder: error: {exc}", file=sys.stderr)
-        return 2
     except PneumaticError as exc:
-        print(f"recorder: error: {exc}", file=sys.stderr)
-        return 1
+        return report("recorder", exc)
 
 
 if __name__ == "__main__":

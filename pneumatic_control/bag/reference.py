@@ -15,7 +15,7 @@ import sys
 from pathlib import Path
 from typing import Sequence
 
-from pneumatic_control.errors import PneumaticError, UsageError
+from pneumatic_control.errors import PneumaticError, UsageError, report
 
 #: name -> (case, controller, duration s)
 REFERENCE_RUNS: dict[str, tuple[str, str, float]] = {
@@ -88,12 +88,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     a = p.parse_args(argv)
     try:
         make(a.out, force=a.force, names=a.names)
-    except UsageError as exc:
-        print(f"reference: error: {exc}", file=sys.stderr)
-        return 2
     except PneumaticError as exc:
-        print(f"reference: error: {exc}", file=sys.stderr)
-        return 1
+        return report("reference", exc)
     return 0
 
 

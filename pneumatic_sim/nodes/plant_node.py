@@ -94,7 +94,7 @@ class PlantNode(Node):
         self.last_tick, self.ready_at = None, None
         self.lockstep = p["catch_up"] == "lockstep"
         self.wait_ns = int(p["catch_up_wait"] * 1e9)
-        self.catch_up_published = self.catch_up_waits = 0
+        self.catch_up_published = 0
         qos, self.hot = tp.CONTROL_QOS, HotGroup()  # the 200 Hz path: served by HotLoop
         self.pub_meas = self.create_publisher(tp.MEASUREMENT.msg_type, tp.MEASUREMENT.name, qos)
         self.pub_truth = self.create_publisher(tp.TRUTH.msg_type, tp.TRUTH.name, qos)
@@ -141,7 +141,6 @@ class PlantNode(Node):
                 # answer k - 1 (a loop that is not answering at all is not waited for)
                 waited = time.monotonic_ns() - self.tracker.published_at(self.k - 1)
                 if waited < self.wait_ns:
-                    self.catch_up_waits += 1
                     return
             self.catch_up_published += int(self.k < due)
             self._publish_sample(self.k, now_ns, period)

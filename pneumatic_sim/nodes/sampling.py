@@ -190,4 +190,4 @@ class CommandHold:
             self.trips += int(just)
             self.safe_samples += 1
             return self.safe, just
-        return (self.voltage if self.index >= 0 else self.safe), False
+        return self.voltage, False  # (safe until the first command)
