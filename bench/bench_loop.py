@@ -27,8 +27,8 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from pneumatic_control.harness import run_graph  # noqa: E402
-from pneumatic_control.scenarios import get_scenario  # noqa: E402
-from pneumatic_control.simulate import simulate  # noqa: E402
+from pneumatic_control.core.scenarios import get_scenario  # noqa: E402
+from pneumatic_control.core.simulate import simulate  # noqa: E402
 
 TARGETS = (  # (label, key, test, shown limit)
     ("rate within 1 % of 200 Hz", "rate_err", lambda v: v <= 0.01, "<= 1 %"),

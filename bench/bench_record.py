@@ -210,7 +210,7 @@ def main() -> int:
     if a.role:
         return role_main(a.role, a.namespace, a.ticks, a.out)
 
-    from pneumatic_control.ros_env import isolated_env
+    from pneumatic_control.nodes.env import isolated_env
     env = isolated_env()
     env["PYTHONPATH"] = os.pathsep.join(p for p in (str(REPO), env.get("PYTHONPATH", "")) if p)
     print(f"command : {' '.join([Path(sys.executable).name] + sys.argv)}")

@@ -18,8 +18,8 @@ import numpy as np
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 
-from pneumatic_control.scenarios import get_scenario  # noqa: E402
-from pneumatic_control.simulate import simulate, simulate_batch  # noqa: E402
+from pneumatic_control.core.scenarios import get_scenario  # noqa: E402
+from pneumatic_control.core.simulate import simulate, simulate_batch  # noqa: E402
 from pneumatic_sim import dynamics as dyn  # noqa: E402
 from pneumatic_sim.plant import DEFAULT_SUBSTEPS  # noqa: E402
 

@@ -1,5 +1,5 @@
 # Case 3: 200 mm steps at 0.25 Hz, 4 MPa
-# Parameters of every node for case '3'; the values equal pneumatic_control.scenarios
+# Parameters of every node for case '3'; the values equal pneumatic_control.core.scenarios
 # (test/ros/test_config.py checks). Use with any node, e.g.
 #   ros2 run pneumatic_control plant_node --ros-args --params-file \
 #     $(ros2 pkg prefix pneumatic_control)/share/pneumatic_control/config/case_3.yaml

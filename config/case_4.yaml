@@ -1,5 +1,5 @@
 # Case 4: as case 1 at 3 MPa
-# Parameters of every node for case '4'; the values equal pneumatic_control.scenarios
+# Parameters of every node for case '4'; the values equal pneumatic_control.core.scenarios
 # (test/ros/test_config.py checks). Use with any node, e.g.
 #   ros2 run pneumatic_control plant_node --ros-args --params-file \
 #     $(ros2 pkg prefix pneumatic_control)/share/pneumatic_control/config/case_4.yaml

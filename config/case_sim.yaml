@@ -1,5 +1,5 @@
 # Sec. 4.1 simulation: 0.2 sin(2t)(1-exp(-0.01t^3)) m, 1000 N Coulomb, 500 N at 2 Hz, 4 MPa
-# Parameters of every node for case 'sim'; the values equal pneumatic_control.scenarios
+# Parameters of every node for case 'sim'; the values equal pneumatic_control.core.scenarios
 # (test/ros/test_config.py checks). Use with any node, e.g.
 #   ros2 run pneumatic_control plant_node --ros-args --params-file \
 #     $(ros2 pkg prefix pneumatic_control)/share/pneumatic_control/config/case_sim.yaml

@@ -17,8 +17,8 @@ import numba as nb
 _ROOT = Path(__file__).resolve().parent.parent
 _KERNEL_MODULES = (
     "pneumatic_sim/_jit.py", "pneumatic_sim/params.py", "pneumatic_sim/dynamics.py",
-    "pneumatic_control/trajectories.py", "pneumatic_control/model.py", "pneumatic_control/eso.py",
-    "pneumatic_control/controllers.py", "pneumatic_control/simulate.py",
+    "pneumatic_control/core/trajectories.py", "pneumatic_control/core/model.py", "pneumatic_control/core/eso.py",
+    "pneumatic_control/core/controllers.py", "pneumatic_control/core/simulate.py",
 )
 
 

@@ -39,7 +39,7 @@ objective is the mean RMSE over the cases with every command on time and with ev
 5 ms sample late (`--latencies 0,0.005`, the default): a real-time loop misses a deadline now and
 then, and gains tuned on time only lose their delay margin (the first presets tuned that way gave
 case 1 0.174 mm on time but 11.3 mm with every command late, and oscillated over ROS when a few
-commands were late). The presets in `pneumatic_control/controllers.py` are these results rounded
+commands were late). The presets in `pneumatic_control/core/controllers.py` are these results rounded
 to three digits.
 MID
 if [ "${1:-}" != "--no-tune" ]; then
@@ -78,8 +78,8 @@ import sys
 import numpy as np
 sys.path.insert(0, "test/pneumatic_sim")
 from test_dynamics import CONVERGENCE_TOLERANCE, replay
-from pneumatic_control.scenarios import get_scenario
-from pneumatic_control.simulate import simulate
+from pneumatic_control.core.scenarios import get_scenario
+from pneumatic_control.core.simulate import simulate
 for case in ("sim", "1", "2", "3", "4"):
     sc = get_scenario(case)
     u = simulate(sc, "bsmc", duration=10.0)["voltage"]

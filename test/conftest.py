@@ -9,7 +9,7 @@ import pytest
 
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"  # before any rclpy context starts
 
-from pneumatic_control.ros_env import pick_domain_id  # noqa: E402
+from pneumatic_control.nodes.env import pick_domain_id  # noqa: E402
 
 
 @pytest.fixture

@@ -2,10 +2,10 @@
 
 :func:`analyze_bag` decodes the contract topics through ``topics.decode``, turns them into the
 sample arrays the live harness collects, and computes the metrics with the same pure functions
-(:mod:`pneumatic_control.run_metrics` when present), so the numbers equal the live run's.
+(:mod:`pneumatic_control.harness.run_metrics` when present), so the numbers equal the live run's.
 
 ``rerun_observer=True`` feeds the recorded measurements, in stamp order, into a fresh
-:class:`~pneumatic_control.eso.ESO` built from the run description stored in the bag (case /
+:class:`~pneumatic_control.core.eso.ESO` built from the run description stored in the bag (case /
 plant parameters, observer bandwidth, sample time) and compares its estimates with the recorded
 ``estimate`` topic, sample by sample (matched by stamp): a regression check of the observer on
 recorded data.
@@ -84,11 +84,11 @@ class AnalysisResult:
                                                  if k in ("case", "controller", "seed", "duration")))
         lines.append("messages   " + ", ".join(f"{k} {v}" for k, v in self.counts.items()))
         lines.append(f"tracking ({self.samples} samples; the table of `pneumatic simulate` and `run`)")
-        from pneumatic_control.cli_sim import metrics_table  # metrics.tracking_metrics' keys
+        from pneumatic_control.cli.sim import metrics_table  # metrics.tracking_metrics' keys
 
         lines.append(metrics_table(self.metrics))
         if self.timing:
-            from pneumatic_control.cli_run import timing_table
+            from pneumatic_control.cli.run import timing_table
             lines.append("loop timing")
             lines.append(timing_table(self.timing))
         if self.observer is not None:
@@ -126,14 +126,14 @@ def _rows(s: TopicSamples, row: type) -> list[tuple[int, Any]]:
 
 def run_arrays(bag: Bag, namespace: str | None = None) -> dict[str, Any]:
     """The per-sample arrays of a run, built by the harness's own
-    :func:`pneumatic_control.run_metrics.arrays_from_samples` from the recorded samples.
+    :func:`pneumatic_control.harness.run_metrics.arrays_from_samples` from the recorded samples.
 
     ``measurement_receive_ns`` are the recorder's receive times (log times) of the measurements.
 
     Raises:
         BagError: measurement, reference or valve_command missing, or not lining up by stamp.
     """
-    from pneumatic_control import run_metrics
+    from pneumatic_control.harness import run_metrics
     from pneumatic_msgs_py.samples import Command, Measurement, Reference, Timing
 
     ns = namespace if namespace is not None else (bag.namespaces() or ["/"])[0]
@@ -163,9 +163,9 @@ def _rate(run: Mapping[str, str]) -> float | None:
 
 
 def compute_metrics(arrays: Mapping[str, Any], run: Mapping[str, str]) -> tuple[dict[str, float], dict[str, float]]:
-    """``(tracking metrics, timing summary)``: :func:`pneumatic_control.run_metrics.metrics_from_arrays`,
+    """``(tracking metrics, timing summary)``: :func:`pneumatic_control.harness.run_metrics.metrics_from_arrays`,
     the function the live harness reports with, with the run's valve range and sample rate."""
-    from pneumatic_control import run_metrics
+    from pneumatic_control.harness import run_metrics
     return run_metrics.metrics_from_arrays(arrays, u_max=_u_max(run), rate_hz=_rate(run))
 
 
@@ -203,7 +203,7 @@ def _plant_params(run: Mapping[str, str]) -> tuple[Any, str]:
                 raise BagError(f"run description {key!r} is not plant parameters: {exc}") from None
     case = run.get("case")
     if case:
-        from pneumatic_control.scenarios import get_scenario
+        from pneumatic_control.core.scenarios import get_scenario
         try:
             return get_scenario(case).plant, f"case {case}"
         except ValueError as exc:
@@ -213,8 +213,8 @@ def _plant_params(run: Mapping[str, str]) -> tuple[Any, str]:
 
 def _bandwidth(run: Mapping[str, str]) -> float:
     """Observer bandwidth of the run, rad/s: ``eso_bandwidth``, else the preset's (eso_node's rule)."""
-    from pneumatic_control.controllers import ESO_BANDWIDTH_PRESETS
-    from pneumatic_control.scenarios import get_scenario
+    from pneumatic_control.core.controllers import ESO_BANDWIDTH_PRESETS
+    from pneumatic_control.core.scenarios import get_scenario
 
     if run.get("eso_bandwidth"):
         try:
@@ -238,8 +238,8 @@ def rerun_eso(bag: Bag, namespace: str | None = None) -> ObserverComparison:
     Raises:
         BagError: no measurements or estimates, or no model parameters in the bag.
     """
-    from pneumatic_control.eso import ESO
-    from pneumatic_control.model import DesignModel
+    from pneumatic_control.core.eso import ESO
+    from pneumatic_control.core.model import DesignModel
     from pneumatic_msgs_py.samples import Measurement
 
     ns = namespace if namespace is not None else (bag.namespaces() or ["/"])[0]
@@ -292,14 +292,14 @@ def rerun_eso(bag: Bag, namespace: str | None = None) -> ObserverComparison:
 
 def match_by_stamp(base: np.ndarray, other: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Indices ``(i, j)`` with ``base[i] == other[j]`` (run_metrics.match_stamps)."""
-    from pneumatic_control.run_metrics import match_stamps
+    from pneumatic_control.harness.run_metrics import match_stamps
     return match_stamps(base, other)
 
 
 def plot_bag(bag: Bag, path: str | Path, *, namespace: str | None = None,
              result: AnalysisResult | None = None) -> Path:
     """Figure of the recorded run (tracking, error, voltage, estimates vs the plant's truth)."""
-    from pneumatic_control.plotting import plot_run
+    from pneumatic_control.cli.plotting import plot_run
 
     ns = namespace if namespace is not None else (bag.namespaces() or ["/"])[0]
     arrays = run_arrays(bag, ns)

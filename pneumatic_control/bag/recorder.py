@@ -243,7 +243,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         argv, ros_args = argv[:i], argv[i:]
     parser = argparse.ArgumentParser(prog="pneumatic_control.bag.recorder",
                                      description="Record the project's topics to a rosbag2 MCAP bag.")
-    from pneumatic_control.cli_bag import add_record_arguments
+    from pneumatic_control.cli.bag import add_record_arguments
     add_record_arguments(parser)
     args = parser.parse_args(argv)
     args.ros_args = ros_args

@@ -16,14 +16,14 @@ from typing import Any, Mapping
 
 from rclpy.node import Node
 
-from pneumatic_control.controllers import (
+from pneumatic_control.core.controllers import (
     CONTROLLER_NAMES, GAIN_UNITS, PRESETS, make_controller, resolve_gains)
 from pneumatic_control.errors import UsageError
-from pneumatic_control.model import DesignModel
+from pneumatic_control.core.model import DesignModel
 from pneumatic_control.nodes.matching import Ready, SampleMatcher
 from pneumatic_control.nodes.hotloop import HotGroup
-from pneumatic_control.ros_params import ParameterTable, ParamSpec, run_node
-from pneumatic_control.scenarios import SCENARIO_NAMES, get_scenario
+from pneumatic_control.nodes.params import ParameterTable, ParamSpec, run_node
+from pneumatic_control.core.scenarios import SCENARIO_NAMES, get_scenario
 from pneumatic_msgs_py import topics as tp
 from pneumatic_msgs_py.samples import Estimate, Measurement, Reference
 

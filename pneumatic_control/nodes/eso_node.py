@@ -13,12 +13,12 @@ from typing import Any
 
 from rclpy.node import Node
 
-from pneumatic_control.controllers import ESO_BANDWIDTH_PRESETS
-from pneumatic_control.eso import ESO
-from pneumatic_control.model import DesignModel
+from pneumatic_control.core.controllers import ESO_BANDWIDTH_PRESETS
+from pneumatic_control.core.eso import ESO
+from pneumatic_control.core.model import DesignModel
 from pneumatic_control.nodes.hotloop import HotGroup
-from pneumatic_control.ros_params import ParameterTable, ParamSpec, run_node
-from pneumatic_control.scenarios import SCENARIO_NAMES, get_scenario
+from pneumatic_control.nodes.params import ParameterTable, ParamSpec, run_node
+from pneumatic_control.core.scenarios import SCENARIO_NAMES, get_scenario
 from pneumatic_msgs_py import topics as tp
 from pneumatic_msgs_py.samples import Measurement
 

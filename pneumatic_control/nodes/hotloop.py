@@ -9,7 +9,7 @@ and calls their callbacks directly, taking every message that is waiting. Parame
 other timers and the rest of the node are spun by a ``SingleThreadedExecutor`` in a background
 thread, as usual (so ``ros2 param set`` and the on-set callbacks work unchanged).
 
-Used by :func:`pneumatic_control.ros_params.run_node` when the node has hot entities.
+Used by :func:`pneumatic_control.nodes.params.run_node` when the node has hot entities.
 """
 from __future__ import annotations
 

@@ -12,8 +12,8 @@ from typing import Any
 from rclpy.node import Node
 
 from pneumatic_control.nodes.hotloop import HotGroup
-from pneumatic_control.ros_params import ParameterTable, ParamSpec, run_node
-from pneumatic_control.scenarios import SCENARIO_NAMES, get_scenario
+from pneumatic_control.nodes.params import ParameterTable, ParamSpec, run_node
+from pneumatic_control.core.scenarios import SCENARIO_NAMES, get_scenario
 from pneumatic_msgs_py import topics as tp
 
 

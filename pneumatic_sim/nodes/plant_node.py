@@ -28,8 +28,8 @@ from typing import Any
 from rclpy.node import Node
 
 from pneumatic_control.nodes.hotloop import HotGroup
-from pneumatic_control.ros_params import ParameterTable, ParamSpec, run_node
-from pneumatic_control.scenarios import SCENARIO_NAMES, get_scenario
+from pneumatic_control.nodes.params import ParameterTable, ParamSpec, run_node
+from pneumatic_control.core.scenarios import SCENARIO_NAMES, get_scenario
 from pneumatic_msgs_py import topics as tp
 from pneumatic_sim.nodes.sampling import CommandHold, CommandTracker, SampleGrid
 from pneumatic_sim.params import PLANT_PRESETS, plant_preset

@@ -23,7 +23,7 @@ from bagtest_helpers import BAGS, REPO  # noqa: E402,F401
 
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
 
-from pneumatic_control.ros_env import isolated_env  # noqa: E402  (domain_id, ros_context: test/conftest.py)
+from pneumatic_control.nodes.env import isolated_env  # noqa: E402  (domain_id, ros_context: test/conftest.py)
 
 
 def child_env(domain_id: int) -> dict[str, str]:

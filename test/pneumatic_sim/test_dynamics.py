@@ -162,8 +162,8 @@ def replay(P, u, substeps):
 def test_substep_convergence_10s(case):
     """The closed loop's 10 s command sequence replayed open loop: halving the sub-step (8 -> 16
     per 5 ms sample) moves the piston trajectory by less than CONVERGENCE_TOLERANCE[case]."""
-    from pneumatic_control.scenarios import get_scenario
-    from pneumatic_control.simulate import simulate
+    from pneumatic_control.core.scenarios import get_scenario
+    from pneumatic_control.core.simulate import simulate
     from pneumatic_sim.plant import DEFAULT_SUBSTEPS
 
     sc = get_scenario(case)

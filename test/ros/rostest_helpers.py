@@ -7,7 +7,7 @@ from pathlib import Path
 
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"  # before any rclpy context starts
 
-from pneumatic_control.ros_env import isolated_env  # noqa: E402
+from pneumatic_control.nodes.env import isolated_env  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[2]
 

@@ -7,8 +7,8 @@ import threading
 import pytest
 
 from pneumatic_control.harness import run_graph
-from pneumatic_control.scenarios import get_scenario
-from pneumatic_control.simulate import simulate
+from pneumatic_control.core.scenarios import get_scenario
+from pneumatic_control.core.simulate import simulate
 from pneumatic_msgs_py import topics as tp
 from rostest_helpers import child_env
 

@@ -68,7 +68,7 @@ def test_shipped_params_files_are_taken(ros_context, path):
     from rclpy.context import Context
 
     from pneumatic_control.nodes.controller_node import ControllerNode
-    from pneumatic_control.scenarios import get_scenario
+    from pneumatic_control.core.scenarios import get_scenario
     from pneumatic_sim.nodes.plant_node import PlantNode
 
     doc = yaml.safe_load(path.read_text())
@@ -93,7 +93,7 @@ def test_shipped_params_files_are_taken(ros_context, path):
 
 @pytest.mark.parametrize("path", sorted(CONFIG.glob("case_*.yaml")), ids=lambda p: p.name)
 def test_params_files_match_the_scenarios(path):
-    from pneumatic_control.scenarios import get_scenario
+    from pneumatic_control.core.scenarios import get_scenario
 
     doc = yaml.safe_load(path.read_text())
     sc = get_scenario(doc["/**"]["ros__parameters"]["case"])

@@ -9,11 +9,11 @@ import time
 import pytest
 from rclpy.parameter import Parameter
 
-from pneumatic_control.controllers import resolve_gains
+from pneumatic_control.core.controllers import resolve_gains
 from pneumatic_control.nodes.controller_node import ControllerNode
 from pneumatic_control.nodes.eso_node import EsoNode
 from pneumatic_control.nodes.reference_node import ReferenceNode
-from pneumatic_control.scenarios import get_scenario
+from pneumatic_control.core.scenarios import get_scenario
 from pneumatic_sim.nodes.plant_node import PlantNode
 
 pytestmark = pytest.mark.ros

@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 from pneumatic_control.nodes.matching import ReferenceBuffer, SampleMatcher, extrapolate
-from pneumatic_control.run_metrics import arrays_from_samples, metrics_from_arrays
-from pneumatic_control.scenarios import get_scenario
+from pneumatic_control.harness.run_metrics import arrays_from_samples, metrics_from_arrays
+from pneumatic_control.core.scenarios import get_scenario
 from pneumatic_msgs_py.samples import Command, Estimate, Measurement, Reference, Timing
 from pneumatic_sim.nodes.sampling import CommandHold, CommandTracker, SampleGrid
 

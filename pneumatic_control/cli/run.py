@@ -8,7 +8,7 @@ import sys
 from pathlib import Path
 
 from pneumatic_control.errors import UsageError
-from pneumatic_control.cli_sim import _positive_float as _positive
+from pneumatic_control.cli.sim import _positive_float as _positive
 
 
 def _fmt(v: float, spec: str = ".3f") -> str:
@@ -39,9 +39,9 @@ def timing_table(t: dict[str, float]) -> str:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    from pneumatic_control.cli_sim import metrics_table
+    from pneumatic_control.cli.sim import metrics_table
     from pneumatic_control.harness import run_graph
-    from pneumatic_control.scenarios import get_scenario
+    from pneumatic_control.core.scenarios import get_scenario
 
     sc = get_scenario(args.case)
     if not (args.duration > 0 and math.isfinite(args.duration)):
@@ -77,7 +77,7 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 
 def _domain(text: str) -> int:
-    from pneumatic_control.ros_env import DOMAIN_RANGE
+    from pneumatic_control.nodes.env import DOMAIN_RANGE
 
     try:
         v = int(text)
@@ -90,7 +90,7 @@ def _domain(text: str) -> int:
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add ``pneumatic run``."""
-    from pneumatic_control.controllers import CONTROLLER_NAMES
+    from pneumatic_control.core.controllers import CONTROLLER_NAMES
 
     p = sub.add_parser(
         "run", help="run a case over ROS 2 (plant, ESO, controller, reference as processes)",

@@ -44,7 +44,7 @@ import numpy as np
 from pneumatic_sim._jit import jit
 
 from pneumatic_control.errors import UsageError
-from pneumatic_control.model import DesignModel, r_terms
+from pneumatic_control.core.model import DesignModel, r_terms
 from pneumatic_msgs_py.samples import Estimate, Measurement, Reference
 
 

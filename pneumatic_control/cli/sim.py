@@ -86,8 +86,8 @@ def machine() -> str:
 
 # --- simulate -----------------------------------------------------------------------------
 def cmd_simulate(args: argparse.Namespace) -> int:
-    from pneumatic_control.scenarios import get_scenario
-    from pneumatic_control.simulate import simulate
+    from pneumatic_control.core.scenarios import get_scenario
+    from pneumatic_control.core.simulate import simulate
 
     sc = get_scenario(args.case)
     if args.duration is not None:
@@ -102,7 +102,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
                    eso_bandwidth=args.eso_bandwidth, seed=args.seed, latency=args.latency)
     wall = time.perf_counter() - t0
     if args.plot:
-        from pneumatic_control.plotting import plot_run
+        from pneumatic_control.cli.plotting import plot_run
 
         keys = ("position", "ref_position", "voltage", "est_position", "est_velocity", "est_acceleration",
                 "est_disturbance", "est_force", "true_position", "true_velocity", "true_acceleration",
@@ -136,9 +136,9 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 # --- compare ------------------------------------------------------------------------------
 def run_comparison(cases: Sequence[str], *, seed: int = 0, paper_gains: bool = True) -> dict[str, Any]:
     """Every controller row on every case, the per-case reductions and the averages."""
-    from pneumatic_control.metrics import rmse_reduction_percent
-    from pneumatic_control.scenarios import EXPERIMENT_CASES, get_scenario
-    from pneumatic_control.simulate import simulate
+    from pneumatic_control.core.metrics import rmse_reduction_percent
+    from pneumatic_control.core.scenarios import EXPERIMENT_CASES, get_scenario
+    from pneumatic_control.core.simulate import simulate
 
     rows = []
     for case in cases:
@@ -241,10 +241,10 @@ def cmd_compare(args: argparse.Namespace) -> int:
 
 # --- tune ---------------------------------------------------------------------------------
 def cmd_tune(args: argparse.Namespace) -> int:
-    from pneumatic_control.tuning import tune
+    from pneumatic_control.core.tuning import tune
 
     cases = [c.strip() for c in args.cases.split(",") if c.strip()]
-    from pneumatic_control.scenarios import get_scenario
+    from pneumatic_control.core.scenarios import get_scenario
 
     for c in cases:
         get_scenario(c)
@@ -260,7 +260,7 @@ def cmd_tune(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(out, indent=2))
         return 0
-    from pneumatic_control.controllers import GAIN_UNITS
+    from pneumatic_control.core.controllers import GAIN_UNITS
 
     print(f"{args.controller} tuned on cases {','.join(cases)} at command latencies "
           f"{', '.join(f'{1e3 * x:g}' for x in r.latencies)} ms ({r.evaluated} candidates, "
@@ -275,8 +275,8 @@ def cmd_tune(args: argparse.Namespace) -> int:
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    from pneumatic_control.controllers import CONTROLLER_NAMES
-    from pneumatic_control.scenarios import SCENARIO_NAMES
+    from pneumatic_control.core.controllers import CONTROLLER_NAMES
+    from pneumatic_control.core.scenarios import SCENARIO_NAMES
 
     p = sub.add_parser("simulate", help="run one case offline (closed loop at 200 Hz) and print metrics",
                        description="Run one scenario in closed loop with the offline simulator "

@@ -16,9 +16,9 @@ from pneumatic_control.errors import PneumaticError, report
 
 #: Modules that contribute subcommands, in ``--help`` order.
 SUBCOMMAND_MODULES = (
-    "pneumatic_control.cli_sim",  # simulate, compare, tune
-    "pneumatic_control.cli_run",  # run (headless ROS graph)
-    "pneumatic_control.cli_bag",  # record, replay, analyze, recover
+    "pneumatic_control.cli.sim",  # simulate, compare, tune
+    "pneumatic_control.cli.run",  # run (headless ROS graph)
+    "pneumatic_control.cli.bag",  # record, replay, analyze, recover
 )
 
 

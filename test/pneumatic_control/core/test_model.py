@@ -5,7 +5,7 @@ import math
 
 import numpy as np
 
-from pneumatic_control.model import DesignModel, lumped_force
+from pneumatic_control.core.model import DesignModel, lumped_force
 from pneumatic_sim import dynamics as dyn
 from pneumatic_sim.params import PlantParams
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from pneumatic_control.metrics import rmse_reduction_percent, tracking_metrics
+from pneumatic_control.core.metrics import rmse_reduction_percent, tracking_metrics
 
 TS = 0.005
 

@@ -4,10 +4,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from pneumatic_control.controllers import (BSMC_PRESETS, PID, bsmc_gains_for_bandwidth, bsmc_law,
+from pneumatic_control.core.controllers import (BSMC_PRESETS, PID, bsmc_gains_for_bandwidth, bsmc_law,
                                            bsmc_poles, make_controller, resolve_gains)
 from pneumatic_control.errors import UsageError
-from pneumatic_control.model import DesignModel
+from pneumatic_control.core.model import DesignModel
 from pneumatic_msgs_py.samples import Estimate, Measurement, Reference
 from pneumatic_sim.params import PlantParams
 

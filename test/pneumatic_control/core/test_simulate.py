@@ -4,10 +4,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from pneumatic_control.cli_sim import PAPER_REDUCTION, run_comparison
+from pneumatic_control.cli.sim import PAPER_REDUCTION, run_comparison
 from pneumatic_control.errors import UsageError
-from pneumatic_control.scenarios import EXPERIMENT_CASES, get_scenario
-from pneumatic_control.simulate import simulate, simulate_batch
+from pneumatic_control.core.scenarios import EXPERIMENT_CASES, get_scenario
+from pneumatic_control.core.simulate import simulate, simulate_batch
 
 
 @pytest.fixture(scope="module")
@@ -132,7 +132,7 @@ def test_paper_plant_model_tracks(modulus):
 
 
 def test_tune_objective_is_the_mean_over_cases_and_latencies():
-    from pneumatic_control.tuning import evaluate, tune
+    from pneumatic_control.core.tuning import evaluate, tune
 
     r = tune("pid", ["1", "4"], samples=6, refine=4, latencies=(0.0, 0.005), seed=3)
     assert list(r.rmse_per_case) == ["1@0ms", "1@5ms", "4@0ms", "4@5ms"]

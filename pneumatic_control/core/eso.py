@@ -37,7 +37,7 @@ import numpy as np
 
 from pneumatic_sim._jit import jit
 
-from pneumatic_control.model import DesignModel, lumped_force, r_terms
+from pneumatic_control.core.model import DesignModel, lumped_force, r_terms
 from pneumatic_msgs_py.samples import Estimate, Measurement
 
 

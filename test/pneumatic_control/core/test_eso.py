@@ -4,12 +4,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from pneumatic_control.controllers import make_controller
-from pneumatic_control.eso import (ESO, continuous_error_matrix, discrete_gains, error_matrix,
+from pneumatic_control.core.controllers import make_controller
+from pneumatic_control.core.eso import (ESO, continuous_error_matrix, discrete_gains, error_matrix,
                                    chain_transition, paper_gains)
-from pneumatic_control.model import DesignModel, r1_lower_bound
-from pneumatic_control.scenarios import get_scenario
-from pneumatic_control.simulate import simulate
+from pneumatic_control.core.model import DesignModel, r1_lower_bound
+from pneumatic_control.core.scenarios import get_scenario
+from pneumatic_control.core.simulate import simulate
 from pneumatic_msgs_py.samples import Measurement
 from pneumatic_sim.plant import Plant
 
@@ -95,7 +95,7 @@ def test_class_matches_compiled_loop():
     off = simulate(sc, "bsmc", seed=3)
     model = DesignModel.from_plant(sc.plant)
     plant = Plant(sc.plant, seed=3)
-    from pneumatic_control.controllers import ESO_BANDWIDTH_PRESETS
+    from pneumatic_control.core.controllers import ESO_BANDWIDTH_PRESETS
 
     eso = ESO(model, bandwidth=ESO_BANDWIDTH_PRESETS[sc.controller_preset])
     ctl = make_controller("bsmc", model=model, preset=sc.controller_preset)

@@ -36,7 +36,7 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-from pneumatic_control.metrics import tracking_metrics
+from pneumatic_control.core.metrics import tracking_metrics
 from pneumatic_msgs_py.samples import Timing
 
 #: Units of the timing summary keys (for printing).
@@ -177,7 +177,7 @@ def metrics_from_arrays(arrays: Mapping[str, Any], *, u_max: float = 10.0,
                         rate_hz: float | None = None) -> tuple[dict[str, float], dict[str, float]]:
     """``(tracking metrics, timing summary)`` of one run.
 
-    Tracking metrics are :func:`pneumatic_control.metrics.tracking_metrics` of the measured
+    Tracking metrics are :func:`pneumatic_control.core.metrics.tracking_metrics` of the measured
     position against the reference, with the commanded voltage, over the samples of ``arrays``
     (the function ``pneumatic simulate`` uses).
     """

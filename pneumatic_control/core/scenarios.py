@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, replace
 
-from pneumatic_control import trajectories as tr
+from pneumatic_control.core import trajectories as tr
 from pneumatic_control.errors import UsageError
 from pneumatic_sim.params import P_ATM, PlantParams, plant_preset
 

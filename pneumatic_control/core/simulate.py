@@ -25,13 +25,13 @@ import numpy as np
 
 from pneumatic_sim._jit import jit, pjit
 
-from pneumatic_control import eso as eso_mod
-from pneumatic_control.controllers import ESO_BANDWIDTH_PRESETS, ControllerSpec, bsmc_law, pid_law
+from pneumatic_control.core import eso as eso_mod
+from pneumatic_control.core.controllers import ESO_BANDWIDTH_PRESETS, ControllerSpec, bsmc_law, pid_law
 from pneumatic_control.errors import UsageError
-from pneumatic_control.metrics import tracking_metrics
-from pneumatic_control.model import DesignModel, lumped_force, r_terms
-from pneumatic_control.scenarios import Scenario
-from pneumatic_control.trajectories import evaluate
+from pneumatic_control.core.metrics import tracking_metrics
+from pneumatic_control.core.model import DesignModel, lumped_force, r_terms
+from pneumatic_control.core.scenarios import Scenario
+from pneumatic_control.core.trajectories import evaluate
 from pneumatic_sim import dynamics as dyn
 from pneumatic_sim.params import IDX, PlantParams
 from pneumatic_sim.plant import DEFAULT_SUBSTEPS, noise_stream
@@ -237,7 +237,7 @@ class SimResult:
 
     @property
     def gains_label(self) -> str:
-        from pneumatic_control.controllers import GAIN_UNITS
+        from pneumatic_control.core.controllers import GAIN_UNITS
 
         return ", ".join(f"{k} = {v:.6g} {GAIN_UNITS[k]}" for k, v in self.gains.items())
 

@@ -27,8 +27,8 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from pneumatic_control.scenarios import get_scenario
-from pneumatic_control.simulate import simulate_batch
+from pneumatic_control.core.scenarios import get_scenario
+from pneumatic_control.core.simulate import simulate_batch
 
 Candidate = tuple[dict, float]  # (gains, observer bandwidth rad/s)
 

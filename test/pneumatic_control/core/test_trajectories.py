@@ -6,8 +6,8 @@ import math
 import numpy as np
 import pytest
 
-from pneumatic_control import trajectories as tr
-from pneumatic_control.scenarios import SCENARIOS
+from pneumatic_control.core import trajectories as tr
+from pneumatic_control.core.scenarios import SCENARIOS
 
 TRAJS = {
     "paper-sim": tr.paper_sim(0.2, 2.0, 0.01),

@@ -1,0 +1,355 @@
+"""Run the ROS 2 graph headless from Python: ``run_graph(case, controller, duration=...)``.
+
+Each node runs as its own process, as ``ros2 run`` would start it
+(``[python, -m, module, --ros-args, -r __ns:=..., -p name:=value ...]``), with the environment
+of :func:`pneumatic_control.nodes.env.isolated_env`: ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``
+and a ``ROS_DOMAIN_ID`` of its own per run, so parallel runs do not see each other (the nodes
+hard-code neither). An in-process *monitor* node, in its own rclpy context on the same domain,
+subscribes to the graph's topics (serialized, decoded after the run) and records when each
+message arrived.
+
+Sequence: start the nodes (and the recorder if ``record_dir`` is given) -> the plant waits until
+``measurement`` has every subscriber (ESO, controller, reference, monitor, recorder) plus
+``start_delay`` -> it publishes ``duration * rate_hz`` samples and stops -> the harness waits for
+the last sample's command and timing row -> SIGINT to every node (SIGTERM, then SIGKILL, after
+``grace`` s; :class:`NodeExit` says which was needed) -> SIGINT to the recorder -> metrics.
+
+Metrics come from :func:`pneumatic_control.harness.run_metrics.metrics_from_arrays` (tracking metrics of
+``pneumatic simulate`` on measured position vs reference, plus loop timing).
+"""
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import IO, Any, Mapping
+
+from pneumatic_control.errors import PneumaticError, UsageError
+from pneumatic_control.harness.monitor import MONITORED, Monitor, decode_raw
+from pneumatic_control.harness.processes import last_line, pdeathsig, ros_args, stop_processes
+from pneumatic_control.harness.run_metrics import arrays_from_samples, metrics_from_arrays
+from pneumatic_control.nodes import env as ros_env
+from pneumatic_msgs_py import topics as tp
+
+#: The graph's node processes: name -> module run with ``python -m``.
+NODE_MODULES = {
+    "eso_node": "pneumatic_control.nodes.eso_node",
+    "reference_node": "pneumatic_control.nodes.reference_node",
+    "controller_node": "pneumatic_control.nodes.controller_node",
+    "plant_node": "pneumatic_sim.nodes.plant_node",
+}
+RECORDER_MODULE = "pneumatic_control.bag.recorder"
+#: Root of the installed (or checked-out) packages, put on the nodes' PYTHONPATH.
+PACKAGE_ROOT = str(Path(__file__).resolve().parents[2])
+
+
+class GraphError(PneumaticError):
+    """The graph did not start or did not finish the run."""
+
+
+@dataclass
+class NodeExit:
+    """How one process ended."""
+
+    name: str
+    returncode: int | None
+    stop_s: float  #: s from the stop request to the exit
+    signal: str  #: what stopped it: SIGINT, SIGTERM, SIGKILL, or "exited" (before the stop)
+    traceback: bool  #: "Traceback" appeared on its stderr
+    log: str  #: path of its stdout+stderr log
+
+
+@dataclass
+class TopicStats:
+    name: str  #: resolved topic name
+    type_names: list[str]  #: types its publishers advertise
+    publishers: list[str]  #: publishing nodes
+    count: int
+    rate_hz: float  #: messages per second at the monitor (NaN if < 2)
+
+
+@dataclass
+class RunResult:
+    """Everything one headless run measured."""
+
+    case: str
+    controller: str
+    preset: str
+    seed: int
+    duration: float  #: s of plant time
+    rate_hz: float
+    namespace: str
+    domain_id: int
+    metrics: dict[str, float]  #: tracking metrics (metrics.METRIC_UNITS)
+    timing: dict[str, float]  #: loop timing (run_metrics.TIMING_UNITS)
+    topics: dict[str, TopicStats]
+    nodes: list[NodeExit]
+    wall_s: float  #: s of wall time, start to all stopped
+    bag: str | None = None
+    arrays: dict[str, Any] = field(default_factory=dict, repr=False)
+    samples: dict[str, list] = field(default_factory=dict, repr=False)  #: topic -> [(stamp, row)]
+
+    @property
+    def clean_stop(self) -> bool:
+        """Every process stopped on SIGINT with status 0 and no traceback."""
+        return all(n.signal == "SIGINT" and n.returncode == 0 and not n.traceback for n in self.nodes)
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-friendly form (no arrays)."""
+        d = {k: v for k, v in asdict(self).items() if k not in ("arrays", "samples")}
+        d["clean_stop"] = self.clean_stop
+        return d
+
+
+@dataclass
+class _Plan:
+    """A validated run: what to start, with which parameters and environment."""
+
+    case: str
+    controller: str
+    preset: str
+    seed: int
+    duration: float
+    rate_hz: float
+    namespace: str
+    env: dict[str, str]  #: the monitor's and the recorder's environment
+    node_env: dict[str, str]  #: the nodes' (with the SCHED_FIFO request, if any)
+    node_params: dict[str, dict[str, Any]]
+    params_file: str | None
+    python: str
+    u_max: float
+
+    @property
+    def domain_id(self) -> int:
+        return int(self.env["ROS_DOMAIN_ID"])
+
+    @property
+    def n_samples(self) -> int:
+        return int(round(self.duration * self.rate_hz))
+
+
+def run_graph(case: str, controller: str, *, duration: float, seed: int = 0, preset: str | None = None,
+              rate_hz: float = tp.RATE_HZ, namespace: str = "/", params: Mapping[str, Mapping[str, Any]] | None = None,
+              params_file: str | Path | None = None, record_dir: str | Path | None = None,
+              record_force: bool = False, env: Mapping[str, str] | None = None, domain_id: int | None = None,
+              start_delay: float = 0.5, start_timeout: float = 60.0, grace: float = 2.0,
+              log_dir: str | Path | None = None, python: str = sys.executable,
+              rt_priority: int | None = None) -> RunResult:
+    """Start the graph, run one case for ``duration`` s of plant time, stop it, measure it.
+
+    Args:
+        case: scenario name (``sim``, ``1``..``4``).
+        controller: ``bsmc`` or ``pid``.
+        duration: s of plant time (``duration * rate_hz`` samples).
+        seed: pressure-noise seed of the plant.
+        preset: gain preset (default: the case's).
+        rate_hz: sample rate, Hz.
+        namespace: namespace of the whole graph (``/cyl_a``).
+        params: extra ``-p`` parameters per node name (``{"plant_node": {"load_force": 80.0}}``).
+        params_file: ``--params-file`` given to every node.
+        record_dir: also record the run into this bag directory (recorder process).
+        record_force: replace an existing bag directory.
+        env: environment of the node processes (default: ``ros_env.isolated_env(domain_id)``);
+            its ``ROS_DOMAIN_ID`` is the run's domain.
+        domain_id: ``ROS_DOMAIN_ID`` when ``env`` is None (default: a random one).
+        start_delay: s the plant waits after every subscriber is there.
+        start_timeout: s allowed from the start of the processes to the first measurement.
+        grace: s each node gets to stop on SIGINT before SIGTERM, then SIGKILL.
+        log_dir: where the processes' logs go (default: a temporary directory, removed unless
+            a process failed).
+        python: interpreter of the node processes.
+        rt_priority: run the four nodes with SCHED_FIFO at this priority (1-99; needs
+            CAP_SYS_NICE, else they warn and run normally). None: the normal scheduler.
+
+    Raises:
+        UsageError: bad arguments (unknown case or controller, duration <= 0).
+        GraphError: a node exited early or the run did not complete; the message names the node
+            and the last line of its log.
+    """
+    plan = _plan(case, controller, duration=duration, seed=seed, preset=preset, rate_hz=rate_hz,
+                 namespace=namespace, params=params, params_file=params_file, recording=record_dir is not None,
+                 env=env, domain_id=domain_id, start_delay=start_delay, python=python, rt_priority=rt_priority)
+    own_logs = log_dir is None
+    logs = Path(tempfile.mkdtemp(prefix="pneumatic_run_")) if own_logs else Path(log_dir)
+    logs.mkdir(parents=True, exist_ok=True)
+    t_start = time.monotonic()
+    monitor = Monitor(plan.domain_id, plan.namespace, plan.env)
+    procs: dict[str, subprocess.Popen] = {}
+    files: list[IO[bytes]] = []
+    failed = True
+    try:
+        if record_dir is not None:
+            procs["recorder"] = _start_recorder(plan, record_dir, record_force, logs, files)
+        for name, module in NODE_MODULES.items():
+            cmd = [plan.python, "-m", module] + ros_args(plan.namespace, plan.node_params[name], plan.params_file)
+            procs[name] = _spawn(cmd, plan.node_env, logs / f"{name}.log", files)
+        _wait_connected(monitor, plan, procs, logs, start_timeout)
+        _wait_finished(monitor, plan, procs, logs)
+        info = monitor.topic_info()
+        nodes = {n: p for n, p in procs.items() if n != "recorder"}
+        exits = stop_processes(nodes, grace)
+        if "recorder" in procs:
+            exits.update(stop_processes({"recorder": procs["recorder"]}, 15.0))
+        failed = False
+    finally:
+        if failed:
+            stop_processes(procs, 0.5)
+        for f in files:
+            f.close()
+        monitor.close()
+    res = _result(plan, monitor, info, exits, logs, time.monotonic() - t_start, record_dir)
+    if own_logs and res.clean_stop:
+        for p in logs.iterdir():
+            p.unlink()
+        logs.rmdir()
+    return res
+
+
+def _plan(case: str, controller: str, *, duration: float, seed: int, preset: str | None, rate_hz: float,
+          namespace: str, params: Mapping[str, Mapping[str, Any]] | None, params_file: str | Path | None,
+          recording: bool, env: Mapping[str, str] | None, domain_id: int | None, start_delay: float,
+          python: str, rt_priority: int | None) -> _Plan:
+    """Validate the arguments of :func:`run_graph` and work out every node's parameters."""
+    from pneumatic_control.core.controllers import CONTROLLER_NAMES
+    from pneumatic_control.core.scenarios import get_scenario
+
+    sc = get_scenario(case)
+    if controller not in CONTROLLER_NAMES:
+        raise UsageError(f"unknown controller {controller!r}; choose one of {list(CONTROLLER_NAMES)}")
+    if not (duration > 0 and duration < 1e6):
+        raise UsageError(f"duration must be > 0 s, got {duration}")
+    if not (0 < rate_hz <= 2000):
+        raise UsageError(f"rate must be in (0, 2000] Hz, got {rate_hz}")
+    preset = preset or sc.controller_preset
+    env = dict(env) if env is not None else ros_env.isolated_env(domain_id)
+    if "ROS_DOMAIN_ID" not in env:
+        env["ROS_DOMAIN_ID"] = str(ros_env.pick_domain_id())
+    env.setdefault("PYTHONUNBUFFERED", "1")
+    env["PYTHONPATH"] = os.pathsep.join([PACKAGE_ROOT] + [p for p in env.get("PYTHONPATH", "").split(os.pathsep) if p])
+    node_env = dict(env)
+    if rt_priority is not None:
+        if not 1 <= int(rt_priority) <= 99:
+            raise UsageError(f"rt_priority must be in 1..99, got {rt_priority}")
+        from pneumatic_control.nodes.params import RT_PRIORITY_ENV
+        node_env[RT_PRIORITY_ENV] = str(int(rt_priority))
+    common = {"case": sc.name}
+    node_params: dict[str, dict[str, Any]] = {
+        "eso_node": {**common, "preset": preset, "rate_hz": float(rate_hz)},
+        "reference_node": dict(common),
+        "controller_node": {**common, "controller": controller, "preset": preset, "rate_hz": float(rate_hz)},
+        "plant_node": {**common, "seed": int(seed), "rate_hz": float(rate_hz), "duration": float(duration),
+                       "wait_for_subscribers": 4 + int(recording), "start_delay": float(start_delay)},
+    }
+    for name, extra in (params or {}).items():
+        if name not in node_params:
+            raise UsageError(f"params for unknown node {name!r}; nodes: {', '.join(node_params)}")
+        node_params[name].update(extra)
+    return _Plan(sc.name, controller, preset, int(seed), float(duration), float(rate_hz),
+                 "/" + namespace.strip("/"), env, node_env, node_params,
+                 str(params_file) if params_file else None, python, sc.plant.u_max)
+
+
+def _spawn(cmd: list[str], env: Mapping[str, str], log: Path, files: list[IO[bytes]]) -> subprocess.Popen:
+    f = open(log, "wb")
+    files.append(f)
+    return subprocess.Popen(cmd, env=dict(env), stdout=f, stderr=subprocess.STDOUT,
+                            stdin=subprocess.DEVNULL, preexec_fn=pdeathsig)
+
+
+def _start_recorder(plan: _Plan, record_dir: str | Path, force: bool, logs: Path,
+                    files: list[IO[bytes]]) -> subprocess.Popen:
+    from pneumatic_control.core.controllers import ESO_BANDWIDTH_PRESETS  # eso_node runs with either
+
+    meta = {"case": plan.case, "controller": plan.controller, "preset": plan.preset, "seed": plan.seed,
+            "duration": plan.duration, "dt": 1.0 / plan.rate_hz, "rate_hz": plan.rate_hz,
+            "eso_bandwidth": plan.node_params["eso_node"].get("bandwidth",
+                                                              ESO_BANDWIDTH_PRESETS.get(plan.preset))}
+    cmd = [plan.python, "-m", RECORDER_MODULE, str(record_dir), "--namespace", plan.namespace]
+    cmd += [a for k, v in meta.items() for a in ("--meta", f"{k}={v}")]
+    cmd += ["--force"] if force else []
+    return _spawn(cmd, plan.env, logs / "recorder.log", files)
+
+
+def _check_alive(procs: Mapping[str, subprocess.Popen], logs: Path, stage: str) -> None:
+    for name, p in procs.items():
+        if p.poll() is not None:
+            raise GraphError(f"{name} exited with status {p.returncode} {stage}: "
+                             f"{last_line(logs / (name + '.log'))}")
+
+
+def _wait_connected(monitor: Monitor, plan: _Plan, procs: Mapping[str, subprocess.Popen], logs: Path,
+                    start_timeout: float) -> None:
+    """Every reader matched (ours, the recorder's, the controller's), then the gate opens and the
+    plant starts; returns at the first measurement."""
+    deadline = time.monotonic() + start_timeout
+    need = {tp.VALVE_COMMAND.name: 1, tp.REFERENCE.name: 1}
+    if plan.controller == "bsmc":
+        need[tp.ESTIMATE.name] = 1
+    while True:
+        _check_alive(procs, logs, "while the graph connects")
+        missing = monitor.unmatched(need)
+        if "recorder" in procs and b"matched" not in (logs / "recorder.log").read_bytes():
+            missing.append("recorder")
+        if not missing:
+            break
+        if time.monotonic() > deadline:
+            raise GraphError(f"graph not connected within {start_timeout:g} s: waiting for "
+                             f"{', '.join(missing)} (logs: {logs})")
+        time.sleep(0.05)
+    monitor.open_gate()
+    while monitor.count(tp.MEASUREMENT.name) == 0:
+        _check_alive(procs, logs, "before the first measurement")
+        if time.monotonic() > deadline:
+            raise GraphError(f"no measurement within {start_timeout:g} s (is every node up? logs: {logs})")
+        time.sleep(0.05)
+
+
+def _wait_finished(monitor: Monitor, plan: _Plan, procs: Mapping[str, subprocess.Popen], logs: Path) -> None:
+    """Every measurement (plant time, with a generous allowance for a loaded machine), then the
+    answers to the last samples; what has not come after 2 s quiet never will."""
+    n = plan.n_samples
+    deadline = time.monotonic() + 2.0 * plan.duration + 30.0
+    while monitor.count(tp.MEASUREMENT.name) < n:
+        _check_alive(procs, logs, "during the run")
+        if time.monotonic() > deadline:
+            raise GraphError(f"run incomplete: {monitor.count(tp.MEASUREMENT.name)} of {n} "
+                             f"measurements (logs: {logs})")
+        time.sleep(0.05)
+    last, quiet_since = None, time.monotonic()
+    while True:
+        counts = tuple(monitor.count(t.name) for t in MONITORED)
+        if min(counts) >= n or time.monotonic() - quiet_since > 2.0:
+            return
+        if counts != last:
+            last, quiet_since = counts, time.monotonic()
+        time.sleep(0.05)
+
+
+def _result(plan: _Plan, monitor: Monitor, info: Mapping[str, tuple[str, list[str], list[str]]],
+            exits: Mapping[str, tuple[int | None, float, str]], logs: Path, wall: float,
+            record_dir: str | Path | None) -> RunResult:
+    """Decode what the monitor received and compute the metrics."""
+    nodes = []
+    for name, (rc, t_stop, sig) in exits.items():
+        text = (logs / f"{name}.log").read_text(errors="replace")
+        nodes.append(NodeExit(name, rc, t_stop, sig, "Traceback" in text, str(logs / f"{name}.log")))
+    samples, rx, topics = {}, {}, {}
+    for t in MONITORED:
+        samples[t.name], rx[t.name] = decode_raw(t, monitor.received[t.name])
+        r = rx[t.name]
+        rate = (len(r) - 1) / ((r[-1] - r[0]) * 1e-9) if len(r) >= 2 and r[-1] > r[0] else float("nan")
+        name, types, pubs = info[t.name]
+        topics[t.name] = TopicStats(name, types, pubs, len(r), rate)
+    arrays = arrays_from_samples(samples[tp.MEASUREMENT.name], samples[tp.REFERENCE.name],
+                                 samples[tp.VALVE_COMMAND.name], samples[tp.TIMING.name],
+                                 measurement_receive_ns=rx[tp.MEASUREMENT.name])
+    metrics, timing = metrics_from_arrays(arrays, u_max=plan.u_max, rate_hz=plan.rate_hz)
+    return RunResult(case=plan.case, controller=plan.controller, preset=plan.preset, seed=plan.seed,
+                     duration=plan.duration, rate_hz=plan.rate_hz, namespace=plan.namespace,
+                     domain_id=plan.domain_id, metrics=metrics, timing=timing, topics=topics, nodes=nodes,
+                     wall_s=wall, bag=str(record_dir) if record_dir is not None else None, arrays=arrays,
+                     samples=samples)

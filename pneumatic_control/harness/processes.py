@@ -1,0 +1,69 @@
+"""Starting and stopping the graph's processes (as ``ros2 run`` / ``ros2 launch`` would)."""
+from __future__ import annotations
+
+import ctypes
+import signal
+import subprocess
+import time
+from pathlib import Path
+from typing import Any, Mapping
+
+
+def pdeathsig() -> None:  # in the child: SIGINT if the harness dies (no orphaned 200 Hz loops)
+    try:
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, int(signal.SIGINT))  # PR_SET_PDEATHSIG
+    except OSError:
+        pass
+
+
+def ros_args(namespace: str, params: Mapping[str, Any], params_file: str | None) -> list[str]:
+    args = ["--ros-args"]
+    if namespace != "/":
+        args += ["-r", f"__ns:={namespace}"]
+    if params_file:
+        args += ["--params-file", str(params_file)]
+    for k, v in params.items():
+        text = ("true" if v else "false") if isinstance(v, bool) else (
+            repr(float(v)) if isinstance(v, float) else str(v))
+        args += ["-p", f"{k}:={text}"]
+    return args
+
+
+def stop_processes(procs: Mapping[str, subprocess.Popen], grace: float) -> dict[str, tuple[int | None, float, str]]:
+    """SIGINT every process, then SIGTERM / SIGKILL the ones still running after ``grace`` s."""
+    t0 = time.monotonic()
+    out: dict[str, tuple[int | None, float, str]] = {}
+    for name, p in procs.items():
+        if p.poll() is not None:
+            out[name] = (p.returncode, 0.0, "exited")
+        else:
+            p.send_signal(signal.SIGINT)
+    for sig, wait in (("SIGINT", grace), ("SIGTERM", 2.0), ("SIGKILL", 5.0)):
+        deadline = time.monotonic() + wait
+        for name, p in procs.items():
+            if name in out:
+                continue
+            try:
+                p.wait(timeout=max(0.0, deadline - time.monotonic()))
+                out[name] = (p.returncode, time.monotonic() - t0, sig)
+            except subprocess.TimeoutExpired:
+                pass
+        alive = [p for n, p in procs.items() if n not in out]
+        if not alive:
+            break
+        for p in alive:
+            if sig == "SIGINT":
+                p.terminate()
+            elif sig == "SIGTERM":
+                p.kill()
+    for name, p in procs.items():  # unkillable: report it
+        out.setdefault(name, (p.poll(), time.monotonic() - t0, "SIGKILL"))
+    return out
+
+
+def last_line(path: Path) -> str:
+    try:
+        lines = [ln for ln in path.read_text(errors="replace").splitlines() if ln.strip()]
+    except OSError:
+        return "(no log)"
+    return lines[-1] if lines else "(empty log)"
