@@ -2,9 +2,12 @@
 
 The prefix is a fresh venv that shares the ROS wheels of the project's venv (its site-packages
 and lib/ entries are symlinks, so the wheels' bootstrapper finds its libraries under sys.prefix as
-in a real venv). The package is installed into it with pip; each executable is then resolved the
-way ``ros2 run pneumatic_control <exe>`` does -- ament_index_python's package prefix, then
-``lib/pneumatic_control/<exe>`` -- and the four are started as a graph, with ``--ros-args``.
+in a real venv). The package is installed into it by that venv's own pip (``<prefix>/bin/python
+-m pip``): pip run by the project's interpreter with ``--prefix`` would first uninstall the
+package from the project's venv, the environment running the tests (after ``make test``,
+``make run`` then failed). Each executable is then resolved the way ``ros2 run pneumatic_control
+<exe>`` does -- ament_index_python's package prefix, then ``lib/pneumatic_control/<exe>`` -- and
+the four are started as a graph, with ``--ros-args``.
 """
 from __future__ import annotations
 
@@ -53,10 +56,44 @@ def prefix(tmp_path_factory) -> Path:
             shutil.copy2(p, src / name)
     pfx = root / "venv"
     _venv_like_ours(pfx)
-    r = subprocess.run([sys.executable, "-m", "pip", "install", "-q", "--no-deps", "--no-build-isolation",
-                        "--no-index", "--prefix", str(pfx), str(src)], capture_output=True, text=True)
+    _INSTALL_SEEN["before"] = _our_install()
+    r = subprocess.run([str(pfx / "bin" / "python3"), "-m", "pip", "install", "-q", "--no-deps",
+                        "--no-build-isolation", "--no-index", str(src)],
+                       capture_output=True, text=True, env=_env_of(pfx), cwd=root)
+    _INSTALL_SEEN["after"] = _our_install()
     assert r.returncode == 0, r.stderr[-2000:]
     return pfx
+
+
+#: The running environment's install of this package before and after the prefix install.
+_INSTALL_SEEN: dict[str, dict[str, object]] = {}
+
+
+def _our_install() -> dict[str, object]:
+    """What the running environment has of this package: its dist-info files and console script."""
+    site = Path(sys.prefix) / "lib" / f"python{sys.version_info.major}.{sys.version_info.minor}" / "site-packages"
+    dists = sorted(p.name for p in site.glob("pneumatic_control-*.dist-info"))
+    record = [(site / d / "RECORD").read_bytes() if (site / d / "RECORD").is_file() else b"" for d in dists]
+    script = Path(sys.prefix) / "bin" / "pneumatic"
+    return {"dists": dists, "record": record, "script": script.is_file()}
+
+
+def _env_of(pfx: Path) -> dict[str, str]:
+    """Environment of a process of the prefix venv: nothing of the running interpreter's own."""
+    env = {k: v for k, v in os.environ.items()
+           if k not in ("PYTHONPATH", "PYTHONHOME", "_ROS_WHEELS_BOOTSTRAP_COMPLETE", "LD_LIBRARY_PATH",
+                        "VIRTUAL_ENV", "PIP_PREFIX", "PIP_TARGET", "PIP_USER")}
+    env["PATH"] = os.pathsep.join([str(pfx / "bin"), "/usr/bin", "/bin"])
+    env["PIP_DISABLE_PIP_VERSION_CHECK"] = "1"
+    return env
+
+
+def test_installing_the_copy_left_the_running_environment_alone(prefix):
+    """The package of the running venv (``make run`` uses it) is as it was, and importable."""
+    assert _INSTALL_SEEN["after"] == _INSTALL_SEEN["before"]
+    r = subprocess.run([sys.executable, "-c", "import pneumatic_control.cli, pneumatic_sim.plant"],
+                       capture_output=True, text=True, timeout=60, cwd=prefix)
+    assert r.returncode == 0, r.stderr[-2000:]
 
 
 def _env(domain_id: int, pfx: Path) -> dict[str, str]:
