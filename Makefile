@@ -11,7 +11,7 @@ export AMENT_PREFIX_PATH := $(abspath $(VENV))
 # Loopback-only network namespace for anything that starts ROS nodes (see scripts/isolated).
 ISOLATE := scripts/isolated
 
-.PHONY: install run test test-core bench bench-loop bench-record reference-bags compare results clean
+.PHONY: install run test test-core bench bench-loop bench-record reference-bags compare results golden bugs clean
 
 SOURCES := $(shell find pneumatic_control pneumatic_sim pneumatic_msgs_py -name '*.py' 2>/dev/null)
 
@@ -54,6 +54,15 @@ bench-record: $(STAMP)
 # The small reference bags in bags/ (test fixtures), from the live graph.
 reference-bags: $(STAMP)
 	$(ISOLATE) scripts/make_reference_bags.sh --force
+
+# The golden `pneumatic compare` table (test/pneumatic_control/core/golden/compare.txt) from the
+# code as it is: run it in the commit that changes presets or the offline loop (docs/TESTING.md).
+golden: $(STAMP)
+	$(PY) -m test.pneumatic_control.core.golden
+
+# The bugs of issue 10's table, each put into a scratch copy, and the tests that must catch them.
+bugs: $(STAMP)
+	$(ISOLATE) nice -n 10 $(PY) bench/seeded_bugs.py
 
 # docs/RESULTS.md from the commands it quotes.
 results: $(STAMP)

@@ -139,3 +139,168 @@ def test_bsmc_set_gains_changes_the_law():
     u0 = ctl.step(*args).unsaturated_voltage
     ctl.set_gains({"c1": 2.0 * ctl.gains["c1"]})
     assert ctl.step(*args).unsaturated_voltage != u0
+
+
+# --- Eq. (25) as written in Sec. 3.3, independently of bsmc_law's algebra -------------------------
+def eq25_by_hand(R, g, y, z2, z3, z4, r0, r1d, r2d, r3d):
+    """Eqs. (15)-(25) step by step in the paper's variables (virtual controls z2d, z3d and their
+    derivatives along the estimate) with ``R = (R1, R2, R3+, R3-)``; returns (numerator, R3 used,
+    u, (e1, e2, e3, s))."""
+    k1, k2, k3, c1, c2 = g
+    R1, R2, r3p, r3n = R
+    e1 = y - r0
+    z2d = -k1 * e1 + r1d                     # Eq. (16)
+    e2 = z2 - z2d                            # Eq. (17)
+    dz2d = -k1 * (z2 - r1d) + r2d            # d/dt of z2d with dz1 = z2
+    z3d = -k2 * e2 + dz2d - e1               # Eq. (20)
+    e3 = z3 - z3d                            # Eq. (21)
+    s = c1 * e1 + c2 * e2 + e3               # Eq. (22)
+    de1 = z2 - r1d
+    de2 = z3 - dz2d
+    ddz2d = -k1 * (z3 - r2d) + r3d
+    dz3d = -k2 * de2 + ddz2d - de1
+    num = c1 * de1 + c2 * de2 + R1 * z2 + R2 * z3 + z4 - dz3d + k3 * s  # Eq. (25) times -R3
+    r3 = r3n if num > 0 else r3p             # u = -num / R3 has the sign of -num; R3 > 0 both ways
+    return num, r3, -num / r3, (e1, e2, e3, s)
+
+
+STATE = dict(y=0.012, p1=3.69e6, p2=1.23e6, z2=0.03, z3=-0.4, z4=35.0)  # R3(u >= 0) / R3(u < 0) = 0.43
+
+
+@pytest.mark.parametrize("branch, r0", [("u >= 0: R3 of Eq. (8)", 0.02), ("u < 0: R3 of Eq. (9)", 0.004)])
+def test_eq25_term_by_term_on_each_r3_branch(branch, r0):
+    """bsmc_law equals Eq. (25) evaluated by hand, with the R3 of the sign the law produces; the
+    two R3 differ by > 50 % here, so taking the other branch fails this test."""
+    g = np.array([40.0, 30.0, 60.0, 9.0e3, 35.0])
+    st = STATE
+    R = MODEL.r_terms(st["y"], st["p1"], st["p2"])
+    assert abs(R[2] - R[3]) > 0.5 * max(R[2], R[3])
+    ref = (r0, 0.05, -0.2, 1.5)
+    us, u, e1, e2, e3, s = bsmc_law(MODEL.array, g, st["y"], st["p1"], st["p2"], st["z2"], st["z3"], st["z4"],
+                                    *ref, 1e9)
+    num, r3, u_hand, errs = eq25_by_hand(R, g, st["y"], st["z2"], st["z3"], st["z4"], *ref)
+    assert (u >= 0) == branch.startswith("u >= 0")
+    assert r3 == (R[2] if u >= 0 else R[3])
+    np.testing.assert_allclose(u, u_hand, rtol=1e-12)
+    np.testing.assert_allclose((e1, e2, e3, s), errs, rtol=1e-12)
+    assert us == u  # no saturation at u_max = 1e9 V
+
+
+@pytest.mark.parametrize("term, delta, coefficient", [
+    # d u / d (input) within one branch: each term of Eq. (25) with its sign
+    ("z4", 10.0, lambda g, R: -1.0),                       # + z4 in the numerator
+    ("z2", 1e-3, None),                                    # R1 z2 and the error terms
+    ("z3", 1e-2, None),
+    ("r3d", 0.5, lambda g, R: 1.0),                        # - dz3d contains + dddz1d
+])
+def test_eq25_sensitivity_to_each_input(term, delta, coefficient):
+    """Moving one input moves u by (minus) its coefficient in the numerator over R3: the
+    disturbance estimate z4 enters with +1 (u falls by delta / R3), the reference's jerk with -1."""
+    g = np.array([40.0, 30.0, 60.0, 9.0e3, 35.0])
+    st = dict(STATE)
+    ref = dict(r0=0.02, r1d=0.05, r2d=-0.2, r3d=1.5)
+    R = MODEL.r_terms(st["y"], st["p1"], st["p2"])
+
+    def law(**kw):
+        v = {**st, **ref, **kw}
+        return bsmc_law(MODEL.array, g, v["y"], v["p1"], v["p2"], v["z2"], v["z3"], v["z4"],
+                        v["r0"], v["r1d"], v["r2d"], v["r3d"], 1e9)[1]
+
+    base = {**st, **ref}
+    u0, u1 = law(), law(**{term: base[term] + delta})
+    assert (u0 >= 0) == (u1 >= 0)  # same branch
+    r3 = R[2] if u0 >= 0 else R[3]
+    k1, k2, k3, c1, c2 = g
+    if coefficient is None:  # d num / d z2, d num / d z3 from Eq. (25) expanded
+        a1, a0 = k1 + k2 + c2, c1 + 1 + k1 * (k2 + c2)
+        c = {"z2": R[0] + a0 + k3 * a1, "z3": R[1] + a1 + k3}[term]
+    else:
+        c = -coefficient(g, R)
+    np.testing.assert_allclose((u1 - u0) / delta, -c / r3, rtol=1e-6)
+
+
+# --- PID: u = p + i + d, both saturation sides, anti-windup, gain changes -------------------------
+def pid_by_hand(gain_schedule, errors, dt, u_max):
+    """The PID of the module docstring, one sample at a time, with the gains of each sample."""
+    integral, prev, dfilt, out = 0.0, None, 0.0, []
+    for g, e in zip(gain_schedule, errors):
+        prev = e if prev is None else prev
+        alpha = dt / (g["derivative_filter"] + dt)
+        dfilt += alpha * ((e - prev) / dt - dfilt)
+        prev = e
+        p, i, d = g["kp"] * e, integral, g["kd"] * dfilt
+        u = p + i + d
+        us = min(max(u, -u_max), u_max)
+        integral = i + dt * (g["ki"] * e + (us - u) / g["tracking_time"])
+        out.append((us, u, p, i, d))
+    return out
+
+
+G1 = {"kp": 300.0, "ki": 2000.0, "kd": 4.0, "derivative_filter": 0.01, "tracking_time": 0.05}
+G2 = {"kp": 120.0, "ki": 900.0, "kd": 9.0, "derivative_filter": 0.002, "tracking_time": 0.2}
+
+
+def _pid_errors(n=400):
+    t = np.arange(n) * 0.005
+    return 0.06 * np.sin(2 * np.pi * 0.7 * t) + 0.02 * np.sign(np.sin(2 * np.pi * 2.1 * t))  # saturates
+
+
+def test_pid_is_p_plus_i_plus_d_with_both_saturation_sides():
+    """Every sample: u = p + i + d, u_sat = clamp(u, -10, 10) and the integral update of the
+    back-calculation, against the law written out by hand; the run saturates on both sides."""
+    pid, errors = PID(G1, u_max=10.0), _pid_errors()
+    hand = pid_by_hand([G1] * len(errors), errors, 0.005, 10.0)
+    got = []
+    for e in errors:
+        out = pid.step(Reference(float(e), 0, 0, 0), Measurement(0.0, 1e6, 1e6, 0.0), None, 0.005)
+        er, p, i, d, u, sat = out.diagnostics
+        assert u == p + i + d and er == e
+        assert sat == float(out.voltage != u)
+        got.append((out.voltage, u, p, i, d))
+    np.testing.assert_allclose(got, hand, rtol=1e-12, atol=1e-12)
+    us = np.array([g[0] for g in got])
+    assert (us == 10.0).sum() > 10 and (us == -10.0).sum() > 10  # both sides exercised
+
+
+def test_pid_anti_windup_is_back_calculation():
+    """Saturated at +10 V with a constant error the integral settles where the back-calculation
+    term cancels Ki e: i* = (u_sat - p - d) + Ki e tau_t, i.e. u - u_sat = Ki e tau_t."""
+    g = {"kp": 100.0, "ki": 5000.0, "kd": 0.0, "derivative_filter": 0.01, "tracking_time": 0.05}
+    for sign in (1.0, -1.0):
+        pid = PID(g, u_max=10.0)
+        e = sign * 0.2
+        for _ in range(3000):
+            out = pid.step(Reference(e, 0, 0, 0), Measurement(0.0, 1e6, 1e6, 0.0), None, 0.005)
+        er, p, i, d, u, sat = out.diagnostics
+        assert out.voltage == sign * 10.0
+        np.testing.assert_allclose(u - out.voltage, g["ki"] * e * g["tracking_time"], rtol=1e-9)
+
+
+def test_pid_gain_change_is_the_law_with_the_new_gains():
+    """set_gains at sample 150: from then on every output is the hand law with G2, continuing
+    from the state (integral, previous error, filtered derivative) that G1 left."""
+    errors = _pid_errors()
+    pid = PID(G1, u_max=10.0)
+    got = []
+    for k, e in enumerate(errors):
+        if k == 150:
+            pid.set_gains(G2)
+        out = pid.step(Reference(float(e), 0, 0, 0), Measurement(0.0, 1e6, 1e6, 0.0), None, 0.005)
+        got.append((out.voltage, *out.diagnostics[4:5], *out.diagnostics[1:4]))
+    hand = pid_by_hand([G1] * 150 + [G2] * (len(errors) - 150), errors, 0.005, 10.0)
+    got = [(v, u, p, i, d) for v, u, p, i, d in got]
+    np.testing.assert_allclose(got, hand, rtol=1e-12, atol=1e-12)
+
+
+def test_bsmc_gain_change_is_the_law_with_the_new_gains():
+    ctl = make_controller("bsmc", model=MODEL)
+    ref, meas = Reference(0.01, 0.02, -0.1, 0.3), Measurement(0.004, 4e5, 3e5, 1.0)
+    est = Estimate(0.004, 0.01, 0.2, 15.0, 0.0)
+    new = {"k1": 20.0, "k2": 15.0, "k3": 40.0, "c1": 3.0e3, "c2": 25.0}
+    ctl.set_gains(new)
+    got = ctl.step(ref, meas, est, 0.005)
+    want = bsmc_law(MODEL.array, np.array([new[k] for k in ("k1", "k2", "k3", "c1", "c2")]),
+                    meas.position, meas.pressure_1, meas.pressure_2, est.velocity, est.acceleration,
+                    est.disturbance, *ref, MODEL.u_max)
+    assert (got.voltage, got.unsaturated_voltage) == want[:2]
+    assert got.diagnostics[:4] == want[2:]

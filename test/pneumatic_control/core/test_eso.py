@@ -131,3 +131,88 @@ def test_reset_initialises_from_measurement():
     eso = ESO(DesignModel.from_plant(get_scenario("1").plant))
     est = eso.reset(Measurement(0.012, 1e6, 1e6, 0.0))
     assert est.position == 0.012 and est.velocity == 0.0 and est.disturbance == 0.0
+
+
+# --- the implemented update (eso_update), not only its design (discrete_gains) -------------------
+def implemented_transition(w: float, r1: float = 0.0, r2: float = 0.0, dt: float = T):
+    """One call of ``eso_update`` is affine in (z, y, bu): z+ = M z + l y + b bu. Its columns are the
+    responses to unit inputs."""
+    from pneumatic_control.core.eso import PREDICTION_SUBSTEPS, eso_update
+
+    L = discrete_gains(w, dt)
+
+    def step(z, y, bu):
+        z = np.array(z, dtype=float)
+        eso_update(z, y, bu, r1, r2, L, dt, PREDICTION_SUBSTEPS)
+        return z
+
+    M = np.column_stack([step(np.eye(4)[i], 0.0, 0.0) for i in range(4)])
+    return M, step(np.zeros(4), 1.0, 0.0), step(np.zeros(4), 0.0, 1.0), L
+
+
+@pytest.mark.parametrize("w", [30.0, 92.3, 100.0, 200.0])
+def test_implemented_update_has_its_poles_at_exp_minus_w_t(w):
+    """The transition matrix of the code that runs (RK4 prediction + correction), R1 = R2 = 0: its
+    characteristic polynomial is (l - exp(-w T))^4 (a four-fold pole is ill-conditioned as
+    eigenvalues, its polynomial coefficients are not), and its eigenvalues are there too."""
+    M, _, _, _ = implemented_transition(w)
+    pole = np.exp(-w * T)
+    np.testing.assert_allclose(np.poly(M), np.poly([pole] * 4), rtol=0, atol=1e-12)
+    np.testing.assert_allclose(np.abs(np.linalg.eigvals(M) - pole), 0.0, atol=2e-3 * pole)
+
+
+@pytest.mark.parametrize("w", [50.0, 100.0])
+@pytest.mark.parametrize("r1, r2", [(0.0, 0.0), (-1e4, -31.25), (-1e5, 0.0)])
+def test_implemented_update_is_predict_then_correct(w, r1, r2):
+    """Column by column: z+ = (I - L C)(Phi z + Gamma bu) + L y, with Phi = expm(A(R1, R2) T),
+    Gamma = int_0^T expm(A s) ds e3 (the input enters dz3/dt, Eq. 12), C = e1."""
+    import scipy.linalg
+
+    M, l_col, b_col, L = implemented_transition(w, r1, r2)
+    a = np.array([[0, 1, 0, 0], [0, 0, 1, 0], [0, r1, r2, 1], [0, 0, 0, 0]], dtype=float)
+    # Van Loan: expm([[A, e3], [0, 0]] T) holds Phi and Gamma
+    big = np.zeros((5, 5))
+    big[:4, :4] = a
+    big[2, 4] = 1.0
+    e = scipy.linalg.expm(big * T)
+    phi, gamma = e[:4, :4], e[:4, 4]
+    corr = np.eye(4) - np.outer(L, [1.0, 0.0, 0.0, 0.0])
+    np.testing.assert_array_equal(l_col, L)
+    # the prediction the code integrates (RK4, 4 sub-steps) is exact for R1 = R2 = 0 (the chain is
+    # nilpotent), else within RK4's error for the pneumatic spring sqrt(-R1) <= 316 rad/s
+    want_m, want_b = corr @ phi, corr @ gamma
+    tol = 1e-12 if r1 == r2 == 0.0 else 1e-3  # RK4: 4 (h sqrt(-R1))^5 / 120 <= 4e-4
+    row_scale = np.abs(want_m).max(axis=1, keepdims=True)
+    assert (np.abs(M - want_m) <= tol * row_scale).all(), (M - want_m) / row_scale
+    assert (np.abs(b_col - want_b) <= tol * np.abs(want_b).max()).all()
+    assert (np.abs(error_matrix(w, T, r1, r2) - want_m) <= 1e-9 * row_scale).all()
+
+
+def test_implemented_update_gains_are_the_designed_ones():
+    """A measurement innovation of 1 m moves the estimate by exactly L (all four states)."""
+    from pneumatic_control.core.eso import PREDICTION_SUBSTEPS, eso_update
+
+    L = discrete_gains(100.0, T)
+    z = np.zeros(4)
+    eso_update(z, 1.0, 0.0, -2e4, -30.0, L, T, PREDICTION_SUBSTEPS)
+    np.testing.assert_array_equal(z, L)
+
+
+def test_eso_class_is_the_kernel_with_the_previous_samples_model_terms():
+    """ESO.update = input_term at the previous measurement (R1, R2, R3(sign u) u) + eso_update."""
+    from pneumatic_control.core.eso import PREDICTION_SUBSTEPS, eso_update, input_term
+
+    model = DesignModel.from_plant(get_scenario("1").plant)
+    eso = ESO(model, bandwidth=80.0)
+    m0 = Measurement(0.01, 4.1e5, 3.3e5, 0.0)
+    eso.reset(m0)
+    z = np.array([0.01, 0.0, 0.0, 0.0])
+    for m in (Measurement(0.0102, 4.2e5, 3.2e5, 2.5), Measurement(0.0104, 4.4e5, 3.1e5, -1.5)):
+        est = eso.update(m, T)
+        r1, r2, bu = input_term(model.array, m0.position, m0.pressure_1, m0.pressure_2, m.applied_voltage)
+        _, _, r3p, r3n = model.r_terms(m0.position, m0.pressure_1, m0.pressure_2)
+        assert bu == (r3p if m.applied_voltage >= 0 else r3n) * m.applied_voltage
+        assert r3p != r3n
+        eso_update(z, m.position, bu, r1, r2, discrete_gains(80.0, T), T, PREDICTION_SUBSTEPS)
+        np.testing.assert_array_equal(est[:4], z)
+        m0 = m
