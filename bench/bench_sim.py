@@ -2,6 +2,10 @@
 """Offline simulator speed: one 20 s run vs real time, a 1,000-parameter-set batch, and the same
 plant under scipy.integrate.solve_ivp.
 
+The batch's plants differ from the scenario's; it is timed with the design model nominal (the
+scenario's plant, so each run is a mismatch run) and its RMSE is printed both that way and with the
+design model matched to each plant (`pneumatic robustness` is the mismatch study proper).
+
 Usage: python bench/bench_sim.py [--case 1] [--batch 1000] [--repeats 7] [--ivp-seconds 20]
 
 Prints figures with the machine and the command; asserts nothing (not a test).
@@ -19,7 +23,7 @@ import numpy as np
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 
 from pneumatic_control.core.scenarios import get_scenario  # noqa: E402
-from pneumatic_control.core.simulate import simulate, simulate_batch  # noqa: E402
+from pneumatic_control.core.simulate import MATCHED, simulate, simulate_batch  # noqa: E402
 from pneumatic_sim import dynamics as dyn  # noqa: E402
 from pneumatic_sim.plant import DEFAULT_SUBSTEPS  # noqa: E402
 
@@ -35,7 +39,7 @@ def main() -> int:
     sc = get_scenario(args.case)
     print(f"command: python {' '.join(sys.argv)}")
     print(f"machine: {platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}, "
-          f"{platform.platform()}")
+          f"{platform.platform()}, load average {os.getloadavg()[0]:.2f} (1 min) at the start")
     print(f"scenario: case {sc.name} ({sc.title}), {sc.duration:g} s at {1 / sc.dt:g} Hz, "
           f"{DEFAULT_SUBSTEPS} RK4 sub-steps per sample")
 
@@ -63,13 +67,19 @@ def main() -> int:
                                 load_force=p.load_force * rng.uniform(0.0, 2.0)))
     simulate_batch(sc, args.controller, plants=plants[:4])
     t0 = time.perf_counter()
-    out = simulate_batch(sc, args.controller, plants=plants)
+    nominal = simulate_batch(sc, args.controller, plants=plants)  # design model: case's plant
     tb = time.perf_counter() - t0
+    matched = simulate_batch(sc, args.controller, plants=plants, models=MATCHED)
     import numba
 
-    print(f"batch: {args.batch} parameter sets (mass, supply, friction, load varied) x {sc.duration:g} s in "
-          f"{tb:.2f} s on {numba.get_num_threads()} threads (target < 10 s); RMSE over the batch: median "
-          f"{np.median(out['rmse_m']) * 1e3:.3f} mm, max {np.max(out['rmse_m']) * 1e3:.3f} mm")
+    print(f"batch: {args.batch} plants (mass and supply x0.8-1.2, Coulomb/static friction x0.5-1.5, "
+          f"load x0-2 of case {sc.name}'s, drawn with seed 0) x {sc.duration:g} s in {tb:.2f} s on "
+          f"{numba.get_num_threads()} threads (target < 10 s)")
+    for label, out in (("design model nominal (case's plant; each run a mismatch)", nominal),
+                       ("design model matched to each plant", matched)):
+        r = out["rmse_m"] * 1e3
+        print(f"  RMSE, {label}: median {np.median(r):.3f} mm, p95 {np.percentile(r, 95):.3f} mm, "
+              f"max {np.max(r):.3f} mm")
 
     # The same plant, the same held command sequence, under solve_ivp (RK45, one call per sample).
     from scipy.integrate import solve_ivp

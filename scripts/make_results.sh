@@ -65,6 +65,11 @@ for c in 1 2 3 4 sim; do run $PN simulate --case $c --preset bandwidth-100; done
 cat <<'SPEED'
 
 ## Speed of the offline simulator (issue 2)
+The batch line times 1,000 plants that differ from case 1's (mass, supply, friction, load). Its two
+RMSE lines are two different questions: with the design model nominal (case 1's plant, what a
+controller on an unknown cylinder has) each run is a mismatch run; with the design model matched
+to each plant the controller knows the plant exactly, so that figure says nothing about
+robustness. The mismatch study proper is `pneumatic robustness` (docs/ROBUSTNESS.md).
 SPEED
 run $PY bench/bench_sim.py
 cat <<'CONV'

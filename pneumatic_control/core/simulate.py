@@ -13,12 +13,20 @@ run of a scenario differ only by transport timing. Pressure noise comes from
 
 :func:`simulate` returns every signal of one run; :func:`simulate_batch` runs many parameter sets
 (plant, design model, gains, observer bandwidth per row) in parallel threads and returns metrics only.
+
+Plant and design model are separate. The *plant* is what is simulated (default: the scenario's
+plant); the *design model* is what the ESO and the BSMC believe (``R1, R2, R3`` of Eq. 10). Unless
+told otherwise both functions keep the design model **nominal**: built from the scenario's plant,
+whatever plant is simulated, so passing a changed plant is a mismatch run (the situation of a real
+cylinder). ``model=MATCHED`` (``models=MATCHED``) builds it from each simulated plant instead (a
+controller that knows the plant exactly); a :class:`DesignModel` (or a sequence of them) sets it
+explicitly, e.g. an identified model.
 """
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Mapping, Sequence
+from typing import Literal, Mapping, Sequence, Union
 
 import numba as nb
 import numpy as np
@@ -57,6 +65,11 @@ _UMAX = IDX["u_max"]
 _Y0 = IDX["initial_position"]
 _A1 = IDX["_area_1"]
 _A2 = IDX["_area_2"]
+#: ``model=`` / ``models=`` value: the design model is the scenario's plant (the default).
+NOMINAL = "nominal"
+#: ``model=`` / ``models=`` value: the design model is the simulated plant itself.
+MATCHED = "matched"
+ModelChoice = Union[DesignModel, Literal["nominal", "matched"]]
 #: Step (s) of the central difference along the vector field that gives the true jerk.
 JERK_STEP = 1.0e-5
 
@@ -233,6 +246,8 @@ class SimResult:
     eso_bandwidth: float
     seed: int
     data: np.ndarray
+    plant: PlantParams  #: the simulated plant
+    model: DesignModel  #: the design model the ESO and the controller used
     metrics: dict = field(default_factory=dict)
 
     @property
@@ -263,9 +278,22 @@ def _check_common(scenario: Scenario, eso_bandwidth: float, substeps: int,
         raise UsageError(f"duration must be > 0 s, got {scenario.duration}")
 
 
+def design_model(choice: ModelChoice, scenario: Scenario, plant: PlantParams) -> DesignModel:
+    """The design model that ``choice`` names for a run of ``scenario`` on ``plant``: nominal
+    (``scenario.plant``), matched (``plant``) or the given :class:`DesignModel`."""
+    if isinstance(choice, DesignModel):
+        return choice
+    if choice == NOMINAL:
+        return DesignModel.from_plant(scenario.plant)
+    if choice == MATCHED:
+        return DesignModel.from_plant(plant)
+    got = repr(choice) if isinstance(choice, str) else type(choice).__name__
+    raise UsageError(f"design model must be {NOMINAL!r}, {MATCHED!r} or a DesignModel, got {got}")
+
+
 def simulate(scenario: Scenario, controller: str = "bsmc", *, preset: str | None = None,
              gains: Mapping[str, float] | None = None, eso_bandwidth: float | None = None,
-             seed: int = 0, duration: float | None = None, model: DesignModel | None = None,
+             seed: int = 0, duration: float | None = None, model: ModelChoice = NOMINAL,
              substeps: int = DEFAULT_SUBSTEPS, plant: PlantParams | None = None,
              latency: float = 0.0) -> SimResult:
     """Run one scenario in closed loop.
@@ -279,9 +307,12 @@ def simulate(scenario: Scenario, controller: str = "bsmc", *, preset: str | None
             ``controllers.ESO_BANDWIDTH_PRESETS``).
         seed: pressure-noise seed.
         duration: override of the scenario's duration, s.
-        model: controller's design model (default: the scenario's plant, nominal).
+        model: the design model of the ESO and the BSMC (Eq. 10): :data:`NOMINAL` (default: built
+            from ``scenario.plant``, also when ``plant`` is changed), :data:`MATCHED` (built from
+            the simulated plant) or a :class:`DesignModel`. The PID uses none.
         substeps: plant RK4 sub-steps per sample.
-        plant: override of the simulated plant's parameters.
+        plant: the simulated plant (default ``scenario.plant``); the design model stays nominal
+            unless ``model`` says otherwise.
         latency: s from a sample instant to the valve receiving the command computed from it
             (``0 <= latency <= dt``; 0 = the paper's instantaneous controller, ``dt`` = every
             command one sample late). See :func:`closed_loop`.
@@ -294,14 +325,15 @@ def simulate(scenario: Scenario, controller: str = "bsmc", *, preset: str | None
     _check_common(scenario, eso_bandwidth, substeps, latency)
     spec = ControllerSpec.resolve(controller, preset, gains)
     plant_p = plant or scenario.plant
-    model = model or DesignModel.from_plant(plant_p)
+    model = design_model(model, scenario, plant_p)
     n = scenario.n_samples
     out = np.empty((n, N_COLS))
     L = eso_mod.discrete_gains(eso_bandwidth, scenario.dt)
     closed_loop(plant_p.to_array(), model.array, scenario.reference.kind_id, scenario.reference.array,
                 CTRL_BSMC if controller == "bsmc" else CTRL_PID, spec.array(), L,
                 noise_stream(seed, n + 1), n, scenario.dt, int(substeps), out, True, float(latency))
-    res = SimResult(scenario.name, controller, preset, spec.gains, float(eso_bandwidth), int(seed), out)
+    res = SimResult(scenario.name, controller, preset, spec.gains, float(eso_bandwidth), int(seed), out,
+                    plant_p, model)
     res.metrics = tracking_metrics(out[:, COL["t"]], out[:, COL["position"]], out[:, COL["ref_position"]],
                                    out[:, COL["voltage"]], u_max=plant_p.u_max)
     return res
@@ -309,25 +341,30 @@ def simulate(scenario: Scenario, controller: str = "bsmc", *, preset: str | None
 
 def simulate_batch(scenario: Scenario, controller: str, *, plants: Sequence[PlantParams] | None = None,
                    gains: Sequence[Mapping[str, float]] | None = None,
-                   eso_bandwidths: Sequence[float] | None = None, models: Sequence[PlantParams] | None = None,
+                   eso_bandwidths: Sequence[float] | None = None,
+                   models: Sequence[DesignModel] | Literal["nominal", "matched"] = NOMINAL,
                    preset: str | None = None, seed: int = 0, substeps: int = DEFAULT_SUBSTEPS,
                    latency: float = 0.0) -> dict[str, np.ndarray]:
     """Run many parameter sets of one scenario in parallel (numba threads), metrics only.
 
-    Each of ``plants``, ``gains`` (overrides on ``preset``), ``eso_bandwidths`` and ``models`` is
-    either None (the scenario's default for every row) or a sequence of the common length ``N``.
-    The design model defaults to each row's plant (nominal). All rows share the noise of ``seed``
-    and the command ``latency`` (s, see :func:`simulate`).
+    Each of ``plants``, ``gains`` (overrides on ``preset``) and ``eso_bandwidths`` is either None
+    (the scenario's default for every row) or a sequence of the common length ``N``. ``models``
+    is the design model of every row: :data:`NOMINAL` (default: ``scenario.plant`` for every row,
+    whatever the row's plant, so changed ``plants`` are mismatch runs), :data:`MATCHED` (each
+    row's own plant) or a sequence of ``N`` :class:`DesignModel`. All rows share the noise of
+    ``seed`` and the command ``latency`` (s, see :func:`simulate`).
 
     Returns:
         ``{metric name: array (N,)}`` for :data:`BATCH_METRICS`.
     """
-    lengths = {len(s) for s in (plants, gains, eso_bandwidths, models) if s is not None}
+    explicit = None if isinstance(models, str) else list(models)
+    lengths = {len(s) for s in (plants, gains, eso_bandwidths, explicit) if s is not None}
     if len(lengths) > 1:
         raise UsageError(f"batch sequences differ in length: {sorted(lengths)}")
     count = lengths.pop() if lengths else 1
     plants = list(plants) if plants is not None else [scenario.plant] * count
-    models = list(models) if models is not None else plants
+    if explicit is None:
+        explicit = [design_model(models, scenario, p) for p in plants]
     gsets = list(gains) if gains is not None else [{}] * count
     preset = preset or scenario.controller_preset
     default_bw = ESO_BANDWIDTH_PRESETS.get(preset, eso_mod.DEFAULT_BANDWIDTH)
@@ -335,7 +372,7 @@ def simulate_batch(scenario: Scenario, controller: str, *, plants: Sequence[Plan
     for bw in bws:
         _check_common(scenario, bw, substeps, latency)
     P = np.stack([p.to_array() for p in plants])
-    PM = np.stack([p.to_array() for p in models])
+    PM = np.stack([design_model(m, scenario, p).array for m, p in zip(explicit, plants)])
     G = np.stack([ControllerSpec.resolve(controller, preset, g).array() for g in gsets])
     L = np.stack([eso_mod.discrete_gains(bw, scenario.dt) for bw in bws])
     n = scenario.n_samples

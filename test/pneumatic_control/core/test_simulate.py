@@ -7,7 +7,8 @@ import pytest
 from pneumatic_control.cli.sim import PAPER_REDUCTION, run_comparison
 from pneumatic_control.errors import UsageError
 from pneumatic_control.core.scenarios import EXPERIMENT_CASES, get_scenario
-from pneumatic_control.core.simulate import simulate, simulate_batch
+from pneumatic_control.core.model import DesignModel
+from pneumatic_control.core.simulate import MATCHED, NOMINAL, simulate, simulate_batch
 
 
 @pytest.fixture(scope="module")
@@ -60,14 +61,57 @@ def test_deterministic_for_a_seed():
 
 
 @pytest.mark.parametrize("ctl", ["bsmc", "pid"])
-def test_batch_equals_single_runs(ctl):
+@pytest.mark.parametrize("choice", [NOMINAL, MATCHED])
+def test_batch_equals_single_runs(ctl, choice):
     sc = get_scenario("2").with_duration(4.0)
     plants = [sc.plant, sc.plant.replace(mass=2.0), sc.plant.replace(load_force=30.0)]
-    b = simulate_batch(sc, ctl, plants=plants, seed=2)
+    kw = {} if choice == NOMINAL else {"models": choice}  # NOMINAL is the default
+    b = simulate_batch(sc, ctl, plants=plants, seed=2, **kw)
     for i, p in enumerate(plants):
-        m = simulate(sc, ctl, plant=p, seed=2).metrics
+        m = simulate(sc, ctl, plant=p, seed=2, model=choice).metrics
         np.testing.assert_allclose(b["rmse_m"][i], m["rmse_m"], rtol=1e-12)
         np.testing.assert_allclose(b["paper_rmse_m"][i], m["paper_rmse_m"], rtol=1e-9)
+
+
+SUPPLY_5MPA = {"supply_pressure": 5.0e6 + 101_325.0}
+
+
+def test_changed_plant_keeps_the_nominal_design_model():
+    """A changed plant is a mismatch run unless a matched model is asked for (issue 8, point 2)."""
+    sc = get_scenario("1").with_duration(6.0)
+    changed = sc.plant.replace(**SUPPLY_5MPA)
+    default = simulate(sc, "bsmc", plant=changed)
+    assert default.plant == changed and default.model.params == sc.plant
+    explicit = simulate(sc, "bsmc", plant=changed, model=DesignModel.from_plant(sc.plant))
+    np.testing.assert_array_equal(default.data, explicit.data)
+    matched = simulate(sc, "bsmc", plant=changed, model=MATCHED)
+    assert matched.model.params == changed
+    # the 5 MPa plant against a 4 MPa model tracks measurably worse than with the matched model
+    assert default.metrics["rmse_m"] > 2.0 * matched.metrics["rmse_m"]
+
+
+def test_batch_changed_plants_keep_the_nominal_design_model():
+    sc = get_scenario("1").with_duration(6.0)
+    plants = [sc.plant.replace(**SUPPLY_5MPA)] * 2
+    nominal = simulate_batch(sc, "bsmc", plants=plants)
+    given = simulate_batch(sc, "bsmc", plants=plants, models=[DesignModel.from_plant(sc.plant),
+                                                               DesignModel.from_plant(plants[0])])
+    matched = simulate_batch(sc, "bsmc", plants=plants, models=MATCHED)
+    np.testing.assert_array_equal(nominal["rmse_m"], given["rmse_m"][[0, 0]])
+    np.testing.assert_array_equal(matched["rmse_m"], given["rmse_m"][[1, 1]])
+    assert nominal["rmse_m"][0] > 2.0 * matched["rmse_m"][0]
+
+
+@pytest.mark.parametrize("model, match", [
+    ("exact", "design model must be 'nominal', 'matched' or a DesignModel, got 'exact'"),
+    (get_scenario("1").plant, "got PlantParams"),
+])
+def test_design_model_choice_errors(model, match):
+    sc = get_scenario("1").with_duration(1.0)
+    with pytest.raises(UsageError, match=match):
+        simulate(sc, "bsmc", model=model)
+    with pytest.raises(UsageError, match=match):
+        simulate_batch(sc, "bsmc", models=[model])
 
 
 @pytest.mark.parametrize("ctl", ["bsmc", "pid"])
