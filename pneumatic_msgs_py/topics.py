@@ -117,9 +117,25 @@ TOPICS: tuple[Topic, ...] = (
     MEASUREMENT, TRUTH, TIMING, ESTIMATE, REFERENCE, VALVE_COMMAND, CONTROLLER_DIAGNOSTICS)
 TOPICS_BY_NAME: dict[str, Topic] = {t.name: t for t in TOPICS}
 
-#: ``/clock`` (rosgraph_msgs/msg/Clock) is published by ``pneumatic replay --clock`` only.
+#: ``/clock`` (rosgraph_msgs/msg/Clock): published by ``plant_node`` with ``clock:=lockstep``
+#: (sample ``k``'s stamp, just before measurement ``k``) and by ``pneumatic replay --clock``.
 CLOCK_TOPIC = "/clock"
 CLOCK_TYPE_NAME = "rosgraph_msgs/msg/Clock"
+#: QoS of ``/clock``: what rclpy's and rclcpp's time sources subscribe with (best effort, keep
+#: last 1, volatile): a node on ``use_sim_time`` only ever needs the newest time.
+CLOCK_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=1,
+    reliability=ReliabilityPolicy.BEST_EFFORT,
+    durability=DurabilityPolicy.VOLATILE,
+)
+
+
+def clock_message(stamp_ns: int) -> Any:
+    """The ``/clock`` message for simulated time ``stamp_ns`` (ns)."""
+    from rosgraph_msgs.msg import Clock
+
+    return Clock(clock=ns_to_stamp(stamp_ns))
 
 
 class ContractError(ValueError):

@@ -50,15 +50,17 @@ def cmd_run(args: argparse.Namespace) -> int:
         raise UsageError(f"{args.record} exists; use --force to replace it")
     res = run_graph(sc.name, args.controller, duration=args.duration, seed=args.seed, preset=args.preset,
                     rate_hz=args.rate, namespace=args.namespace, domain_id=args.domain_id,
-                    record_dir=args.record, record_force=args.force,
+                    record_dir=args.record, record_force=args.force, lockstep=args.lockstep,
                     params={"plant_node": {"catch_up": args.catch_up}})
     if args.json:
         print(json.dumps(res.to_dict(), indent=2, default=str))
         return 0 if res.clean_stop else 1
     print(f"case {sc.name}: {sc.title}")
+    clock = (f"lockstep on sim time: {res.duration:g} s of plant time in {res.loop_s:.2f} s of loop "
+             f"time ({res.duration / res.loop_s:.1f}x real time)" if res.lockstep else "real time")
     print(f"controller {res.controller}, preset {res.preset}, seed {res.seed}; {res.duration:g} s at "
           f"{res.rate_hz:g} Hz over ROS 2 (namespace {res.namespace}, ROS_DOMAIN_ID {res.domain_id}, "
-          f"localhost only); {res.wall_s:.1f} s wall")
+          f"localhost only); {clock}; {res.wall_s:.1f} s wall")
     print(f"tracking ({int(len(res.arrays['t']))} samples)")
     print(metrics_table(res.metrics))
     print("loop timing")
@@ -115,5 +117,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="the simulated plant after its own late tick: lockstep (each missed sample "
                         "waits for the previous one's command; default) or hold (all at once with "
                         "the held command); docs/ROS.md")
+    p.add_argument("--lockstep", action="store_true",
+                   help="run on simulated time, as fast as the loop allows: the plant publishes "
+                        "/clock and computes each sample once the previous one's command is in, the "
+                        "other nodes run on use_sim_time; the result equals `pneumatic simulate` "
+                        "(same case and seed)")
     p.add_argument("--json", action="store_true", help="print exact figures as JSON")
     p.set_defaults(func=cmd_run)

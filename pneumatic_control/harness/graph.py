@@ -14,6 +14,13 @@ Sequence: start the nodes (and the recorder if ``record_dir`` is given) -> the p
 the last sample's command and timing row -> SIGINT to every node (SIGTERM, then SIGKILL, after
 ``grace`` s; :class:`NodeExit` says which was needed) -> SIGINT to the recorder -> metrics.
 
+``lockstep=True`` runs the graph on simulated time: the plant (``clock:=lockstep``) publishes
+``/clock`` and computes sample ``k + 1`` once the command answering sample ``k`` is in, the other
+nodes run on ``use_sim_time`` and the controller waits for the reference of each sample
+(``exact_reference``), so the run goes as fast as the loop allows and computes what
+``pneumatic simulate`` computes for the same case and seed (``test/ros/test_ros_lockstep.py``).
+Tests that assert tracking numbers use it; tests of timing use real time.
+
 Metrics come from :func:`pneumatic_control.harness.run_metrics.metrics_from_arrays` (tracking metrics of
 ``pneumatic simulate`` on measured position vs reference, plus loop timing).
 """
@@ -89,6 +96,8 @@ class RunResult:
     topics: dict[str, TopicStats]
     nodes: list[NodeExit]
     wall_s: float  #: s of wall time, start to all stopped
+    loop_s: float  #: s of wall time from the first measurement to the last command (at the monitor)
+    lockstep: bool = False  #: ran on simulated time (plant ``clock:=lockstep``)
     bag: str | None = None
     arrays: dict[str, Any] = field(default_factory=dict, repr=False)
     samples: dict[str, list] = field(default_factory=dict, repr=False)  #: topic -> [(stamp, row)]
@@ -122,6 +131,7 @@ class _Plan:
     params_file: str | None
     python: str
     u_max: float
+    lockstep: bool
 
     @property
     def domain_id(self) -> int:
@@ -138,7 +148,7 @@ def run_graph(case: str, controller: str, *, duration: float, seed: int = 0, pre
               record_force: bool = False, env: Mapping[str, str] | None = None, domain_id: int | None = None,
               start_delay: float = 0.5, start_timeout: float = 60.0, grace: float = 2.0,
               log_dir: str | Path | None = None, python: str = sys.executable,
-              rt_priority: int | None = None) -> RunResult:
+              rt_priority: int | None = None, lockstep: bool = False) -> RunResult:
     """Start the graph, run one case for ``duration`` s of plant time, stop it, measure it.
 
     Args:
@@ -164,6 +174,7 @@ def run_graph(case: str, controller: str, *, duration: float, seed: int = 0, pre
         python: interpreter of the node processes.
         rt_priority: run the four nodes with SCHED_FIFO at this priority (1-99; needs
             CAP_SYS_NICE, else they warn and run normally). None: the normal scheduler.
+        lockstep: run on simulated time, as fast as the loop allows (module docstring).
 
     Raises:
         UsageError: bad arguments (unknown case or controller, duration <= 0).
@@ -172,7 +183,8 @@ def run_graph(case: str, controller: str, *, duration: float, seed: int = 0, pre
     """
     plan = _plan(case, controller, duration=duration, seed=seed, preset=preset, rate_hz=rate_hz,
                  namespace=namespace, params=params, params_file=params_file, recording=record_dir is not None,
-                 env=env, domain_id=domain_id, start_delay=start_delay, python=python, rt_priority=rt_priority)
+                 env=env, domain_id=domain_id, start_delay=start_delay, python=python, rt_priority=rt_priority,
+                 lockstep=lockstep)
     own_logs = log_dir is None
     logs = Path(tempfile.mkdtemp(prefix="pneumatic_run_")) if own_logs else Path(log_dir)
     logs.mkdir(parents=True, exist_ok=True)
@@ -212,7 +224,7 @@ def run_graph(case: str, controller: str, *, duration: float, seed: int = 0, pre
 def _plan(case: str, controller: str, *, duration: float, seed: int, preset: str | None, rate_hz: float,
           namespace: str, params: Mapping[str, Mapping[str, Any]] | None, params_file: str | Path | None,
           recording: bool, env: Mapping[str, str] | None, domain_id: int | None, start_delay: float,
-          python: str, rt_priority: int | None) -> _Plan:
+          python: str, rt_priority: int | None, lockstep: bool = False) -> _Plan:
     """Validate the arguments of :func:`run_graph` and work out every node's parameters."""
     from pneumatic_control.core.controllers import CONTROLLER_NAMES
     from pneumatic_control.core.scenarios import get_scenario
@@ -239,18 +251,23 @@ def _plan(case: str, controller: str, *, duration: float, seed: int, preset: str
     common = {"case": sc.name}
     node_params: dict[str, dict[str, Any]] = {
         "eso_node": {**common, "preset": preset, "rate_hz": float(rate_hz)},
-        "reference_node": dict(common),
+        "reference_node": {**common, "rate_hz": float(rate_hz)},
         "controller_node": {**common, "controller": controller, "preset": preset, "rate_hz": float(rate_hz)},
         "plant_node": {**common, "seed": int(seed), "rate_hz": float(rate_hz), "duration": float(duration),
                        "wait_for_subscribers": 4 + int(recording), "start_delay": float(start_delay)},
     }
+    if lockstep:
+        node_params["plant_node"]["clock"] = "lockstep"
+        for name in ("eso_node", "reference_node", "controller_node"):
+            node_params[name]["use_sim_time"] = True
+        node_params["controller_node"]["exact_reference"] = True
     for name, extra in (params or {}).items():
         if name not in node_params:
             raise UsageError(f"params for unknown node {name!r}; nodes: {', '.join(node_params)}")
         node_params[name].update(extra)
     return _Plan(sc.name, controller, preset, int(seed), float(duration), float(rate_hz),
                  "/" + namespace.strip("/"), env, node_env, node_params,
-                 str(params_file) if params_file else None, python, sc.plant.u_max)
+                 str(params_file) if params_file else None, python, sc.plant.u_max, bool(lockstep))
 
 
 def _spawn(cmd: list[str], env: Mapping[str, str], log: Path, files: list[IO[bytes]]) -> subprocess.Popen:
@@ -348,8 +365,10 @@ def _result(plan: _Plan, monitor: Monitor, info: Mapping[str, tuple[str, list[st
                                  samples[tp.VALVE_COMMAND.name], samples[tp.TIMING.name],
                                  measurement_receive_ns=rx[tp.MEASUREMENT.name])
     metrics, timing = metrics_from_arrays(arrays, u_max=plan.u_max, rate_hz=plan.rate_hz)
+    rx_cmd, rx_meas = rx[tp.VALVE_COMMAND.name], rx[tp.MEASUREMENT.name]
+    loop = (max(rx_cmd) - min(rx_meas)) / 1e9 if rx_cmd and rx_meas else float("nan")
     return RunResult(case=plan.case, controller=plan.controller, preset=plan.preset, seed=plan.seed,
                      duration=plan.duration, rate_hz=plan.rate_hz, namespace=plan.namespace,
                      domain_id=plan.domain_id, metrics=metrics, timing=timing, topics=topics, nodes=nodes,
-                     wall_s=wall, bag=str(record_dir) if record_dir is not None else None, arrays=arrays,
+                     wall_s=wall, loop_s=loop, lockstep=plan.lockstep, bag=str(record_dir) if record_dir is not None else None, arrays=arrays,
                      samples=samples)

@@ -6,8 +6,12 @@ the pressures); the ``reference`` is taken for the measurement's time (exact sta
 extrapolation of the newest earlier sample). Publishes ``valve_command`` and
 ``controller/diagnostics`` stamped with the measurement they answer.
 
-Parameters ``controller`` (``bsmc``/``pid``), ``case``, ``preset`` and ``rate_hz`` are fixed at
-start; the gains (``bsmc.k1`` ... or ``pid.kp`` ..., defaults from the preset) can be changed
+With ``exact_reference`` (lockstep runs on simulated time) a sample waits for the reference
+stamped at it instead. The sample time of the PID is the stamp difference (the nominal one for the
+first sample): stamps, not the node's clock, so it runs the same on ``use_sim_time``.
+
+Parameters ``controller`` (``bsmc``/``pid``), ``case``, ``preset``, ``rate_hz`` and
+``exact_reference`` are fixed at start; the gains (``bsmc.k1`` ... or ``pid.kp`` ..., defaults from the preset) can be changed
 while running and apply from the next sample (the PID keeps its integrator).
 """
 from __future__ import annotations
@@ -44,7 +48,10 @@ class ControllerNode(Node):
             ParamSpec("controller", "bsmc", "control law", choices=CONTROLLER_NAMES),
             ParamSpec("case", "1", "scenario whose plant is the design model", choices=SCENARIO_NAMES),
             ParamSpec("preset", "", "gain preset ('' = the case's)", choices=("",) + ALL_PRESETS),
-            ParamSpec("rate_hz", tp.RATE_HZ, "nominal sample rate, Hz", 1.0, 2000.0)])
+            ParamSpec("rate_hz", tp.RATE_HZ, "nominal sample rate, Hz", 1.0, 2000.0),
+            ParamSpec("exact_reference", False, "answer each sample with the reference stamped at "
+                      "it, waiting for it (lockstep runs); false: carry the newest earlier one "
+                      "forward rather than wait")])
         self.name_, sc = p["controller"], get_scenario(p["case"])
         self.model = DesignModel.from_plant(sc.plant)
         defaults = resolve_gains(self.name_, p["preset"] or sc.controller_preset)
@@ -58,7 +65,8 @@ class ControllerNode(Node):
         self.ctl.reset()
         self.params.on_change(self._apply_gains)
         self.dt = 1.0 / p["rate_hz"]
-        self.matcher = SampleMatcher(needs_estimate=self.ctl.needs_estimate)
+        self.matcher = SampleMatcher(needs_estimate=self.ctl.needs_estimate,
+                                     exact_reference=p["exact_reference"])
         qos, hot = tp.CONTROL_QOS, HotGroup()  # the 200 Hz path: served by HotLoop
         self.pub_cmd = self.create_publisher(tp.VALVE_COMMAND.msg_type, tp.VALVE_COMMAND.name, qos)
         self.pub_diag = self.create_publisher(tp.CONTROLLER_DIAGNOSTICS.msg_type,
@@ -95,7 +103,7 @@ class ControllerNode(Node):
 
     def _answer(self, ready: list[Ready]) -> None:
         for r in ready:
-            dt = self.dt if self.prev_stamp is None else (r.stamp_ns - self.prev_stamp) * 1e-9
+            dt = self.dt if self.prev_stamp is None else (r.stamp_ns - self.prev_stamp) / 1e9
             self.prev_stamp = r.stamp_ns
             try:
                 out = self.ctl.step(r.reference, r.measurement, r.estimate, dt)

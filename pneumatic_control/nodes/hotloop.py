@@ -9,6 +9,10 @@ and calls their callbacks directly, taking every message that is waiting. Parame
 other timers and the rest of the node are spun by a ``SingleThreadedExecutor`` in a background
 thread, as usual (so ``ros2 param set`` and the on-set callbacks work unchanged).
 
+On ``use_sim_time`` rclpy's TimeSource subscribes the node to ``/clock`` in its default group;
+the loop moves that subscription into a hot group and serves it too (the executor would wake up
+on every sample of a lockstep run for it, at several times the cost).
+
 Used by :func:`pneumatic_control.nodes.params.run_node` when the node has hot entities.
 """
 from __future__ import annotations
@@ -22,6 +26,8 @@ from rclpy.guard_condition import GuardCondition
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.signals import SignalHandlerGuardCondition
 
+from pneumatic_msgs_py.topics import CLOCK_TOPIC
+
 
 class HotGroup(CallbackGroup):
     """A callback group that rclpy executors leave alone: :class:`HotLoop` serves it."""
@@ -34,6 +40,18 @@ class HotGroup(CallbackGroup):
 
     def ending_execution(self, entity: Any) -> None:
         pass
+
+
+#: The group the ``/clock`` subscription of a node on ``use_sim_time`` is moved into.
+_CLOCK_GROUP = HotGroup()
+
+
+def _is_clock(sub: Any) -> bool:
+    """The ``/clock`` subscription rclpy's TimeSource creates for a node on ``use_sim_time``."""
+    try:
+        return sub.topic_name == CLOCK_TOPIC
+    except (InvalidHandle, RuntimeError):  # destroyed meanwhile
+        return False
 
 
 class HotLoop:
@@ -66,7 +84,14 @@ class HotLoop:
         self.wake()
 
     def _entities(self) -> tuple[list, list]:
-        subs = [s for s in self.node.subscriptions if isinstance(s.callback_group, HotGroup)]
+        subs = []
+        for s in self.node.subscriptions:
+            if not isinstance(s.callback_group, HotGroup) and _is_clock(s):
+                s.callback_group = _CLOCK_GROUP  # the time source's /clock: served here too,
+                for h in getattr(s, "event_handlers", ()):  # its QoS events left alone
+                    h.callback_group = _CLOCK_GROUP
+            if isinstance(s.callback_group, HotGroup):
+                subs.append(s)
         timers = [t for t in self.node.timers if isinstance(t.callback_group, HotGroup)]
         return subs, timers
 

@@ -10,7 +10,9 @@ arrive independently, so:
   otherwise the newest sample stamped before ``s_k`` is carried to ``s_k`` by its Taylor
   expansion with the derivatives it carries (position, velocity, acceleration, jerk: exact for
   polynomials up to degree 3; 5 ms ahead on a 0.25 Hz sine the error is below 1e-9 m). Only when
-  the buffer is empty (start-up) does the sample wait for the first reference.
+  the buffer is empty (start-up) does the sample wait for the first reference. With
+  ``exact_reference`` the sample always waits for the reference stamped at it (lockstep runs on
+  simulated time, where waiting costs no sample and the result must equal the offline loop's).
 * each sample is answered once, in stamp order; inputs for a stamp at or before the last answered
   one are stale and dropped.
 
@@ -82,10 +84,13 @@ class SampleMatcher:
     Args:
         needs_estimate: the controller needs the estimate of the sample (BSMC).
         capacity: how many stamps of each input are kept while waiting.
+        exact_reference: answer a sample only with the reference stamped at it (never carried
+            forward from an earlier one).
     """
 
-    def __init__(self, *, needs_estimate: bool, capacity: int = 64) -> None:
+    def __init__(self, *, needs_estimate: bool, capacity: int = 64, exact_reference: bool = False) -> None:
         self.needs_estimate = bool(needs_estimate)
+        self.exact_reference = bool(exact_reference)
         self.capacity = int(capacity)
         self.references = ReferenceBuffer(capacity)
         self._meas: dict[int, Measurement] = {}
@@ -102,9 +107,15 @@ class SampleMatcher:
         return self._add(self._est, stamp_ns, est)
 
     def reference(self, stamp_ns: int, ref: Reference) -> list[Ready]:
-        """Buffer a reference; releases the samples that waited for the first one."""
+        """Buffer a reference; releases the samples that waited for the first one (or, with
+        ``exact_reference``, the sample of this stamp)."""
         waiting = not len(self.references)
         self.references.add(stamp_ns, ref)
+        if self.exact_reference:
+            if self.last_answered is not None and stamp_ns <= self.last_answered:
+                return []
+            r = self._try(stamp_ns)
+            return [] if r is None else [r]
         if not waiting:
             return []
         out = []
@@ -131,7 +142,7 @@ class SampleMatcher:
         if meas is None or (self.needs_estimate and est is None):
             return None
         found = self.references.at(stamp_ns)
-        if found is None:
+        if found is None or (self.exact_reference and not found[1]):
             return None
         ref, exact = found
         self.answered += 1

@@ -19,18 +19,30 @@ triggers this: with the plant on time, a late command is applied late either way
 Fail-safe: if no fresh command has come for ``command_timeout`` s of samples (the controller or
 the observer died, or stalls), the valve goes to 0 V (closed centre) until one comes
 (:class:`~pneumatic_sim.nodes.sampling.CommandHold`); each trip is logged and counted.
+
+Clock (``clock``): ``realtime`` as above, or ``lockstep``: simulated time, sample ``k`` stamped
+``k / rate_hz``, ``/clock`` published before each measurement, sample ``k + 1`` computed once the
+command answering sample ``k`` is in (no timer paces it; ``lockstep_timeout`` s of wall time
+without that command: the sample goes with the valve safe, counted); see
+:mod:`pneumatic_sim.nodes.clock`. The plant is the clock source: it refuses ``use_sim_time``.
 """
 from __future__ import annotations
 
 import time
 from typing import Any
 
+from rclpy.clock import Clock
+from rclpy.clock_type import ClockType
 from rclpy.node import Node
+from rosgraph_msgs.msg import Clock as ClockMsg
 
 from pneumatic_control.nodes.hotloop import HotGroup
+from pneumatic_control.errors import UsageError
 from pneumatic_control.nodes.params import ParameterTable, ParamSpec, run_node
 from pneumatic_control.core.scenarios import SCENARIO_NAMES, get_scenario
 from pneumatic_msgs_py import topics as tp
+from pneumatic_sim.nodes.clock import (
+    CLOCK_MODES, DEFAULT_LOCKSTEP_TIMEOUT, LockstepGate, sim_time_refusal)
 from pneumatic_sim.nodes.sampling import CommandHold, CommandTracker, SampleGrid
 from pneumatic_sim.params import PLANT_PRESETS, plant_preset
 from pneumatic_sim.plant import DEFAULT_SUBSTEPS, Plant
@@ -58,6 +70,11 @@ LOOP_PARAMS = (
               0.0, 1.0),
     ParamSpec("command_timeout", 0.1, "valve to 0 V after this long without a fresh command, s "
               "(0 = hold the last command forever)", 0.0, 10.0),
+    ParamSpec("clock", "realtime", "time source: realtime (the system clock paces the samples) or "
+              "lockstep (simulated time: publishes /clock, sample k+1 once the command answering "
+              "sample k is in)", choices=CLOCK_MODES),
+    ParamSpec("lockstep_timeout", DEFAULT_LOCKSTEP_TIMEOUT, "lockstep: longest wall-clock wait for "
+              "the command of a sample before it goes with the valve safe, s", 0.001, 60.0),
 )
 
 
@@ -71,6 +88,10 @@ class PlantNode(Node):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("plant_node", **kwargs)
+        refused = sim_time_refusal("use_sim_time", self.get_parameter("use_sim_time").value)
+        if refused:
+            raise UsageError(refused)
+        self.add_on_set_parameters_callback(_refuse_sim_time)
         self.params = ParameterTable(self)
         p = self.params.declare([
             ParamSpec("case", "1", "scenario whose plant is simulated", choices=SCENARIO_NAMES),
@@ -95,7 +116,11 @@ class PlantNode(Node):
         self.lockstep = p["catch_up"] == "lockstep"
         self.wait_ns = int(p["catch_up_wait"] * 1e9)
         self.catch_up_published = 0
+        self.sim_clock = (LockstepGate(timeout=p["lockstep_timeout"], period=1.0 / p["rate_hz"])
+                          if p["clock"] == "lockstep" else None)
         qos, self.hot = tp.CONTROL_QOS, HotGroup()  # the 200 Hz path: served by HotLoop
+        self.pub_clock = (self.create_publisher(ClockMsg, tp.CLOCK_TOPIC, tp.CLOCK_QOS)
+                          if self.sim_clock is not None else None)
         self.pub_meas = self.create_publisher(tp.MEASUREMENT.msg_type, tp.MEASUREMENT.name, qos)
         self.pub_truth = self.create_publisher(tp.TRUTH.msg_type, tp.TRUTH.name, qos)
         self.pub_timing = self.create_publisher(tp.TIMING.msg_type, tp.TIMING.name, qos)
@@ -114,7 +139,14 @@ class PlantNode(Node):
             return
         self.destroy_timer(self.wait_timer)
         rate = self.cfg["rate_hz"]
-        self.get_logger().info(f"starting: {rate:g} Hz, {self.plant.params.supply_pressure:.4g} Pa supply")
+        self.get_logger().info(f"starting: {rate:g} Hz, {self.plant.params.supply_pressure:.4g} Pa supply, "
+                               f"clock {self.cfg['clock']}")
+        if self.sim_clock is not None:  # sim time from 0; a steady-clock timer only for the timeout
+            self.grid = SampleGrid(0, rate)
+            self.timer = self.create_timer(self.grid.period, self.on_lockstep_timer, callback_group=self.hot,
+                                           clock=Clock(clock_type=ClockType.STEADY_TIME))
+            self._lockstep_next(safe=False)
+            return
         self.grid = SampleGrid(self.get_clock().now().nanoseconds + int(round(1e9 / rate)), rate)
         self.timer = self.create_timer(self.grid.period, self.on_tick, callback_group=self.hot)
 
@@ -131,10 +163,7 @@ class PlantNode(Node):
         due = self.grid.due(now_ns)
         while self.k <= due:
             if self.n_samples is not None and self.k >= self.n_samples:
-                if self.timer is not None:
-                    self.timer.cancel()
-                    self.timer = None
-                    self.get_logger().info(f"finished: {self.k} samples published")
+                self._finish()
                 return
             if self.lockstep and self.k < due and self.k - 1 - LOCKSTEP_WINDOW <= self.hold.index < self.k - 1:
                 # behind, and the loop answered one of the last few samples: give it its chance to
@@ -143,11 +172,45 @@ class PlantNode(Node):
                 if waited < self.wait_ns:
                     return
             self.catch_up_published += int(self.k < due)
-            self._publish_sample(self.k, now_ns, period)
+            self._publish_sample(self.k, lateness=(now_ns - self.grid.stamp(self.k)) / 1e9, period=period)
             period = 0.0
             self.k += 1
 
-    def _publish_sample(self, k: int, now_ns: int, period: float) -> None:
+    def _finish(self) -> None:
+        if self.timer is not None:
+            self.timer.cancel()
+            self.timer = None
+            self.get_logger().info(f"finished: {self.k} samples published")
+
+    def on_lockstep_timer(self) -> None:
+        """Lockstep: the command of the newest sample is overdue (wall clock): advance, valve safe."""
+        now, answering = time.monotonic_ns(), self.sim_clock.answering
+        if self.n_samples is not None and self.k >= self.n_samples:  # the last sample's command
+            if self.sim_clock.overdue(now):
+                self._finish()
+            return
+        if self.sim_clock.expired(now):
+            if answering:
+                self.get_logger().warning(
+                    f"lockstep: no valve command for sample {self.k - 1} within "
+                    f"{self.cfg['lockstep_timeout']:g} s: valve to {self.hold.safe:g} V, advancing at "
+                    f"{self.cfg['rate_hz']:g} Hz until the loop answers again")
+            self._lockstep_next(safe=True)
+
+    def _lockstep_next(self, *, safe: bool) -> None:
+        """Lockstep: publish the next sample now (``safe``: without its command, valve safe)."""
+        if self.n_samples is not None and self.k >= self.n_samples:
+            self._finish()
+            return
+        mono = time.monotonic_ns()
+        period = (mono - self.last_tick) / 1e9 if self.last_tick is not None else 0.0
+        self.last_tick = mono
+        self.pub_clock.publish(tp.clock_message(self.grid.stamp(self.k)))
+        self._publish_sample(self.k, lateness=0.0, period=period, safe=safe)
+        self.sim_clock.published(self.k, time.monotonic_ns())
+        self.k += 1
+
+    def _publish_sample(self, k: int, *, lateness: float, period: float, safe: bool = False) -> None:
         for j, row in self.tracker.tick(k):
             self.pub_timing.publish(tp.encode(tp.TIMING, row, self.grid.stamp(j)))
         if k == 0:
@@ -158,9 +221,9 @@ class PlantNode(Node):
                 self.get_logger().warning(
                     f"no fresh valve command for {self.hold.timeout_samples} samples (newest answers "
                     f"sample {self.hold.index}): valve to {self.hold.safe:g} V until one comes")
-            meas = self.plant.step(u, self.grid.period)
+            meas = self.plant.step(self.hold.safe if safe else u, self.grid.period)
         stamp = self.grid.stamp(k)
-        self.tracker.published(k, time.monotonic_ns(), lateness=(now_ns - stamp) / 1e9, period=period)
+        self.tracker.published(k, time.monotonic_ns(), lateness=lateness, period=period)
         self.pub_meas.publish(tp.encode(tp.MEASUREMENT, meas, stamp))
         self.pub_truth.publish(tp.encode(tp.TRUTH, self.plant.truth, stamp))
 
@@ -176,7 +239,15 @@ class PlantNode(Node):
             self.get_logger().info(f"valve command back (sample {k}): watchdog released")
         for j, row in self.tracker.received(k, received):
             self.pub_timing.publish(tp.encode(tp.TIMING, row, self.grid.stamp(j)))
-        if self.lockstep and self.timer is not None and k == self.k - 1:
+        if self.sim_clock is not None:
+            was_answering = self.sim_clock.answering
+            go = self.timer is not None and self.sim_clock.answered(k)
+            if not was_answering:
+                self.get_logger().info(f"lockstep: a valve command came again (sample {k}): waiting "
+                                       f"for the newest sample's, lockstep resumes with it")
+            if go:
+                self._lockstep_next(safe=False)  # lockstep on sim time: the next sample now
+        elif self.lockstep and self.timer is not None and k == self.k - 1:
             self._publish_due(0.0)  # lockstep catch-up: the next missed sample can go now
 
     def summary(self) -> str:
@@ -187,7 +258,24 @@ class PlantNode(Node):
                 f"{t.unmatched} unmatched, {h.refused} non-finite refused), latency p50 {p50:.3f} ms, "
                 f"p99 {p99:.3f} ms, max {pmax:.3f} ms; watchdog tripped {h.trips} times, "
                 f"{h.safe_samples} samples at {h.safe:g} V; {self.catch_up_published} samples caught "
-                f"up ({'lockstep' if self.lockstep else 'hold'})")
+                f"up ({'lockstep' if self.lockstep else 'hold'})" + self._clock_summary())
+
+    def _clock_summary(self) -> str:
+        if self.sim_clock is None:
+            return ""
+        return (f"; clock lockstep (sim time): {self.sim_clock.timeouts} samples advanced on the "
+                f"{self.cfg['lockstep_timeout']:g} s wall-clock timeout, valve at {self.hold.safe:g} V")
+
+
+def _refuse_sim_time(params: list) -> Any:
+    """On-set callback: the plant never runs on ``use_sim_time`` (it is the clock)."""
+    from rcl_interfaces.msg import SetParametersResult
+
+    for p in params:
+        reason = sim_time_refusal(p.name, p.value)
+        if reason:
+            return SetParametersResult(successful=False, reason=reason)
+    return SetParametersResult(successful=True)
 
 
 def main(args: list[str] | None = None) -> int:

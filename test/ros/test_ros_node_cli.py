@@ -45,6 +45,7 @@ def _empty_value(tmp: Path) -> str:
     (CONTROLLER, ["-p", "bsmc.k3:=-5.0"], "bsmc.k3 out of range"),
     (CONTROLLER, ["-p", "controller:=pid", "-p", "pid.derivative_filter:=0.0"], "pid.derivative_filter out of range"),
     (PLANT, ["-p", "supply_pressure:=5e9"], "supply_pressure out of range"),
+    (PLANT, ["-p", "use_sim_time:=true"], "plant_node is the clock source of the graph"),
     (ESO, ["-p", "case:=case9"], "case = 'case9' is not one of"),
     (CONTROLLER, ["--params-file", _bad_yaml], "not valid YAML at line 4"),
     (CONTROLLER, ["--params-file", _bad_layout], "a value outside ros__parameters"),

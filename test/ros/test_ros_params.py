@@ -58,6 +58,28 @@ def test_bad_startup_parameter_is_refused(ros_context, cls, overrides, match):
         _make(cls, ros_context, **overrides)
 
 
+def test_plant_refuses_use_sim_time_at_startup_and_at_runtime(ros_context):
+    """The plant is the clock of the graph (clock:=lockstep publishes /clock)."""
+    with pytest.raises(ValueError, match="plant_node is the clock source"):
+        _make(PlantNode, ros_context, use_sim_time=True)
+    node = _make(PlantNode, ros_context)
+    try:
+        (r,) = node.set_parameters([Parameter("use_sim_time", value=True)])
+        assert not r.successful and "plant_node is the clock source" in r.reason
+        assert node.get_parameter("use_sim_time").value is False
+    finally:
+        node.destroy_node()
+
+
+@pytest.mark.parametrize("cls", [EsoNode, ControllerNode, ReferenceNode])
+def test_other_nodes_accept_use_sim_time(ros_context, cls):
+    node = _make(cls, ros_context, use_sim_time=True)
+    try:
+        assert node.get_parameter("use_sim_time").value is True
+    finally:
+        node.destroy_node()
+
+
 def test_integer_override_of_a_double_and_a_string_is_accepted(ros_context):
     node = _make(ControllerNode, ros_context, case=3, **{"bsmc.k3": 80})
     try:

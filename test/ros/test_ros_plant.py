@@ -1,6 +1,7 @@
 """plant_node over real DDS against a scripted controller in the test process: the fail-safe
 (``command_timeout``: the valve goes to 0 V when commands stop; a non-finite command is refused)
-and the catch-up after the plant itself stalls (``catch_up``: lockstep or hold)."""
+and the catch-up after the plant itself stalls (``catch_up``: lockstep or hold); on simulated time
+(``clock:=lockstep``): ``/clock``, and the wall-clock timeout taking the safe path."""
 from __future__ import annotations
 
 import math
@@ -21,9 +22,11 @@ PERIOD_NS = 5_000_000
 
 
 def run_plant(ctx, env, params: dict[str, str], answer: Callable[[int], float | None], *,
-              samples: int, during: Callable[[int, subprocess.Popen], None] | None = None):
+              samples: int, during: Callable[[int, subprocess.Popen], None] | None = None,
+              clock: list[int] | None = None):
     """Start plant_node (``params`` as ``-p``), answer measurement ``k`` with ``answer(k)`` V (None:
-    no answer) until sample ``samples - 1`` came; ``during(k, proc)`` is called on each sample.
+    no answer) until sample ``samples - 1`` came; ``during(k, proc)`` is called on each sample;
+    ``/clock`` times (ns) are appended to ``clock`` if given.
 
     Returns:
         ({k: applied_voltage V}, {k: command_late 0/1}, the plant's output).
@@ -62,6 +65,11 @@ def run_plant(ctx, env, params: dict[str, str], answer: Callable[[int], float | 
 
     node.create_subscription(tp.MEASUREMENT.msg_type, tp.MEASUREMENT.name, on_measurement, deep)
     node.create_subscription(tp.TIMING.msg_type, tp.TIMING.name, on_timing, deep)
+    if clock is not None:  # best effort, as the plant offers (and every time source takes)
+        from rclpy.qos import ReliabilityPolicy
+        from rosgraph_msgs.msg import Clock
+        node.create_subscription(Clock, tp.CLOCK_TOPIC, lambda m: clock.append(tp.stamp_to_ns(m.clock)),
+                                 QoSProfile(depth=1000, reliability=ReliabilityPolicy.BEST_EFFORT))
     ex = SingleThreadedExecutor(context=ctx)
     ex.add_node(node)
     try:
@@ -126,3 +134,28 @@ def test_catch_up_after_the_plant_itself_stalls(ros_context, node_env, mode):
     else:
         assert sum(after) >= 30, (after, out)
         assert "samples caught up (hold)" in out
+
+
+def test_lockstep_publishes_clock_and_waits_for_each_command(ros_context, node_env):
+    """Sim time: sample k stamped k Ts with /clock = k Ts, every command applied from the next
+    sample on (none late), however slowly the scripted controller answers."""
+    clock: list[int] = []
+    answer = lambda k: 0.01 * k  # noqa: E731
+    applied, late, out = run_plant(ros_context, node_env, {"clock": "lockstep", "duration": "0.5"},
+                                   answer, samples=100, clock=clock)
+    assert clock == [k * PERIOD_NS for k in range(100)], out
+    assert applied == {k: (0.0 if k == 0 else answer(k - 1)) for k in range(100)}, out
+    assert set(late.values()) == {0.0} and len(late) >= 99, out
+    assert "0 samples advanced on the 1 s wall-clock timeout" in out
+
+
+def test_lockstep_timeout_takes_the_safe_path(ros_context, node_env):
+    """Commands stop: each sample after the wall-clock timeout goes with the valve at 0 V (the
+    first after 0.5 s, then one per Ts), counted and logged."""
+    applied, _, out = run_plant(ros_context, node_env,
+                                {"clock": "lockstep", "lockstep_timeout": "0.5", "duration": "1.0"},
+                                lambda k: VOLTS if k < ANSWERED else None, samples=200)
+    assert {v for k, v in applied.items() if 1 <= k <= ANSWERED} == {VOLTS}, out
+    assert {v for k, v in applied.items() if k > ANSWERED} == {0.0}, out
+    assert f"lockstep: no valve command for sample {ANSWERED} within 0.5 s: valve to 0 V" in out
+    assert f"{200 - ANSWERED - 1} samples advanced on the 0.5 s wall-clock timeout" in out

@@ -59,6 +59,19 @@ def test_pid_matcher_extrapolates_when_the_reference_is_behind():
     assert m.extrapolated == 1
 
 
+@pytest.mark.parametrize("needs_estimate", [True, False])
+def test_exact_reference_matcher_waits_for_the_reference_of_the_sample(needs_estimate):
+    """Lockstep: never carried forward, however many references are buffered before."""
+    m = SampleMatcher(needs_estimate=needs_estimate, exact_reference=True)
+    assert m.reference(0, Reference(0.0, 1.0, 0.0, 0.0)) == []
+    out = m.measurement(TS, Measurement(0.0, 3e5, 3e5, 0.0))
+    out += m.estimate(TS, Estimate(0.0, 0, 0, 0, 0))
+    assert out == []  # the reference of TS is not there yet
+    (r,) = m.reference(TS, Reference(0.5, 1.0, 0.0, 0.0))
+    assert r.exact_reference and r.reference.position == 0.5 and r.stamp_ns == TS
+    assert m.extrapolated == 0 and m.reference(TS, Reference(0.5, 1.0, 0.0, 0.0)) == []  # once
+
+
 def test_command_tracker_late_and_lost():
     tr = CommandTracker()
     for k in range(3):
