@@ -19,6 +19,7 @@ SUBCOMMAND_MODULES = (
     "pneumatic_control.cli.sim",  # simulate, compare, tune
     "pneumatic_control.cli.run",  # run (headless ROS graph)
     "pneumatic_control.cli.bag",  # record, replay, analyze, recover
+    "pneumatic_control.cli.identify",  # identify
 )
 
 

@@ -48,10 +48,17 @@ def cmd_run(args: argparse.Namespace) -> int:
         raise UsageError(f"--duration must be > 0 s, got {args.duration}")
     if args.record is not None and Path(args.record).exists() and not args.force:
         raise UsageError(f"{args.record} exists; use --force to replace it")
-    res = run_graph(sc.name, args.controller, duration=args.duration, seed=args.seed, preset=args.preset,
-                    rate_hz=args.rate, namespace=args.namespace, domain_id=args.domain_id,
-                    record_dir=args.record, record_force=args.force, lockstep=args.lockstep,
-                    params={"plant_node": {"catch_up": args.catch_up}})
+    params: dict[str, dict] = {"plant_node": {"catch_up": args.catch_up}}
+    if args.model_file is not None:
+        from pneumatic_control.core.model_file import load_model_file
+
+        load_model_file(args.model_file)  # one line here rather than from a node
+        path = str(args.model_file.resolve())
+        params.update(eso_node={"model_file": path}, controller_node={"model_file": path})
+    res = run_graph(sc.name, args.controller or sc.controller, duration=args.duration, seed=args.seed,
+                    preset=args.preset, rate_hz=args.rate, namespace=args.namespace,
+                    domain_id=args.domain_id, record_dir=args.record, record_force=args.force,
+                    lockstep=args.lockstep, params=params)
     if args.json:
         print(json.dumps(res.to_dict(), indent=2, default=str))
         return 0 if res.clean_stop else 1
@@ -100,8 +107,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                     "one case, stop every node with SIGINT and print the tracking metrics of "
                     "`pneumatic simulate` plus the loop timing. DDS stays on this host "
                     "(ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST) on a ROS_DOMAIN_ID of its own.")
-    p.add_argument("--case", default="1", help="sim, 1, 2, 3 or 4 (default 1)")
-    p.add_argument("--controller", default="bsmc", choices=CONTROLLER_NAMES)
+    p.add_argument("--case", default="1", help="sim, 1, 2, 3, 4 or ident (default 1)")
+    p.add_argument("--controller", default=None, choices=CONTROLLER_NAMES,
+                   help="control law (default: the case's: bsmc, or pid for case ident)")
     p.add_argument("--preset", default=None, help="gain preset (default: the case's)")
     p.add_argument("--duration", type=_positive, default=20.0, metavar="S",
                    help="s of plant time (default 20 s)")
@@ -113,6 +121,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--record", type=Path, default=None, metavar="OUT_DIR",
                    help="also record every topic into this rosbag2 (MCAP) directory")
     p.add_argument("--force", action="store_true", help="replace an existing --record directory")
+    from pneumatic_control.cli.sim import add_model_file_argument
+
+    add_model_file_argument(p)
     p.add_argument("--catch-up", choices=("lockstep", "hold"), default="lockstep",
                    help="the simulated plant after its own late tick: lockstep (each missed sample "
                         "waits for the previous one's command; default) or hold (all at once with "

@@ -7,6 +7,7 @@ import math
 import platform
 import sys
 import time
+from pathlib import Path
 from typing import Any, Sequence
 
 from pneumatic_control.errors import UsageError
@@ -97,10 +98,24 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 
         changes = {k: v for k, v in (("model", args.plant_model), ("modulus", args.modulus)) if v}
         sc = dc_replace(sc, plant=sc.plant.replace(**changes))
+    args.controller = args.controller or sc.controller
+    plant, model = simulated_plant_and_model(sc, args)
+    if args.record is not None:
+        from pneumatic_control.bag.format import prepare_output_dir
+
+        prepare_output_dir(args.record, force=args.force)  # refuse before the run, not after
     t0 = time.perf_counter()
     res = simulate(sc, args.controller, preset=args.preset, gains=parse_gains(args.gain),
-                   eso_bandwidth=args.eso_bandwidth, seed=args.seed, latency=args.latency)
+                   eso_bandwidth=args.eso_bandwidth, seed=args.seed, latency=args.latency,
+                   plant=plant, model=model)
     wall = time.perf_counter() - t0
+    if args.record is not None:
+        from pneumatic_control.bag.simulated import write_simulated_bag
+
+        extra = {"model_file": str(args.model_file)} if args.model_file else None
+        write_simulated_bag(args.record, res, sc, plant=plant, model=model, latency=args.latency,
+                            force=args.force, extra_info=extra,
+                            progress=None if args.json else _stderr)
     if args.plot:
         from pneumatic_control.cli.plotting import plot_run
 
@@ -117,11 +132,20 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         print(json.dumps({"case": sc.name, "controller": args.controller, "preset": res.preset,
                           "gains": res.gains, "eso_bandwidth_rad_s": res.eso_bandwidth, "seed": args.seed,
                           "duration_s": sc.duration, "dt_s": sc.dt, "latency_s": args.latency,
-                          "metrics": res.metrics,
-                          "wall_time_s": wall, "plot": args.plot}, indent=2))
+                          "metrics": res.metrics, "plant_changes": _changes(sc.plant, plant),
+                          "model_file": str(args.model_file) if args.model_file else None,
+                          "wall_time_s": wall, "plot": args.plot,
+                          "bag": str(args.record) if args.record else None}, indent=2))
         return 0
     print(f"case {sc.name}: {sc.title}")
     print(f"plant model {sc.plant.model}" + (f" (modulus {sc.plant.modulus})" if sc.plant.model == "paper" else ""))
+    changed = _changes(sc.plant, plant)
+    if changed:
+        print("simulated plant differs from the case's: " + ", ".join(f"{k} = {v:g}" for k, v in changed.items()))
+    if args.model_file:
+        print(f"design model: {args.model_file}")
+    elif changed:
+        print("design model: the case's plant (nominal; --model-file to give one)")
     print(f"controller {args.controller}, preset {res.preset}: {res.gains_label}")
     if args.controller == "bsmc":
         print(f"observer bandwidth {res.eso_bandwidth:g} rad/s")
@@ -130,7 +154,37 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     print(metrics_table(res.metrics))
     if args.plot:
         print(f"figure: {args.plot}")
+    if args.record is not None:
+        print(f"bag: {args.record}")
     return 0
+
+
+def _stderr(line: str) -> None:
+    print(line, file=sys.stderr, flush=True)
+
+
+def _changes(base: Any, plant: Any) -> dict[str, float]:
+    """Numeric fields in which ``plant`` differs from ``base``."""
+    return {k: v for k, v in plant.to_dict().items()
+            if isinstance(v, float) and v != getattr(base, k)}
+
+
+def simulated_plant_and_model(sc: Any, args: argparse.Namespace) -> tuple[Any, Any]:
+    """The simulated plant (the case's, with ``--plant-set`` changes) and the design model
+    (``--model-file``, else the case's plant: nominal, whatever the simulated plant is)."""
+    from pneumatic_control.core.model_file import design_model, parse_assignments, with_parameters
+
+    plant = sc.plant
+    if getattr(args, "plant_set", None):
+        plant = with_parameters(plant, parse_assignments(args.plant_set, "--plant-set"), prefix="--plant-set ")
+    return plant, design_model(sc, getattr(args, "model_file", None))
+
+
+def add_model_file_argument(p: argparse.ArgumentParser) -> None:
+    """``--model-file``: the design model (docs/ROBUSTNESS.md, model files)."""
+    p.add_argument("--model-file", type=Path, default=None, metavar="YAML",
+                   help="design model of the controller and observer: a model file, e.g. from "
+                        "`pneumatic identify BAG --out plant.yaml` (default: the case's plant)")
 
 
 # --- compare ------------------------------------------------------------------------------
@@ -282,9 +336,11 @@ def register(sub: argparse._SubParsersAction) -> None:
                        description="Run one scenario in closed loop with the offline simulator "
                                    "(plant + ESO + BSMC or PID at 200 Hz); deterministic for a seed.")
     p.add_argument("--case", default="1", help=f"scenario: {', '.join(SCENARIO_NAMES)} (default 1)")
-    p.add_argument("--controller", default="bsmc", choices=CONTROLLER_NAMES)
+    p.add_argument("--controller", default=None, choices=CONTROLLER_NAMES,
+                   help="control law (default: the case's: bsmc, or pid for case ident)")
     p.add_argument("--preset", default=None,
-                   help="gain preset: 200hz, 200hz-sim, paper-sim, paper-experiment (default: the case's)")
+                   help="gain preset: 200hz, 200hz-sim, paper-sim, paper-experiment, ident "
+                        "(default: the case's)")
     p.add_argument("--gain", action="append", metavar="NAME=VALUE",
                    help="override one gain (repeatable), e.g. --gain k3=80 --gain kp=120 (SI units)")
     p.add_argument("--eso-bandwidth", type=_positive_float, default=None, metavar="RAD_S",
@@ -299,6 +355,15 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="s from each sample to the valve receiving its command, 0 .. one sample "
                         "(default 0: the paper's instantaneous controller; 0.005 = one sample late)")
     p.add_argument("--plot", metavar="PNG", help="write the paper's figures (Figs. 4-10) for this run")
+    add_model_file_argument(p)
+    p.add_argument("--plant-set", action="append", metavar="NAME=VALUE",
+                   help="change one parameter of the simulated plant only (repeatable, SI units, "
+                        "e.g. --plant-set mass=6.4 --plant-set supply_pressure=5.1013e6); the "
+                        "design model stays the case's unless --model-file is given")
+    p.add_argument("--record", type=Path, default=None, metavar="OUT_DIR",
+                   help="also write the run as a rosbag2 (MCAP) bag directory: the topics and run "
+                        "description of `pneumatic run --record` (docs/BAGS.md)")
+    p.add_argument("--force", action="store_true", help="replace an existing --record directory")
     p.add_argument("--json", action="store_true", help="exact figures as JSON")
     p.set_defaults(func=cmd_simulate)
 

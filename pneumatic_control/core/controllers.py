@@ -110,6 +110,15 @@ DEFAULT_PRESET = "200hz"
 PRESETS = {"bsmc": BSMC_PRESETS, "pid": PID_PRESETS}
 #: The ``bandwidth-100`` preset names a BSMC design only; a PID asked for it gets ``200hz``.
 PID_PRESETS["bandwidth-100"] = dict(PID_PRESETS["200hz"])
+#: ``ident``: the identification run (case ``ident``) on a cylinder whose parameters are not known
+#: yet. A proportional controller only (no integrator to wind up, no derivative on the encoder
+#: steps), 40 V/m: a crossover near 2 Hz, well below the pneumatic resonance of the heaviest
+#: plant of the envelope (mass x4), so the run stays stable and inside the stroke from mass x0.5
+#: to x4, supply 3 to 5 MPa, conductance x0.7 to x1.3 (test_identify.py). The BSMC needs a model
+#: and has no identification gains: ``ident`` names its ``200hz`` design.
+PID_PRESETS["ident"] = {"kp": 40.0, "ki": 0.0, "kd": 0.0, "derivative_filter": 0.01, "tracking_time": 0.1}
+BSMC_PRESETS["ident"] = dict(BSMC_PRESETS["200hz"])
+ESO_BANDWIDTH_PRESETS["ident"] = ESO_BANDWIDTH_PRESETS["200hz"]
 
 
 class ControlOutput(NamedTuple):

@@ -27,6 +27,8 @@ class Scenario:
     controller_preset: str = "200hz"
     #: the paper's own gains for this plant (Table 2 for the simulation, Table 5 for the bench).
     paper_preset: str = "paper-experiment"
+    #: controller used when none is given (``bsmc``; the identification run: ``pid``).
+    controller: str = "bsmc"
 
     def with_duration(self, duration: float) -> "Scenario":
         if not (duration > 0.0 and duration < 1e6):
@@ -57,13 +59,18 @@ SCENARIOS: dict[str, Scenario] = {
                   _bench(4.0, 0.0), tr.steps(0.0, 0.2, 0.25, 0.4, 0.5), 20.0),
     "4": Scenario("4", "Case 4: as case 1 at 3 MPa",
                   _bench(3.0, 40.0), tr.sine(0.2, 0.25, 1.0), 20.0),
+    # Commissioning: the excitation `pneumatic identify` fits the design model to (no load; the
+    # bench plant at 4 MPa is only the nominal guess, the run is meant for the unknown cylinder).
+    "ident": Scenario("ident", "Identification: moves to +-200 mm, then a 30 mm chirp 0.3-4 Hz, "
+                               "conservative P controller, 4 MPa",
+                      _bench(4.0, 0.0), tr.ident(), 28.0, controller_preset="ident", controller="pid"),
 }
 SCENARIO_NAMES = tuple(SCENARIOS)
 EXPERIMENT_CASES = ("1", "2", "3", "4")
 
 
 def get_scenario(name: str) -> Scenario:
-    """Look a scenario up: ``sim``, ``1``, ``2``, ``3`` or ``4`` (``case1`` etc. also accepted)."""
+    """Look a scenario up: ``sim``, ``1``..``4`` or ``ident`` (``case1`` etc. also accepted)."""
     key = str(name).lower().removeprefix("case").removeprefix("_")
     try:
         return SCENARIOS[key]

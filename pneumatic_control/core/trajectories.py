@@ -15,6 +15,10 @@ Kinds:
       blended over ``T_b`` seconds (case 2: two ramps at +-20 mm/s).
     * ``steps``: square wave between ``low`` and ``high`` with period ``1/f``, each edge a smoothstep
       of ``T_e`` seconds (case 3: 200 mm at 0.25 Hz).
+    * ``ident``: the excitation of the identification run (case ``ident``): a staircase of position
+      levels (each move a smoothstep of ``T_e`` seconds), then a linear chirp
+      ``A w(tau) sin(2 pi (f0 tau + (f1 - f0) tau^2 / (2 T)))`` over ``T`` seconds, with the
+      envelope ``w`` fading in and out over ``T_f`` seconds (smoothsteps).
 """
 from __future__ import annotations
 
@@ -32,7 +36,9 @@ KIND_PAPER_SIM = 0
 KIND_SINE = 1
 KIND_RAMPS = 2
 KIND_STEPS = 3
-KINDS = {"paper-sim": KIND_PAPER_SIM, "sine": KIND_SINE, "ramps": KIND_RAMPS, "steps": KIND_STEPS}
+KIND_IDENT = 4
+KINDS = {"paper-sim": KIND_PAPER_SIM, "sine": KIND_SINE, "ramps": KIND_RAMPS, "steps": KIND_STEPS,
+         "ident": KIND_IDENT}
 
 
 @jit
@@ -78,12 +84,57 @@ def _sine(a: float, w: float, t: float) -> tuple:
 
 
 @jit
+def _staircase(p: np.ndarray, t: float) -> tuple:
+    """Levels ``p[2 + n + i]`` reached from ``p[2 + i]`` (s) over ``p[0]`` s; ``n = p[1]``; from 0."""
+    te = p[0]
+    n = int(p[1])
+    x0 = 0.0
+    x1 = 0.0
+    x2 = 0.0
+    x3 = 0.0
+    prev = 0.0
+    for i in range(n):
+        level = p[2 + n + i]
+        s0, s1, s2, s3 = smoothstep((t - p[2 + i]) / te)
+        h = level - prev
+        prev = level
+        x0 += h * s0
+        x1 += h * s1 / te
+        x2 += h * s2 / te ** 2
+        x3 += h * s3 / te ** 3
+    return x0, x1, x2, x3
+
+
+@jit
+def _chirp(t0: float, dur: float, a: float, f0: float, f1: float, fade: float, t: float) -> tuple:
+    """Faded linear chirp from ``t0`` for ``dur`` s (see the module docstring) and 3 derivatives."""
+    tau = t - t0
+    if tau <= 0.0 or tau >= dur:
+        return 0.0, 0.0, 0.0, 0.0
+    w1 = 2.0 * math.pi * (f0 + (f1 - f0) * tau / dur)  # d phase / dt, rad/s
+    w2 = 2.0 * math.pi * (f1 - f0) / dur
+    ph = 2.0 * math.pi * (f0 * tau + 0.5 * (f1 - f0) * tau * tau / dur)
+    s = math.sin(ph)
+    c = math.cos(ph)
+    g0 = a * s
+    g1 = a * c * w1
+    g2 = a * (-s * w1 * w1 + c * w2)
+    g3 = a * (-c * w1 ** 3 - 3.0 * s * w1 * w2)
+    u0, u1, u2, u3 = smoothstep(tau / fade)
+    v0, v1, v2, v3 = smoothstep((dur - tau) / fade)
+    e0, e1, e2, e3 = _product(u0, u1 / fade, u2 / fade ** 2, u3 / fade ** 3,
+                              v0, -v1 / fade, v2 / fade ** 2, -v3 / fade ** 3)
+    return _product(g0, g1, g2, g3, e0, e1, e2, e3)
+
+
+@jit
 def evaluate(kind: int, p: np.ndarray, t: float) -> tuple:
     """(position m, velocity m/s, acceleration m/s^2, jerk m/s^3) of trajectory ``kind`` at ``t``.
 
     Parameter layouts ``p``:
         paper-sim: (A, w, c); sine: (A, w, T_in); ramps: (T_b, n, t_1..t_n, v_1..v_n);
-        steps: (low, high, f, T_e, t_first).
+        steps: (low, high, f, T_e, t_first);
+        ident: (T_e, n, t_1..t_n, level_1..level_n, t_chirp, T, A, f0, f1, T_f).
     """
     if kind == KIND_PAPER_SIM:
         a, w, c = p[0], p[1], p[2]
@@ -145,6 +196,12 @@ def evaluate(kind: int, p: np.ndarray, t: float) -> tuple:
             x2 = h * s2 / te ** 2
             x3 = h * s3 / te ** 3
         return x0, x1, x2, x3
+    if kind == KIND_IDENT:
+        n = int(p[1])
+        s0, s1, s2, s3 = _staircase(p, t)
+        j = 2 + 2 * n
+        c0, c1, c2, c3 = _chirp(p[j], p[j + 1], p[j + 2], p[j + 3], p[j + 4], p[j + 5], t)
+        return s0 + c0, s1 + c1, s2 + c2, s3 + c3
     return math.nan, math.nan, math.nan, math.nan
 
 
@@ -210,3 +267,25 @@ def steps(low: float = 0.0, high: float = 0.2, frequency: float = 0.25, edge: fl
         raise ValueError("steps: edge time must be in (0, half a period)")
     return Trajectory("steps", (low, high, frequency, edge, first),
                       f"steps {low * 1e3:g} <-> {high * 1e3:g} mm at {frequency:g} Hz, {edge:g} s edges")
+
+
+def ident(times: tuple[float, ...] = (0.5, 2.0, 3.5, 5.0, 6.5, 8.0, 9.5),
+          levels: tuple[float, ...] = (0.08, -0.08, 0.2, -0.12, 0.12, -0.2, 0.0),
+          edge: float = 0.5, chirp_start: float = 11.5, chirp_duration: float = 15.0,
+          amplitude: float = 0.03, f0: float = 0.3, f1: float = 4.0, fade: float = 1.0) -> Trajectory:
+    """Case ``ident``: position ``levels`` (m) reached from ``times`` (s) over ``edge`` s each, then a
+    chirp of ``amplitude`` m from ``f0`` to ``f1`` Hz over ``chirp_duration`` s from ``chirp_start``,
+    faded in and out over ``fade`` s."""
+    if len(times) != len(levels) or not times:
+        raise ValueError("ident: times and levels must be non-empty and of the same length")
+    if edge <= 0.0 or any(b - a < edge for a, b in zip(times, times[1:])):
+        raise ValueError("ident: edge must be > 0 s and moves must not overlap")
+    if not (chirp_duration > 2.0 * fade > 0.0 and 0.0 < f0 < f1):
+        raise ValueError("ident: need chirp_duration > 2 fade > 0 and 0 < f0 < f1")
+    if chirp_start < times[-1] + edge:
+        raise ValueError("ident: the chirp must start after the last move")
+    return Trajectory("ident", (edge, float(len(times)), *times, *levels, chirp_start, chirp_duration,
+                                amplitude, f0, f1, fade),
+                      f"{len(levels)} moves to {', '.join(f'{v * 1e3:g}' for v in levels)} mm "
+                      f"({edge:g} s each), then a {amplitude * 1e3:g} mm chirp {f0:g}-{f1:g} Hz over "
+                      f"{chirp_duration:g} s")

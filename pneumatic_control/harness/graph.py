@@ -26,6 +26,7 @@ Metrics come from :func:`pneumatic_control.harness.run_metrics.metrics_from_arra
 """
 from __future__ import annotations
 
+import json
 import os
 import subprocess
 import sys
@@ -285,6 +286,12 @@ def _start_recorder(plan: _Plan, record_dir: str | Path, force: bool, logs: Path
             "duration": plan.duration, "dt": 1.0 / plan.rate_hz, "rate_hz": plan.rate_hz,
             "eso_bandwidth": plan.node_params["eso_node"].get("bandwidth",
                                                               ESO_BANDWIDTH_PRESETS.get(plan.preset))}
+    model_file = plan.node_params["eso_node"].get("model_file")
+    if model_file:  # the design model the observer ran with (analyze --rerun-observer uses it)
+        from pneumatic_control.core.model_file import load_model_file
+
+        meta.update(model_file=model_file,
+                    model_params=json.dumps(load_model_file(model_file).to_dict(), sort_keys=True))
     cmd = [plan.python, "-m", RECORDER_MODULE, str(record_dir), "--namespace", plan.namespace]
     cmd += [a for k, v in meta.items() for a in ("--meta", f"{k}={v}")]
     cmd += ["--force"] if force else []

@@ -23,7 +23,7 @@ from rclpy.node import Node
 from pneumatic_control.core.controllers import (
     CONTROLLER_NAMES, GAIN_UNITS, PRESETS, make_controller, resolve_gains)
 from pneumatic_control.errors import UsageError
-from pneumatic_control.core.model import DesignModel
+from pneumatic_control.core.model_file import MODEL_FILE_HELP, design_model
 from pneumatic_control.nodes.matching import Ready, SampleMatcher
 from pneumatic_control.nodes.hotloop import HotGroup
 from pneumatic_control.nodes.params import ParameterTable, ParamSpec, run_node
@@ -47,13 +47,14 @@ class ControllerNode(Node):
         p = self.params.declare([
             ParamSpec("controller", "bsmc", "control law", choices=CONTROLLER_NAMES),
             ParamSpec("case", "1", "scenario whose plant is the design model", choices=SCENARIO_NAMES),
+            ParamSpec("model_file", "", MODEL_FILE_HELP),
             ParamSpec("preset", "", "gain preset ('' = the case's)", choices=("",) + ALL_PRESETS),
             ParamSpec("rate_hz", tp.RATE_HZ, "nominal sample rate, Hz", 1.0, 2000.0),
             ParamSpec("exact_reference", False, "answer each sample with the reference stamped at "
                       "it, waiting for it (lockstep runs); false: carry the newest earlier one "
                       "forward rather than wait")])
         self.name_, sc = p["controller"], get_scenario(p["case"])
-        self.model = DesignModel.from_plant(sc.plant)
+        self.model = design_model(sc, p["model_file"])
         defaults = resolve_gains(self.name_, p["preset"] or sc.controller_preset)
         self.gain_params = {f"{self.name_}.{g}": g for g in defaults}
         values = self.params.declare([

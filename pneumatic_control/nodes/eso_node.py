@@ -15,7 +15,7 @@ from rclpy.node import Node
 
 from pneumatic_control.core.controllers import ESO_BANDWIDTH_PRESETS
 from pneumatic_control.core.eso import ESO
-from pneumatic_control.core.model import DesignModel
+from pneumatic_control.core.model_file import MODEL_FILE_HELP, design_model
 from pneumatic_control.nodes.hotloop import HotGroup
 from pneumatic_control.nodes.params import ParameterTable, ParamSpec, run_node
 from pneumatic_control.core.scenarios import SCENARIO_NAMES, get_scenario
@@ -31,6 +31,7 @@ class EsoNode(Node):
         self.params = ParameterTable(self)
         p = self.params.declare([
             ParamSpec("case", "1", "scenario whose plant is the design model", choices=SCENARIO_NAMES),
+            ParamSpec("model_file", "", MODEL_FILE_HELP),
             ParamSpec("preset", "", "gain preset whose observer bandwidth is the default "
                       "('' = the case's)", choices=("",) + tuple(sorted(ESO_BANDWIDTH_PRESETS)))])
         sc = get_scenario(p["case"])
@@ -39,7 +40,7 @@ class EsoNode(Node):
             ParamSpec("bandwidth", float(w_o), "observer bandwidth w_o, rad/s", 1.0, 2000.0),
             ParamSpec("rate_hz", tp.RATE_HZ, "sample rate of the measurements, Hz", 1.0, 2000.0)]))
         self.dt = 1.0 / p["rate_hz"]
-        self.eso = ESO(DesignModel.from_plant(sc.plant), bandwidth=p["bandwidth"], dt=self.dt)
+        self.eso = ESO(design_model(sc, p["model_file"]), bandwidth=p["bandwidth"], dt=self.dt)
         warm = Measurement(0.0, 3e5, 3e5, 0.0)  # compile the kernels now, not on the first sample
         self.eso.reset(warm), self.eso.update(warm, self.dt), self.eso.reset()
         self.last_stamp: int | None = None
