@@ -20,7 +20,7 @@ from __future__ import annotations
 import json
 import time
 from pathlib import Path
-from typing import Any, Callable, Mapping
+from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 
@@ -75,6 +75,33 @@ def run_info(res: Any, scenario: Any, *, plant: Any, model: Any, latency: float,
     return {k: str(v) for k, v in info.items()}
 
 
+class JointStateCdr:
+    """Serialises contract samples (``sensor_msgs/msg/JointState``) to the CDR bytes DDS delivers.
+
+    rosbags' serializer writes exactly the bytes a live recording holds (zero padding; checked on
+    the reference bags). ``rclpy.serialization.serialize_message`` appends 8 bytes of
+    uninitialised buffer that strict readers (rosbags) refuse.
+    """
+
+    TYPE = "sensor_msgs/msg/JointState"
+
+    def __init__(self) -> None:
+        from rosbags.typesys import Stores, get_typestore
+
+        self.store = get_typestore(Stores.ROS2_JAZZY)
+        self.msg = self.store.types[self.TYPE]
+        self.header = self.store.types["std_msgs/msg/Header"]
+        self.time = self.store.types["builtin_interfaces/msg/Time"]
+        self.empty = np.zeros(0)
+
+    def __call__(self, labels: Sequence[str], values: np.ndarray, stamp_ns: int) -> bytes:
+        sec, nsec = divmod(int(stamp_ns), NS_PER_S)
+        m = self.msg(header=self.header(stamp=self.time(sec=sec, nanosec=nsec), frame_id=""),
+                     name=list(labels), position=np.asarray(values, dtype=np.float64),
+                     velocity=self.empty, effort=self.empty)
+        return bytes(self.store.serialize_cdr(m, self.TYPE))
+
+
 def _topic_specs(namespace: str) -> list[fmt.TopicSpec]:
     from pneumatic_msgs_py import topics as tp
 
@@ -121,10 +148,9 @@ def write_simulated_bag(path: str | Path, res: Any, scenario: Any, *, plant: Any
     Raises:
         UsageError: ``path`` exists and ``force`` is False.
     """
-    from rclpy.serialization import serialize_message
-
     from pneumatic_msgs_py import topics as tp
 
+    fmt.prepare_output_dir(Path(path), force=force)  # refuse before any work
     rows = sample_rows(res, model, latency=latency, substeps=substeps)
     order = [t.name for t in tp.TOPICS]
     after_command = {"valve_command", "controller/diagnostics", "plant/timing"}
@@ -138,15 +164,15 @@ def write_simulated_bag(path: str | Path, res: Any, scenario: Any, *, plant: Any
     n = len(rows["measurement"])
     sequence = ["measurement", "plant/truth", "reference", "estimate", "valve_command",
                 "controller/diagnostics", "plant/timing"]
+    cdr = JointStateCdr()
+    fields = {name: (labels if tp.TOPICS_BY_NAME[name].row is None else tp.TOPICS_BY_NAME[name].fields)
+              for name in sequence}
     with BagWriter(path, _topic_specs(namespace), force=force, run_info=info, threaded=False) as w:
         for k in range(n):
             stamp = t0 + k * dt_ns
             for name in sequence:
-                topic = tp.TOPICS_BY_NAME[name]
-                msg = tp.encode(topic, rows[name][k], stamp,
-                                fields=labels if topic.row is None else None)
                 log = stamp + (lat_ns if name in after_command else 0)
-                w.write(order.index(name), log, stamp, serialize_message(msg))
+                w.write(order.index(name), log, stamp, cdr(fields[name], rows[name][k], stamp))
             if progress and k and k % 2000 == 0:
                 progress(f"bag: {k} of {n} samples written")
     return Path(path)

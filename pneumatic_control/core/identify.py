@@ -176,8 +176,11 @@ class IdentResult:
 def kernel(half_width_samples: int, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``(h, h', h'')`` sampled at ``-T..T`` (``T = half_width_samples dt``), ``sum(h) dt = 1``.
 
-    ``h = c (1 - u^2)^4`` with ``u = tau / T``: it and its first two derivatives vanish at the ends,
-    so sums over the samples are accurate quadratures of the convolution integrals.
+    ``h = c (1 - u^2)^4`` with ``u = tau / T``: it and its first two derivatives vanish at the ends.
+    The sampled derivatives are then corrected (by multiples of ``h`` and ``tau^2 h``, and a scale)
+    so that the discrete sums are exact for quadratics: ``sum h' = 0``, ``sum h' tau = -1``,
+    ``sum h'' = sum h'' tau = 0``, ``sum h'' tau^2 = 2`` (times ``dt``). Without it ``sum h''``
+    is off by ~1e-3 of its scale, a bias proportional to the position in the filtered acceleration.
     """
     n = int(half_width_samples)
     if n < 2:
@@ -189,7 +192,14 @@ def kernel(half_width_samples: int, dt: float) -> tuple[np.ndarray, np.ndarray, 
     h1 = -8.0 * u * w ** 3 / big_t
     h2 = -8.0 * w * w * (1.0 - 7.0 * u * u) / big_t ** 2
     c = 1.0 / (h.sum() * dt)
-    return c * h, c * h1, c * h2
+    h, h1, h2 = c * h, c * h1, c * h2
+    tau = u * big_t
+    h1 = h1 * (-1.0 / ((h1 * tau).sum() * dt))
+    # h2 + a h + b tau^2 h: zeroth moment 0, second moment 2 (the first is 0 by symmetry)
+    m = np.array([[h.sum(), (tau ** 2 * h).sum()], [(tau ** 2 * h).sum(), (tau ** 4 * h).sum()]]) * dt
+    rhs = np.array([-h2.sum() * dt, 2.0 - (tau ** 2 * h2).sum() * dt])
+    a, b = np.linalg.solve(m, rhs)
+    return h, h1, h2 + a * h + b * tau ** 2 * h
 
 
 def _filtered(x: np.ndarray, k: np.ndarray, dt: float, centres: np.ndarray) -> np.ndarray:
@@ -434,6 +444,10 @@ def fit_force(data: Sequence[IdentData], base: PlantParams, opt: IdentOptions
         total += n
         offset += len(d) * d.dt
     a, b = np.vstack(rows), np.concatenate(rhs)
+    if len(b) <= a.shape[1]:
+        raise ValueError(f"force balance: {len(b)} of {total} windows move at >= {opt.min_speed:g} m/s "
+                         f"throughout, away from the end stops; {a.shape[1]} unknowns need more "
+                         f"(record an excitation such as case ident)")
     fit = scaled_lstsq(a, b, np.concatenate(adj))
     rep = FitReport("force balance", "N", len(b), total, float(np.sqrt(np.mean(fit.residual ** 2))),
                     float(np.sqrt(np.mean((b - b.mean()) ** 2))), fit.condition, b, a @ fit.x,

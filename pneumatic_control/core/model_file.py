@@ -93,7 +93,10 @@ def base_plant(spec: str) -> PlantParams:
     if spec.startswith("case:"):
         from pneumatic_control.core.scenarios import get_scenario
 
-        return get_scenario(spec[5:]).plant
+        try:
+            return get_scenario(spec[5:]).plant
+        except UsageError as exc:
+            raise ModelFileError(f"base {spec!r}: {exc}") from None
     if spec not in PLANT_PRESETS:
         raise ModelFileError(f"base {spec!r} is neither a plant preset ({', '.join(sorted(PLANT_PRESETS))}) "
                              f"nor case:<name>")

@@ -14,6 +14,8 @@ TRAJS = {
     "sine": tr.sine(0.2, 0.25, 1.0),
     "ramps": tr.ramps((0.5, 10.5, 20.5), (0.02, -0.02, 0.0), 1.0),
     "steps": tr.steps(0.0, 0.2, 0.25, 0.4, 0.5),
+    "ident": tr.ident(),
+    "ident-chirp": tr.ident(times=(0.5,), levels=(0.1,), chirp_start=1.5, chirp_duration=10.0, f1=3.0),
 }
 
 
@@ -52,6 +54,32 @@ def test_steps_levels_and_period():
     np.testing.assert_allclose(s.sample(1.5).position, 0.2)
     np.testing.assert_allclose(s.sample(3.5).position, 0.0, atol=1e-15)
     np.testing.assert_allclose(s.sample(5.5).position, 0.2)
+
+
+def test_ident_levels_then_chirp():
+    s = tr.ident()
+    assert s.sample(0.4).position == 0.0
+    np.testing.assert_allclose(s.sample(1.5).position, 0.08)
+    np.testing.assert_allclose(s.sample(4.5).position, 0.2)
+    np.testing.assert_allclose(s.sample(9.0).position, -0.2)
+    np.testing.assert_allclose(s.sample(11.0).position, 0.0, atol=1e-15)
+    # chirp (faded in over 1 s from 11.5 s): 30 mm, instantaneous frequency 0.3 -> 4 Hz over 15 s
+    tau = 7.5
+    ph = 2 * math.pi * (0.3 * tau + 0.5 * 3.7 * tau ** 2 / 15.0)
+    np.testing.assert_allclose(s.sample(11.5 + tau).position, 0.03 * math.sin(ph), atol=1e-12)
+    assert s.sample(26.6).position == 0.0 and s.sample(26.6).jerk == 0.0
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    ({"times": (0.5, 1.0), "levels": (0.1,)}, "same length"),
+    ({"times": (0.5, 0.7), "levels": (0.1, 0.2)}, "must not overlap"),
+    ({"fade": 8.0}, "chirp_duration > 2 fade"),
+    ({"f0": 5.0}, "0 < f0 < f1"),
+    ({"chirp_start": 9.0}, "after the last move"),
+])
+def test_ident_refuses_inconsistent_settings(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        tr.ident(**kwargs)
 
 
 def test_smoothstep_is_c3_at_both_ends():
