@@ -30,6 +30,12 @@ from pneumatic_control.bag.writer import BagWriter
 NS_PER_S = 1_000_000_000
 
 
+def _dt(res: Any) -> float:
+    """Sample time of an offline run, s (from its time column)."""
+    t = res["t"]
+    return float(round((t[-1] - t[0]) / (len(t) - 1), 12)) if len(t) > 1 else 0.005
+
+
 def held_voltages(voltage: np.ndarray, dt: float, latency: float, substeps: int) -> np.ndarray:
     """Voltage held over the interval ending at each sample (as ``closed_loop`` integrates it),
     V; entry 0 is 0 V (the plant at rest before the first command)."""
@@ -52,7 +58,7 @@ def observer_estimates(res: Any, model: Any, meas: np.ndarray) -> np.ndarray:
     if res.controller == "bsmc":
         return np.column_stack([res[c] for c in ("est_position", "est_velocity", "est_acceleration",
                                                  "est_disturbance", "est_force")])
-    dt = float(res["t"][1] - res["t"][0]) if len(res["t"]) > 1 else 0.005
+    dt = _dt(res)
     eso = ESO(model, bandwidth=res.eso_bandwidth, dt=dt)
     out = np.empty((len(meas), 5))
     for k, row in enumerate(meas):
@@ -111,7 +117,7 @@ def _topic_specs(namespace: str) -> list[fmt.TopicSpec]:
 
 def sample_rows(res: Any, model: Any, *, latency: float, substeps: int) -> dict[str, np.ndarray]:
     """Per-topic value rows (contract field order) of every sample of ``res``."""
-    dt = float(res["t"][1] - res["t"][0]) if len(res["t"]) > 1 else 0.005
+    dt = _dt(res)
     u = res["voltage"]
     meas = np.column_stack([res["position"], res["pressure_1"], res["pressure_2"],
                             held_voltages(u, dt, latency, substeps)])
@@ -133,13 +139,12 @@ def sample_rows(res: Any, model: Any, *, latency: float, substeps: int) -> dict[
     }
 
 
-def write_simulated_bag(path: str | Path, res: Any, scenario: Any, *, plant: Any, model: Any,
-                        latency: float = 0.0, substeps: int = 8, namespace: str = "/",
-                        force: bool = False, start_ns: int | None = None,
-                        extra_info: Mapping[str, str] | None = None,
+def write_simulated_bag(path: str | Path, res: Any, scenario: Any, *, latency: float = 0.0,
+                        substeps: int = 8, namespace: str = "/", force: bool = False,
+                        start_ns: int | None = None, extra_info: Mapping[str, str] | None = None,
                         progress: Callable[[str], None] | None = None) -> Path:
     """Write the offline run ``res`` (a :class:`~pneumatic_control.core.simulate.SimResult` of
-    ``scenario`` on ``plant`` with design model ``model``) as a bag directory at ``path``.
+    ``scenario``, with ``latency`` and ``substeps`` as simulated) as a bag directory at ``path``.
 
     Args:
         start_ns: stamp of sample 0, ns since the epoch (default: now, to the second).
@@ -151,6 +156,7 @@ def write_simulated_bag(path: str | Path, res: Any, scenario: Any, *, plant: Any
     from pneumatic_msgs_py import topics as tp
 
     fmt.prepare_output_dir(Path(path), force=force)  # refuse before any work
+    plant, model = res.plant, res.model
     rows = sample_rows(res, model, latency=latency, substeps=substeps)
     order = [t.name for t in tp.TOPICS]
     after_command = {"valve_command", "controller/diagnostics", "plant/timing"}

@@ -113,8 +113,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         from pneumatic_control.bag.simulated import write_simulated_bag
 
         extra = {"model_file": str(args.model_file)} if args.model_file else None
-        write_simulated_bag(args.record, res, sc, plant=plant, model=model, latency=args.latency,
-                            force=args.force, extra_info=extra,
+        write_simulated_bag(args.record, res, sc, latency=args.latency, force=args.force, extra_info=extra,
                             progress=None if args.json else _stderr)
     if args.plot:
         from pneumatic_control.cli.plotting import plot_run
@@ -307,9 +306,16 @@ def cmd_tune(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     log = (lambda s: print(s, file=sys.stderr, flush=True)) if not args.quiet else None
     latencies = _latencies(args.latencies)
+    model = None
+    if args.model_file is not None:
+        from pneumatic_control.core.model import DesignModel
+        from pneumatic_control.core.model_file import load_model_file
+
+        model = DesignModel(load_model_file(args.model_file))
     r = tune(args.controller, cases, samples=args.samples, refine=args.refine,
-             max_saturation=args.max_saturation, seed=args.seed, latencies=latencies, progress=log)
-    out = dict(r.__dict__)
+             max_saturation=args.max_saturation, seed=args.seed, latencies=latencies, model=model,
+             progress=log)
+    out = dict(r.__dict__, model_file=str(args.model_file) if args.model_file else None)
     out["wall_time_s"] = time.perf_counter() - t0
     if args.json:
         print(json.dumps(out, indent=2))
@@ -319,6 +325,8 @@ def cmd_tune(args: argparse.Namespace) -> int:
     print(f"{args.controller} tuned on cases {','.join(cases)} at command latencies "
           f"{', '.join(f'{1e3 * x:g}' for x in r.latencies)} ms ({r.evaluated} candidates, "
           f"{out['wall_time_s']:.1f} s wall, {machine()})")
+    if args.model_file is not None:
+        print(f"  design model: {args.model_file} (the simulated plants are the cases')")
     for k, v in r.gains.items():
         print(f"  {k:<18} {v:12.6g} {GAIN_UNITS[k]}")
     if args.controller == "bsmc":
@@ -390,6 +398,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="command latencies the objective averages over, s, each 0 .. one sample "
                         "(default 0,0.005: on time, and every command one 5 ms sample late)")
     p.add_argument("--seed", type=int, default=1)
+    add_model_file_argument(p)
     p.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_tune)

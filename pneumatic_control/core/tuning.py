@@ -28,7 +28,8 @@ from typing import Callable, Sequence
 import numpy as np
 
 from pneumatic_control.core.scenarios import get_scenario
-from pneumatic_control.core.simulate import simulate_batch
+from pneumatic_control.core.model import DesignModel
+from pneumatic_control.core.simulate import NOMINAL, simulate_batch
 
 Candidate = tuple[dict, float]  # (gains, observer bandwidth rad/s)
 
@@ -90,16 +91,18 @@ def run_keys(cases: Sequence[str], latencies: Sequence[float]) -> list[str]:
 
 
 def evaluate(controller: str, cases: Sequence[str], cands: Sequence[Candidate], *, seed: int = 0,
-             latencies: Sequence[float] = DEFAULT_LATENCIES
+             latencies: Sequence[float] = DEFAULT_LATENCIES, model: DesignModel | None = None
              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(mean RMSE m, max saturation fraction, per-run RMSE (runs x N)) of each candidate; the runs
-    are every case at every latency (s), in the order of :func:`run_keys`."""
+    are every case at every latency (s), in the order of :func:`run_keys`. ``model``: the design
+    model of every run (default: each case's plant, nominal)."""
     per = []
     sat = np.zeros(len(cands))
     for case in cases:
         sc = get_scenario(case)
+        models = NOMINAL if model is None else [model] * len(cands)
         for lat in latencies:
-            r = simulate_batch(sc, controller, gains=[c[0] for c in cands],
+            r = simulate_batch(sc, controller, gains=[c[0] for c in cands], models=models,
                                eso_bandwidths=[c[1] for c in cands], seed=seed, latency=lat)
             rm = np.where(np.isfinite(r["rmse_m"]), r["rmse_m"], np.inf)
             per.append(rm)
@@ -110,18 +113,19 @@ def evaluate(controller: str, cases: Sequence[str], cands: Sequence[Candidate], 
 
 def tune(controller: str, cases: Sequence[str], *, samples: int = 800, refine: int = 200,
          max_saturation: float = 0.08, seed: int = 1,
-         latencies: Sequence[float] = DEFAULT_LATENCIES,
+         latencies: Sequence[float] = DEFAULT_LATENCIES, model: DesignModel | None = None,
          progress: Callable[[str], None] | None = None) -> TuneResult:
     """Random search (``samples``) then local refinement around the best (``refine``).
 
     Args:
         latencies: command latencies the objective averages over, s (each ``0 .. dt``).
+        model: design model of every run, e.g. from a model file (default: each case's plant).
     """
     rng = np.random.default_rng(seed)
     draw = sample_bsmc if controller == "bsmc" else sample_pid
     cands = [draw(rng) for _ in range(samples)]
     lat = tuple(float(x) for x in latencies)
-    mean, sat, per = evaluate(controller, cases, cands, latencies=lat)
+    mean, sat, per = evaluate(controller, cases, cands, latencies=lat, model=model)
     score = np.where(sat <= max_saturation, mean, np.inf)
     best = int(np.argmin(score))
     if progress:
@@ -135,7 +139,7 @@ def tune(controller: str, cases: Sequence[str], *, samples: int = 800, refine: i
         local = [perturb(center, rng, 0.3 / (k + 1)) for _ in range(n)]
         if controller == "bsmc":
             local = [c for c in local if c[0]["c2"] > 0 and c[0]["k3"] > 0]
-        m, s, p = evaluate(controller, cases, local, latencies=lat)
+        m, s, p = evaluate(controller, cases, local, latencies=lat, model=model)
         sc = np.where(s <= max_saturation, m, np.inf)
         all_c += local
         all_score += list(sc)

@@ -30,7 +30,7 @@ def _sim_bag(path, case="1", controller="pid", duration=3.0, plant=None, model=N
     plant = plant or sc.plant
     model = model or DesignModel(sc.plant)
     res = simulate(sc, controller, plant=plant, model=model, latency=latency)
-    write_simulated_bag(path, res, sc, plant=plant, model=model, latency=latency, start_ns=1_800_000_000 * 10**9)
+    write_simulated_bag(path, res, sc, latency=latency, start_ns=1_800_000_000 * 10**9)
     return res, sc
 
 
@@ -140,7 +140,7 @@ def test_simulate_record_refuses_an_existing_directory_before_running(tmp_path, 
     assert cli_main(["simulate", "--case", "1", "--duration", "1", "--record", str(tmp_path / "b")]) == 2
     assert "exists" in capsys.readouterr().err
     with pytest.raises(UsageError):
-        write_simulated_bag(tmp_path / "b", None, None, plant=None, model=None)
+        write_simulated_bag(tmp_path / "b", None, None)
 
 
 def test_cdr_bytes_equal_what_dds_delivered_in_a_live_recording():

@@ -137,3 +137,25 @@ def test_simulate_identification_options_refuse_bad_input(tmp_path, capsys, args
     got, err = status(["simulate", "--duration", "1", *[a.format(tmp=tmp_path) for a in args]], capsys)
     assert got == 2, err
     assert match in err and len(err.strip().splitlines()) == 1, err
+
+
+def test_tune_takes_the_model_file_as_design_model(tmp_path, capsys):
+    from pneumatic_control.core.model import DesignModel
+    from pneumatic_control.core.model_file import write_model_file
+    from pneumatic_control.core.scenarios import get_scenario
+    from pneumatic_control.core.tuning import evaluate, sample_bsmc
+
+    import numpy as np
+
+    heavy = get_scenario("1").plant.replace(mass=6.4)
+    path = write_model_file(tmp_path / "heavy.yaml", heavy)
+    argv = ["tune", "bsmc", "--cases", "1", "--samples", "2", "--refine", "0", "--quiet", "--json"]
+    assert main(argv + ["--model-file", str(path)]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["model_file"] == str(path) and out["evaluated"] >= 2
+    cands = [sample_bsmc(np.random.default_rng(1)) for _ in range(2)]
+    nominal = evaluate("bsmc", ["1"], cands, latencies=(0.0,))[0]
+    with_file = evaluate("bsmc", ["1"], cands, latencies=(0.0,), model=DesignModel(heavy))[0]
+    assert not np.allclose(nominal, with_file)  # the file's model is the one used
+    got, err = status(argv + ["--model-file", str(tmp_path / "none.yaml")], capsys)
+    assert got == 2 and "cannot read the model file" in err
