@@ -159,11 +159,9 @@ def _analyze(args: argparse.Namespace) -> int:
     from pneumatic_control.bag import analyze
     from pneumatic_control.bag.reader import open_bag
 
-    if args.plot is not None:
-        if args.plot.suffix.lower() not in (".png", ".pdf", ".svg"):
-            raise UsageError(f"--plot must end in .png, .pdf or .svg, got {args.plot}")
-        if args.plot.exists() and not args.force:
-            raise UsageError(f"{args.plot} exists; not overwriting it (pass --force)")
+    from pneumatic_control.cli.plotting import check_figure_path
+
+    check_figure_path(args.plot, force=args.force)
     bag = open_bag(args.bag)
     result = analyze.analyze_bag(bag, namespace=args.namespace,
                                  rerun_observer=args.rerun_observer)

@@ -137,20 +137,15 @@ def plot_fit(path: Path, res: Any, *, title: str) -> Path:
         b.set_ylabel(f"predicted, {unit}")
         b.grid(alpha=0.3)
     ax[-1, 0].set_xlabel("time, s")
-    fig.suptitle(title)
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    from pneumatic_control.cli.plotting import save_figure
+
+    return save_figure(fig, path, title)
 
 
 def _check_outputs(args: argparse.Namespace) -> None:
-    if args.plot is not None:
-        if args.plot.suffix.lower() not in (".png", ".pdf", ".svg"):
-            raise UsageError(f"--plot must end in .png, .pdf or .svg, got {args.plot}")
-        if args.plot.exists() and not args.force:
-            raise UsageError(f"{args.plot} exists; not overwriting it (pass --force)")
+    from pneumatic_control.cli.plotting import check_figure_path
+
+    check_figure_path(args.plot, force=args.force)
     if args.out is not None:
         if args.out.suffix.lower() not in (".yaml", ".yml"):
             raise UsageError(f"--out must end in .yaml or .yml, got {args.out}")

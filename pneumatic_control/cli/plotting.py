@@ -63,9 +63,29 @@ def plot_run(path: str | Path, t: np.ndarray, signals: Mapping[str, np.ndarray],
     if lo is not None and np.isfinite(lo) and hi > lo:
         pad = 0.5 * (hi - lo)
         ax[7].set_ylim(lo - pad, hi + pad)
+    return save_figure(fig, path, title)
+
+
+def save_figure(fig: "object", path: str | Path, title: str) -> Path:
+    """Title, tight layout, write (creating the directory), close; returns the path."""
+    import matplotlib.pyplot as plt
+
+    path = Path(path)
     fig.suptitle(title)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
+
+
+def check_figure_path(path: Path | None, *, force: bool, option: str = "--plot") -> None:
+    """Refuse (UsageError) a figure path of an unknown type, or an existing one without ``force``."""
+    from pneumatic_control.errors import UsageError
+
+    if path is None:
+        return
+    if path.suffix.lower() not in (".png", ".pdf", ".svg"):
+        raise UsageError(f"{option} must end in .png, .pdf or .svg, got {path}")
+    if path.exists() and not force:
+        raise UsageError(f"{path} exists; not overwriting it (pass --force)")
