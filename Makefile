@@ -11,7 +11,7 @@ export AMENT_PREFIX_PATH := $(abspath $(VENV))
 # Loopback-only network namespace for anything that starts ROS nodes (see scripts/isolated).
 ISOLATE := scripts/isolated
 
-.PHONY: install run test test-core bench bench-loop bench-record reference-bags compare results golden bugs clean
+.PHONY: install run test test-core bench bench-loop bench-record reference-bags compare results golden bugs docs mutate clean
 
 SOURCES := $(shell find pneumatic_control pneumatic_sim pneumatic_msgs_py -name '*.py' 2>/dev/null)
 
@@ -63,6 +63,17 @@ golden: $(STAMP)
 # The bugs of issue 10's table, each put into a scratch copy, and the tests that must catch them.
 bugs: $(STAMP)
 	$(ISOLATE) nice -n 10 $(PY) bench/seeded_bugs.py
+
+# The generated tables of README.md and docs/ROS.md (topics, parameters) from the code; prints any
+# quoted figure that no longer matches (test/docs_check.py; test/test_docs.py checks both).
+docs: $(STAMP)
+	$(ISOLATE) $(PY) -m test.docs_check
+
+# Mutation testing of the pure core, plant dynamics, matcher, command hold and bag writer/reader
+# (bench/mutate.py, cosmic-ray; ~1 h on 2 cores): score and surviving mutants.
+mutate: $(STAMP)
+	$(PY) -m pip install -q -r requirements-mutate.txt
+	nice -n 15 $(PY) bench/mutate.py
 
 # docs/RESULTS.md from the commands it quotes.
 results: $(STAMP)

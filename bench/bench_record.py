@@ -76,6 +76,7 @@ def role_main(role: str, namespace: str, ticks: int, out: str | None) -> int:
         truth = node.create_publisher(tp.JointState, tp.TRUTH.name, q)
         timing = node.create_publisher(tp.JointState, tp.TIMING.name, q)
         sent: dict[int, float] = {}
+        stamps: list[int] = []
         lat: list[float] = []
         state = {"k": 0, "started": False}
 
@@ -105,6 +106,7 @@ def role_main(role: str, namespace: str, ticks: int, out: str | None) -> int:
                 return
             s = time.time_ns()
             sent[s] = time.monotonic()
+            stamps.append(s)
             meas.publish(tp.encode(tp.MEASUREMENT, (0.1, 2e5, 2e5, 1.0), s))
             truth.publish(tp.encode(tp.TRUTH, (0.1, 0, 0, 2e5, 2e5, 1.0, 0, 0), s))
             timing.publish(tp.encode(tp.TIMING, (lat[-1] if lat else float("nan"), 0, 0, 0.005), s))
@@ -120,7 +122,8 @@ def role_main(role: str, namespace: str, ticks: int, out: str | None) -> int:
             a = np.asarray(lat)
             res = {"ticks": ticks, "answered": int(a.size),
                    "p50_ms": float(np.percentile(a, 50) * 1e3), "p99_ms": float(np.percentile(a, 99) * 1e3),
-                   "max_ms": float(a.max() * 1e3), "over_5ms": int((a > 0.005).sum())}
+                   "max_ms": float(a.max() * 1e3), "over_5ms": int((a > 0.005).sum()),
+                   "stamps": stamps}
             Path(out).write_text(json.dumps(res))
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
@@ -179,6 +182,7 @@ def one_run(with_recorder: bool, duration: float, tmp: Path, env: dict[str, str]
             # messages recorded while the plant ran: log times inside the window
             res["recorded"] = len(b.messages)
             res["per_topic"] = {t.rsplit("/", 1)[-1]: c for t, c in b.counts.items()}
+            res["missing_detail"] = _missing_detail(b, res["stamps"])
             res["recorder_cpu_s"] = cpu1 - cpu0
             res["msgs_in_window"] = 7 * ticks
             res["cpu_us_per_msg"] = 1e6 * (cpu1 - cpu0) / (7 * ticks)
@@ -196,6 +200,22 @@ def one_run(with_recorder: bool, duration: float, tmp: Path, env: dict[str, str]
         if rec is not None and rec.poll() is None:
             rec.kill()
         shutil.rmtree(bag, ignore_errors=True)
+
+
+LOOP_TOPICS = ("measurement", "plant/truth", "plant/timing", "estimate", "valve_command",
+               "controller/diagnostics")
+
+
+def _missing_detail(bag, stamps: list[int]) -> dict[str, list[int]]:
+    """Per loop topic: indices (sample k) of the plant's ticks whose message is not in the bag."""
+    index = {s: k for k, s in enumerate(stamps)}
+    out = {}
+    for name in LOOP_TOPICS:
+        have = set(int(x) for x in bag.samples(name, "/bench").stamp_ns)
+        gone = sorted(k for s, k in index.items() if s not in have)
+        if gone:
+            out[name] = gone
+    return out
 
 
 def main() -> int:
@@ -227,12 +247,11 @@ def main() -> int:
                 idx += 1
                 runs[with_rec].append(r)
                 if with_rec:
-                    loop_topics = ("measurement", "truth", "timing", "estimate", "valve_command",
-                                   "diagnostics")
-                    missing = sum(max(0, r["ticks"] - r["per_topic"].get(t, 0)) for t in loop_topics)
-                    r["missing"] = missing
+                    r["missing"] = sum(len(v) for v in r["missing_detail"].values())
                 extra = (f", recorder {r['cpu_us_per_msg']:.1f} us CPU/msg, {r['recorded']} msgs "
-                         f"in bag ({r['missing']} of the {6 * r['ticks']} loop messages missing), "
+                         f"in bag ({r['missing']} of the {6 * r['ticks']} loop messages missing"
+                         + "".join(f"; {t}: sample(s) {v[:5]}" for t, v in r["missing_detail"].items())
+                         + "), "
                          f"{r['bag_bytes'] / 1e6:.2f} MB" if with_rec else "")
                 print(f"run {idx}: recorder={'on ' if with_rec else 'off'} loop latency p50 "
                       f"{r['p50_ms']:.3f} ms, p99 {r['p99_ms']:.3f} ms, max {r['max_ms']:.1f} ms, "

@@ -18,9 +18,7 @@ date and commit. Exit status 1 if a bug was not caught or a clean run failed.
 from __future__ import annotations
 
 import argparse
-import datetime
 import os
-import platform
 import shutil
 import subprocess
 import sys
@@ -29,7 +27,8 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from scratch import copy_tree, header  # noqa: E402
 
 
 @dataclass(frozen=True)
@@ -42,6 +41,7 @@ class Bug:
     tests: tuple[str, ...]  #: pytest node ids that must catch it
 
 
+GRAPH = "test/ros/test_ros_graph.py::test_graph_tracks_case_1"
 BUGS = (
     Bug("z4_sign", "BSMC: the disturbance estimate z4 enters Eq. (25) with the wrong sign",
         "pneumatic_control/core/controllers.py", "R2 * z3 + z4 - dz3d", "R2 * z3 - z4 - dz3d",
@@ -55,6 +55,22 @@ BUGS = (
         "pneumatic_control/core/eso.py", "z[2] = a2 + L[2] * e", "z[2] = a2 + 0.8 * L[2] * e",
         ("test/pneumatic_control/core/test_eso.py::test_implemented_update_has_its_poles_at_exp_minus_w_t",
          "test/pneumatic_control/core/test_golden.py::test_compare_table_equals_the_golden_file")),
+    Bug("reference_late", "reference_node publishes the reference 50 ms late",
+        "pneumatic_control/nodes/reference_node.py", "self.trajectory.sample((stamp - self.t0) * 1e-9)",
+        "self.trajectory.sample((stamp - self.t0) * 1e-9 - 0.05)", (GRAPH,)),
+    Bug("controller_sleeps", "controller_node sleeps 3 ms before each answer",
+        "pneumatic_control/nodes/controller_node.py",
+        "            self.pub_cmd.publish(tp.encode(tp.VALVE_COMMAND",
+        "            __import__('time').sleep(0.003)\n            self.pub_cmd.publish(tp.encode(tp.VALVE_COMMAND",
+        (GRAPH,)),
+    Bug("controller_drops", "controller_node drops 1 command in 25",
+        "pneumatic_control/nodes/controller_node.py",
+        "            self.pub_cmd.publish(tp.encode(tp.VALVE_COMMAND",
+        "            if r.stamp_ns // 5_000_000 % 25 == 0:\n                continue\n"
+        "            self.pub_cmd.publish(tp.encode(tp.VALVE_COMMAND", (GRAPH,)),
+    Bug("eso_half_bandwidth", "eso_node at half its bandwidth",
+        "pneumatic_control/nodes/eso_node.py", 'bandwidth=p["bandwidth"], dt=self.dt)',
+        'bandwidth=p["bandwidth"] / 2, dt=self.dt)', (GRAPH,)),
     Bug("pid_no_d", "PID: u = p + i (derivative term left out)",
         "pneumatic_control/core/controllers.py", "u = p + i + d", "u = p + i",
         ("test/pneumatic_control/core/test_controllers.py::test_pid_is_p_plus_i_plus_d_with_both_saturation_sides",)),
@@ -63,17 +79,6 @@ BUGS = (
         "us = min(max(u, -u_max), u_max)\n    state[0]", "us = min(u, u_max)\n    state[0]",
         ("test/pneumatic_control/core/test_controllers.py::test_pid_is_p_plus_i_plus_d_with_both_saturation_sides",)),
 )
-
-
-def copy_tree(dst: Path) -> None:
-    """The working tree's tracked files (with uncommitted edits), nothing else."""
-    files = subprocess.run(["git", "ls-files", "-z", "--cached", "--others", "--exclude-standard"],
-                           cwd=REPO, check=True, capture_output=True).stdout
-    for rel in filter(None, files.decode().split("\0")):
-        src = REPO / rel
-        if src.is_file():
-            (dst / rel).parent.mkdir(parents=True, exist_ok=True)
-            shutil.copy2(src, dst / rel)
 
 
 def apply(bug: Bug, root: Path) -> None:
@@ -86,7 +91,8 @@ def apply(bug: Bug, root: Path) -> None:
 
 
 def run_tests(root: Path, tests: tuple[str, ...], cache: Path) -> tuple[int, list[str], float, str]:
-    """(pytest exit status, failed test ids, wall s, pytest's summary line)."""
+    """(pytest exit status, failed test ids, wall s, pytest's summary line and the first
+    assertion message: what the test saw)."""
     env = dict(os.environ, NUMBA_CACHE_DIR=str(cache), PYTHONDONTWRITEBYTECODE="1")
     env.pop("PYTHONPATH", None)
     t0 = time.monotonic()
@@ -94,12 +100,9 @@ def run_tests(root: Path, tests: tuple[str, ...], cache: Path) -> tuple[int, lis
                        cwd=root, env=env, capture_output=True, text=True)
     out = r.stdout.strip().splitlines()
     failed = sorted({line.split()[1].split("[")[0] for line in out if line.startswith("FAILED ")})
-    return r.returncode, failed, time.monotonic() - t0, out[-1] if out else r.stderr.strip()[-200:]
-
-
-def commit() -> str:
-    r = subprocess.run(["git", "describe", "--always", "--dirty"], cwd=REPO, capture_output=True, text=True)
-    return r.stdout.strip() or "unknown"
+    first_e = next((line[1:].strip() for line in out if line.startswith("E ") and line[1:].strip()), "")
+    summary = out[-1] if out else r.stderr.strip()[-200:]
+    return r.returncode, failed, time.monotonic() - t0, summary + (f"; first error: {first_e[:160]}" if first_e else "")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -115,10 +118,7 @@ def main(argv: list[str] | None = None) -> int:
             for t in b.tests:
                 print(f"  test {t}")
         return 0
-    print(f"command : {' '.join([Path(sys.executable).name] + sys.argv)}")
-    print(f"machine : {platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}, "
-          f"{platform.platform()}; load average {os.getloadavg()[0]:.1f}")
-    print(f"date    : {datetime.datetime.now().isoformat(timespec='seconds')}, commit {commit()}")
+    print(header(), flush=True)
     failures = 0
     with tempfile.TemporaryDirectory(prefix="seeded_bugs_") as td:
         cache = Path(td) / "numba"

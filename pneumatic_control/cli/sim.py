@@ -20,7 +20,9 @@ PAPER_TABLE3 = {  # simulation, Table 3 (MAE, Eq. 34, ITAE) as printed
     "pid": {"mae": 1.325e-3, "paper_rmse": 5.213e-3, "itae": 18.72},
     "bsmc": {"mae": 6.562e-5, "paper_rmse": 1.519e-4, "itae": 1.323},
 }
-PAPER_REDUCTION = 77.04  #: as stated (abstract, Sec. 4.5); (6.7 - 1.54) / 6.7 of the rounded averages = 77.01
+#: As stated (abstract, Sec. 4.5): from Table 6's unrounded averages (PID 6.7e-2, BSMC 1.53825e-2);
+#: (6.7 - 1.54) / 6.7 of the rounded ones is 77.01 (docs/PAPER.md).
+PAPER_REDUCTION = 77.04
 
 
 def parse_gains(items: Sequence[str] | None) -> dict[str, float]:
@@ -267,7 +269,7 @@ def comparison_markdown(cmp: dict[str, Any]) -> str:
                    f"{r['reduction_of_averages_percent']:.2f} | {q['reduction_of_averages_percent']:.2f} |")
         out.append(f"| mean of the per-case reductions | {r['mean_of_case_reductions_percent']:.2f} | "
                    f"{q['mean_of_case_reductions_percent']:.2f} |")
-        out.append(f"| paper (Sec. 4.5, Table 6: (6.7 - 1.54) / 6.7) | | {PAPER_REDUCTION:.2f} |")
+        out.append(f"| paper (Sec. 4.5; Table 6's unrounded averages, docs/PAPER.md) | | {PAPER_REDUCTION:.2f} |")
     return "\n".join(out)
 
 

@@ -65,7 +65,8 @@ def tracking_metrics(t: np.ndarray, position: np.ndarray, reference: np.ndarray,
 
 
 def rmse_reduction_percent(baseline_rmse: float, new_rmse: float) -> float:
-    """``100 (baseline - new) / baseline``: the paper's 77.04 % is (6.7 - 1.54) / 6.7."""
+    """``100 (baseline - new) / baseline``, %. The paper's 77.04 % is this for Table 6's unrounded
+    averages, (6.7e-2 - 1.53825e-2) / 6.7e-2; its rounded ones, (6.7 - 1.54) / 6.7, give 77.01 %."""
     if not baseline_rmse > 0.0:
         raise ValueError(f"baseline RMSE must be > 0, got {baseline_rmse}")
     return 100.0 * (baseline_rmse - new_rmse) / baseline_rmse

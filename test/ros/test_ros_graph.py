@@ -10,6 +10,7 @@ from pneumatic_control.harness import run_graph
 from pneumatic_control.core.scenarios import get_scenario
 from pneumatic_control.core.simulate import simulate
 from pneumatic_msgs_py import topics as tp
+from graph_checks import COMMAND_TOL, TOL, command_error, estimate_check, reference_error
 from rostest_helpers import child_env
 
 pytestmark = pytest.mark.ros
@@ -31,24 +32,31 @@ def _check_run(res, controller: str, n: int) -> None:
         assert node.stop_s < 2.0, node
         assert not node.traceback, open(node.log).read()
     # each topic: the contract's type, its publisher, every sample, about 200 Hz
+    eso_restarts, eso_error = estimate_check(res) if controller == "bsmc" else (1, 0.0)
+    restarted = eso_restarts > 1  # eso_node restarted after a gap in its input
     for name, pub in PUBLISHERS.items():
         st = res.topics[name]
         assert st.type_names == [tp.TOPICS_BY_NAME[name].type_name], st
         assert st.publishers == [pub], st
-        if pub == "plant_node":  # the source: every sample reaches the harness
-            assert st.count == n, st
+        if pub == "plant_node" or not restarted:  # nothing lost: every sample answered once
+            assert st.count == n, (st, _logs(res))
         else:  # a node stopped by the host for > 0.5 s (its 100-sample history) restarts from
-            # the newest sample; seen once on the development VM (estimate 564 of 600)
-            assert st.count >= 0.9 * n, (st, _logs(res))
+            # the newest sample and says so (its estimate starts again at rest)
+            assert st.count < n, st
         assert st.rate_hz == pytest.approx(200.0, rel=0.05), st
     assert res.timing["missing_samples"] == 0
+    assert res.timing["lost_commands"] == 0, _logs(res)
     assert res.timing["rate_hz"] == pytest.approx(200.0, rel=0.02)
-    # generous: the benchmark measures the real figure. The development VM stalls every process
-    # (a bare sleep loop wakes > 10 ms late ~2 % of the time: bench_loop.py's baseline), and each
-    # stall makes a run of commands late: 5 % late has been seen there.
-    assert res.timing["late_fraction"] < 0.2
+    # timing: the median is the graph's own cost (~1 ms here); the tail is the host's (a bare
+    # sleep loop on the development VM is > 2.5 ms late on 0.25-1.7 % of its wake-ups)
+    assert res.timing["latency_p50_ms"] < 2.0, res.timing
+    assert res.timing["late_fraction"] < 0.05, res.timing
     diag = res.samples["controller/diagnostics"]
     assert tuple(diag[0][1]) == tuple(f for f, _ in tp.DIAGNOSTIC_FIELDS[controller])
+    # values, whatever the timing: each node published what the core computes from its inputs
+    assert reference_error(res) <= TOL, "reference is not the case's trajectory at the measurement's time"
+    assert eso_error <= TOL, "estimate is not the case's ESO on the measurements"
+    assert command_error(res) <= COMMAND_TOL, "valve command is not the controller's law on its inputs"
 
 
 @pytest.mark.parametrize("controller", ["bsmc", "pid"])
@@ -92,3 +100,6 @@ def test_two_graphs_side_by_side_in_namespaces(domain_id):
         offline = simulate(get_scenario(case), ctl, seed=1, duration=2.0).metrics
         assert res.metrics["rmse_m"] <= 10.0 * offline["rmse_m"]
         assert res.metrics["max_error_m"] < 0.02
+        # and exactly: each graph's nodes computed from their own inputs only
+        assert reference_error(res) <= TOL
+        assert command_error(res) <= COMMAND_TOL

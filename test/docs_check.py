@@ -1,0 +1,213 @@
+"""The docs' deterministic figures, from the code (``make docs`` writes, ``test_docs.py`` checks).
+
+Two kinds:
+
+* **generated blocks**: a table between ``<!-- BEGIN GENERATED name ... -->`` and
+  ``<!-- END GENERATED name -->`` is the output of a function (the topic table of README.md from
+  ``topics.markdown_table()``, the parameter table of docs/ROS.md from the nodes' declarations).
+  ``make docs`` (``python -m test.docs_check``) rewrites them; the test fails until it ran.
+* **quoted figures**: a sentence of a doc that quotes a deterministic result (an RMSE of the
+  golden table, a pole, a saturation share). Each is registered in :data:`FIGURES` with the code
+  that produces it; the test formats the sentence from the code and looks for it in the doc.
+  When it fails, the message shows the sentence as the code has it now: put it in the doc
+  (line breaks and indentation do not count).
+
+Timing figures are not here (they vary with the machine): each names its command, machine, date
+and commit in the doc (docs/TESTING.md, "Figures").
+"""
+from __future__ import annotations
+
+import functools
+import re
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+# -- generated blocks ---------------------------------------------------------------------------
+def _topics() -> str:
+    from pneumatic_msgs_py import topics
+
+    return topics.markdown_table()
+
+
+def _parameters() -> str:
+    from pneumatic_control.nodes.param_table import markdown_table
+
+    return markdown_table()
+
+
+#: (file, block name) -> function returning the block's text.
+BLOCKS: dict[tuple[str, str], Callable[[], str]] = {
+    ("README.md", "topics"): _topics,
+    ("docs/ROS.md", "parameters"): _parameters,
+}
+
+
+def _block_re(name: str) -> re.Pattern[str]:
+    return re.compile(rf"(<!-- BEGIN GENERATED {re.escape(name)}\b[^>]*-->\n)(.*?)(<!-- END GENERATED {re.escape(name)} -->)",
+                      re.S)
+
+
+def generated(path: str, name: str) -> str:
+    """What the code makes of a generated block now."""
+    return BLOCKS[(path, name)]().rstrip("\n")
+
+
+def block(path: str, name: str) -> str | None:
+    """The text of a generated block as the doc has it (None if the markers are missing)."""
+    m = _block_re(name).search((REPO / path).read_text())
+    return m.group(2).rstrip("\n") if m else None
+
+
+def write_blocks() -> list[str]:
+    """Rewrite every generated block; returns the blocks that changed."""
+    changed = []
+    for (path, name), fn in BLOCKS.items():
+        p = REPO / path
+        text = p.read_text()
+        m = _block_re(name).search(text)
+        if m is None:
+            raise SystemExit(f"{path}: no markers for the generated block {name!r}")
+        new = fn().rstrip("\n")
+        if m.group(2).rstrip("\n") != new:
+            p.write_text(text[:m.start(2)] + new + "\n" + text[m.end(2):])
+            changed.append(f"{path}:{name}")
+    return changed
+
+
+# -- quoted figures -------------------------------------------------------------------------------
+@functools.lru_cache(maxsize=1)
+def comparison() -> dict[str, Any]:
+    from test.pneumatic_control.core.golden import compare_json
+
+    return compare_json()
+
+
+def row(case: str, controller: str, paper: bool = False) -> dict[str, Any]:
+    return next(r for r in comparison()["rows"] if r["case"] == case and r["controller"] == controller
+                and r["preset"].startswith("paper") == paper)
+
+
+def _mm(x: float, digits: int = 4) -> str:
+    return f"{1e3 * x:.{digits}f}"
+
+
+def _poles(preset: str) -> str:
+    from pneumatic_control.core.controllers import BSMC_PRESETS, bsmc_poles
+
+    return ", ".join(f"{p:.1f}".removesuffix(".0") for p in bsmc_poles(BSMC_PRESETS[preset])[::-1])
+
+
+def _on_time_only() -> dict[str, str]:
+    """The first presets (tuned on time only) of docs/ROS.md, on time and one sample late."""
+    from pneumatic_control.core.scenarios import get_scenario
+    from pneumatic_control.core.simulate import simulate
+
+    g = {"k1": 43.8, "k2": 29.8, "k3": 74.9, "c1": 2.26e4, "c2": 131.0}
+    sc = get_scenario("1")
+    on = simulate(sc, "bsmc", gains=g, eso_bandwidth=74.7).metrics["rmse_m"]
+    late = simulate(sc, "bsmc", gains=g, eso_bandwidth=74.7, latency=0.005).metrics["rmse_m"]
+    return {"on": _mm(on), "late": _mm(late, 2)}
+
+
+def _tuned_on_time_reduction() -> str:
+    """1 - BSMC mean / PID mean of the `--latencies 0` tuning runs quoted in docs/RESULTS.md."""
+    text = (REPO / "docs/RESULTS.md").read_text()
+    means = {}
+    for ctl in ("bsmc", "pid"):
+        block_ = text.split(f"$ .venv/bin/pneumatic tune {ctl} --cases 1,2,3,4 --latencies 0 --quiet", 1)[1]
+        means[ctl] = float(re.search(r"mean RMSE ([0-9.]+) mm", block_).group(1))
+    return f"{100.0 * (1.0 - means['bsmc'] / means['pid']):.1f}"
+
+
+def _bandwidth_100(case: str) -> str:
+    from pneumatic_control.cli.sim import metrics_table
+    from pneumatic_control.core.scenarios import get_scenario
+    from pneumatic_control.core.simulate import simulate
+
+    return metrics_table(simulate(get_scenario(case), "bsmc", preset="bandwidth-100").metrics)
+
+
+@dataclass(frozen=True)
+class Figure:
+    path: str  #: the doc
+    what: str  #: what the figure is
+    text: Callable[[], str]  #: the doc's sentence (or table) as the code produces it
+
+
+def _sentence(template: str, **values: Callable[[], Any]) -> Callable[[], str]:
+    return lambda: template.format(**{k: v() for k, v in values.items()})
+
+
+def _average_reduction() -> str:
+    return f"{comparison()['average_over_experiment_cases']['rmse_m']['reduction_of_averages_percent']:.2f}"
+
+
+def _comparison_table() -> str:
+    from pneumatic_control.cli.sim import comparison_markdown
+
+    return comparison_markdown(comparison())
+
+
+def _sat(case: str) -> str:
+    return f"{100.0 * row(case, 'bsmc', paper=True)['metrics']['saturation_fraction']:.1f}"
+
+
+FIGURES = (
+    Figure("README.md", "average RMSE reduction, cases 1-4",
+           _sentence("reduces the average RMSE over cases 1-4 by {r} %", r=_average_reduction)),
+    Figure("README.md", "reduction with gains tuned on time only (docs/RESULTS.md)",
+           _sentence("reached ({r} %) by gains tuned for on-time commands only", r=_tuned_on_time_reduction)),
+    Figure("README.md", "case 1 RMSE",
+           _sentence("case 1 tracks with an RMSE of {v} mm", v=lambda: _mm(row("1", "bsmc")["metrics"]["rmse_m"]))),
+    Figure("docs/RESULTS.md", "the comparison table", _comparison_table),
+    Figure("docs/RESULTS.md", "poles of the paper's gains",
+           _sentence("(Table 2: {t2} rad/s; Table 5: {t5} rad/s)", t2=lambda: _poles("paper-sim"),
+                     t5=lambda: _poles("paper-experiment"))),
+    *(Figure("docs/RESULTS.md", f"bandwidth-100 on case {c}", functools.partial(_bandwidth_100, c))
+      for c in ("1", "2", "3", "4", "sim")),
+    Figure("docs/PAPER.md", "poles of Tables 2 and 5",
+           _sentence("Table 2 gives {t2} rad/s. Table 5 gives {t5} rad/s", t2=lambda: _poles("paper-sim"),
+                     t5=lambda: _poles("paper-experiment"))),
+    Figure("docs/PAPER.md", "saturation with the paper's gains",
+           _sentence("saturate the valve in {c1} % of the samples of case 1, and the Table 2 gains in {sim} %",
+                     c1=lambda: _sat("1"), sim=lambda: _sat("sim"))),
+    Figure("docs/ROS.md", "first (on-time) presets, on time and late",
+           _sentence("went from {on} mm to {late} mm RMSE", on=lambda: _on_time_only()["on"],
+                     late=lambda: _on_time_only()["late"])),
+    Figure("docs/ROS.md", "current preset on time and late",
+           _sentence("the current `200hz` BSMC gives {on} mm on time and {late} mm with every command late",
+                     on=lambda: _mm(row("1", "bsmc")["metrics"]["rmse_m"]),
+                     late=lambda: _mm(row("1", "bsmc")["rmse_one_sample_late_m"]))),
+    Figure("docs/ROS.md", "offline RMSE of the bench case",
+           _sentence("offline RMSE {v} mm", v=lambda: _mm(row("1", "bsmc")["metrics"]["rmse_m"]))),
+)
+
+
+def _squash(text: str) -> str:
+    return " ".join(text.split())
+
+
+def quoted(figure: Figure) -> bool:
+    """The doc holds the figure's text (line breaks and indentation aside)."""
+    return _squash(figure.text()) in _squash((REPO / figure.path).read_text())
+
+
+def main() -> int:
+    from pneumatic_control.nodes.env import apply_isolated_env
+
+    apply_isolated_env()  # the parameter table builds nodes: localhost discovery, own domain
+    changed = write_blocks()
+    print("generated blocks: " + (", ".join(changed) + " rewritten" if changed else "up to date"))
+    stale = [f for f in FIGURES if not quoted(f)]
+    for f in stale:
+        print(f"{f.path}: {f.what} is not what the code gives now; the code says:\n{f.text()}\n")
+    return 1 if stale else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

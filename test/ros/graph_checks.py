@@ -1,0 +1,124 @@
+"""Exact checks of a graph run (:class:`~pneumatic_control.harness.RunResult`) against the pure
+core: what each node published must be what the core computes from the node's inputs, sample by
+sample, whatever the timing was.
+
+* reference: the case's trajectory at each measurement's time (stamp - first stamp);
+* estimate: a fresh :class:`~pneumatic_control.core.eso.ESO` (the case's model, the preset's
+  bandwidth) fed the recorded measurements with eso_node's rules (reset on the first one, and
+  where the node restarted after a gap);
+* valve_command: the control law (the case's preset) on the measurement and estimate of each
+  answered stamp and the reference the controller held (its own, or an earlier one carried to
+  the stamp: the controller does not wait for a late reference).
+
+A late or shifted reference, a mis-set observer or a controller with other gains fails these by
+orders of magnitude more than their tolerance (1e-9 in SI units).
+"""
+from __future__ import annotations
+
+import bisect
+import math
+
+import numpy as np
+
+from pneumatic_control.core.controllers import ESO_BANDWIDTH_PRESETS, ControllerSpec, make_controller, pid_law
+from pneumatic_control.core.eso import ESO
+from pneumatic_control.core.model import DesignModel
+from pneumatic_control.core.scenarios import get_scenario
+from pneumatic_control.nodes.matching import extrapolate
+
+#: Tolerance of the exact checks: m for the reference, relative for the estimate, V for the
+#: command. The nodes run the same float64 kernels on the same inputs: the differences are 0.
+TOL = 1e-9
+COMMAND_TOL = 1e-9
+
+
+def _by_stamp(rows):
+    return {int(s): r for s, r in rows}
+
+
+def reference_error(res) -> float:
+    """max |published reference - trajectory(t_k)| over the run, m (t_k from the stamps)."""
+    sc = get_scenario(res.case)
+    meas = sorted(int(s) for s, _ in res.samples["measurement"])
+    t0 = meas[0]
+    worst = 0.0
+    for s, r in res.samples["reference"]:
+        want = sc.reference.sample((int(s) - t0) * 1e-9)
+        worst = max(worst, max(abs(a - b) for a, b in zip(r, want)))
+    return worst
+
+
+def _close(a, b, scale) -> bool:
+    return all(abs(x - y) <= TOL * max(abs(y), sc) for x, y, sc in zip(a, b, scale))
+
+
+def estimate_check(res) -> tuple[int, float]:
+    """Re-run the observer on the measurements: ``(restarts, worst relative error)``.
+
+    Each published estimate must be the update of the offline ESO from the previous sample, or
+    a reset at that measurement (eso_node restarts after a gap in its input): the first is the
+    normal case, the second is counted. The error is relative to the field's scale over the run.
+    """
+    sc = get_scenario(res.case)
+    dt = 1.0 / res.rate_hz
+    eso = ESO(DesignModel.from_plant(sc.plant), bandwidth=ESO_BANDWIDTH_PRESETS[res.preset], dt=dt)
+    published = _by_stamp(res.samples["estimate"])
+    scale = np.abs(np.array([tuple(e)[:4] for e in published.values()])).max(axis=0)
+    restarts, worst, started = 0, 0.0, False
+    for s, m in sorted(res.samples["measurement"], key=lambda x: x[0]):
+        if int(s) not in published:
+            continue  # the node never saw it: its next sample is a reset (a gap)
+        got = tuple(published[int(s)])[:4]
+        upd = tuple(eso.update(m, dt))[:4] if started else None
+        if upd is None or not _close(got, upd, scale):
+            rst = tuple(eso.reset(m))[:4]
+            restarts += 1
+            if not _close(got, rst, scale):
+                err = upd if upd is not None else rst
+                return restarts, float(max(abs(x - y) / sc for x, y, sc in zip(got, err, scale)))
+        started = True
+    return restarts, worst
+
+
+def _candidates(refs: dict, stamps: list[int], s: int, depth: int = 64):
+    """The reference the controller may have used at stamp ``s``: its own, or an earlier one
+    (the newest it held when it answered) carried to ``s`` (matching.extrapolate); ``depth`` is
+    the controller's reference buffer (matching.ReferenceBuffer)."""
+    if s in refs:
+        yield refs[s]
+    i = bisect.bisect_left(stamps, s)
+    for k in stamps[max(0, i - depth):i][::-1]:
+        yield extrapolate(refs[k], (s - k) * 1e-9)
+
+
+def command_error(res) -> float:
+    """max over the answered stamps of |published command - the law on its inputs|, V, for the
+    best of the references the controller could have held (see :func:`_candidates`). The PID's
+    state follows the matching candidate."""
+    sc = get_scenario(res.case)
+    model = DesignModel.from_plant(sc.plant)
+    ctl = make_controller(res.controller, model=model, preset=res.preset)
+    refs, meas = _by_stamp(res.samples["reference"]), _by_stamp(res.samples["measurement"])
+    ests = _by_stamp(res.samples["estimate"])
+    stamps = sorted(refs)
+    g = ControllerSpec(res.controller, ctl.gains).array()
+    state = np.zeros(4)
+    worst, prev = 0.0, None
+    for s, cmd in sorted(res.samples["valve_command"], key=lambda x: x[0]):
+        s, best, best_state = int(s), math.inf, state
+        dt = 1.0 / res.rate_hz if prev is None else (s - prev) * 1e-9  # as the node: from the stamps
+        prev = s
+        for ref in _candidates(refs, stamps, s):
+            if res.controller == "bsmc":
+                u = ctl.step(ref, meas[s], ests[s], 1.0 / res.rate_hz).voltage
+                st = state
+            else:
+                st = state.copy()
+                u = pid_law(st, g, ref.position - meas[s].position, dt, model.u_max)[0]
+            if abs(u - cmd.voltage) < best:
+                best, best_state = abs(u - cmd.voltage), st
+            if best == 0.0:
+                break
+        state = best_state
+        worst = max(worst, best)
+    return worst
