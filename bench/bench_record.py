@@ -112,6 +112,19 @@ def role_main(role: str, namespace: str, ticks: int, out: str | None) -> int:
             timing.publish(tp.encode(tp.TIMING, (lat[-1] if lat else float("nan"), 0, 0, 0.005), s))
             state["k"] += 1
         node.create_timer(0.005, tick)
+    # writer side: a reliable volatile writer sends only to readers it has matched itself, some
+    # 70 ms after the reader matched it (bench_discovery.py); say "ready" once every writer of
+    # this role has its subscribers (the loop's reader + the recorder, if it runs)
+    need = int(os.environ.get("BENCH_EXTRA_SUBS", "0"))
+    writers = {"eso": [(pub, 1 + need)] if role == "eso" else [],
+               "controller": [(cmd, 1 + need), (diag, need)] if role == "controller" else [],
+               "reference": [(pub, need)] if role == "reference" else []}.get(role, [])
+    if role != "plant":
+        def ready() -> None:
+            if not done.get("ready") and all(w.get_subscription_count() >= n for w, n in writers):
+                done["ready"] = True
+                print("ready", flush=True)
+        node.create_timer(0.01, ready)
     try:
         while rclpy.ok() and not done["flag"]:
             rclpy.spin_once(node, timeout_sec=0.1)
@@ -156,14 +169,17 @@ def one_run(with_recorder: bool, duration: float, tmp: Path, env: dict[str, str]
                                     "--namespace", ns], env=env, stdout=subprocess.PIPE, text=True)
             line = rec.stdout.readline()
             assert line.startswith("recording "), line
-        for role in ("eso", "controller", "reference"):
-            procs.append(subprocess.Popen(me + [role, "--namespace", ns], env=env))
+        roles = [subprocess.Popen(me + [role, "--namespace", ns], env=env, stdout=subprocess.PIPE, text=True)
+                 for role in ("eso", "controller", "reference")]
+        procs.extend(roles)
         plant = subprocess.Popen(me + ["plant", "--namespace", ns, "--ticks", str(ticks), "--out", str(out)],
                                  env=env, stdout=subprocess.PIPE, stdin=subprocess.PIPE, text=True)
         procs.append(plant)
         if with_recorder:  # the recording window starts once the recorder matched every topic
             line = rec.stdout.readline()
             assert line.startswith("matched 7 topics"), line
+        for r in roles:  # ... and every writer matched its readers (the plant checks its own)
+            assert r.stdout.readline().strip() == "ready"
         plant.stdin.write("go\n")
         plant.stdin.flush()
         assert plant.stdout.readline().strip() == "started"
@@ -176,7 +192,8 @@ def one_run(with_recorder: bool, duration: float, tmp: Path, env: dict[str, str]
         res["wall_s"] = wall
         if rec:
             rec.send_signal(signal.SIGINT)
-            rec.wait(timeout=60)
+            tail = rec.communicate(timeout=60)[0].strip().splitlines()
+            res["recorder_says"] = tail[-1].split("; ", 1)[-1] if tail else "?"
             from pneumatic_control.bag.reader import open_bag
             b = open_bag(bag)
             # messages recorded while the plant ran: log times inside the window
@@ -251,7 +268,7 @@ def main() -> int:
                 extra = (f", recorder {r['cpu_us_per_msg']:.1f} us CPU/msg, {r['recorded']} msgs "
                          f"in bag ({r['missing']} of the {6 * r['ticks']} loop messages missing"
                          + "".join(f"; {t}: sample(s) {v[:5]}" for t, v in r["missing_detail"].items())
-                         + "), "
+                         + f"; recorder: {r['recorder_says']}), "
                          f"{r['bag_bytes'] / 1e6:.2f} MB" if with_rec else "")
                 print(f"run {idx}: recorder={'on ' if with_rec else 'off'} loop latency p50 "
                       f"{r['p50_ms']:.3f} ms, p99 {r['p99_ms']:.3f} ms, max {r['max_ms']:.1f} ms, "

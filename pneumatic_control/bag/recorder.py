@@ -13,7 +13,14 @@ recorded topic has a publisher matched to it: DDS discovery takes from milliseco
 on a loaded machine and a volatile reader gets nothing published before it matched, so a run
 whose every sample must be in the bag starts after that line. SIGINT or SIGTERM stops it: it takes
 what is still queued in DDS (until 0.2 s pass without a message), closes the bag (summary,
-indexes, metadata.yaml) and exits 0. After a SIGKILL, the chunks written so far (one every
+indexes, metadata.yaml), prints ``recorded N messages ...; lost L`` and exits 0. ``lost`` counts
+the gaps in each publisher's sequence numbers (messages it sent while we were matched that never
+arrived: a publisher whose keep-last history wrapped before we acknowledged); what a publisher
+sent before it matched our reader is reported apart ("published before the first recorded
+message"). "matched" is the reader's side: the writer side matches some 70 ms later here
+(``bench/bench_discovery.py``), so a publisher that starts sending the moment the recorder says
+``matched`` loses its first messages to the recorder; wait for the publisher's own
+``get_subscription_count()`` (the harness's plant does, and starts after ``start_delay``). After a SIGKILL, the chunks written so far (one every
 ``--chunk-interval`` s) stay readable and ``pneumatic recover`` rebuilds the bag.
 
 QoS: reliability and durability of the contract; the subscription's history is deeper than the
@@ -24,6 +31,7 @@ block or drop because of the recorder.
 from __future__ import annotations
 
 import argparse
+import faulthandler
 import signal
 import sys
 import threading
@@ -107,6 +115,13 @@ class RecorderNode(Node):
         super().__init__(node_name, **kwargs)
         self.received = 0
         self._last_rx = time.monotonic()
+        n = len(topics)
+        #: per topic: publication sequence number of the last message taken (None before the first)
+        self._last_seq: list[int | None] = [None] * n
+        #: per topic: messages the publisher sent that never reached us (gaps in its sequence numbers)
+        self.lost = [0] * n
+        #: per topic: messages the publisher sent before our first one (before it matched us)
+        self.before_first = [0] * n
         specs, qos = [], []
         for t in topics:
             q = QoSProfile(history=t.qos.history, depth=max(int(depth), t.qos.depth),
@@ -138,6 +153,7 @@ class RecorderNode(Node):
                         break
                     data, info = got
                     t = info.get("received_timestamp") or time.time_ns()
+                    self._sequence(i, info.get("publication_sequence_number"))
                     batch.append((t, i, data))
         if not batch:
             return 0
@@ -148,6 +164,28 @@ class RecorderNode(Node):
         self.received += len(batch)
         self._last_rx = time.monotonic()
         return len(batch)
+
+    def _sequence(self, i: int, seq: int | None) -> None:
+        """Count what the publisher's sequence numbers say we missed. One publisher per topic
+        (the contract); a number that does not increase is a new publisher (a restarted node)."""
+        if not seq:
+            return
+        last = self._last_seq[i]
+        if last is None:
+            self.before_first[i] += seq - 1
+        elif seq > last + 1:
+            self.lost[i] += seq - last - 1
+        self._last_seq[i] = seq
+
+    def loss_report(self) -> str:
+        """``lost N`` (gaps inside the recording) and what came before the first message, per topic."""
+        gaps = {n.rsplit("/", 1)[-1]: c for n, c in zip(self.topic_names, self.lost) if c}
+        early = {n.rsplit("/", 1)[-1]: c for n, c in zip(self.topic_names, self.before_first) if c}
+        out = f"lost {sum(self.lost)}" + (f" ({', '.join(f'{k} {v}' for k, v in gaps.items())})" if gaps else "")
+        if early:
+            out += (f"; published before the first recorded message: "
+                    f"{', '.join(f'{k} {v}' for k, v in early.items())}")
+        return out
 
     def all_matched(self) -> bool:
         """True once every recorded topic has at least one publisher matched to our reader."""
@@ -186,6 +224,7 @@ def record(args: argparse.Namespace) -> int:
     fmt.prepare_output_dir(args.out_dir, force=args.force)  # fail before starting ROS
 
     stop = threading.Event()
+    faulthandler.register(signal.SIGUSR1, all_threads=True)  # `kill -USR1 PID`: where is it?
 
     def on_signal(signum: int, _frame: Any) -> None:
         stop.set()
@@ -223,7 +262,7 @@ def record(args: argparse.Namespace) -> int:
         w = node.writer
         span = ((w.end_ns or 0) - (w.start_ns or 0)) / 1e9
         print(f"recorded {w.message_count} messages on {sum(1 for c in w.counts if c)} topics "
-              f"({span:.2f} s) to {path}", flush=True)
+              f"({span:.2f} s) to {path}; {node.loss_report()}", flush=True)
     finally:
         if node is not None:
             node.writer.abort()  # no-op after close(); keeps flushed chunks on an error

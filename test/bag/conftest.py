@@ -78,9 +78,15 @@ class Proc:
         try:
             rc = self.p.wait(timeout=timeout)
         except subprocess.TimeoutExpired:
+            # where is it stuck? tools that register faulthandler on SIGUSR1 (the recorder) print
+            # every thread's stack on stderr
+            self.p.send_signal(signal.SIGUSR1)
+            time.sleep(1.0)  # (gives the dump time to be written; not waiting for a result)
             self.p.kill()
             self.p.wait()
-            raise AssertionError(f"{self.argv} did not exit within {timeout} s")
+            err = self.p.stderr.read() if self.p.stderr else ""
+            raise AssertionError(f"{self.argv} did not exit within {timeout} s; stdout={self.stdout[-5:]} "
+                                 f"stderr (stacks on SIGUSR1)={err[-6000:]}")
         self._t.join(timeout=5)
         err = self.p.stderr.read() if self.p.stderr else ""
         return rc, err

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import json
 import shutil
+from pathlib import Path
 
 import pytest
 import yaml
@@ -13,6 +14,7 @@ from pneumatic_control.cli import main as cli_main
 from pneumatic_control.errors import BagError
 
 from bagtest_helpers import BAGS, read_with_mcap, read_with_rosbags
+from test.ros.graph_checks import estimate_check
 
 REFERENCE = sorted(p.name for p in BAGS.iterdir() if p.is_dir()) if BAGS.is_dir() else []
 #: Timing keys measured at the receiver: the live monitor and the recorder are two subscribers.
@@ -133,7 +135,8 @@ def live_run(tmp_path_factory):
     from pneumatic_control.harness import run_graph
     out = tmp_path_factory.mktemp("live") / "case1_bsmc"
     # run_graph opens the recording window once the recorder printed "matched 7 topics"
-    res = run_graph("1", "bsmc", duration=10.0, seed=0, record_dir=out)
+    res = run_graph("1", "bsmc", duration=10.0, seed=0, record_dir=out,
+                    log_dir=tmp_path_factory.mktemp("live_logs"))
     return res, out
 
 
@@ -146,11 +149,19 @@ def test_live_10s_round_trip_two_independent_readers(live_run):
     bag = open_bag(out)
     by_rosbags = read_with_rosbags(out)
     by_mcap = read_with_mcap(bag.mcap_path)
+    # the recorder lost nothing: no gap in any publisher's sequence numbers, nothing sent before
+    # it was matched (its last line: "recorded N messages ...; lost 0")
+    last = Path(rec.log).read_text().strip().splitlines()[-1]
+    assert last.startswith("recorded ") and last.endswith("; lost 0"), last
+    restarted = estimate_check(res)[0] > 1  # eso_node restarted after a gap in its input
     for name, stats in res.topics.items():
         topic = "/" + name
-        # the plant publishes every sample; a node the host stops for > 0.5 s (its history)
-        # restarts from the newest one, so derived topics may miss a few (seen once on the VM)
-        assert stats.count == 2000 if name.startswith(("measurement", "plant/")) else stats.count >= 1800, name
+        # every sample, on every topic: the plant's, and each node's answer to it (unless a
+        # node the host stopped for > 0.5 s, its history, restarted and said so)
+        if name.startswith(("measurement", "plant/")) or not restarted:
+            assert stats.count == 2000, name
+        else:
+            assert stats.count < 2000, name
         # the bag holds exactly what was published in the window, read by two readers
         assert len(by_rosbags[topic]) == len(by_mcap[topic]) == stats.count, name
         logs = [t for t, _ in by_rosbags[topic]]

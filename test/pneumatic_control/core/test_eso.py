@@ -216,3 +216,47 @@ def test_eso_class_is_the_kernel_with_the_previous_samples_model_terms():
         eso_update(z, m.position, bu, r1, r2, discrete_gains(80.0, T), T, PREDICTION_SUBSTEPS)
         np.testing.assert_array_equal(est[:4], z)
         m0 = m
+
+
+# --- inputs and the small formulas (mutation testing found these unpinned) ------------------------
+@pytest.mark.parametrize("w, dt", [(0.0, T), (-100.0, T), (float("nan"), T), (100.0, 0.0), (100.0, -T),
+                                   (100.0, float("inf"))])
+def test_discrete_gains_refuse_bad_bandwidth_or_dt(w, dt):
+    with pytest.raises(ValueError, match="must be finite and > 0"):
+        discrete_gains(w, dt)
+
+
+def test_discrete_gains_accept_a_slow_observer():
+    """Any bandwidth > 0 rad/s is valid, below 1 rad/s too (all poles at exp(-w T) < 1)."""
+    L = discrete_gains(0.5, T)
+    assert np.all(np.isfinite(L)) and 0.0 < L[0] < 1.0
+
+
+def test_eq14_matrix_entry_by_entry():
+    """A of Eq. (14) with R2 on the diagonal (Eq. 14 omits it), R2 defaulting to 0."""
+    q = (1.0, 2.0, 3.0, 4.0)
+    want = np.array([[-1.0, 1, 0, 0], [-2.0, 0, 1, 0], [-3.0, -7.0, -0.5, 1], [-4.0, 0, 0, 0]])
+    np.testing.assert_array_equal(continuous_error_matrix(q, -7.0, -0.5), want)
+    want[2, 2] = 0.0
+    np.testing.assert_array_equal(continuous_error_matrix(q, -7.0), want)
+
+
+def test_estimate_force_is_eq1_with_the_estimated_motion():
+    """F_L = p1 A1 - p2 A2 - m a - b v - pa (A1 - A2) (gas model) with the ESO's v = z2, a = z3."""
+    p = get_scenario("1").plant
+    eso = ESO(DesignModel.from_plant(p), bandwidth=100.0)
+    eso.reset(Measurement(0.0, 5e5, 4e5, 0.0))
+    est = eso.update(Measurement(0.001, 5e5, 4e5, 3.0), T)
+    a = p.to_array()
+    from pneumatic_sim.params import IDX
+
+    a1, a2 = a[IDX["_area_1"]], a[IDX["_area_2"]]
+    want = (5e5 * a1 - 4e5 * a2 - p.mass * est.acceleration - p.viscous_friction * est.velocity
+            - p.ambient_pressure * (a1 - a2))
+    assert est.velocity != 0.0 and est.acceleration != 0.0
+    np.testing.assert_allclose(est.disturbance_force, want, rtol=1e-12)
+
+
+def test_eso_options_are_keyword_only():
+    with pytest.raises(TypeError):
+        ESO(DesignModel.from_plant(get_scenario("1").plant), 100.0)
