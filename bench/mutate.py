@@ -86,12 +86,15 @@ EXCLUDED_OPERATORS = (
 )
 
 
-def _config(t: Target, timeout: float) -> str:
+SERVER = Path(__file__).resolve().parent / "mutate_server.py"
+
+
+def _config(t: Target, timeout: float, sock: Path) -> str:
     tests = " ".join(t.tests)
     deselect = " ".join(f"--deselect {d}" for d in t.deselect)
     excluded = ", ".join(json.dumps(x) for x in EXCLUDED_OPERATORS)
     return (f'[cosmic-ray]\nmodule-path = "{t.module}"\ntimeout = {timeout}\nexcluded-modules = []\n'
-            f'test-command = "{sys.executable} -m pytest -x -q -p no:cacheprovider -m \'not slow\' '
+            f'test-command = "{sys.executable} {SERVER} run {sock} -- -x -q -p no:cacheprovider -m \'not slow\' '
             f'{deselect} {tests}"\n'
             f'[cosmic-ray.distributor]\nname = "local"\n'
             f'[cosmic-ray.filters.operators-filter]\nexclude-operators = [{excluded}]\n')
@@ -102,10 +105,10 @@ def _cr(*args: str, cwd: Path, env: dict) -> subprocess.CompletedProcess:
     return subprocess.run([str(exe), *args[1:]], cwd=cwd, env=env, capture_output=True, text=True)
 
 
-def run_target(t: Target, root: Path, timeout: float, env: dict) -> dict:
-    """Run one cosmic-ray session; returns counts and survivors."""
+def run_target(t: Target, root: Path, timeout: float, env: dict, sock: Path) -> dict:
+    """Run one cosmic-ray session (tests through the warm server at ``sock``); counts and survivors."""
     cfg, db = root / f"cr_{t.key}.toml", root / f"cr_{t.key}.sqlite"
-    cfg.write_text(_config(t, timeout))
+    cfg.write_text(_config(t, timeout, sock))
     for step in (("cosmic-ray", "init", cfg.name, db.name), ("cr-filter-operators", db.name, cfg.name),
                  ("cr-filter-pragma", db.name), ("cosmic-ray", "baseline", cfg.name),
                  ("cosmic-ray", "exec", cfg.name, db.name)):
@@ -168,21 +171,39 @@ def main(argv: list[str] | None = None) -> int:
     n_head = len(lines)
     env = dict(os.environ, NUMBA_DISABLE_JIT="1", PYTHONDONTWRITEBYTECODE="1")
     env.pop("PYTHONPATH", None)
-    results = {}
-    work = Path(a.work_dir)
+    work = Path(a.work_dir).resolve()
     if work.exists():
         shutil.rmtree(work)
     root = copy_tree(work / "tree")
     # the scratch copy stays for a look at a session: cosmic-ray dump <work>/tree/cr_KEY.sqlite
+    sock = work / "pytest.sock"
+    server = subprocess.Popen([sys.executable, str(SERVER), "serve", str(sock), str(root), str(a.timeout)],
+                              env=env, stdout=subprocess.PIPE, text=True)
+    assert server.stdout.readline().strip() == "ready"
+    try:
+        results = _run_all(targets, root, a.timeout, env, sock, lines)
+    finally:
+        server.terminate()
+        server.wait(timeout=30)
+    _report(targets, results, lines, n_head, a.report)
+    return 0
+
+
+def _run_all(targets, root: Path, timeout: float, env: dict, sock: Path, lines: list[str]) -> dict:
+    results = {}
     for t in targets:
         t0 = time.monotonic()
-        r = run_target(t, root, a.timeout, env)
+        r = run_target(t, root, timeout, env, sock)
         results[t.key] = r
         line = (f"{t.key:<13} {r['mutants']:5d} mutants, {r['killed']:5d} killed, {r['timeout']:3d} timed out, "
                 f"{r['incompetent']:3d} incompetent, {r['survived']:4d} survived: {score(r):5.1f} % "
                 f"({time.monotonic() - t0:.0f} s)")
         lines.append(line)
         print(line, flush=True)
+    return results
+
+
+def _report(targets, results: dict, lines: list[str], n_head: int, report: str) -> None:
     total = {k: sum(r[k] for r in results.values()) for k in ("mutants", "killed", "survived", "timeout", "incompetent")}
     core = [t.key for t in targets if t.core and t.key in results]
     core_total = {k: sum(results[c][k] for c in core) for k in total}
@@ -197,10 +218,9 @@ def main(argv: list[str] | None = None) -> int:
             lines.extend("    " + d for d in s["diff"].splitlines())
     text = "\n".join(lines)
     print("\n".join(lines[n_head + len(targets):]))
-    Path(a.report).parent.mkdir(parents=True, exist_ok=True)
-    Path(a.report).write_text(text + "\n")
-    print(f"report: {a.report}")
-    return 0
+    Path(report).parent.mkdir(parents=True, exist_ok=True)
+    Path(report).write_text(text + "\n")
+    print(f"report: {report}")
 
 
 def _version() -> str:

@@ -40,7 +40,13 @@ def test_paper_headline_reduction():
 
 
 @pytest.mark.parametrize("args, match", [
-    ((np.arange(3.0), np.zeros(2), np.zeros(3)), "same length"),
+    ((np.arange(3.0), np.zeros(2), np.zeros(3)), "same length"),     # y shorter than t
+    ((np.arange(2.0), np.zeros(3), np.zeros(3)), "same length"),     # t shorter than y
+    ((np.arange(3.0), np.zeros(3), np.zeros(2)), "same length"),     # r shorter
+    ((np.arange(3.0), np.zeros(3), np.zeros(4)), "same length"),     # r longer
+    ((np.zeros((3, 2)), np.zeros((3, 2)), np.zeros((3, 2))), "1-D"),  # 2-D
+    ((np.zeros(()), np.zeros(()), np.zeros(())), "1-D"),              # 0-D
+    ((np.arange(1.0), np.zeros(1), np.zeros(1)), "length >= 2"),      # one sample
     ((np.arange(3.0), np.array([0, np.nan, 0]), np.zeros(3)), "finite"),
 ])
 def test_bad_input(args, match):
@@ -48,6 +54,41 @@ def test_bad_input(args, match):
         tracking_metrics(*args)
 
 
-def test_bad_baseline():
+def test_two_samples_are_enough():
+    m = tracking_metrics(np.array([0.0, TS]), np.array([0.101, 0.103]), np.array([0.1, 0.1]))
+    np.testing.assert_allclose(m["mae_m"], 0.002)
+    assert np.isnan(m["saturation_fraction"])  # no voltage given
+
+
+@pytest.mark.parametrize("n_u", [2, 4])
+def test_voltage_of_another_length(n_u):
+    with pytest.raises(ValueError, match="voltage must have the same length"):
+        tracking_metrics(np.arange(3.0), np.zeros(3), np.zeros(3), np.zeros(n_u))
+
+
+def test_saturation_counts_the_limit_itself_and_uses_u_max():
+    """|u| >= u_max (1 - 1e-9) counts as saturated: a clamped command is exactly u_max; the
+    default valve range is +-10 V."""
+    t, y = np.arange(4.0) * TS, np.zeros(4)
+    u = np.array([10.0, -10.0 * (1.0 - 1e-9), 9.99, 0.0])
+    assert tracking_metrics(t, y, y, u)["saturation_fraction"] == 0.5
+    assert tracking_metrics(t, y, y, u, u_max=9.99)["saturation_fraction"] == 0.75
+    with pytest.raises(TypeError):
+        tracking_metrics(t, y, y, u, 9.99)  # u_max is keyword-only
+
+
+def test_mep_of_a_zero_reference_is_nan():
+    """MEP = 100 max|e| / max|z1d| is undefined for a reference that stays at 0."""
+    t = np.arange(3.0) * TS
+    assert np.isnan(tracking_metrics(t, np.full(3, 0.001), np.zeros(3))["mep_percent"])
+
+
+@pytest.mark.parametrize("baseline", [0.0, -1.0, float("nan")])
+def test_bad_baseline(baseline):
     with pytest.raises(ValueError, match="baseline"):
-        rmse_reduction_percent(0.0, 1.0)
+        rmse_reduction_percent(baseline, 1.0)
+
+
+def test_reduction_for_a_small_baseline():
+    """Any baseline > 0 m works, RMSEs are well below 1 m."""
+    np.testing.assert_allclose(rmse_reduction_percent(0.5e-3, 0.1e-3), 80.0)
