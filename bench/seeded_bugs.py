@@ -42,6 +42,7 @@ class Bug:
 
 
 GRAPH = "test/ros/test_ros_graph.py::test_graph_tracks_case_1"
+LOCKSTEP = "test/ros/test_ros_lockstep.py::test_lockstep_bag_equals_offline"
 BUGS = (
     Bug("z4_sign", "BSMC: the disturbance estimate z4 enters Eq. (25) with the wrong sign",
         "pneumatic_control/core/controllers.py", "R2 * z3 + z4 - dz3d", "R2 * z3 - z4 - dz3d",
@@ -56,8 +57,8 @@ BUGS = (
         ("test/pneumatic_control/core/test_eso.py::test_implemented_update_has_its_poles_at_exp_minus_w_t",
          "test/pneumatic_control/core/test_golden.py::test_compare_table_equals_the_golden_file")),
     Bug("reference_late", "reference_node publishes the reference 50 ms late",
-        "pneumatic_control/nodes/reference_node.py", "self.trajectory.sample((stamp - self.t0) * 1e-9)",
-        "self.trajectory.sample((stamp - self.t0) * 1e-9 - 0.05)", (GRAPH,)),
+        "pneumatic_control/nodes/reference_node.py", "self.trajectory.sample(k * self.dt + rest / 1e9)",
+        "self.trajectory.sample(k * self.dt + rest / 1e9 - 0.05)", (GRAPH, LOCKSTEP)),
     Bug("controller_sleeps", "controller_node sleeps 3 ms before each answer",
         "pneumatic_control/nodes/controller_node.py",
         "            self.pub_cmd.publish(tp.encode(tp.VALVE_COMMAND",
@@ -67,10 +68,10 @@ BUGS = (
         "pneumatic_control/nodes/controller_node.py",
         "            self.pub_cmd.publish(tp.encode(tp.VALVE_COMMAND",
         "            if r.stamp_ns // 5_000_000 % 25 == 0:\n                continue\n"
-        "            self.pub_cmd.publish(tp.encode(tp.VALVE_COMMAND", (GRAPH,)),
+        "            self.pub_cmd.publish(tp.encode(tp.VALVE_COMMAND", (GRAPH, LOCKSTEP)),
     Bug("eso_half_bandwidth", "eso_node at half its bandwidth",
         "pneumatic_control/nodes/eso_node.py", 'bandwidth=p["bandwidth"], dt=self.dt)',
-        'bandwidth=p["bandwidth"] / 2, dt=self.dt)', (GRAPH,)),
+        'bandwidth=p["bandwidth"] / 2, dt=self.dt)', (GRAPH, LOCKSTEP)),
     Bug("pid_no_d", "PID: u = p + i (derivative term left out)",
         "pneumatic_control/core/controllers.py", "u = p + i + d", "u = p + i",
         ("test/pneumatic_control/core/test_controllers.py::test_pid_is_p_plus_i_plus_d_with_both_saturation_sides",)),

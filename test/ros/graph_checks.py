@@ -106,7 +106,7 @@ def command_error(res) -> float:
     worst, prev = 0.0, None
     for s, cmd in sorted(res.samples["valve_command"], key=lambda x: x[0]):
         s, best, best_state = int(s), math.inf, state
-        dt = 1.0 / res.rate_hz if prev is None else (s - prev) * 1e-9  # as the node: from the stamps
+        dt = 1.0 / res.rate_hz if prev is None else (s - prev) / 1e9  # as the node: from the stamps
         prev = s
         for ref in _candidates(refs, stamps, s):
             if res.controller == "bsmc":

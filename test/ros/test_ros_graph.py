@@ -1,5 +1,7 @@
-"""The whole graph as separate processes over Fast DDS (pneumatic_control.harness): topic types
-and rates, BSMC and PID tracking, clean SIGINT stop, two graphs side by side in namespaces."""
+"""The whole graph as separate processes over Fast DDS in real time (pneumatic_control.harness):
+topic types and rates, nothing lost, loop timing, every published value exactly what the core
+computes from that node's inputs (graph_checks.py), clean SIGINT stop, two graphs side by side in
+namespaces. Tracking figures are asserted on simulated time (test_ros_lockstep.py)."""
 from __future__ import annotations
 
 import threading
@@ -7,8 +9,6 @@ import threading
 import pytest
 
 from pneumatic_control.harness import run_graph
-from pneumatic_control.core.scenarios import get_scenario
-from pneumatic_control.core.simulate import simulate
 from pneumatic_msgs_py import topics as tp
 from graph_checks import COMMAND_TOL, TOL, command_error, estimate_check, reference_error
 from rostest_helpers import child_env
@@ -61,15 +61,13 @@ def _check_run(res, controller: str, n: int) -> None:
 
 @pytest.mark.parametrize("controller", ["bsmc", "pid"])
 def test_graph_tracks_case_1(domain_id, controller, tmp_path):
+    """Real time: timing within bounds, nothing lost, and every published value exact. How well
+    it tracks is not asserted here: it depends on how late commands were; on simulated time a
+    graph run equals the offline loop (test_ros_lockstep.py)."""
     res = run_graph("1", controller, duration=DURATION, seed=3, env=child_env(domain_id), log_dir=tmp_path)
     n = int(DURATION * 200)
     _check_run(res, controller, n)
-    offline = simulate(get_scenario("1"), controller, seed=3, duration=DURATION).metrics
-    # same kernels and noise: only late commands or extrapolated references make them differ
-    # (a wrong sign or a lost link would be 10-100x; the 20 s figure is in bench_loop.py)
-    assert res.metrics["rmse_m"] <= 2.5 * offline["rmse_m"]
-    assert res.metrics["max_error_m"] < 0.01  # tracks a 200 mm sine within 10 mm
-    assert len(res.arrays["t"]) >= 0.9 * n  # samples with measurement, reference and command
+    assert len(res.arrays["t"]) == n  # every sample has its measurement, reference and command
 
 
 def test_two_graphs_side_by_side_in_namespaces(domain_id):
@@ -95,11 +93,7 @@ def test_two_graphs_side_by_side_in_namespaces(domain_id):
         assert res.topics["valve_command"].publishers == ["controller_node"]  # one per namespace
         assert res.topics["measurement"].count == 400  # nothing from the other cylinder
         assert res.clean_stop
-        # tracks (a mixed-up pair of graphs is off by 10-100s of mm); 2 s runs of two graphs on 2
-        # cores: one stall of the host is a large part of the run (6x the offline RMSE seen)
-        offline = simulate(get_scenario(case), ctl, seed=1, duration=2.0).metrics
-        assert res.metrics["rmse_m"] <= 10.0 * offline["rmse_m"]
-        assert res.metrics["max_error_m"] < 0.02
-        # and exactly: each graph's nodes computed from their own inputs only
+        # each graph's nodes computed from their own inputs only, exactly (a mixed-up pair of
+        # graphs fails by the whole reference); /clock is global, so this test stays on real time
         assert reference_error(res) <= TOL
         assert command_error(res) <= COMMAND_TOL
