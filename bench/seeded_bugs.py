@@ -42,7 +42,7 @@ class Bug:
 
 
 GRAPH = "test/ros/test_ros_graph.py::test_graph_tracks_case_1"
-LOCKSTEP = "test/ros/test_ros_lockstep.py::test_lockstep_bag_equals_offline"
+LOCKSTEP = "test/ros/test_ros_lockstep.py::test_lockstep_bag_equals_offline[3-bsmc-5.0]"
 BUGS = (
     Bug("z4_sign", "BSMC: the disturbance estimate z4 enters Eq. (25) with the wrong sign",
         "pneumatic_control/core/controllers.py", "R2 * z3 + z4 - dz3d", "R2 * z3 - z4 - dz3d",

@@ -171,3 +171,34 @@ def test_substep_convergence_10s(case):
     P = sc.plant.to_array()
     d = np.max(np.abs(replay(P, u, DEFAULT_SUBSTEPS) - replay(P, u, 2 * DEFAULT_SUBSTEPS)))
     assert d < CONVERGENCE_TOLERANCE[case], d
+
+
+# --- the integrator itself (mutation testing found RK4's coefficients unpinned by fast tests) ---
+def _ivp(x0, u, dt, p):
+    from scipy.integrate import solve_ivp
+
+    def f(t, x):
+        dx = np.zeros(dyn.N_STATES)
+        dyn.dynamics(t, x, u, p, dx)
+        return dx
+    return solve_ivp(f, (0.0, dt), x0, method="DOP853", rtol=1e-12, atol=1e-12).y[:, -1]
+
+
+@pytest.mark.parametrize("u, v0, p1, p2", [(6.0, 0.12, 0.55, 0.45), (-4.0, -0.15, 0.2, 0.9)])
+@pytest.mark.parametrize("plant", ["paper-experiment", "paper-sim"])
+def test_rk4_sample_is_fourth_order_accurate_while_sliding(plant, u, v0, p1, p2):
+    """One 5 ms sample with the piston sliding (no reversal, no stop): RK4 with 8 sub-steps
+    agrees with a tight DOP853 solution to < 1e-4 of each state's change (a wrong RK4
+    coefficient is ~1e-1); halving the sub-step makes it over 8x closer (RK4: O(h^4))."""
+    p = plant_preset(plant).replace(load_force=40.0).to_array()
+    ps = p[dyn._PS]
+    x0 = np.array([0.01, v0, p1 * ps, p2 * ps, u, 0.0])
+    want = _ivp(x0, u, 0.005, p)
+    errs = []
+    for n in (8, 16):
+        x = x0.copy()
+        dyn.rk4_sample(0.0, x, u, 0.005, n, p, np.zeros((6, 6)))
+        errs.append(np.abs(x - want) / np.maximum(np.abs(want - x0), 1e-12))
+    assert x[1] * v0 > 0  # still sliding the same way
+    assert errs[0].max() < 1e-4, errs[0]
+    assert errs[1].max() < errs[0].max() / 8 or errs[1].max() < 1e-11
