@@ -160,6 +160,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--work-dir", default=str(REPO / "out" / "mutate" / "work"),
                     help="scratch copy and sessions (default out/mutate/work; replaced each run)")
     ap.add_argument("--report", default=str(REPO / "out" / "mutate" / "report.txt"))
+    ap.add_argument("--recheck", action="store_true",
+                    help="rerun only the survivors of the previous run in --work-dir against the "
+                         "checkout's current tests (after adding tests for them)")
     a = ap.parse_args(argv)
     targets = [t for t in TARGETS if not a.only or t.key in a.only.split(",")]
     if a.list:
@@ -168,6 +171,8 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     lines = [header(), "tool    : cosmic-ray " + _version() + ", tests with NUMBA_DISABLE_JIT=1"]
     print("\n".join(lines), flush=True)
+    if a.recheck:
+        return recheck(targets, Path(a.work_dir).resolve(), a.timeout, lines, a.report)
     n_head = len(lines)
     env = dict(os.environ, NUMBA_DISABLE_JIT="1", PYTHONDONTWRITEBYTECODE="1")
     env.pop("PYTHONPATH", None)
@@ -221,6 +226,76 @@ def _report(targets, results: dict, lines: list[str], n_head: int, report: str) 
     Path(report).parent.mkdir(parents=True, exist_ok=True)
     Path(report).write_text(text + "\n")
     print(f"report: {report}")
+
+
+def _survivors(db: Path, root: Path) -> list[dict]:
+    dump = _cr("cosmic-ray", "dump", db.name, cwd=root, env=dict(os.environ)).stdout
+    out = []
+    for line in filter(None, dump.splitlines()):
+        work, res = json.loads(line)
+        if res and res.get("test_outcome") == "survived":
+            out.append({**work["mutations"][0], "diff": _short_diff(res.get("diff") or "")})
+    return out
+
+
+def recheck(targets, work: Path, timeout: float, lines: list[str], report: str) -> int:
+    """The previous run's survivors, each applied to a fresh copy of the checkout and tested with
+    the current tests: which are killed now."""
+    env = dict(os.environ, NUMBA_DISABLE_JIT="1", PYTHONDONTWRITEBYTECODE="1")
+    env.pop("PYTHONPATH", None)
+    old_root = work / "tree"
+    new_root = work / "recheck"
+    if new_root.exists():
+        shutil.rmtree(new_root)
+    copy_tree(new_root)
+    sock = work / "recheck.sock"
+    server = subprocess.Popen([sys.executable, str(SERVER), "serve", str(sock), str(new_root), str(timeout)],
+                              env=env, stdout=subprocess.PIPE, text=True)
+    assert server.stdout.readline().strip() == "ready"
+    still = []
+    try:
+        for t in targets:
+            db = old_root / f"cr_{t.key}.sqlite"
+            if not db.exists():
+                continue
+            if (old_root / t.module).read_bytes() != (new_root / t.module).read_bytes():
+                lines.append(f"{t.key}: {t.module} changed since that run: run it again, not --recheck")
+                continue
+            pristine = (new_root / t.module).read_bytes()
+            surv = _survivors(db, old_root)
+            cmd = _config(t, timeout, sock).split('test-command = "', 1)[1].split('"\n', 1)[0]
+            killed = 0
+            for m in surv:
+                _cr("cosmic-ray", "apply", m["module_path"], m["operator_name"], str(m["occurrence"]),
+                    cwd=new_root, env=env)
+                try:
+                    r = subprocess.run(cmd, shell=True, cwd=new_root, env=env, timeout=timeout + 30,
+                                       capture_output=True)
+                    dead = r.returncode != 0
+                except subprocess.TimeoutExpired:
+                    dead = True
+                finally:
+                    (new_root / t.module).write_bytes(pristine)
+                killed += dead
+                if not dead:
+                    still.append({"module": m["module_path"], "line": m["start_pos"][0],
+                                  "operator": m["operator_name"].split("/")[-1], "diff": m["diff"]})
+            line = f"{t.key:<13} {len(surv):4d} survivors of the last run, {killed:4d} killed now, {len(surv) - killed:4d} still survive"
+            lines.append(line)
+            print(line, flush=True)
+    finally:
+        server.terminate()
+        server.wait(timeout=30)
+    lines.append("")
+    lines.append("still surviving (docs/TESTING.md: equivalent, with why):")
+    for s_ in still:
+        lines.append(f"- {s_['module']}:{s_['line']} {s_['operator']}")
+        lines.extend("    " + d for d in s_["diff"].splitlines())
+    Path(report).parent.mkdir(parents=True, exist_ok=True)
+    Path(report).write_text("\n".join(lines) + "\n")
+    print("\n".join(lines[-1 - sum(1 + len(x["diff"].splitlines()) for x in still):]))
+    print(f"report: {report}")
+    return 0
 
 
 def _version() -> str:

@@ -143,3 +143,43 @@ def test_command_hold_without_timeout_holds_forever():
 def test_command_hold_bad_settings(kwargs, match):
     with pytest.raises(ValueError, match=match):
         CommandHold(**kwargs)
+
+
+# --- pinned after mutation testing (bench/mutate.py) ----------------------------------------------
+def test_extrapolation_is_exact_for_a_cubic():
+    """The third-order Taylor expansion carries a cubic exactly: p(t) = 1 + 2t + 3t^2 + 4t^3."""
+    def cubic(t):
+        return Reference(1 + 2 * t + 3 * t**2 + 4 * t**3, 2 + 6 * t + 12 * t**2, 6 + 24 * t, 24.0)
+    for t0, dt in ((0.0, 0.005), (0.3, 0.02), (1.0, -0.01)):
+        got, want = extrapolate(cubic(t0), dt), cubic(t0 + dt)
+        np.testing.assert_allclose(got, want, rtol=1e-14, atol=1e-14)
+
+
+def test_matcher_keeps_later_samples_while_answering_one():
+    """Measurements k and k+1 arrive before estimate k: answering k must keep k+1 cached."""
+    m = SampleMatcher(needs_estimate=True)
+    m.reference(0, Reference(0.0, 0.0, 0.0, 0.0))
+    meas, est = Measurement(0.1, 3e5, 3e5, 0.0), Estimate(0.1, 0, 0, 0, 0)
+    assert m.measurement(TS, meas) == [] and m.measurement(2 * TS, meas) == []
+    assert [r.stamp_ns for r in m.estimate(TS, est)] == [TS]
+    assert [r.stamp_ns for r in m.estimate(2 * TS, est)] == [2 * TS]
+    assert m.answered == 2 and m.skipped == 0
+
+
+def test_matcher_counts_a_skipped_sample():
+    """Sample k never completes (its estimate is lost); answering k+1 drops k and counts it."""
+    m = SampleMatcher(needs_estimate=True)
+    m.reference(0, Reference(0.0, 0.0, 0.0, 0.0))
+    meas, est = Measurement(0.1, 3e5, 3e5, 0.0), Estimate(0.1, 0, 0, 0, 0)
+    m.measurement(TS, meas)
+    m.measurement(2 * TS, meas)
+    assert [r.stamp_ns for r in m.estimate(2 * TS, est)] == [2 * TS]
+    assert m.skipped == 1 and m.answered == 1
+    assert m.estimate(TS, est) == [] and m.stale == 1  # too late now
+
+
+def test_reference_buffer_default_capacity_is_64_samples():
+    buf = ReferenceBuffer()
+    for k in range(65):
+        buf.add(k * TS, Reference(float(k), 0.0, 0.0, 0.0))
+    assert len(buf) == 64 and buf.at(0) == (Reference(1.0, 0.0, 0.0, 0.0), False)

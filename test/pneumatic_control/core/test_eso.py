@@ -113,6 +113,7 @@ def test_class_matches_compiled_loop():
 @pytest.mark.parametrize("meas, dt, match", [
     (Measurement(float("nan"), 1e6, 1e6, 0.0), 0.005, "finite"),
     (Measurement(0.0, 1e6, 1e6, 0.0), 0.0, "dt must be"),
+    (Measurement(0.0, 1e6, 1e6, 0.0), -0.005, "dt must be"),
     (Measurement(0.0, 1e6, 1e6, 0.0), 0.01, "differs from the observer"),
 ])
 def test_update_errors(meas, dt, match):
@@ -207,12 +208,13 @@ def test_eso_class_is_the_kernel_with_the_previous_samples_model_terms():
     m0 = Measurement(0.01, 4.1e5, 3.3e5, 0.0)
     eso.reset(m0)
     z = np.array([0.01, 0.0, 0.0, 0.0])
-    for m in (Measurement(0.0102, 4.2e5, 3.2e5, 2.5), Measurement(0.0104, 4.4e5, 3.1e5, -1.5)):
+    for m in (Measurement(0.0102, 4.2e5, 3.2e5, 2.5), Measurement(0.0104, 4.4e5, 3.1e5, -1.5),
+              Measurement(0.0105, 4.5e5, 3.0e5, -0.25), Measurement(0.0105, 4.5e5, 3.0e5, 0.0)):
         est = eso.update(m, T)
         r1, r2, bu = input_term(model.array, m0.position, m0.pressure_1, m0.pressure_2, m.applied_voltage)
         _, _, r3p, r3n = model.r_terms(m0.position, m0.pressure_1, m0.pressure_2)
         assert bu == (r3p if m.applied_voltage >= 0 else r3n) * m.applied_voltage
-        assert r3p != r3n
+        assert r3p != r3n  # the branch matters: R3 of u >= 0 (Eq. 8) or of u < 0 (Eq. 9)
         eso_update(z, m.position, bu, r1, r2, discrete_gains(80.0, T), T, PREDICTION_SUBSTEPS)
         np.testing.assert_array_equal(est[:4], z)
         m0 = m
