@@ -20,8 +20,12 @@ Definitions: RMSE is the usual root-mean-square of (measured encoder position - 
 "Eq.34" is the paper's own "RMSE" (the standard deviation of |e|), which Tables 3 and 6 report.
 The paper gives no unit for Tables 3/6; its column is shown as printed.
 
-## BSMC + ESO against PID (issue 2), and the paper's own gains at 200 Hz
 HEAD
+echo "This file was generated on $(date +%F) at commit $(git describe --always --dirty) on $(uname -m),"
+echo "$(nproc) cores, $(uname -sr); the deterministic tables are checked against the code by"
+echo "\`test/test_docs.py\` on every test run."
+echo
+echo "## BSMC + ESO against PID (issue 2), and the paper's own gains at 200 Hz"
 run $PN compare
 cat <<'MID'
 
