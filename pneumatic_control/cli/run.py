@@ -58,20 +58,24 @@ def cmd_run(args: argparse.Namespace) -> int:
     res = run_graph(sc.name, args.controller or sc.controller, duration=args.duration, seed=args.seed,
                     preset=args.preset, rate_hz=args.rate, namespace=args.namespace,
                     domain_id=args.domain_id, record_dir=args.record, record_force=args.force,
-                    lockstep=args.lockstep, params=params)
+                    lockstep=args.lockstep, composed=args.composed, params=params)
     if args.json:
         print(json.dumps(res.to_dict(), indent=2, default=str))
         return 0 if res.clean_stop else 1
     print(f"case {sc.name}: {sc.title}")
     clock = (f"lockstep on sim time: {res.duration:g} s of plant time in {res.loop_s:.2f} s of loop "
              f"time ({res.duration / res.loop_s:.1f}x real time)" if res.lockstep else "real time")
+    layout = "composed: one graph_node process" if res.composed else "four node processes"
     print(f"controller {res.controller}, preset {res.preset}, seed {res.seed}; {res.duration:g} s at "
           f"{res.rate_hz:g} Hz over ROS 2 (namespace {res.namespace}, ROS_DOMAIN_ID {res.domain_id}, "
-          f"localhost only); {clock}; {res.wall_s:.1f} s wall")
+          f"localhost only); {layout}; {clock}; {res.wall_s:.1f} s wall")
     print(f"tracking ({int(len(res.arrays['t']))} samples)")
     print(metrics_table(res.metrics))
     print("loop timing")
     print(timing_table(res.timing))
+    if res.cpu:
+        per = ", ".join(f"{k} {v:.1f} %" for k, v in res.cpu.items() if k != "recorder")
+        print(f"  CPU (% of one core, during the run)  {res.cpu_percent:.1f} % ({per})")
     stops = ", ".join(f"{n.name} {n.stop_s:.2f} s ({n.signal}, status {n.returncode}"
                       f"{', TRACEBACK' if n.traceback else ''})" for n in res.nodes)
     print(f"stopped: {stops}")
@@ -103,7 +107,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 
     p = sub.add_parser(
         "run", help="run a case over ROS 2 (plant, ESO, controller, reference as processes)",
-        description="Start the node graph headless (one process per node, as `ros2 run` would), run "
+        description="Start the node graph headless (one process per node, as `ros2 run` would, or "
+                    "all four in one with --composed), run "
                     "one case, stop every node with SIGINT and print the tracking metrics of "
                     "`pneumatic simulate` plus the loop timing. DDS stays on this host "
                     "(ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST) on a ROS_DOMAIN_ID of its own.")
@@ -133,5 +138,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "/clock and computes each sample once the previous one's command is in, the "
                         "other nodes run on use_sim_time; the result equals `pneumatic simulate` "
                         "(same case and seed)")
+    p.add_argument("--composed", action="store_true",
+                   help="the four nodes in one graph_node process with one hot loop (same nodes, "
+                        "parameters and topics; less CPU and latency)")
     p.add_argument("--json", action="store_true", help="print exact figures as JSON")
     p.set_defaults(func=cmd_run)

@@ -1,7 +1,9 @@
 """Run the ROS 2 graph headless from Python: ``run_graph(case, controller, duration=...)``.
 
 Each node runs as its own process, as ``ros2 run`` would start it
-(``[python, -m, module, --ros-args, -r __ns:=..., -p name:=value ...]``), with the environment
+(``[python, -m, module, --ros-args, -r __ns:=..., -p name:=value ...]``), or, with
+``composed=True``, all four in one ``graph_node`` process (one hot loop; their parameters in a
+params file with one ``/**/<node>`` section each, written to the log directory), with the environment
 of :func:`pneumatic_control.nodes.env.isolated_env`: ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``
 and a ``ROS_DOMAIN_ID`` of its own per run, so parallel runs do not see each other (the nodes
 hard-code neither). An in-process *monitor* node, in its own rclpy context on the same domain,
@@ -38,7 +40,7 @@ from typing import IO, Any, Mapping
 
 from pneumatic_control.errors import PneumaticError, UsageError
 from pneumatic_control.harness.monitor import MONITORED, Monitor, decode_raw
-from pneumatic_control.harness.processes import last_line, pdeathsig, ros_args, stop_processes
+from pneumatic_control.harness.processes import cpu_seconds, last_line, pdeathsig, ros_args, stop_processes
 from pneumatic_control.harness.run_metrics import arrays_from_samples, metrics_from_arrays
 from pneumatic_control.nodes import env as ros_env
 from pneumatic_msgs_py import topics as tp
@@ -50,6 +52,8 @@ NODE_MODULES = {
     "controller_node": "pneumatic_control.nodes.controller_node",
     "plant_node": "pneumatic_sim.nodes.plant_node",
 }
+#: The composed graph: the four nodes in one process.
+COMPOSED_MODULE = "pneumatic_control.nodes.graph_node"
 RECORDER_MODULE = "pneumatic_control.bag.recorder"
 #: Root of the installed (or checked-out) packages, put on the nodes' PYTHONPATH.
 PACKAGE_ROOT = str(Path(__file__).resolve().parents[2])
@@ -99,9 +103,18 @@ class RunResult:
     wall_s: float  #: s of wall time, start to all stopped
     loop_s: float  #: s of wall time from the first measurement to the last command (at the monitor)
     lockstep: bool = False  #: ran on simulated time (plant ``clock:=lockstep``)
+    composed: bool = False  #: the four nodes in one process (``graph_node``)
+    #: % of one core each node process (and the recorder) used from the first measurement to the
+    #: last command; empty where /proc cannot be read
+    cpu: dict[str, float] = field(default_factory=dict)
     bag: str | None = None
     arrays: dict[str, Any] = field(default_factory=dict, repr=False)
     samples: dict[str, list] = field(default_factory=dict, repr=False)  #: topic -> [(stamp, row)]
+
+    @property
+    def cpu_percent(self) -> float:
+        """% of one core the graph's node processes used during the run (recorder excluded)."""
+        return sum(v for k, v in self.cpu.items() if k != "recorder") if self.cpu else float("nan")
 
     @property
     def clean_stop(self) -> bool:
@@ -133,6 +146,7 @@ class _Plan:
     python: str
     u_max: float
     lockstep: bool
+    composed: bool
 
     @property
     def domain_id(self) -> int:
@@ -149,7 +163,7 @@ def run_graph(case: str, controller: str, *, duration: float, seed: int = 0, pre
               record_force: bool = False, env: Mapping[str, str] | None = None, domain_id: int | None = None,
               start_delay: float = 0.5, start_timeout: float = 60.0, grace: float = 2.0,
               log_dir: str | Path | None = None, python: str = sys.executable,
-              rt_priority: int | None = None, lockstep: bool = False) -> RunResult:
+              rt_priority: int | None = None, lockstep: bool = False, composed: bool = False) -> RunResult:
     """Start the graph, run one case for ``duration`` s of plant time, stop it, measure it.
 
     Args:
@@ -176,6 +190,7 @@ def run_graph(case: str, controller: str, *, duration: float, seed: int = 0, pre
         rt_priority: run the four nodes with SCHED_FIFO at this priority (1-99; needs
             CAP_SYS_NICE, else they warn and run normally). None: the normal scheduler.
         lockstep: run on simulated time, as fast as the loop allows (module docstring).
+        composed: the four nodes in one ``graph_node`` process instead of four processes.
 
     Raises:
         UsageError: bad arguments (unknown case or controller, duration <= 0).
@@ -185,7 +200,7 @@ def run_graph(case: str, controller: str, *, duration: float, seed: int = 0, pre
     plan = _plan(case, controller, duration=duration, seed=seed, preset=preset, rate_hz=rate_hz,
                  namespace=namespace, params=params, params_file=params_file, recording=record_dir is not None,
                  env=env, domain_id=domain_id, start_delay=start_delay, python=python, rt_priority=rt_priority,
-                 lockstep=lockstep)
+                 lockstep=lockstep, composed=composed)
     own_logs = log_dir is None
     logs = Path(tempfile.mkdtemp(prefix="pneumatic_run_")) if own_logs else Path(log_dir)
     logs.mkdir(parents=True, exist_ok=True)
@@ -197,11 +212,14 @@ def run_graph(case: str, controller: str, *, duration: float, seed: int = 0, pre
     try:
         if record_dir is not None:
             procs["recorder"] = _start_recorder(plan, record_dir, record_force, logs, files)
-        for name, module in NODE_MODULES.items():
-            cmd = [plan.python, "-m", module] + ros_args(plan.namespace, plan.node_params[name], plan.params_file)
+        for name, cmd in _node_commands(plan, logs).items():
             procs[name] = _spawn(cmd, plan.node_env, logs / f"{name}.log", files)
         _wait_connected(monitor, plan, procs, logs, start_timeout)
+        pids = {n: p.pid for n, p in procs.items()}
+        cpu0, t0 = cpu_seconds(pids), time.monotonic()
         _wait_finished(monitor, plan, procs, logs)
+        cpu1, t1 = cpu_seconds(pids), time.monotonic()
+        cpu = {n: 100.0 * (cpu1[n] - cpu0[n]) / (t1 - t0) for n in cpu1 if n in cpu0 and t1 > t0}
         info = monitor.topic_info()
         nodes = {n: p for n, p in procs.items() if n != "recorder"}
         exits = stop_processes(nodes, grace)
@@ -215,6 +233,7 @@ def run_graph(case: str, controller: str, *, duration: float, seed: int = 0, pre
             f.close()
         monitor.close()
     res = _result(plan, monitor, info, exits, logs, time.monotonic() - t_start, record_dir)
+    res.cpu = cpu
     if own_logs and res.clean_stop:
         for p in logs.iterdir():
             p.unlink()
@@ -225,7 +244,7 @@ def run_graph(case: str, controller: str, *, duration: float, seed: int = 0, pre
 def _plan(case: str, controller: str, *, duration: float, seed: int, preset: str | None, rate_hz: float,
           namespace: str, params: Mapping[str, Mapping[str, Any]] | None, params_file: str | Path | None,
           recording: bool, env: Mapping[str, str] | None, domain_id: int | None, start_delay: float,
-          python: str, rt_priority: int | None, lockstep: bool = False) -> _Plan:
+          python: str, rt_priority: int | None, lockstep: bool = False, composed: bool = False) -> _Plan:
     """Validate the arguments of :func:`run_graph` and work out every node's parameters."""
     from pneumatic_control.core.controllers import CONTROLLER_NAMES
     from pneumatic_control.core.scenarios import get_scenario
@@ -268,7 +287,23 @@ def _plan(case: str, controller: str, *, duration: float, seed: int, preset: str
         node_params[name].update(extra)
     return _Plan(sc.name, controller, preset, int(seed), float(duration), float(rate_hz),
                  "/" + namespace.strip("/"), env, node_env, node_params,
-                 str(params_file) if params_file else None, python, sc.plant.u_max, bool(lockstep))
+                 str(params_file) if params_file else None, python, sc.plant.u_max, bool(lockstep),
+                 bool(composed))
+
+
+def _node_commands(plan: _Plan, logs: Path) -> dict[str, list[str]]:
+    """Process name -> command line: one per node, or the one ``graph_node`` (composed), whose
+    node parameters go in a params file (``/**/<node>`` keys: rcl applies ``-p`` to every node)."""
+    if not plan.composed:
+        return {name: [plan.python, "-m", module] + ros_args(plan.namespace, plan.node_params[name], plan.params_file)
+                for name, module in NODE_MODULES.items()}
+    import yaml
+
+    path = logs / "graph_node_params.yaml"
+    path.write_text(yaml.safe_dump({f"/**/{name}": {"ros__parameters": dict(values)}
+                                    for name, values in plan.node_params.items()}, sort_keys=False))
+    args = ros_args(plan.namespace, {}, plan.params_file) + ["--params-file", str(path)]
+    return {"graph_node": [plan.python, "-m", COMPOSED_MODULE] + args}
 
 
 def _spawn(cmd: list[str], env: Mapping[str, str], log: Path, files: list[IO[bytes]]) -> subprocess.Popen:
@@ -377,5 +412,5 @@ def _result(plan: _Plan, monitor: Monitor, info: Mapping[str, tuple[str, list[st
     return RunResult(case=plan.case, controller=plan.controller, preset=plan.preset, seed=plan.seed,
                      duration=plan.duration, rate_hz=plan.rate_hz, namespace=plan.namespace,
                      domain_id=plan.domain_id, metrics=metrics, timing=timing, topics=topics, nodes=nodes,
-                     wall_s=wall, loop_s=loop, lockstep=plan.lockstep, bag=str(record_dir) if record_dir is not None else None, arrays=arrays,
+                     wall_s=wall, loop_s=loop, lockstep=plan.lockstep, composed=plan.composed, bag=str(record_dir) if record_dir is not None else None, arrays=arrays,
                      samples=samples)

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import ctypes
+import os
 import signal
 import subprocess
 import time
@@ -67,3 +68,33 @@ def last_line(path: Path) -> str:
     except OSError:
         return "(no log)"
     return lines[-1] if lines else "(empty log)"
+
+
+def cpu_seconds(pids: Mapping[str, int]) -> dict[str, float]:
+    """CPU time (user + system, s) of each process and its descendants, from ``/proc`` (Linux;
+    empty where it cannot be read)."""
+    tick = os.sysconf("SC_CLK_TCK")
+    stat: dict[int, tuple[int, float]] = {}  # pid -> (parent, cpu s)
+    try:
+        entries = [d for d in os.listdir("/proc") if d.isdigit()]
+    except OSError:
+        return {}
+    for d in entries:
+        try:
+            with open(f"/proc/{d}/stat") as f:
+                fields = f.read().rsplit(")", 1)[1].split()
+        except (OSError, IndexError):
+            continue
+        stat[int(d)] = (int(fields[1]), (int(fields[11]) + int(fields[12])) / tick)
+    out = {}
+    for name, pid in pids.items():
+        if pid not in stat:
+            continue
+        tree, todo = {pid}, [pid]
+        while todo:
+            parent = todo.pop()
+            kids = [c for c, (pp, _) in stat.items() if pp == parent and c not in tree]
+            tree.update(kids)
+            todo += kids
+        out[name] = sum(stat[q][1] for q in tree)
+    return out

@@ -18,7 +18,7 @@ Used by :func:`pneumatic_control.nodes.params.run_node` when the node has hot en
 from __future__ import annotations
 
 import threading
-from typing import Any
+from typing import Any, Sequence
 
 from rclpy.callback_groups import CallbackGroup
 from rclpy.exceptions import InvalidHandle
@@ -58,14 +58,17 @@ class HotLoop:
     """Serve the subscriptions and timers of ``node`` that are in a :class:`HotGroup`.
 
     Args:
-        node: the node (its other entities are left to an executor).
+        node: the node, or the nodes of one process (one context; the composed graph: one wait
+            set, one thread for all of them); their other entities are left to an executor.
         timeout_sec: the longest wait before entities are looked up again, s (new hot timers or
             subscriptions are picked up within it).
     """
 
-    def __init__(self, node: Any, *, timeout_sec: float = 0.1) -> None:
-        self.node = node
-        self.context = node.context
+    def __init__(self, node: Any | Sequence[Any], *, timeout_sec: float = 0.1) -> None:
+        self.nodes = list(node) if isinstance(node, (list, tuple)) else [node]
+        if not self.nodes or any(n.context is not self.nodes[0].context for n in self.nodes):
+            raise ValueError("HotLoop needs at least one node, all in one context")
+        self.context = self.nodes[0].context
         self.timeout_ns = int(timeout_sec * 1e9)
         self._wake = GuardCondition(None, None, context=self.context)
         self._sigint = SignalHandlerGuardCondition(context=self.context)
@@ -84,15 +87,16 @@ class HotLoop:
         self.wake()
 
     def _entities(self) -> tuple[list, list]:
-        subs = []
-        for s in self.node.subscriptions:
-            if not isinstance(s.callback_group, HotGroup) and _is_clock(s):
-                s.callback_group = _CLOCK_GROUP  # the time source's /clock: served here too,
-                for h in getattr(s, "event_handlers", ()):  # its QoS events left alone
-                    h.callback_group = _CLOCK_GROUP
-            if isinstance(s.callback_group, HotGroup):
-                subs.append(s)
-        timers = [t for t in self.node.timers if isinstance(t.callback_group, HotGroup)]
+        subs, timers = [], []
+        for node in self.nodes:
+            for s in node.subscriptions:
+                if not isinstance(s.callback_group, HotGroup) and _is_clock(s):
+                    s.callback_group = _CLOCK_GROUP  # the time source's /clock: served here too,
+                    for h in getattr(s, "event_handlers", ()):  # with its QoS events (left in the
+                        h.callback_group = _CLOCK_GROUP  # executor, they were seen waking it non-stop)
+                if isinstance(s.callback_group, HotGroup):
+                    subs.append(s)
+            timers += [t for t in node.timers if isinstance(t.callback_group, HotGroup)]
         return subs, timers
 
     def spin(self) -> None:

@@ -264,7 +264,8 @@ def run_node(factory: Callable[..., Any], prog: str, args: Sequence[str] | None 
     """Start one node and spin it until SIGINT / shutdown; the ``main`` of every executable.
 
     Args:
-        factory: builds the node (``factory()``, after ``rclpy.init``).
+        factory: builds the node (``factory()``, after ``rclpy.init``), or a list of nodes that
+            share this process (the composed graph: one hot loop serves all of them).
         prog: name used in error lines (``plant_node``).
         args: command line (default ``sys.argv``), including ``--ros-args ...``.
 
@@ -300,18 +301,20 @@ def run_node(factory: Callable[..., Any], prog: str, args: Sequence[str] | None 
         return 1
     from pneumatic_control.nodes.hotloop import HotGroup, HotLoop
 
-    hot = any(isinstance(e.callback_group, HotGroup) for e in (*node.subscriptions, *node.timers))
+    nodes = list(node) if isinstance(node, (list, tuple)) else [node]
+    hot = any(isinstance(e.callback_group, HotGroup) for n in nodes for e in (*n.subscriptions, *n.timers))
     executor = loop = thread = None
     try:
-        if not hot:
+        if not hot and len(nodes) == 1:
             rclpy.spin(node)
         else:  # 200 Hz callbacks in this thread, the rest (parameter services...) in another
             executor = SingleThreadedExecutor()
-            executor.add_node(node)
+            for n in nodes:
+                executor.add_node(n)
             thread = threading.Thread(target=_spin_quietly, args=(executor,), daemon=True,
                                       name=f"{prog}-executor")
             thread.start()
-            loop = HotLoop(node)
+            loop = HotLoop(nodes)
             loop.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
@@ -324,12 +327,15 @@ def run_node(factory: Callable[..., Any], prog: str, args: Sequence[str] | None 
             if thread.is_alive():  # (seen once: the process then ended with a C++ terminate)
                 print(f"[{prog}] warning: the parameter-service executor did not stop within 1 s",
                       file=sys.stderr, flush=True)
-        summary = getattr(node, "summary", None)
-        if callable(summary):  # after shutdown the logger cannot reach /rosout: plain stderr
-            print(f"[{prog}] {summary()}", file=sys.stderr, flush=True)
+        for n in nodes:
+            summary = getattr(n, "summary", None)
+            label = prog if len(nodes) == 1 else f"{prog}/{n.get_name()}"
+            if callable(summary):  # after shutdown the logger cannot reach /rosout: plain stderr
+                print(f"[{label}] {summary()}", file=sys.stderr, flush=True)
         if loop is not None:
             loop.close()
-        node.destroy_node()
+        for n in nodes:
+            n.destroy_node()
         rclpy.try_shutdown()
     return 0
 

@@ -42,17 +42,18 @@ def _offline_estimates(off) -> np.ndarray:
     return np.asarray(rows)
 
 
-@pytest.mark.parametrize("case, controller, duration", [
-    ("1", "bsmc", 20.0),  # the run: 20 s of case 1
-    ("1", "pid", 5.0),
-    ("3", "bsmc", 5.0),
-    ("3", "pid", 5.0),
+@pytest.mark.parametrize("case, controller, duration, composed", [
+    ("1", "bsmc", 20.0, False),  # the run: 20 s of case 1, four processes
+    ("1", "bsmc", 20.0, True),  # ... and composed (graph_node: one process, one hot loop)
+    ("1", "pid", 5.0, False),
+    ("3", "bsmc", 5.0, False),
+    ("3", "pid", 5.0, True),
 ])
-def test_lockstep_bag_equals_offline(domain_id, tmp_path, case, controller, duration):
-    res = run_graph(case, controller, duration=duration, seed=7, lockstep=True, env=child_env(domain_id),
-                    record_dir=tmp_path / "bag", log_dir=tmp_path / "logs")
-    print(f"case {case} {controller}: {duration:g} s of plant time in {res.loop_s:.2f} s of loop time "
-          f"({duration / res.loop_s:.1f}x real time), {res.wall_s:.1f} s wall")
+def test_lockstep_bag_equals_offline(domain_id, tmp_path, case, controller, duration, composed):
+    res = run_graph(case, controller, duration=duration, seed=7, lockstep=True, composed=composed,
+                    env=child_env(domain_id), record_dir=tmp_path / "bag", log_dir=tmp_path / "logs")
+    print(f"case {case} {controller}{' composed' if composed else ''}: {duration:g} s of plant time in "
+          f"{res.loop_s:.2f} s of loop time ({duration / res.loop_s:.1f}x real time), {res.wall_s:.1f} s wall")
     assert res.lockstep and not any(node.traceback for node in res.nodes), res.nodes
     off = simulate(get_scenario(case), controller, seed=7, duration=duration)
     n = len(off.data)
@@ -80,7 +81,7 @@ def test_lockstep_bag_equals_offline(domain_id, tmp_path, case, controller, dura
     assert abs(res.metrics["rmse_m"] - off.metrics["rmse_m"]) <= RMSE_TOL  # the harness's own view
     # no sample waited out the wall-clock timeout (that would apply 0 V: not the offline loop)
     assert live.timing["late_commands"] == 0 and live.timing["lost_commands"] == 0
-    plant_log = (tmp_path / "logs" / "plant_node.log").read_text()
+    plant_log = (tmp_path / "logs" / ("graph_node.log" if composed else "plant_node.log")).read_text()
     assert "0 samples advanced on the" in plant_log, plant_log[-2000:]
 
 

@@ -25,8 +25,17 @@ from rostest_helpers import REPO, child_env
 
 pytestmark = pytest.mark.ros
 
-EXES = ("plant_node", "eso_node", "controller_node", "reference_node")
-SOURCES = ("setup.py", "setup.cfg", "package.xml", "resource", "scripts", "config",
+EXES = ("plant_node", "eso_node", "controller_node", "reference_node", "graph_node")
+#: How the graph is started in the run test: four executables, or the composed one.
+LAYOUTS = {
+    "separate": {"plant_node": ["-p", "duration:=1.0", "-p", "wait_for_subscribers:=3", "-p", "case:=2"],
+                 "controller_node": ["-p", "controller:=pid", "-p", "case:=2"],
+                 "eso_node": ["-p", "case:=2"], "reference_node": ["-p", "case:=2"]},
+    # one process: a -p applies to every node that declares the parameter
+    "composed": {"graph_node": ["-p", "duration:=1.0", "-p", "wait_for_subscribers:=3", "-p", "case:=2",
+                                "-p", "controller:=pid"]},
+}
+SOURCES = ("setup.py", "setup.cfg", "package.xml", "resource", "scripts", "config", "launch",
            "pneumatic_control", "pneumatic_sim", "pneumatic_msgs_py")
 
 
@@ -115,12 +124,15 @@ def test_install_layout_and_resolution(prefix, monkeypatch):
     assert (share / "package.xml").is_file()
     assert sorted(p.name for p in (share / "config").glob("*.yaml")) == sorted(
         p.name for p in (REPO / "config").glob("*.yaml"))
+    # ros2 launch pneumatic_control pneumatic.launch.py finds it here
+    assert sorted(p.name for p in (share / "launch").glob("*.py")) == ["pneumatic.launch.py"]
     for exe in EXES:
         path = Path(get_package_prefix("pneumatic_control")) / "lib" / "pneumatic_control" / exe
         assert path.is_file() and os.access(path, os.X_OK), path
 
 
-def test_ros2_run_executables_run_the_graph(prefix, domain_id, tmp_path):
+@pytest.mark.parametrize("layout", sorted(LAYOUTS))
+def test_ros2_run_executables_run_the_graph(prefix, domain_id, tmp_path, layout):
     from ament_index_python.packages import get_package_prefix
 
     env = _env(domain_id, prefix)
@@ -135,20 +147,19 @@ def test_ros2_run_executables_run_the_graph(prefix, domain_id, tmp_path):
     r = subprocess.run([str(prefix / "bin" / "python3"), "-c", "import pneumatic_control; print(pneumatic_control.__file__)"],
                        env=env, capture_output=True, text=True, timeout=60, cwd=tmp_path)
     assert r.stdout.strip().startswith(str(prefix)), r.stdout + r.stderr
-    args = {"plant_node": ["-p", "duration:=1.0", "-p", "wait_for_subscribers:=3", "-p", "case:=2"],
-            "controller_node": ["-p", "controller:=pid", "-p", "case:=2"],
-            "eso_node": ["-p", "case:=2"], "reference_node": ["-p", "case:=2"]}
+    args = LAYOUTS[layout]
+    plant = "plant_node" if layout == "separate" else "graph_node"  # whose log has the plant's lines
     procs, logs = {}, {}
     try:
-        for exe in EXES:
+        for exe in args:
             logs[exe] = tmp_path / f"{exe}.log"
             with open(logs[exe], "wb") as f:
                 procs[exe] = subprocess.Popen([str(lib / exe), "--ros-args", *args[exe]], env=env,
                                               stdout=f, stderr=subprocess.STDOUT, cwd=tmp_path)
         deadline = time.monotonic() + 60.0
-        while b"finished: 200 samples" not in logs["plant_node"].read_bytes():
-            assert time.monotonic() < deadline, logs["plant_node"].read_text()
-            assert all(p.poll() is None for p in procs.values()), {e: logs[e].read_text() for e in EXES}
+        while b"finished: 200 samples" not in logs[plant].read_bytes():
+            assert time.monotonic() < deadline, logs[plant].read_text()
+            assert all(p.poll() is None for p in procs.values()), {e: logs[e].read_text() for e in args}
             time.sleep(0.1)
         time.sleep(0.5)  # the last command
         t0 = time.monotonic()
@@ -162,7 +173,7 @@ def test_ros2_run_executables_run_the_graph(prefix, domain_id, tmp_path):
             if p.poll() is None:
                 p.kill()
                 p.wait()
-    for exe in EXES:
+    for exe in args:
         text = logs[exe].read_text()
         assert "Traceback" not in text, text
-    assert "200 samples, 200 commands" in logs["plant_node"].read_text()
+    assert "200 samples, 200 commands" in logs[plant].read_text()

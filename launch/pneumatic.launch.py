@@ -1,0 +1,57 @@
+"""One cylinder's graph: ``ros2 launch pneumatic_control pneumatic.launch.py [arg:=value ...]``.
+
+Arguments: ``case`` (sim, 1-4), ``controller`` (bsmc, pid), ``namespace`` (of the whole graph),
+``lockstep`` (simulated time: the plant publishes /clock and waits for each command; the other
+nodes on use_sim_time), ``composed`` (the four nodes in one graph_node process), ``params_file``
+(default: the case's file in share/pneumatic_control/config). Needs launch and launch_ros (a ROS 2
+Jazzy install); without them, ``pneumatic run`` starts the same graph.
+"""
+from launch import LaunchDescription
+from launch.actions import DeclareLaunchArgument
+from launch.conditions import IfCondition, UnlessCondition
+from launch.substitutions import IfElseSubstitution, LaunchConfiguration, PathJoinSubstitution
+from launch_ros.actions import Node
+from launch_ros.parameter_descriptions import ParameterValue
+from launch_ros.substitutions import FindPackageShare
+
+PACKAGE = "pneumatic_control"
+#: The separate executables (each also has its own parameters, below).
+NODES = ("plant_node", "eso_node", "reference_node", "controller_node")
+
+
+def generate_launch_description() -> LaunchDescription:
+    case, lockstep = LaunchConfiguration("case"), LaunchConfiguration("lockstep")
+    sim_time = ParameterValue(lockstep, value_type=bool)
+    shared = {"case": ParameterValue(case, value_type=str)}
+    extra = {
+        "plant_node": {"clock": IfElseSubstitution(lockstep, "lockstep", "realtime")},
+        "eso_node": {"use_sim_time": sim_time},
+        "reference_node": {"use_sim_time": sim_time},
+        "controller_node": {"controller": LaunchConfiguration("controller"), "use_sim_time": sim_time,
+                            "exact_reference": sim_time},
+    }
+    files = [LaunchConfiguration("params_file")]
+    # graph_node: one process, so one set for all four (it keeps the plant off use_sim_time)
+    composed_params = {k: v for d in (shared, *extra.values()) for k, v in d.items()}
+    args = [
+        DeclareLaunchArgument("case", default_value="1", choices=["sim", "1", "2", "3", "4"],
+                              description="scenario whose plant, reference and gains are used"),
+        DeclareLaunchArgument("controller", default_value="bsmc", choices=["bsmc", "pid"],
+                              description="control law"),
+        DeclareLaunchArgument("namespace", default_value="", description="namespace of the graph"),
+        DeclareLaunchArgument("lockstep", default_value="false", choices=["true", "false"],
+                              description="run on simulated time (plant clock:=lockstep, /clock)"),
+        DeclareLaunchArgument("composed", default_value="false", choices=["true", "false"],
+                              description="the four nodes in one graph_node process"),
+        DeclareLaunchArgument("params_file", description="parameters of every node (/**/<node> keys)",
+                              default_value=[PathJoinSubstitution([FindPackageShare(PACKAGE), "config", "case_"]),
+                                             case, ".yaml"]),
+    ]
+    separate = [Node(package=PACKAGE, executable=name, namespace=LaunchConfiguration("namespace"),
+                     parameters=[*files, {**shared, **extra[name]}], output="screen",
+                     condition=UnlessCondition(LaunchConfiguration("composed")))
+                for name in NODES]
+    composed = Node(package=PACKAGE, executable="graph_node", namespace=LaunchConfiguration("namespace"),
+                    parameters=[*files, composed_params], output="screen",
+                    condition=IfCondition(LaunchConfiguration("composed")))
+    return LaunchDescription([*args, *separate, composed])

@@ -1,0 +1,62 @@
+"""``graph_node``: the four nodes of one cylinder in one process (``ros2 run pneumatic_control graph_node``).
+
+The composed graph: ``plant_node``, ``eso_node``, ``reference_node`` and ``controller_node``, the
+same classes as the separate executables, with the same names, parameters and topics, built in
+one process on one rclpy context; one :class:`~pneumatic_control.nodes.hotloop.HotLoop` (one
+wait set, this thread) serves the 200 Hz path of all four and one executor thread their
+parameter services. Messages between them still go through DDS (Fast DDS hands them over inside
+the process, without the network, in the publishing thread), so every subscriber outside -- the
+recorder, ``ros2 topic echo`` -- sees each message once, exactly as from separate processes.
+
+Parameters as for the separate nodes: ``-p name:=value`` applies to every node that declares
+``name`` (``case``, ``rate_hz``, ``preset`` are shared on purpose), ``-p plant_node:seed:=3``
+to one node (rcl matches that prefix against the full node name: without a namespace only), and
+a params file with ``/**/<node>:`` keys (``config/case_*.yaml``) to each node, in a namespace too
+(``-r __ns:=/cyl_a`` moves all four). ``ros2 param set /cyl_a/plant_node ...`` works as usual.
+``use_sim_time`` applies to the three nodes that support it; the plant is the clock and stays on
+its own (``-p clock:=lockstep -p use_sim_time:=true -p exact_reference:=true``: a lockstep graph).
+"""
+from __future__ import annotations
+
+from typing import Any
+
+from pneumatic_control.nodes.controller_node import ControllerNode
+from pneumatic_control.nodes.eso_node import EsoNode
+from pneumatic_control.nodes.params import run_node
+from pneumatic_control.nodes.reference_node import ReferenceNode
+from pneumatic_sim.nodes.plant_node import PlantNode
+
+#: The composed nodes, in the order they are built (the plant waits for its subscribers).
+NODE_CLASSES = (PlantNode, EsoNode, ReferenceNode, ControllerNode)
+
+
+def make_graph(**kwargs: Any) -> list[Any]:
+    """The four nodes of one cylinder (``**kwargs`` go to every ``Node``: ``context=``, ...).
+
+    Raises:
+        UsageError / ValueError: a node refused its parameters (the ones built are destroyed).
+    """
+    from rclpy.parameter import Parameter
+
+    nodes: list[Any] = []
+    try:
+        for cls in NODE_CLASSES:
+            kw = dict(kwargs)
+            if cls is PlantNode:  # use_sim_time for the process is for the others: the plant is the clock
+                kw["parameter_overrides"] = [*kw.get("parameter_overrides", []),
+                                             Parameter("use_sim_time", value=False)]
+            nodes.append(cls(**kw))
+    except BaseException:
+        for n in nodes:
+            n.destroy_node()
+        raise
+    return nodes
+
+
+def main(args: list[str] | None = None) -> int:
+    """Entry point (``python -m pneumatic_control.nodes.graph_node --ros-args ...``)."""
+    return run_node(make_graph, "graph_node", args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,96 @@
+"""launch/pneumatic.launch.py (launch / launch_ros are not on PyPI: what can be checked here is).
+
+With launch_ros importable (a ROS 2 install) the file builds its LaunchDescription. Without it,
+the file is parsed: its arguments and their choices, the executables it starts (installed by
+setup.py) and every parameter it sets, which the node it goes to must declare. That the file is
+installed in share/pneumatic_control/launch: test/ros/test_ros_run_install.py.
+"""
+from __future__ import annotations
+
+import ast
+import importlib.util
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[2]
+LAUNCH = REPO / "launch" / "pneumatic.launch.py"
+ARGUMENTS = {"case", "controller", "namespace", "lockstep", "composed", "params_file"}
+
+
+def _tree() -> ast.Module:
+    return ast.parse(LAUNCH.read_text(), filename=str(LAUNCH))
+
+
+def _calls(name: str) -> list[ast.Call]:
+    return [n for n in ast.walk(_tree()) if isinstance(n, ast.Call)
+            and getattr(n.func, "id", getattr(n.func, "attr", None)) == name]
+
+
+def _kw(call: ast.Call, key: str) -> ast.AST | None:
+    return next((k.value for k in call.keywords if k.arg == key), None)
+
+
+def _assigned(name: str) -> ast.AST:
+    for n in ast.walk(_tree()):
+        if isinstance(n, ast.Assign) and any(getattr(t, "id", None) == name for t in n.targets):
+            return n.value
+    raise AssertionError(f"{name} is not assigned in {LAUNCH.name}")
+
+
+def test_declares_the_arguments_with_the_packages_choices():
+    from pneumatic_control.core.controllers import CONTROLLER_NAMES
+    from pneumatic_control.core.scenarios import SCENARIO_NAMES
+
+    args = {ast.literal_eval(c.args[0]): c for c in _calls("DeclareLaunchArgument")}
+    assert set(args) == ARGUMENTS
+    assert sorted(ast.literal_eval(_kw(args["case"], "choices"))) == sorted(SCENARIO_NAMES)
+    assert sorted(ast.literal_eval(_kw(args["controller"], "choices"))) == sorted(CONTROLLER_NAMES)
+    for name in ("lockstep", "composed"):
+        assert ast.literal_eval(_kw(args[name], "default_value")) == "false"
+    for c in args.values():
+        assert _kw(c, "description") is not None
+
+
+def test_starts_installed_executables():
+    setup = ast.parse((REPO / "setup.py").read_text())
+    installed = next(ast.literal_eval(n.value) for n in ast.walk(setup) if isinstance(n, ast.Assign)
+                     and any(getattr(t, "id", None) == "NODE_EXECUTABLES" for t in n.targets))
+    exes = set(ast.literal_eval(_assigned("NODES"))) | {"graph_node"}
+    assert exes <= set(installed), exes
+    assert [ast.literal_eval(_kw(c, "executable")) for c in _calls("Node")
+            if isinstance(_kw(c, "executable"), ast.Constant)] == ["graph_node"]
+
+
+@pytest.mark.ros
+def test_every_parameter_it_sets_is_declared_by_its_node(ros_context):
+    from rclpy.parameter import Parameter
+
+    from pneumatic_control.nodes.graph_node import NODE_CLASSES
+
+    shared = {k.value for k in _assigned("shared").keys}
+    extra = {k.value: {kk.value for kk in v.keys} for k, v in zip(_assigned("extra").keys, _assigned("extra").values)}
+    classes = {cls.__name__: cls for cls in NODE_CLASSES}
+    by_node = {"plant_node": "PlantNode", "eso_node": "EsoNode", "reference_node": "ReferenceNode",
+               "controller_node": "ControllerNode"}
+    assert set(extra) == set(by_node)
+    for node_name, cls_name in by_node.items():
+        node = classes[cls_name](context=ros_context, parameter_overrides=[Parameter("case", value="1")])
+        try:
+            for name in shared | extra[node_name]:
+                assert node.has_parameter(name), f"{node_name} has no parameter {name}"
+        finally:
+            node.destroy_node()
+
+
+def test_builds_a_launch_description_where_launch_ros_is_installed():
+    if importlib.util.find_spec("launch_ros") is None:
+        pytest.skip("launch_ros is not installed here (not on PyPI); the file is checked by parsing")
+    from launch import LaunchDescription
+
+    spec = importlib.util.spec_from_file_location("pneumatic_launch", LAUNCH)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    ld = mod.generate_launch_description()
+    assert isinstance(ld, LaunchDescription)
+    assert {a.name for a in ld.get_launch_arguments()} == ARGUMENTS

@@ -1,0 +1,67 @@
+"""The composed graph (graph_node: the four nodes in one process, one hot loop) over real DDS:
+the same node names, parameters and topics as four processes, every message seen once outside."""
+from __future__ import annotations
+
+import pytest
+from rclpy.parameter import Parameter
+
+from pneumatic_control.harness import run_graph
+from pneumatic_control.nodes.graph_node import NODE_CLASSES, make_graph
+from pneumatic_msgs_py import topics as tp
+from rostest_helpers import REPO, child_env
+
+pytestmark = pytest.mark.ros
+
+PUBLISHERS = {"measurement": "plant_node", "plant/truth": "plant_node", "plant/timing": "plant_node",
+              "estimate": "eso_node", "reference": "reference_node", "valve_command": "controller_node",
+              "controller/diagnostics": "controller_node"}
+
+
+def test_composed_graph_runs_in_real_time_with_the_same_topics(domain_id, tmp_path):
+    res = run_graph("1", "bsmc", duration=3.0, seed=3, composed=True, namespace="/cyl_c",
+                    env=child_env(domain_id), log_dir=tmp_path)
+    assert [n.name for n in res.nodes] == ["graph_node"] and res.composed
+    assert not res.nodes[0].traceback, open(res.nodes[0].log).read()[-3000:]
+    n = 600
+    for name, pub in PUBLISHERS.items():
+        st = res.topics[name]
+        assert st.name == f"/cyl_c/{name}" and st.publishers == [pub], st
+        assert st.type_names == [tp.TOPICS_BY_NAME[name].type_name], st
+        # every message once: not lost, not doubled by the in-process hand-over
+        assert st.count == n, st
+    assert res.topics["measurement"].rate_hz == pytest.approx(200.0, rel=0.05)  # real time
+    assert res.timing["missing_samples"] == 0
+    assert res.metrics["max_error_m"] < 0.01  # tracks the 200 mm sine (the figures: bench_loop.py)
+
+
+@pytest.mark.parametrize("yaml", ["case_3.yaml"])
+def test_composed_nodes_take_their_parameters_like_separate_ones(ros_context, yaml):
+    """One params file with /**/<node> sections sets each node; a shared name sets all of them."""
+    path = REPO / "config" / yaml
+    import rclpy
+    from rclpy.context import Context
+
+    ctx = Context()
+    rclpy.init(context=ctx, args=["graph_node", "--ros-args", "--params-file", str(path),
+                                  "-p", "duration:=2.5", "-r", "__ns:=/cyl_b"], domain_id=ros_context.get_domain_id())
+    try:
+        nodes = make_graph(context=ctx)
+        try:
+            assert [n.get_fully_qualified_name() for n in nodes] == [
+                f"/cyl_b/{cls.__name__.replace('Node', '').lower()}_node" for cls in NODE_CLASSES]
+            assert {n.get_parameter("case").value for n in nodes} == {"3"}
+            plant = nodes[0]
+            assert plant.get_parameter("duration").value == 2.5  # global -p, only the plant declares it
+            assert not any(n.has_parameter("duration") for n in nodes[1:])
+            (r,) = nodes[3].set_parameters([Parameter("bsmc.k3", value=80.0)])  # one node's gain
+            assert r.successful and nodes[3].ctl.gains["k3"] == 80.0
+        finally:
+            for n in nodes:
+                n.destroy_node()
+    finally:
+        rclpy.try_shutdown(context=ctx)
+
+
+def test_a_refused_parameter_destroys_the_nodes_already_built(ros_context):
+    with pytest.raises(ValueError, match="controller = 'lqr' is not one of"):
+        make_graph(context=ros_context, parameter_overrides=[Parameter("controller", value="lqr")])
