@@ -1,6 +1,6 @@
 """One cylinder's graph: ``ros2 launch pneumatic_control pneumatic.launch.py [arg:=value ...]``.
 
-Arguments: ``case`` (sim, 1-4), ``controller`` (bsmc, pid), ``namespace`` (of the whole graph),
+Arguments: ``case`` (sim, 1-4, ident), ``controller`` (bsmc, pid), ``namespace`` (of the whole graph),
 ``lockstep`` (simulated time: the plant publishes /clock and waits for each command; the other
 nodes on use_sim_time), ``composed`` (the four nodes in one graph_node process), ``params_file``
 (default: the case's file in share/pneumatic_control/config). Needs launch and launch_ros (a ROS 2
@@ -34,7 +34,7 @@ def generate_launch_description() -> LaunchDescription:
     # graph_node: one process, so one set for all four (it keeps the plant off use_sim_time)
     composed_params = {k: v for d in (shared, *extra.values()) for k, v in d.items()}
     args = [
-        DeclareLaunchArgument("case", default_value="1", choices=["sim", "1", "2", "3", "4"],
+        DeclareLaunchArgument("case", default_value="1", choices=["sim", "1", "2", "3", "4", "ident"],
                               description="scenario whose plant, reference and gains are used"),
         DeclareLaunchArgument("controller", default_value="bsmc", choices=["bsmc", "pid"],
                               description="control law"),
