@@ -7,7 +7,7 @@ voltage (V), held over a sample (zero-order hold). ``P`` is :meth:`PlantParams.t
 Mechanics (Eq. 1, with the rod's cross-section under ambient pressure in the ``gas`` model)::
 
     m dv/dt = p1 A1 - p2 A2 - p_atm (A1 - A2) - b v - F_f(v, F) - F_L(t)
-    F_L(t)  = F_load + F_dist sin(2 pi f_dist t)                          (Sec. 4.1, 4.4)
+    F_L(t)  = F_load + F_dist sin(2 pi f_dist t) + F_step [t > t_step]    (Sec. 4.1, 4.4)
 
 Friction ``F_f``: Stribeck curve ``(Fc + (Fs - Fc) exp(-(v/vs)^2)) sign(v)`` with a Karnopp stick
 band ``|v| < v_stick``: inside it the piston sticks while the other forces stay below ``Fs``. The
@@ -90,6 +90,8 @@ _G = IDX["paper_flow_gain"]
 _FLOAD = IDX["load_force"]
 _FDIST = IDX["disturbance_amplitude"]
 _FDIST_HZ = IDX["disturbance_frequency"]
+_FSTEP = IDX["load_step_force"]
+_TSTEP = IDX["load_step_time"]
 _FLOW_K = IDX["_flow_coefficient"]
 
 #: Time constant with which a stuck piston's residual velocity decays inside the stick band, s.
@@ -193,10 +195,14 @@ def paper_volume_flows(p1: float, p2: float, xv: float, P: np.ndarray) -> tuple:
 
 @jit
 def load_force(t: float, P: np.ndarray) -> float:
-    """External force opposing extension at time ``t``, N."""
-    if P[_FDIST] == 0.0:
-        return P[_FLOAD]
-    return P[_FLOAD] + P[_FDIST] * math.sin(_TWO_PI * P[_FDIST_HZ] * t)
+    """External force opposing extension at time ``t``, N: constant load, the sinusoidal
+    disturbance and the load step (acting for ``t > load_step_time``)."""
+    f = P[_FLOAD]
+    if P[_FDIST] != 0.0:
+        f += P[_FDIST] * math.sin(_TWO_PI * P[_FDIST_HZ] * t)
+    if P[_FSTEP] != 0.0 and t > P[_TSTEP]:
+        f += P[_FSTEP]
+    return f
 
 
 @jit

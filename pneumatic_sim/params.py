@@ -89,6 +89,9 @@ class PlantParams:
     load_force: float = 0.0  #: constant external force opposing extension, N
     disturbance_amplitude: float = 0.0  #: sinusoidal force amplitude, N (Sec. 4.1: 500 N)
     disturbance_frequency: float = 2.0  #: Hz (Sec. 4.1: 500 sin(4 pi t) N -> 2 Hz)
+    #: step added to the load from ``load_step_time`` on, N (a payload picked up; 0 = none).
+    load_step_force: float = 0.0
+    load_step_time: float = 0.0  #: s, when ``load_step_force`` starts to act
     # --- sensors ----------------------------------------------------------------------------
     encoder_lines_per_m: float = 200.0 / 0.0254  #: 200 lines per inch (Sec. 4.3)
     encoder_quadrature: bool = False  #: x4 decoding: 0.03175 mm per count instead of 0.127 mm
@@ -115,7 +118,8 @@ class PlantParams:
             if getattr(self, name) <= 0.0:
                 raise PlantError(f"plant parameter {name} must be > 0, got {getattr(self, name)}")
         nonneg = ("rod_diameter", "viscous_friction", "coulomb_friction", "static_friction",
-                  "leakage_fraction", "dead_zone", "internal_leakage", "pressure_noise_std", "disturbance_frequency")
+                  "leakage_fraction", "dead_zone", "internal_leakage", "pressure_noise_std", "disturbance_frequency",
+                  "load_step_time")
         for name in nonneg:
             if getattr(self, name) < 0.0:
                 raise PlantError(f"plant parameter {name} must be >= 0, got {getattr(self, name)}")

@@ -17,6 +17,7 @@ from pneumatic_control.errors import PneumaticError, report
 #: Modules that contribute subcommands, in ``--help`` order.
 SUBCOMMAND_MODULES = (
     "pneumatic_control.cli.sim",  # simulate, compare, tune
+    "pneumatic_control.cli.robustness",  # robustness (mismatch study)
     "pneumatic_control.cli.run",  # run (headless ROS graph)
     "pneumatic_control.cli.bag",  # record, replay, analyze, recover
     "pneumatic_control.cli.identify",  # identify

@@ -1,8 +1,9 @@
 """Figures of one run, after the paper's Figs. 4-10 (matplotlib, no display needed)."""
 from __future__ import annotations
 
+import math
 from pathlib import Path
-from typing import Mapping
+from typing import Mapping, Sequence
 
 import numpy as np
 
@@ -89,3 +90,46 @@ def check_figure_path(path: Path | None, *, force: bool, option: str = "--plot")
         raise UsageError(f"{option} must end in .png, .pdf or .svg, got {path}")
     if path.exists() and not force:
         raise UsageError(f"{path} exists; not overwriting it (pass --force)")
+
+
+def plot_robustness(path: str | Path, rows: list[dict], controllers: Sequence[str], *, title: str) -> Path:
+    """Write a PNG: one panel per factor of the one-at-a-time ``rows``
+    (``core.robustness.row_table``), RMSE (mm, log scale) against the factor's value with the
+    case's nominal run at its nominal value; one colour per case, solid BSMC, dashed PID, a cross
+    on each unstable run."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from pneumatic_control.core.robustness import FACTORS, UNIT_TEXT
+    from pneumatic_control.core.scenarios import get_scenario
+
+    factors = list(dict.fromkeys(r["factor"] for r in rows if r["factor"]))
+    cases = list(dict.fromkeys(r["case"] for r in rows))
+    cols = min(3, max(1, len(factors)))
+    nrow = max(1, math.ceil(len(factors) / cols))
+    fig, axes = plt.subplots(nrow, cols, figsize=(4.6 * cols, 3.4 * nrow), squeeze=False)
+    for a, name in zip(axes.ravel(), factors):
+        f = FACTORS[name]
+        for ci, case in enumerate(cases):
+            nominal = next(r for r in rows if r["case"] == case and r["factor"] is None)
+            mine = [r for r in rows if r["case"] == case and r["factor"] == name]
+            pts = sorted([(f.nominal(get_scenario(case).plant), nominal)] + [(r["value"], r) for r in mine],
+                         key=lambda x: x[0])
+            for ctl in controllers:
+                x = [v for v, _ in pts]
+                y = [r[ctl]["rmse_m"] * 1e3 for _, r in pts]
+                a.plot(x, y, marker="o", ms=3, color=f"C{ci}", ls="-" if ctl == "bsmc" else "--",
+                       label=f"case {case} {ctl}")
+                bad = [(v, r[ctl]["rmse_m"] * 1e3) for v, r in pts if r[ctl]["flags"]]
+                if bad:
+                    a.plot(*zip(*bad), ls="none", marker="x", ms=8, color=f"C{ci}")
+        a.set_yscale("log")
+        a.set_xlabel(f"{name} ({UNIT_TEXT[f.unit]})")
+        a.set_ylabel("RMSE, mm")
+        a.grid(alpha=0.3, which="both")
+    for a in axes.ravel()[len(factors):]:
+        a.set_visible(False)
+    axes.ravel()[0].legend(fontsize=7, ncol=2)
+    return save_figure(fig, path, title + " (x: flagged unstable)")

@@ -65,6 +65,7 @@ _UMAX = IDX["u_max"]
 _Y0 = IDX["initial_position"]
 _A1 = IDX["_area_1"]
 _A2 = IDX["_area_2"]
+_HALF = IDX["_half_stroke"]
 #: ``model=`` / ``models=`` value: the design model is the scenario's plant (the default).
 NOMINAL = "nominal"
 #: ``model=`` / ``models=`` value: the design model is the simulated plant itself.
@@ -96,7 +97,8 @@ def closed_loop(P: np.ndarray, PM: np.ndarray, ref_kind: int, ref_p: np.ndarray,
                 gains: np.ndarray, L: np.ndarray, noise: np.ndarray, n: int, dt: float,
                 substeps: int, out: np.ndarray, truth: bool = True, latency: float = 0.0) -> None:
     """Run ``n`` samples; row ``k`` of ``out`` (columns :data:`COLUMNS`) is sample ``k``.
-    With ``truth=False`` the plant's true-state columns (15-25) are left unset (batch runs).
+    With ``truth=False`` the plant's true-state columns (16-25) are left unset (batch runs);
+    column 15, the true position, is always set.
 
     ``latency`` (s, ``0 <= latency <= dt``) is the time from the sample instant ``t_k`` to the
     valve receiving the command ``u_k`` computed from it: over ``[t_k, t_k + latency]`` the
@@ -150,13 +152,13 @@ def closed_loop(P: np.ndarray, PM: np.ndarray, ref_kind: int, ref_p: np.ndarray,
         row[12] = z[2]
         row[13] = z[3]
         row[14] = lumped_force(PM, p1m, p2m, z[1], z[2])
+        row[15] = x[0]  # true position (also in batch runs: the end-stop check needs it)
         if truth:  # the plant's true state at t_k, with u_k in force (u_{k-1} with latency)
             u_now = us if latency <= 0.0 else u_prev
             dyn.dynamics(t, x, u_now, P, dx)
             f_load = dyn.load_force(t, P)
             f_ext = dyn.pressure_force(x[2], x[3], P) - f_load
             ff, _ = dyn.friction_and_accel(x[1], f_ext, P)
-            row[15] = x[0]
             row[16] = x[1]
             row[17] = dx[1]
             row[18] = x[2]
@@ -193,9 +195,61 @@ def closed_loop(P: np.ndarray, PM: np.ndarray, ref_kind: int, ref_p: np.ndarray,
             eso_mod.eso_update(z, ym, bu, r1m, r2m, L, dt, eso_mod.PREDICTION_SUBSTEPS)
 
 
+#: Tracking-error amplitude (m) an oscillation must exceed on both sides to count
+#: (:func:`oscillation_rate`): 1 mm, 8 encoder lines, 4x the BSMC's nominal RMSE of case 1.
+OSCILLATION_AMPLITUDE = 1.0e-3
+#: Window (s) of :func:`oscillation_rate`.
+OSCILLATION_WINDOW = 1.0
+
+
 @jit
-def _metrics_row(out: np.ndarray, n: int, umax: float, res: np.ndarray) -> None:
-    """(rmse, mae, max |e|, saturation fraction, paper rmse) of one run into ``res``."""
+def oscillation_rate(out: np.ndarray, start: int, n: int, dt: float, amplitude: float,
+                     window: float) -> float:
+    """How steadily the tracking error (``position - ref_position`` of ``out``) oscillates over
+    samples ``start .. n-1``: the fewest full cycles per second (Hz) in any ``window`` s of it.
+
+    A full cycle is the error swinging from above ``+amplitude`` to below ``-amplitude`` and back;
+    each crossing of the band counts half a cycle in the window where it completes, motion inside
+    the band counts nothing. The minimum over consecutive windows (a remainder shorter than a
+    window is dropped; a span shorter than one window is one window) is high only if the
+    oscillation never stops: transients after a step or a load change leave some window quiet.
+    """
+    w = max(1, int(round(window / dt)))
+    if n - start < w:
+        w = max(1, n - start)
+    side = 0
+    half = 0
+    fewest = 1.0e300
+    for k in range(start, n):
+        e = out[k, 1] - out[k, 4]
+        if e >= amplitude and side != 1:
+            half += 1 if side == -1 else 0
+            side = 1
+        elif e <= -amplitude and side != -1:
+            half += 1 if side == 1 else 0
+            side = -1
+        if (k - start + 1) % w == 0:
+            fewest = min(fewest, 0.5 * half / (w * dt))
+            half = 0
+    return fewest if fewest < 1.0e300 else 0.0
+
+
+@jit
+def end_stop_margin(out: np.ndarray, n: int, half_stroke: float) -> float:
+    """Smallest distance (m) of the true position (column ``true_position``) from an end stop
+    at the sample instants; 0 = the piston was on a stop."""
+    m = half_stroke
+    for k in range(n):
+        d = half_stroke - abs(out[k, 15])
+        if d < m:
+            m = d
+    return max(m, 0.0)
+
+
+@jit
+def _metrics_row(out: np.ndarray, n: int, P: np.ndarray, dt: float, res: np.ndarray) -> None:
+    """The :data:`BATCH_METRICS` of one run into ``res``."""
+    umax = P[_UMAX]
     s2 = 0.0
     s1 = 0.0
     mx = 0.0
@@ -219,9 +273,15 @@ def _metrics_row(out: np.ndarray, n: int, umax: float, res: np.ndarray) -> None:
     res[2] = mx
     res[3] = sat / n
     res[4] = math.sqrt(v / n)
+    res[5] = oscillation_rate(out, n // 2, n, dt, OSCILLATION_AMPLITUDE, OSCILLATION_WINDOW)
+    res[6] = end_stop_margin(out, n, P[_HALF])
 
 
-BATCH_METRICS = ("rmse_m", "mae_m", "max_error_m", "saturation_fraction", "paper_rmse_m")
+#: Metrics of every batch row (m, 1, Hz). ``oscillation_hz``: :func:`oscillation_rate` over the
+#: second half of the run (after the start-up transient) in 1 s windows; ``end_stop_margin_m``:
+#: :func:`end_stop_margin`.
+BATCH_METRICS = ("rmse_m", "mae_m", "max_error_m", "saturation_fraction", "paper_rmse_m",
+                 "oscillation_hz", "end_stop_margin_m")
 
 
 @pjit
@@ -232,7 +292,7 @@ def _batch(P: np.ndarray, PM: np.ndarray, ref_kind: int, ref_p: np.ndarray, ctrl
         out = np.empty((n, N_COLS))
         closed_loop(P[i], PM[i], ref_kind, ref_p, ctrl, G[i], L[i], noise, n, dt, substeps, out,
                     False, latency)
-        _metrics_row(out, n, P[i, _UMAX], res[i])
+        _metrics_row(out, n, P[i], dt, res[i])
 
 
 @dataclass
@@ -336,6 +396,9 @@ def simulate(scenario: Scenario, controller: str = "bsmc", *, preset: str | None
                     plant_p, model)
     res.metrics = tracking_metrics(out[:, COL["t"]], out[:, COL["position"]], out[:, COL["ref_position"]],
                                    out[:, COL["voltage"]], u_max=plant_p.u_max)
+    res.metrics["oscillation_hz"] = oscillation_rate(out, n // 2, n, scenario.dt, OSCILLATION_AMPLITUDE,
+                                                     OSCILLATION_WINDOW)
+    res.metrics["end_stop_margin_m"] = end_stop_margin(out, n, plant_p.half_stroke)
     return res
 
 

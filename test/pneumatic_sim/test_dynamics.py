@@ -125,6 +125,12 @@ def test_load_force_sinusoid():
     np.testing.assert_allclose(dyn.load_force(0.125, p), 40.0 + 500.0)  # sin(4 pi * 0.125) = 1
 
 
+@pytest.mark.parametrize("t, force", [(0.0, 40.0), (2.0, 40.0), (2.0 + 1e-9, 240.0), (5.0, 240.0)])
+def test_load_step_acts_after_its_time(t, force):
+    p = PlantParams(load_force=40.0, load_step_force=200.0, load_step_time=2.0).to_array()
+    assert dyn.load_force(t, p) == force
+
+
 def test_equilibrium_balances_forces():
     p = plant_preset("paper-experiment").replace(load_force=40.0)
     a = p.to_array()

@@ -1,0 +1,79 @@
+"""``pneumatic robustness`` from the command line, as a user runs it (issue 8, point 1)."""
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from test.pneumatic_control.cli.test_cli_sim import run
+
+SHORT = ("--cases", "1", "--duration", "2", "--monte-carlo", "3")
+
+
+@pytest.fixture
+def envelope(tmp_path):
+    f = tmp_path / "env.yaml"
+    f.write_text("one_at_a_time:\n  mass: [2]\n  supply_pressure: [5]\nmonte_carlo:\n  mass: [0.8, 1.2]\n")
+    return str(f)
+
+
+def test_table_with_progress_and_plot(tmp_path, envelope):
+    png = tmp_path / "rob.png"
+    r = run("robustness", *SHORT, "--envelope", envelope, "--plot", str(png))
+    assert r.returncode == 0, r.stderr
+    lines = r.stdout.splitlines()
+    assert "| 1 | mass x2 |" in r.stdout and "| 1 | supply 5 MPa |" in r.stdout
+    assert sum(1 for x in lines if x.startswith("| 1 | ")) == 3 + 2  # 3 rows + 2 Monte Carlo lines
+    assert "bsmc RMSE mm" in r.stdout and "p95 x nominal" in r.stdout and "mass x0.8-1.2 (log-uniform)" in r.stdout
+    assert "robustness: case 1 bsmc: 6 runs" in r.stderr and "(2/2," in r.stderr
+    assert png.stat().st_size > 20_000
+
+
+def test_json_has_every_figure(envelope):
+    r = run("robustness", *SHORT, "--envelope", envelope, "--controllers", "bsmc", "--json", "--quiet")
+    assert r.returncode == 0, r.stderr
+    assert r.stderr == ""
+    out = json.loads(r.stdout)
+    assert out["design_model"] == "nominal" and out["controllers"] == ["bsmc"]
+    assert [x["row"] for x in out["one_at_a_time"]] == ["nominal", "mass x2", "supply 5 MPa"]
+    assert set(out["one_at_a_time"][1]["bsmc"]) >= {"rmse_m", "max_error_m", "saturation_fraction",
+                                                    "x_nominal", "flags"}
+    mc = out["monte_carlo"]
+    assert mc["n"] == 3 and len(mc["draws"]["mass"]) == 3 and len(mc["runs"]["1"]["bsmc"]["rmse_m"]) == 3
+    assert mc["summary"]["1"]["bsmc"]["p95_over_nominal"] > 0
+    assert out["thresholds"]["saturation_flag"] == 0.05
+
+
+@pytest.mark.parametrize("args, message", [
+    (("--cases", "9"), "unknown case"),
+    (("--cases", ","), "--cases is empty"),
+    (("--controllers", "lqr"), "--controllers: unknown lqr; choose from bsmc, pid"),
+    (("--monte-carlo", "-1"), "--monte-carlo must be within 0 .. 100000"),
+    (("--monte-carlo", "many"), "invalid int value"),
+    (("--latency", "0.02"), "must be within 0 .. 0.005 s"),
+    (("--duration", "-2"), "finite number > 0"),
+    (("--bsmc-preset", "nope"), "unknown bsmc preset 'nope'"),
+    (("--model", "exact"), "invalid choice"),
+    (("--envelope", "/nonexistent/env.yaml"), "cannot read envelope file /nonexistent/env.yaml"),
+])
+def test_bad_input_one_line_exit_2(args, message):
+    r = run("robustness", "--duration", "1", "--monte-carlo", "0", "--quiet", *args)
+    assert r.returncode == 2, r.stdout
+    assert message in r.stderr
+    assert "Traceback" not in r.stderr
+    assert len(r.stderr.strip().splitlines()) <= 2  # argparse adds a usage line
+
+
+@pytest.mark.parametrize("text, message", [
+    ("one_at_a_time:\n  mass: [0.5\n", "not valid YAML at line"),
+    ("one_at_a_time:\n  payload: [2]\n", "unknown factor 'payload'"),
+    ("monte_carlo:\n  mass: [3, 1]\n", "monte_carlo.mass: low 3 > high 1"),
+    ("- mass\n", "expected a mapping"),
+])
+def test_bad_envelope_file_one_line_exit_2(tmp_path, text, message):
+    f = tmp_path / "env.yaml"
+    f.write_text(text)
+    r = run("robustness", "--duration", "1", "--quiet", "--envelope", str(f))
+    assert r.returncode == 2
+    assert message in r.stderr and str(f) in r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1
