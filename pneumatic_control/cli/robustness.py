@@ -93,6 +93,12 @@ def _ranges_text(envelope: Any) -> str:
     return ", ".join(parts)
 
 
+def _model_text(args: argparse.Namespace, res: Any) -> str:
+    if args.model_file is not None:
+        return f"{args.model_file} (every case)"
+    return {"nominal": "nominal (each case's plant)", "matched": "matched (each true plant)"}[res.model]
+
+
 def _header(args: argparse.Namespace, res: Any) -> list[str]:
     from pneumatic_control.core import robustness as rb
 
@@ -100,7 +106,7 @@ def _header(args: argparse.Namespace, res: Any) -> list[str]:
     return [
         f"pneumatic robustness --cases {','.join(res.cases)} --controllers {','.join(res.controllers)} "
         f"--monte-carlo {args.monte_carlo} --seed {args.seed}   ({machine()})",
-        f"design model: {res.model} ({'each case plant' if res.model == 'nominal' else res.model}); "
+        f"design model: {_model_text(args, res)}; "
         f"gains: {presets}; command latency {1e3 * res.latency:g} ms; seed {res.seed} "
         f"(noise and draws); {res.wall_time_s:.1f} s wall, load average {res.load_average:.2f} (1 min) "
         "at the start",
@@ -119,7 +125,7 @@ def study_json(res: Any) -> dict[str, Any]:
                              for x in v[res.mc_slice()]] for k, v in m.items()}
                    for ctl, m in per.items()} for case, per in res.runs.items()}
     return {"cases": list(res.cases), "controllers": list(res.controllers), "presets": res.presets,
-            "design_model": res.model, "seed": res.seed, "latency_s": res.latency,
+            "design_model": res.model, "model_file": res.model_file, "seed": res.seed, "latency_s": res.latency,
             "duration_s": res.duration, "envelope": res.envelope.to_dict(),
             "thresholds": {"oscillation_amplitude_m": rb.OSCILLATION_AMPLITUDE,
                            "oscillation_flag_hz": rb.OSCILLATION_FLAG_HZ,
@@ -132,7 +138,15 @@ def study_json(res: Any) -> dict[str, Any]:
 
 
 def _design_model(args: argparse.Namespace) -> Any:
-    return args.model
+    """``--model-file`` (one design model for every case), else ``--model`` (nominal / matched)."""
+    if args.model_file is None:
+        return args.model
+    if args.model != "nominal":
+        raise UsageError("--model-file and --model matched exclude each other")
+    from pneumatic_control.core.model import DesignModel
+    from pneumatic_control.core.model_file import load_model_file
+
+    return DesignModel(load_model_file(args.model_file))
 
 
 def cmd_robustness(args: argparse.Namespace) -> int:
@@ -149,6 +163,7 @@ def cmd_robustness(args: argparse.Namespace) -> int:
     res = rb.run_study(cases, controllers, envelope, n_monte_carlo=args.monte_carlo, seed=args.seed,
                        presets=presets, model=_design_model(args), latency=args.latency,
                        duration=args.duration, progress=log)
+    res.model_file = str(args.model_file) if args.model_file else None
     if args.plot:
         from pneumatic_control.cli.plotting import plot_robustness
 
@@ -180,7 +195,7 @@ def _latency(text: str) -> float:
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    from pneumatic_control.cli.sim import _positive_float
+    from pneumatic_control.cli.sim import _positive_float, add_model_file_argument
     from pneumatic_control.core.simulate import MATCHED, NOMINAL
 
     p = sub.add_parser(
@@ -201,6 +216,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--pid-preset", default=None, help="PID gain preset (default: the case's, 200hz)")
     p.add_argument("--model", choices=(NOMINAL, MATCHED), default=NOMINAL,
                    help="design model: nominal (the case's plant, default) or matched (each true plant)")
+    add_model_file_argument(p)
     p.add_argument("--latency", type=_latency, default=0.0, metavar="S",
                    help="command latency, 0 .. 0.005 s (default 0; 0.005 = every command one sample late)")
     p.add_argument("--duration", type=_positive_float, default=None, metavar="S",

@@ -52,6 +52,7 @@ FIELD_RANGES: dict[str, tuple[float, float, str]] = {
     "dead_zone": (0.0, 100.0, "V"), "internal_leakage": (0.0, 1e-6, "m^3/(s Pa)"),
     "paper_flow_gain": (1e-12, 1e-3, "m^3/(s V sqrt(Pa))"), "load_force": (-1e5, 1e5, "N"),
     "disturbance_amplitude": (0.0, 1e5, "N"), "disturbance_frequency": (0.0, 1e3, "Hz"),
+    "load_step_force": (-1e5, 1e5, "N"), "load_step_time": (0.0, 1e6, "s"),
     "encoder_lines_per_m": (1.0, 1e9, "1/m"), "pressure_noise_std": (0.0, 1e6, "Pa"),
     "initial_position": (-5.0, 5.0, "m"),
 }

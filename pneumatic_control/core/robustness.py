@@ -255,6 +255,7 @@ class StudyResult:
     runs: dict[str, dict[str, dict[str, np.ndarray]]] = field(default_factory=dict)
     wall_time_s: float = 0.0
     load_average: float = math.nan  #: the machine's 1-minute load average when the study started
+    model_file: str | None = None  #: the model file of ``model`` (set by the CLI), if any
 
     @property
     def n_rows(self) -> int:
@@ -284,7 +285,7 @@ def run_study(cases: Sequence[str], controllers: Sequence[str], envelope: Envelo
     if n_monte_carlo < 0:
         raise UsageError(f"Monte Carlo size must be >= 0, got {n_monte_carlo}")
     draws = draw_factors(envelope, n_monte_carlo, seed) if n_monte_carlo and envelope.monte_carlo else {}
-    label = model if isinstance(model, str) else "given"
+    label = model if isinstance(model, str) else "model file"
     res = StudyResult(tuple(cases), tuple(controllers), envelope, draws, dict(presets or {}), seed,
                       latency, duration, label)
     res.load_average = os.getloadavg()[0]

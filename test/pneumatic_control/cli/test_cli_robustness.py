@@ -55,6 +55,8 @@ def test_json_has_every_figure(envelope):
     (("--bsmc-preset", "nope"), "unknown bsmc preset 'nope'"),
     (("--model", "exact"), "invalid choice"),
     (("--envelope", "/nonexistent/env.yaml"), "cannot read envelope file /nonexistent/env.yaml"),
+    (("--model-file", "/nonexistent/plant.yaml"), "/nonexistent/plant.yaml"),
+    (("--model-file", "x.yaml", "--model", "matched"), "--model-file and --model matched exclude each other"),
 ])
 def test_bad_input_one_line_exit_2(args, message):
     r = run("robustness", "--duration", "1", "--monte-carlo", "0", "--quiet", *args)
@@ -77,3 +79,22 @@ def test_bad_envelope_file_one_line_exit_2(tmp_path, text, message):
     assert r.returncode == 2
     assert message in r.stderr and str(f) in r.stderr
     assert len(r.stderr.strip().splitlines()) == 1
+
+
+def test_model_file_is_the_design_model_of_every_case(tmp_path):
+    """A model file that says the supply is 5 MPa makes a 5 MPa row a matched run (the row equals
+    `simulate --plant-set supply... --model-file`)."""
+    f = tmp_path / "plant.yaml"
+    f.write_text("base: case:1\nparameters:\n  supply_pressure: 5.101325e+06\n")
+    env = tmp_path / "env.yaml"
+    env.write_text("one_at_a_time:\n  supply_pressure: [5]\n")
+    r = run("robustness", "--cases", "1", "--controllers", "bsmc", "--duration", "2", "--monte-carlo", "0",
+            "--envelope", str(env), "--model-file", str(f), "--json", "--quiet")
+    assert r.returncode == 0, r.stderr
+    out = json.loads(r.stdout)
+    assert out["model_file"] == str(f) and out["design_model"] == "model file"
+    s = run("simulate", "--case", "1", "--duration", "2", "--plant-set", "supply_pressure=5.101325e6",
+            "--model-file", str(f), "--json")
+    assert s.returncode == 0, s.stderr
+    want = json.loads(s.stdout)["metrics"]["rmse_m"]  # (the batch sums in the kernel: equal to 1e-12)
+    assert out["one_at_a_time"][1]["bsmc"]["rmse_m"] == pytest.approx(want, rel=1e-12)
