@@ -24,7 +24,9 @@ from dataclasses import dataclass, field
 from typing import Any, Sequence
 
 from builtin_interfaces.msg import Time as TimeMsg
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from diagnostic_msgs.msg import DiagnosticArray
+from rclpy.duration import Duration
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, LivelinessPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 
 from pneumatic_msgs_py.samples import (
@@ -38,12 +40,40 @@ RATE_HZ = 200.0
 #: depth (0.5 s at 200 Hz) lets a node whose thread stalls (a loaded or virtual machine: stalls of
 #: 50-150 ms are seen on the development VM) work through the backlog instead of losing samples;
 #: with 10, such a stall dropped measurements and restarted the observer.
+#:
+#: Deadline and liveliness (the health of the link, issue 7): every publisher *offers* and every
+#: node *requests* a deadline of :data:`DEADLINE_S` (5 periods) and automatic liveliness with a
+#: lease of :data:`LIVELINESS_LEASE_S`, so a subscriber learns from DDS that its input stopped
+#: (``deadline`` event) or that its publisher's process is gone or stopped (``liveliness`` event).
+#: Both ends must carry them: a subscriber that requests a deadline gets *nothing* from a
+#: publisher that offers none. Tools that only listen (recorder, monitor) request neither, which
+#: matches any publisher; the replayer publishes with this profile (:func:`control_qos`).
+DEADLINE_S = 0.025
+LIVELINESS_LEASE_S = 1.0
 CONTROL_QOS = QoSProfile(
     history=HistoryPolicy.KEEP_LAST,
     depth=100,
     reliability=ReliabilityPolicy.RELIABLE,
     durability=DurabilityPolicy.VOLATILE,
+    deadline=Duration(nanoseconds=int(DEADLINE_S * 1e9)),
+    liveliness=LivelinessPolicy.AUTOMATIC,
+    liveliness_lease_duration=Duration(nanoseconds=int(LIVELINESS_LEASE_S * 1e9)),
 )
+
+
+def control_qos(*, depth: int) -> QoSProfile:
+    """:data:`CONTROL_QOS` with another history depth (deadline and liveliness kept)."""
+    q = CONTROL_QOS
+    return QoSProfile(history=q.history, depth=int(depth), reliability=q.reliability,
+                      durability=q.durability, deadline=q.deadline, liveliness=q.liveliness,
+                      liveliness_lease_duration=q.liveliness_lease_duration)
+
+
+def listener_qos(*, depth: int) -> QoSProfile:
+    """A profile that matches every publisher of a 200 Hz topic and asks for no deadline or
+    liveliness (the recorder's and the harness monitor's: they listen, they do not act)."""
+    q = CONTROL_QOS
+    return QoSProfile(history=q.history, depth=int(depth), reliability=q.reliability, durability=q.durability)
 
 
 @dataclass(frozen=True)
@@ -116,6 +146,23 @@ DIAGNOSTIC_FIELDS: dict[str, tuple[tuple[str, str], ...]] = {
 TOPICS: tuple[Topic, ...] = (
     MEASUREMENT, TRUTH, TIMING, ESTIMATE, REFERENCE, VALVE_COMMAND, CONTROLLER_DIAGNOSTICS)
 TOPICS_BY_NAME: dict[str, Topic] = {t.name: t for t in TOPICS}
+
+@dataclass(frozen=True)
+class DiagnosticsTopic:
+    """``/diagnostics``: the ROS-wide health topic (rqt_robot_monitor, Foxglove, the aggregator)."""
+
+    name: str = "/diagnostics"  #: absolute: one topic for the whole ROS graph, by convention
+    type_name: str = "diagnostic_msgs/msg/DiagnosticArray"
+    msg_type: type = DiagnosticArray
+    #: as diagnostic_updater's publisher (reliable, volatile; a little deeper than its depth 1)
+    qos: QoSProfile = field(default_factory=lambda: QoSProfile(
+        history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE,
+        durability=DurabilityPolicy.VOLATILE))
+    rate_hz: float = 1.0
+
+
+#: Every node's health, one DiagnosticStatus per node and task, 1 Hz (pneumatic_control.nodes.diagnostics).
+DIAGNOSTICS = DiagnosticsTopic()
 
 #: ``/clock`` (rosgraph_msgs/msg/Clock): published by ``plant_node`` with ``clock:=lockstep``
 #: (sample ``k``'s stamp, just before measurement ``k``) and by ``pneumatic replay --clock``.
@@ -205,5 +252,6 @@ def markdown_table() -> str:
         else:
             f = ", ".join(f"{n} ({u})" for n, u in zip(t.fields, t.units))
         rows.append(f"| `{t.name}` | `{t.type_name}` | {t.publisher} | {', '.join(t.subscribers)} "
-                    f"| {t.rate_hz:g} Hz | {f} | reliable, keep last {t.qos.depth}, volatile |")
+                    f"| {t.rate_hz:g} Hz | {f} | reliable, keep last {t.qos.depth}, volatile, deadline "
+                    f"{DEADLINE_S * 1e3:g} ms, liveliness automatic {LIVELINESS_LEASE_S:g} s |")
     return head + "\n".join(rows) + "\n"

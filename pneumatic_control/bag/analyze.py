@@ -231,15 +231,18 @@ def _bandwidth(run: Mapping[str, str]) -> float:
 def rerun_eso(bag: Bag, namespace: str | None = None) -> ObserverComparison:
     """Feed the recorded measurements into a fresh ESO and compare with the recorded estimates.
 
-    Same rules as ``eso_node``: measurements in the order they were recorded; the first one and
-    any one after a gap in the stamps (not one sample period, 1 %) reset the observer, the others
-    are updates with the nominal period; a stamp not newer than the previous is dropped.
+    Same rules as ``eso_node`` (:mod:`pneumatic_control.nodes.observing`, with the node's stamp
+    gate and divergence guard): measurements in the order they were recorded; the first one and
+    the one that confirms a gap or a restart of the stamps reset the observer, the others are
+    updates with the nominal period; stamps the gate drops are dropped.
 
     Raises:
         BagError: no measurements or estimates, or no model parameters in the bag.
     """
-    from pneumatic_control.core.eso import ESO
+    from pneumatic_control.core.eso import ESO, DivergenceGuard
     from pneumatic_control.core.model import DesignModel
+    from pneumatic_control.nodes.guard import StampGate
+    from pneumatic_control.nodes.observing import ObserverStream, rerun
     from pneumatic_msgs_py.samples import Measurement
 
     ns = namespace if namespace is not None else (bag.namespaces() or ["/"])[0]
@@ -251,26 +254,15 @@ def rerun_eso(bag: Bag, namespace: str | None = None) -> ObserverComparison:
     bw = _bandwidth(bag.run_info)
     rate = _rate(bag.run_info) or tp.RATE_HZ
     dt = 1.0 / rate
-    eso = ESO(DesignModel.from_plant(plant), bandwidth=bw, dt=dt)
+    stream = ObserverStream(ESO(DesignModel.from_plant(plant), bandwidth=bw, dt=dt),
+                            divergence=DivergenceGuard())  # eso_node's defaults
+    gate = StampGate(int(round(1e9 / rate)))
+    recorded = ((int(s), Measurement(*row)) for s, row in zip(meas.stamp_ns, meas.values))
     stamps, offline = [], []
-    resets = 0
-    last = None
-    for s, row in zip(meas.stamp_ns, meas.values):
-        s = int(s)
-        if last is not None and s <= last:
-            continue
-        m = Measurement(*row)
-        try:
-            if last is None or abs((s - last) * 1e-9 - dt) > 0.01 * dt:
-                e = eso.reset(m)
-                resets += 1
-            else:
-                e = eso.update(m, dt)
-        except ValueError:  # non-finite measurement: the node drops it too
-            continue
-        last = s
+    for s, e in rerun(stream, gate, recorded):
         stamps.append(s)
         offline.append(tuple(e))
+    resets = stream.resets
     st = np.asarray(stamps, dtype=np.int64)
     off_all = np.asarray(offline, dtype=float).reshape(len(offline), len(tp.ESTIMATE.fields))
     i, j = match_by_stamp(est.stamp_ns, st)

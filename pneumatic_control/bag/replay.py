@@ -22,7 +22,6 @@ from typing import Any, Callable, Sequence
 import numpy as np
 from rclpy.duration import Duration
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from pneumatic_control.bag import format as fmt
 from pneumatic_control.bag.reader import Bag
@@ -238,10 +237,9 @@ class ReplayNode(Node):
             if msg_type is None:
                 raise BagError(f"cannot replay {name}: type {type_name} is not supported "
                                "(JointState topics only)")
-            qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=int(depth),
-                             reliability=ReliabilityPolicy.RELIABLE,
-                             durability=DurabilityPolicy.VOLATILE)
-            self.pubs.append(self.create_publisher(msg_type, name, qos))
+            # the contract's profile (deadline and liveliness offered: nodes that request them
+            # get nothing from a publisher offering none), deeper for bursts
+            self.pubs.append(self.create_publisher(msg_type, name, tp.control_qos(depth=depth)))
         self.clock_pub = self.create_publisher(Clock, tp.CLOCK_TOPIC, 10) if clock else None
 
     def publish_clock(self, ns: int) -> None:

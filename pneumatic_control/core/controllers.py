@@ -238,6 +238,9 @@ class BSMC:
     def reset(self) -> None:
         """Stateless: nothing to reset."""
 
+    def resume(self) -> None:
+        """After an outage: stateless, the next sample starts from the measurement and estimate."""
+
     def set_gains(self, gains: Mapping[str, float]) -> None:
         """Replace some or all gains (validated together first; on error nothing changes)."""
         merged = {**self.gains, **gains}
@@ -274,6 +277,12 @@ class PID:
     def reset(self) -> None:
         """Zero the integrator, the derivative filter and the previous error."""
         self._state[:] = 0.0
+
+    def resume(self) -> None:
+        """After an outage (a gap of several samples): keep the integrator (bumpless), restart the
+        derivative (previous error and filter), so nothing is differentiated or integrated over the
+        gap; the caller steps with the nominal ``dt``."""
+        self._state[1:] = 0.0
 
     def set_gains(self, gains: Mapping[str, float]) -> None:
         """Replace some or all gains, keeping the integrator and filter state (bumpless as far as

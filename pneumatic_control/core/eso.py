@@ -188,3 +188,50 @@ class ESO:
 def _check(meas: Measurement) -> None:
     if not all(math.isfinite(v) for v in meas):
         raise ValueError(f"measurement must be finite, got {meas}")
+
+
+#: Defaults of the divergence guard (eso_node's ``divergence_threshold`` m, ``divergence_samples``).
+DIVERGENCE_THRESHOLD = 0.005
+DIVERGENCE_SAMPLES = 20
+
+
+class DivergenceGuard:
+    """Resets the observer when its position estimate has left the measurement (issue 7).
+
+    The observer's position error ``|y - z1_hat|`` after the correction is tiny in any nominal
+    run (below 0.1 mm in every case, BSMC and PID: test_eso.py runs them all with this logic). If
+    it stays above ``threshold`` for ``samples`` consecutive samples the estimate is no longer
+    worth feeding to the controller (an unstable observer, a plant far from the design model):
+    :meth:`update` says to reset it from the measurement. A non-finite residual (the estimate
+    overflowed) asks for a reset at once. ``episodes`` counts the resets asked for.
+
+    Args:
+        threshold: position error above which a sample counts, m.
+        samples: consecutive such samples that trigger a reset.
+    """
+
+    def __init__(self, *, threshold: float = DIVERGENCE_THRESHOLD, samples: int = DIVERGENCE_SAMPLES) -> None:
+        if not (math.isfinite(threshold) and threshold > 0.0):
+            raise ValueError(f"divergence threshold must be finite and > 0 m, got {threshold}")
+        if int(samples) < 1:
+            raise ValueError(f"divergence samples must be >= 1, got {samples}")
+        self.threshold = float(threshold)
+        self.samples = int(samples)
+        self.episodes = 0
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the current run of large errors (after the observer was reset)."""
+        self.over = 0
+
+    def update(self, residual: float) -> bool:
+        """One sample's ``y - z1_hat`` (m); True when the observer must be reset now."""
+        if math.isfinite(residual) and abs(residual) <= self.threshold:
+            self.over = 0
+            return False
+        self.over += 1
+        if self.over >= self.samples or not math.isfinite(residual):
+            self.over = 0
+            self.episodes += 1
+            return True
+        return False

@@ -126,10 +126,20 @@ def _never_called(_msg: Any) -> None:  # the monitor takes messages itself (Moni
 
 
 def decode_raw(topic: tp.Topic, raw: Sequence[tuple[int, bytes]]) -> tuple[list[tuple[int, Any]], list[int]]:
+    """``([(stamp_ns, row)], [receive time ns])`` of the messages that are well formed (a rogue
+    or malformed message on the graph's topics is left out, as the nodes' input guards drop it)."""
     from rclpy.serialization import deserialize_message
 
+    from pneumatic_control.nodes.guard import check_message
+
+    fields = topic.fields if topic.row is not None else None
+    nan_ok = topic is tp.TIMING or topic.row is None  # (NaN = "no command" / free labels)
     rows, rx = [], []
     for t_rx, data in raw:
-        rows.append(tp.decode(topic, deserialize_message(data, topic.msg_type)))
+        msg = deserialize_message(data, topic.msg_type)
+        st = msg.header.stamp
+        if check_message(fields, st.sec, st.nanosec, msg.name, msg.position, allow_non_finite=nan_ok):
+            continue
+        rows.append(tp.decode(topic, msg))
         rx.append(t_rx)
     return rows, rx

@@ -13,6 +13,14 @@ first sample): stamps, not the node's clock, so it runs the same on ``use_sim_ti
 Parameters ``controller`` (``bsmc``/``pid``), ``case``, ``preset``, ``rate_hz`` and
 ``exact_reference`` are fixed at start; the gains (``bsmc.k1`` ... or ``pid.kp`` ..., defaults from the preset) can be changed
 while running and apply from the next sample (the PID keeps its integrator).
+
+Fail-safe behaviour (issue 7): every input passes the guard (:mod:`pneumatic_control.nodes.guard`;
+dropped, counted, logged at most once a second per reason); a restart of the measurement stream
+clears the matcher, of the reference stream its buffer. After a stall (a backlog of samples
+complete in one wake-up of the loop) the samples more than ``stale_after`` periods older than the
+newest are not answered but counted as ``backlog``; a sample more than ``resume_after`` periods
+after the previous answered one resumes the controller (PID: integrator kept, derivative
+restarted, nominal ``dt``: nothing integrated over the gap). Health on ``/diagnostics`` (``inputs``, ``control``).
 """
 from __future__ import annotations
 
@@ -24,9 +32,11 @@ from pneumatic_control.core.controllers import (
     CONTROLLER_NAMES, GAIN_UNITS, PRESETS, make_controller, resolve_gains)
 from pneumatic_control.errors import UsageError
 from pneumatic_control.core.model_file import MODEL_FILE_HELP, design_model
+from pneumatic_control.nodes import diagnostics as dg
+from pneumatic_control.nodes.guard import RESTART, DropLog, GuardedInput, StampGate
 from pneumatic_control.nodes.matching import Ready, SampleMatcher
 from pneumatic_control.nodes.hotloop import HotGroup
-from pneumatic_control.nodes.params import ParameterTable, ParamSpec, run_node
+from pneumatic_control.nodes.params import ParameterTable, ParamSpec, exit_process, run_node
 from pneumatic_control.core.scenarios import SCENARIO_NAMES, get_scenario
 from pneumatic_msgs_py import topics as tp
 from pneumatic_msgs_py.samples import Estimate, Measurement, Reference
@@ -52,7 +62,12 @@ class ControllerNode(Node):
             ParamSpec("rate_hz", tp.RATE_HZ, "nominal sample rate, Hz", 1.0, 2000.0),
             ParamSpec("exact_reference", False, "answer each sample with the reference stamped at "
                       "it, waiting for it (lockstep runs); false: carry the newest earlier one "
-                      "forward rather than wait")])
+                      "forward rather than wait"),
+            ParamSpec("resume_after", 3, "a sample more than this many periods after the previous "
+                      "answered one resumes the controller (no integration over the gap)", 1, 1000),
+            ParamSpec("stale_after", 20, "samples of a backlog more than this many periods older "
+                      "than its newest are not answered (20 = 0.1 s, the plant's command_timeout)",
+                      0, 100000)])
         self.name_, sc = p["controller"], get_scenario(p["case"])
         self.model = design_model(sc, p["model_file"])
         defaults = resolve_gains(self.name_, p["preset"] or sc.controller_preset)
@@ -66,22 +81,40 @@ class ControllerNode(Node):
         self.ctl.reset()
         self.params.on_change(self._apply_gains)
         self.dt = 1.0 / p["rate_hz"]
+        self.period_ns = int(round(1e9 / p["rate_hz"]))
+        self.resume_ns = p["resume_after"] * self.period_ns
+        self.stale_ns = p["stale_after"] * self.period_ns
+        self.inactive_parameters = [f"{c}.{g}" for c, table in PRESETS.items() if c != self.name_
+                                    for g in next(iter(table.values()))]
         self.matcher = SampleMatcher(needs_estimate=self.ctl.needs_estimate,
                                      exact_reference=p["exact_reference"])
-        qos, hot = tp.CONTROL_QOS, HotGroup()  # the 200 Hz path: served by HotLoop
+        self.drops = DropLog(self.get_logger().warning)
+        qos, hot = tp.CONTROL_QOS, HotGroup(on_drained=self._drained)  # the 200 Hz path: HotLoop
         self.pub_cmd = self.create_publisher(tp.VALVE_COMMAND.msg_type, tp.VALVE_COMMAND.name, qos)
         self.pub_diag = self.create_publisher(tp.CONTROLLER_DIAGNOSTICS.msg_type,
                                               tp.CONTROLLER_DIAGNOSTICS.name, qos)
         m = self.matcher
-        inputs = [(tp.REFERENCE, m.reference), (tp.MEASUREMENT, m.measurement)]
+        inputs = [(tp.REFERENCE, m.reference), (tp.MEASUREMENT, m.measurement)]  # (the order served)
         inputs += [(tp.ESTIMATE, m.estimate)] if self.ctl.needs_estimate else []
+        self.inputs, self.health = {}, {}
         for topic, add in inputs:
-            self.create_subscription(
-                topic.msg_type, topic.name,
-                lambda msg, topic=topic, add=add: self._answer(add(*tp.decode(topic, msg))),
-                qos, callback_group=hot)
+            inp = GuardedInput(topic, self.drops, gate=StampGate(self.period_ns))
+            mon = dg.InputMonitor(topic.name, rate_hz=p["rate_hz"])
+            self.inputs[topic.name], self.health[topic.name] = inp, mon
+            sub = self.create_subscription(
+                topic.msg_type, topic.name, lambda msg, inp=inp, mon=mon, add=add: self._take(inp, mon, add, msg),
+                qos, callback_group=hot, event_callbacks=mon.event_callbacks())
+            dg.serve_events(self, sub)
+        self.pending: list[Ready] = []
         self.prev_stamp: int | None = None
-        self.failed = 0
+        self.failed = self.backlog = self.resumes = 0
+        self.window = {"answered": 0, "saturated": 0}
+        self.last_voltage = float("nan")
+        self.diag = dg.Updater(self, hardware_id=f"pneumatic cylinder {self.get_namespace()}")
+        order = sorted(self.health.values(), key=lambda mon: mon.topic != tp.MEASUREMENT.name)
+        self.diag.add("inputs", dg.InputsTask(order, self.drops,
+                                              {n: i.gate for n, i in self.inputs.items()}))
+        self.diag.add("control", self._control_status)
 
     def _gains(self, values: Mapping[str, float]) -> dict[str, float]:
         return {self.gain_params[k]: v for k, v in values.items() if k in self.gain_params}
@@ -102,26 +135,83 @@ class ControllerNode(Node):
         self.ctl.set_gains(self._gains({k: self.params.values[k] for k in self.gain_params}))
         self.get_logger().info(f"gains changed: {dict(changed)}")  # (the PID keeps its integrator)
 
-    def _answer(self, ready: list[Ready]) -> None:
-        for r in ready:
-            dt = self.dt if self.prev_stamp is None else (r.stamp_ns - self.prev_stamp) / 1e9
-            self.prev_stamp = r.stamp_ns
-            try:
-                out = self.ctl.step(r.reference, r.measurement, r.estimate, dt)
-            except ValueError as exc:  # non-finite input
-                self.failed += 1
-                self.get_logger().warning(f"sample not answered: {exc}", throttle_duration_sec=1.0)
-                continue
-            self.pub_cmd.publish(tp.encode(tp.VALVE_COMMAND, (out.voltage, out.unsaturated_voltage),
-                                           r.stamp_ns))
-            self.pub_diag.publish(tp.encode(tp.CONTROLLER_DIAGNOSTICS, out.diagnostics, r.stamp_ns,
-                                            fields=self.ctl.diagnostic_fields))
+    def _take(self, inp: GuardedInput, mon: dg.InputMonitor, add: Any, msg: Any) -> None:
+        got = inp.take(msg)
+        if got is None:
+            return
+        mon.tick()
+        if got.event == RESTART:  # a new time base: nothing of the old one is worth keeping
+            if inp.topic is tp.MEASUREMENT:
+                self.matcher.reset()
+                self.pending.clear()
+            elif inp.topic is tp.REFERENCE:
+                self.matcher.references.clear()
+        self.pending += add(got.stamp_ns, got.row)
+
+    def _drained(self) -> None:
+        """End of a wake-up of the loop: answer what completed, in stamp order, except a stale
+        backlog: samples more than ``stale_after`` periods older than the newest complete one (the
+        node was stopped or starved) are counted as ``backlog``, not answered."""
+        if not self.pending:
+            return
+        ready, self.pending = sorted(self.pending, key=lambda r: r.stamp_ns), []
+        oldest = ready[-1].stamp_ns - self.stale_ns
+        fresh = [r for r in ready if r.stamp_ns >= oldest]
+        self.backlog += len(ready) - len(fresh)
+        for r in fresh:
+            self._answer(r)
+
+    def _answer(self, r: Ready) -> None:
+        gap = None if self.prev_stamp is None else r.stamp_ns - self.prev_stamp
+        self.prev_stamp = r.stamp_ns
+        if gap is None or gap > self.resume_ns or gap <= 0:  # start, or after an outage
+            self.ctl.resume()
+            self.resumes += gap is not None
+            dt = self.dt
+        else:
+            dt = gap / 1e9  # (as the offline loop computes it: lockstep runs equal it exactly)
+        try:
+            out = self.ctl.step(r.reference, r.measurement, r.estimate, dt)
+        except ValueError as exc:  # non-finite input (the guards make this unlikely)
+            self.failed += 1
+            self.drops.note("failed", f"sample not answered: {exc}")
+            return
+        self.window["answered"] += 1
+        self.window["saturated"] += out.voltage != out.unsaturated_voltage
+        self.last_voltage = out.voltage
+        self.pub_cmd.publish(tp.encode(tp.VALVE_COMMAND, (out.voltage, out.unsaturated_voltage), r.stamp_ns))
+        self.pub_diag.publish(tp.encode(tp.CONTROLLER_DIAGNOSTICS, out.diagnostics, r.stamp_ns,
+                                        fields=self.ctl.diagnostic_fields))
+
+    def _control_status(self, st: dg.Status) -> None:
+        n, sat = self.window["answered"], self.window["saturated"]
+        prev = self.window.get("reported", (0, 0, 0))
+        now = (self.backlog, self.resumes, self.failed)
+        self.window.update(answered=0, saturated=0, reported=now)
+        st.summary(dg.OK, f"{self.name_} answering" if n else f"{self.name_}: no sample answered")
+        risen = [k for k, a, b in zip(("backlog dropped", "resumed", "failed"), now, prev) if a > b]
+        if risen:
+            st.merge(dg.WARN, "since the last report: " + ", ".join(risen))
+        if n and sat / n > 0.5:
+            st.merge(dg.WARN, f"valve saturated in {100.0 * sat / n:.0f} % of the samples")
+        st.add("answered", self.matcher.answered)
+        st.add("answered in the last report period", n)
+        st.add("saturated (%)", 100.0 * sat / n if n else 0.0)
+        st.add("command (V)", self.last_voltage)
+        st.add("backlog dropped", self.backlog)
+        st.add("resumed after a gap", self.resumes)
+        st.add("reference extrapolated", self.matcher.extrapolated)
+        st.add("waiting for inputs", self.matcher.waiting)
+        st.add("failed", self.failed)
 
     def summary(self) -> str:
         m = self.matcher
-        return (f"{self.name_}: {m.answered} samples answered, reference extrapolated for "
-                f"{m.extrapolated}, {m.waited} waited for the first reference, {m.skipped} skipped, "
-                f"{m.stale} stale inputs, {self.failed} failed")
+        d = self.drops
+        return (f"{self.name_}: {m.answered - self.backlog} samples answered, {self.backlog} backlog "
+                f"dropped, {self.resumes} resumes, reference extrapolated for {m.extrapolated}, "
+                f"{m.waited} waited for a reference, {m.skipped} skipped, {m.stale} stale inputs, "
+                f"{self.failed} failed, {d.total} inputs dropped"
+                + (f" ({', '.join(f'{k} {v}' for k, v in sorted(d.counts.items()))})" if d.total else ""))
 
 
 def main(args: list[str] | None = None) -> int:
@@ -130,4 +220,4 @@ def main(args: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    exit_process(main())

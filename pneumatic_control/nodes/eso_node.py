@@ -1,11 +1,15 @@
 """``eso_node``: the extended state observer (``ros2 run pneumatic_control eso_node``).
 
-On each ``measurement``: the first one resets the observer, each later one is an update with the
-sample period (the measurement's ``applied_voltage`` is what the plant held over the interval, so
-no ``valve_command`` subscription is needed); the ``estimate`` goes out with the measurement's
-stamp. A gap in the stamps (samples lost in transport) restarts the observer from the new
-measurement, as :func:`pneumatic_control.bag.analyze.rerun_eso` does; a stamp that is not newer
-than the previous one is dropped. Both are counted and logged at shutdown.
+On each ``measurement`` that passes the input guard (:mod:`pneumatic_control.nodes.guard`:
+malformed, non-finite, off-grid or out-of-window stamps are dropped, counted and logged at most
+once a second per reason) the observer steps by the rules of
+:class:`pneumatic_control.nodes.observing.ObserverStream`: the first sample, and the one that
+confirms a gap or a restart of the stamps, reset the observer from the measurement; the others
+are updates with the sample period (the measurement's ``applied_voltage`` is what the plant held
+over the interval, so no ``valve_command`` subscription is needed); the divergence guard resets it
+when ``|y - z1_hat|`` stays above ``divergence_threshold`` for ``divergence_samples`` samples. The
+``estimate`` goes out with the measurement's stamp. Health on ``/diagnostics`` (tasks ``inputs``
+and ``observer``), counters at shutdown.
 """
 from __future__ import annotations
 
@@ -14,11 +18,14 @@ from typing import Any
 from rclpy.node import Node
 
 from pneumatic_control.core.controllers import ESO_BANDWIDTH_PRESETS
-from pneumatic_control.core.eso import ESO
+from pneumatic_control.core.eso import DIVERGENCE_SAMPLES, DIVERGENCE_THRESHOLD, ESO, DivergenceGuard
 from pneumatic_control.core.model_file import MODEL_FILE_HELP, design_model
-from pneumatic_control.nodes.hotloop import HotGroup
-from pneumatic_control.nodes.params import ParameterTable, ParamSpec, run_node
 from pneumatic_control.core.scenarios import SCENARIO_NAMES, get_scenario
+from pneumatic_control.nodes import diagnostics as dg
+from pneumatic_control.nodes.guard import DropLog, GuardedInput, StampGate
+from pneumatic_control.nodes.hotloop import HotGroup
+from pneumatic_control.nodes.observing import ObserverStream
+from pneumatic_control.nodes.params import ParameterTable, ParamSpec, exit_process, run_node
 from pneumatic_msgs_py import topics as tp
 from pneumatic_msgs_py.samples import Measurement
 
@@ -38,39 +45,61 @@ class EsoNode(Node):
         w_o = ESO_BANDWIDTH_PRESETS[p["preset"] or sc.controller_preset]
         p.update(self.params.declare([
             ParamSpec("bandwidth", float(w_o), "observer bandwidth w_o, rad/s", 1.0, 2000.0),
-            ParamSpec("rate_hz", tp.RATE_HZ, "sample rate of the measurements, Hz", 1.0, 2000.0)]))
-        self.dt = 1.0 / p["rate_hz"]
-        self.eso = ESO(design_model(sc, p["model_file"]), bandwidth=p["bandwidth"], dt=self.dt)
+            ParamSpec("rate_hz", tp.RATE_HZ, "sample rate of the measurements, Hz", 1.0, 2000.0),
+            ParamSpec("divergence_threshold", DIVERGENCE_THRESHOLD, "reset the observer when "
+                      "|measured - estimated position| stays above this, m", 1e-5, 1.0),
+            ParamSpec("divergence_samples", DIVERGENCE_SAMPLES, "... for this many samples", 1, 10000)]))
+        dt = 1.0 / p["rate_hz"]
+        eso = ESO(design_model(sc, p["model_file"]), bandwidth=p["bandwidth"], dt=dt)
         warm = Measurement(0.0, 3e5, 3e5, 0.0)  # compile the kernels now, not on the first sample
-        self.eso.reset(warm), self.eso.update(warm, self.dt), self.eso.reset()
-        self.last_stamp: int | None = None
-        self.updates = self.resets = self.dropped = 0
+        eso.reset(warm), eso.update(warm, dt), eso.reset()
+        self.stream = ObserverStream(eso, divergence=DivergenceGuard(
+            threshold=p["divergence_threshold"], samples=p["divergence_samples"]))
+        self.drops = DropLog(self.get_logger().warning)
+        self.gate = StampGate(int(round(1e9 / p["rate_hz"])))
+        self.meas_in = GuardedInput(tp.MEASUREMENT, self.drops, gate=self.gate)
+        self.health = dg.InputMonitor(tp.MEASUREMENT.name, rate_hz=p["rate_hz"])
         self.pub = self.create_publisher(tp.ESTIMATE.msg_type, tp.ESTIMATE.name, tp.CONTROL_QOS)
-        self.create_subscription(tp.MEASUREMENT.msg_type, tp.MEASUREMENT.name, self.on_measurement,
-                                 tp.CONTROL_QOS, callback_group=HotGroup())
+        sub = self.create_subscription(tp.MEASUREMENT.msg_type, tp.MEASUREMENT.name, self.on_measurement,
+                                       tp.CONTROL_QOS, callback_group=HotGroup(),
+                                       event_callbacks=self.health.event_callbacks())
+        dg.serve_events(self, sub)
+        self.diag = dg.Updater(self, hardware_id=f"pneumatic cylinder {self.get_namespace()}")
+        self.diag.add("inputs", dg.InputsTask([self.health], self.drops, {"measurement": self.gate}))
+        self.diag.add("observer", self._observer_status)
 
     def on_measurement(self, msg: Any) -> None:
-        stamp, meas = tp.decode(tp.MEASUREMENT, msg)
-        last, self.last_stamp = self.last_stamp, stamp
-        try:
-            if last is not None and stamp <= last:
-                self.last_stamp = last
-                self.dropped += 1
-                return
-            if last is None or abs((stamp - last) * 1e-9 - self.dt) > 0.01 * self.dt:
-                est = self.eso.reset(meas)
-                self.resets += 1
-            else:
-                est = self.eso.update(meas, self.dt)
-                self.updates += 1
-        except ValueError as exc:  # non-finite measurement
-            self.dropped += 1
-            self.get_logger().warning(f"measurement dropped: {exc}", throttle_duration_sec=1.0)
+        got = self.meas_in.take(msg)
+        if got is None:
             return
-        self.pub.publish(tp.encode(tp.ESTIMATE, est, stamp))
+        self.health.tick()
+        est, diverged = self.stream.step(got.row, got.event)
+        if diverged:
+            self.drops.note("divergence", f"observer diverged (|y - z1_hat| > "
+                            f"{self.stream.divergence.threshold:g} m for {self.stream.divergence.samples} "
+                            f"samples, or not finite): reset from the measurement at stamp {got.stamp_ns} ns")
+        self.pub.publish(tp.encode(tp.ESTIMATE, est, got.stamp_ns))
+
+    def _observer_status(self, st: dg.Status) -> None:
+        s = self.stream
+        before = getattr(self, "_diverged_reported", 0)
+        self._diverged_reported = s.divergence_resets
+        if s.divergence_resets > before:
+            st.summary(dg.WARN, f"diverged and reset {s.divergence_resets - before} times since the last report")
+        else:
+            st.summary(dg.OK, "tracking the measurement")
+        st.add("residual max (m)", s.take_residual_max())
+        st.add("residual (m)", s.residual)
+        st.add("updates", s.updates)
+        st.add("resets", s.resets)
+        st.add("divergence resets", s.divergence_resets)
+        st.add("bandwidth (rad/s)", s.eso.bandwidth)
 
     def summary(self) -> str:
-        return f"{self.updates} updates, {self.resets} resets, {self.dropped} dropped"
+        s, d = self.stream, self.drops
+        return (f"{s.updates} updates, {s.resets} resets ({self.gate.gaps} gaps, {self.gate.restarts} "
+                f"restarts), {s.divergence_resets} divergence resets, {d.total} dropped"
+                + (f" ({', '.join(f'{k} {v}' for k, v in sorted(d.counts.items()))})" if d.total else ""))
 
 
 def main(args: list[str] | None = None) -> int:
@@ -79,4 +108,4 @@ def main(args: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    exit_process(main())

@@ -22,7 +22,7 @@ from typing import Any
 
 from pneumatic_control.nodes.controller_node import ControllerNode
 from pneumatic_control.nodes.eso_node import EsoNode
-from pneumatic_control.nodes.params import run_node
+from pneumatic_control.nodes.params import exit_process, run_node
 from pneumatic_control.nodes.reference_node import ReferenceNode
 from pneumatic_sim.nodes.plant_node import PlantNode
 
@@ -59,4 +59,4 @@ def main(args: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    exit_process(main())

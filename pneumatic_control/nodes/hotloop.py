@@ -30,7 +30,17 @@ from pneumatic_msgs_py.topics import CLOCK_TOPIC
 
 
 class HotGroup(CallbackGroup):
-    """A callback group that rclpy executors leave alone: :class:`HotLoop` serves it."""
+    """A callback group that rclpy executors leave alone: :class:`HotLoop` serves it.
+
+    Args:
+        on_drained: called once per wake-up of the loop after every message waiting on this
+            group's subscriptions was taken (a node that must act on the newest input only, such
+            as the controller after a stall, collects in its callbacks and acts here).
+    """
+
+    def __init__(self, on_drained: Any = None) -> None:
+        super().__init__()
+        self.on_drained = on_drained
 
     def can_execute(self, entity: Any) -> bool:
         return False
@@ -129,9 +139,12 @@ class HotLoop:
                             continue
                         t.callback()
             ready_s = ws.get_ready_entities("subscription")
+            drained = []
             for s in subs:
                 if s.handle.pointer not in ready_s:
                     continue
+                if s.callback_group.on_drained is not None and s.callback_group not in drained:
+                    drained.append(s.callback_group)
                 while True:
                     try:
                         with s.handle:
@@ -141,6 +154,8 @@ class HotLoop:
                     if got is None:
                         break
                     s.callback(got[0])
+            for group in drained:
+                group.on_drained()
 
     def close(self) -> None:
         for gc in (self._sigint, self._wake):

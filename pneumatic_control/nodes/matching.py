@@ -15,6 +15,11 @@ arrive independently, so:
   simulated time, where waiting costs no sample and the result must equal the offline loop's).
 * each sample is answered once, in stamp order; inputs for a stamp at or before the last answered
   one are stale and dropped.
+* the reference is carried at most ``max_extrapolation`` s (default 0.05 s, 10 samples): a sample
+  whose newest earlier reference is older waits (the reference node stopped: no command is better
+  than one for a guessed reference; the plant's watchdog takes the valve to 0 V).
+* :meth:`SampleMatcher.reset` forgets everything (after the measurement stream restarted on a new
+  time base: the previous ``last_answered`` must not make every new sample look stale).
 
 Counters (``answered``, ``extrapolated``, ``waited``, ``stale``, ``skipped``) are reported by the
 node at shutdown.
@@ -39,12 +44,19 @@ def extrapolate(ref: Reference, dt: float) -> Reference:
 class ReferenceBuffer:
     """The latest ``capacity`` reference samples by stamp (ns)."""
 
-    def __init__(self, capacity: int = 64) -> None:
+    def __init__(self, capacity: int = 64, *, max_extrapolation: float = 0.05) -> None:
         if capacity < 1:
             raise ValueError(f"capacity must be >= 1, got {capacity}")
+        if not max_extrapolation >= 0.0:
+            raise ValueError(f"max_extrapolation must be >= 0 s, got {max_extrapolation}")
         self.capacity = int(capacity)
+        self.max_extrapolation_ns = int(max_extrapolation * 1e9)
         self._stamps: list[int] = []
         self._refs: dict[int, Reference] = {}
+
+    def clear(self) -> None:
+        self._stamps.clear()
+        self._refs.clear()
 
     def __len__(self) -> int:
         return len(self._stamps)
@@ -57,7 +69,8 @@ class ReferenceBuffer:
             del self._refs[self._stamps.pop(0)]
 
     def at(self, stamp_ns: int) -> tuple[Reference, bool] | None:
-        """``(reference at stamp_ns, exact?)``, or None when the buffer is empty."""
+        """``(reference at stamp_ns, exact?)``, or None when the buffer is empty or its nearest
+        sample is more than ``max_extrapolation`` away."""
         ref = self._refs.get(stamp_ns)
         if ref is not None:
             return ref, True
@@ -65,6 +78,8 @@ class ReferenceBuffer:
             return None
         i = bisect.bisect_left(self._stamps, stamp_ns)
         base = self._stamps[i - 1] if i > 0 else self._stamps[0]
+        if abs(stamp_ns - base) > self.max_extrapolation_ns:
+            return None
         return extrapolate(self._refs[base], (stamp_ns - base) * 1e-9), False
 
 
@@ -98,6 +113,18 @@ class SampleMatcher:
         self.last_answered: int | None = None
         self.answered = self.extrapolated = self.waited = self.stale = self.skipped = 0
 
+    def reset(self) -> None:
+        """Forget every input and the last answered stamp (the counters stay)."""
+        self.references.clear()
+        self._meas.clear()
+        self._est.clear()
+        self.last_answered = None
+
+    @property
+    def waiting(self) -> int:
+        """Samples held, not answered yet (measurements waiting for their other inputs)."""
+        return len(self._meas)
+
     def measurement(self, stamp_ns: int, meas: Measurement) -> list[Ready]:
         return self._add(self._meas, stamp_ns, meas)
 
@@ -107,16 +134,16 @@ class SampleMatcher:
         return self._add(self._est, stamp_ns, est)
 
     def reference(self, stamp_ns: int, ref: Reference) -> list[Ready]:
-        """Buffer a reference; releases the samples that waited for the first one (or, with
+        """Buffer a reference; releases the samples that waited for it (the first one, after the
+        reference stream stopped for longer than the extrapolation limit, or, with
         ``exact_reference``, the sample of this stamp)."""
-        waiting = not len(self.references)
         self.references.add(stamp_ns, ref)
         if self.exact_reference:
             if self.last_answered is not None and stamp_ns <= self.last_answered:
                 return []
             r = self._try(stamp_ns)
             return [] if r is None else [r]
-        if not waiting:
+        if not self._meas:
             return []
         out = []
         for s in sorted(self._meas):

@@ -14,14 +14,17 @@ Every node declares its parameters through :func:`declare_parameters`, from a ta
   ``-p case:=1`` for a string parameter as ``"1"``, instead of failing with a type error.
 
 :func:`run_node` is the ``main`` of every node: it checks ``--params-file`` files before rclpy
-sees them, builds the node, spins it until SIGINT or an external shutdown, and turns bad startup
-input (unknown controller, out-of-range gain, malformed params file) into ONE line on stderr and
-exit status 2, never a traceback (the Jazzy shutdown pattern: ``rclpy.init()`` returns None).
+sees them, builds the node, spins it until SIGINT, SIGTERM or an external shutdown, and turns bad
+startup input (unknown controller, out-of-range gain, malformed params file) into ONE line on
+stderr and exit status 2, never a traceback (the Jazzy shutdown pattern: ``rclpy.init()`` returns
+None). Stop signals are taken by :class:`StopSignals`, not by rclpy's handlers, so a node stopped
+while it publishes at 200 Hz exits 0 without a traceback (see its docstring).
 """
 from __future__ import annotations
 
 import math
 import os
+import signal
 import sys
 import threading
 from dataclasses import dataclass
@@ -187,6 +190,80 @@ def unknown_overrides(node: Any, known: Sequence[str]) -> list[str]:
     return sorted(n for n in overrides if n not in known and n not in skip and not n.startswith("qos_overrides."))
 
 
+#: Parameter of every node (declared by :func:`run_node`): unknown parameters are an error.
+STRICT_PARAMETERS = ParamSpec(
+    "strict_parameters", False, "refuse to start (exit status 2) on a -p override or params-file "
+    "key that the node does not declare, or a params file without a section for the node")
+
+
+def nearest(name: str, candidates: Sequence[str]) -> str | None:
+    """The closest of ``candidates`` to ``name`` (a typo's likely meaning), or None."""
+    import difflib
+
+    got = difflib.get_close_matches(name, list(candidates), n=1, cutoff=0.6)
+    if got:
+        return got[0]
+    tail = [c for c in candidates if c.rsplit(".", 1)[-1] == name.rsplit(".", 1)[-1]]
+    return tail[0] if tail else None
+
+
+def section_matches(pattern: str, fqn: str) -> bool:
+    """True when the params-file section ``pattern`` (``/**``, ``/**/plant_node``, ``/cyl_a/*``,
+    ``plant_node``) applies to the node whose fully qualified name is ``fqn`` (rcl's rules: ``*``
+    is one name token, ``**`` any number of them)."""
+    import re
+
+    pat = pattern if pattern.startswith("/") else "/" + pattern
+    rx = "".join("(/[^/]+)*" if tok == "**" else "/[^/]+" if tok == "*" else "/" + re.escape(tok)
+                 for tok in pat.strip("/").split("/") if tok)
+    return re.fullmatch(rx or "/", fqn) is not None
+
+
+def params_file_sections(path: str) -> list[str]:
+    """The node sections (keys that hold ``ros__parameters``) of a checked params file."""
+    import yaml
+
+    with open(path, encoding="utf-8") as f:
+        doc = yaml.safe_load(f)
+    out: list[str] = []
+
+    def walk(d: Mapping[str, Any], where: str) -> None:
+        for k, v in d.items():
+            if k == "ros__parameters":
+                out.append("/" + where.rstrip("/"))
+            elif isinstance(v, dict):
+                walk(v, f"{where}{str(k).strip('/')}/")
+
+    walk(doc, "")
+    return out
+
+
+def parameter_problems(nodes: Any, argv: Sequence[str]) -> list[str]:
+    """One line per startup typo of the node(s) of one process: an override that no node
+    declares (with the nearest declared name), a params file with no section for any of them.
+    A node's ``inactive_parameters`` are names it knows but does not use in its current
+    configuration (the other controller's gains): not typos."""
+    nodes = list(nodes) if isinstance(nodes, (list, tuple)) else [nodes]
+    declared = [name for n in nodes for name in getattr(n, "_parameters", {})]
+    known = {*declared, *(name for n in nodes for name in getattr(n, "inactive_parameters", ()))}
+    where = nodes[0].get_fully_qualified_name() if len(nodes) == 1 else \
+        "any of " + ", ".join(n.get_fully_qualified_name() for n in nodes)
+    problems = []
+    for name in sorted({u for n in nodes for u in unknown_overrides(n, sorted(known))}):
+        near = nearest(name, declared)
+        problems.append(f"parameter {name!r} is not a parameter of {where}"
+                        + (f" (did you mean {near!r}?)" if near else ""))
+    for path in params_files(argv):
+        sections = params_file_sections(path)
+        fqns = [n.get_fully_qualified_name() for n in nodes]
+        if not any(section_matches(sec, fqn) for sec in sections for fqn in fqns):
+            near = nearest(fqns[0], sections) or nearest(
+                fqns[0].rsplit("/", 1)[-1], [x.rsplit("/", 1)[-1] for x in sections])
+            problems.append(f"params file {path} has no section for {where} (sections: "
+                            f"{', '.join(sections)})" + (f"; did you mean {near!r}?" if near else ""))
+    return problems
+
+
 # --- params files ------------------------------------------------------------------------
 
 def params_files(argv: Sequence[str]) -> list[str]:
@@ -260,8 +337,53 @@ def check_params_file(path: str) -> None:
 
 # --- main ---------------------------------------------------------------------------------
 
+class StopSignals:
+    """SIGINT and SIGTERM as an orderly stop request (instead of rclpy's handlers).
+
+    rclpy's handlers shut the context down from a thread of their own, at any moment: a 200 Hz
+    loop inside a ``publish`` then raises ``RCLError: publisher's context is invalid`` (and SIGINT
+    also raises ``KeyboardInterrupt`` wherever the main thread is). Here a signal only sets a flag
+    and calls the registered wake-ups (:meth:`on_stop`, e.g. ``HotLoop.stop``); the loops finish
+    the callback they are in and return, and the node is torn down in order with the context
+    still valid. Python runs the handler in the main thread between two bytecodes, so it may
+    trigger guard conditions. ``rclpy.init`` must get ``signal_handler_options=NO``.
+    """
+
+    SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+    def __init__(self) -> None:
+        self.received: int | None = None  #: the first signal number received
+        self._callbacks: list[Callable[[], None]] = []
+        self._old: dict[int, Any] = {}
+
+    @property
+    def requested(self) -> bool:
+        return self.received is not None
+
+    def install(self) -> "StopSignals":
+        for sig in self.SIGNALS:
+            self._old[sig] = signal.signal(sig, self._on_signal)
+        return self
+
+    def restore(self) -> None:
+        for sig, old in self._old.items():
+            signal.signal(sig, old)
+        self._old.clear()
+
+    def on_stop(self, callback: Callable[[], None]) -> None:
+        """Call ``callback()`` when a stop is requested (at once if it already was)."""
+        self._callbacks.append(callback)
+        if self.requested:
+            callback()
+
+    def _on_signal(self, signum: int, frame: Any) -> None:
+        self.received = self.received or signum
+        for cb in self._callbacks:
+            cb()
+
+
 def run_node(factory: Callable[..., Any], prog: str, args: Sequence[str] | None = None) -> int:
-    """Start one node and spin it until SIGINT / shutdown; the ``main`` of every executable.
+    """Start one node and spin it until SIGINT / SIGTERM / shutdown; the ``main`` of every executable.
 
     Args:
         factory: builds the node (``factory()``, after ``rclpy.init``), or a list of nodes that
@@ -270,12 +392,15 @@ def run_node(factory: Callable[..., Any], prog: str, args: Sequence[str] | None 
         args: command line (default ``sys.argv``), including ``--ros-args ...``.
 
     Returns:
-        0 after a clean stop, 2 on bad startup input, 1 on another failure of the package.
+        0 after a clean stop (also when a stop signal came during start-up), 2 on bad startup
+        input (also unknown parameters with ``strict_parameters``), 1 on another failure of the
+        package.
     """
     import rclpy
-    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+    from rclpy.signals import SignalHandlerOptions
 
     argv = list(sys.argv if args is None else args)
+    stop = StopSignals().install()
     try:
         for path in params_files(argv):
             check_params_file(path)
@@ -284,13 +409,13 @@ def run_node(factory: Callable[..., Any], prog: str, args: Sequence[str] | None 
         return EXIT_USAGE
     _realtime(prog)
     try:
-        rclpy.init(args=argv)
+        rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
     except Exception as exc:  # rcl refused the arguments (RCLError has no public class)
         msg = " ".join(str(exc).split(", at ")[0].split())
         print(f"{prog}: error: {msg}", file=sys.stderr, flush=True)
         return EXIT_USAGE
     try:
-        node = factory()
+        built = factory()
     except (UsageError, ValueError) as exc:  # bad parameters (PlantError is a ValueError)
         print(f"{prog}: error: {exc}", file=sys.stderr, flush=True)
         rclpy.try_shutdown()
@@ -299,45 +424,164 @@ def run_node(factory: Callable[..., Any], prog: str, args: Sequence[str] | None 
         print(f"{prog}: error: {exc}", file=sys.stderr, flush=True)
         rclpy.try_shutdown()
         return 1
-    from pneumatic_control.nodes.hotloop import HotGroup, HotLoop
-
-    nodes = list(node) if isinstance(node, (list, tuple)) else [node]
-    hot = any(isinstance(e.callback_group, HotGroup) for n in nodes for e in (*n.subscriptions, *n.timers))
-    executor = loop = thread = None
+    nodes = list(built) if isinstance(built, (list, tuple)) else [built]
     try:
-        if not hot and len(nodes) == 1:
-            rclpy.spin(node)
-        else:  # 200 Hz callbacks in this thread, the rest (parameter services...) in another
-            executor = SingleThreadedExecutor()
-            for n in nodes:
-                executor.add_node(n)
-            thread = threading.Thread(target=_spin_quietly, args=(executor,), daemon=True,
-                                      name=f"{prog}-executor")
-            thread.start()
-            loop = HotLoop(nodes)
-            loop.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
+        refused = _startup_typos(nodes, prog, argv)
+    except UsageError as exc:  # (strict_parameters itself malformed)
+        print(f"{prog}: error: {exc}", file=sys.stderr, flush=True)
+        refused = True
+    if refused:
+        nodes[0].context.try_shutdown()
+        for n in nodes:
+            n.destroy_node()
+        return EXIT_USAGE
+    try:
+        if not stop.requested:
+            spin_node(nodes, prog, stop)
     finally:
-        if loop is not None:
-            loop.stop()
-        if executor is not None:
-            executor.shutdown(timeout_sec=1.0)
-            thread.join(timeout=1.0)
-            if thread.is_alive():  # (seen once: the process then ended with a C++ terminate)
-                print(f"[{prog}] warning: the parameter-service executor did not stop within 1 s",
-                      file=sys.stderr, flush=True)
         for n in nodes:
             summary = getattr(n, "summary", None)
             label = prog if len(nodes) == 1 else f"{prog}/{n.get_name()}"
             if callable(summary):  # after shutdown the logger cannot reach /rosout: plain stderr
                 print(f"[{label}] {summary()}", file=sys.stderr, flush=True)
-        if loop is not None:
-            loop.close()
+        # the context first, then the nodes (the order rclpy's own handlers give: faster than
+        # destroying every entity on a live context). The stop handlers stay: a second signal
+        # during the teardown is the same request, not a kill.
+        context = nodes[0].context
+        context.try_shutdown()
         for n in nodes:
             n.destroy_node()
-        rclpy.try_shutdown()
+        context.destroy()  # the DDS participant goes now, while a stop signal is still ours
     return 0
+
+
+def _startup_typos(nodes: Sequence[Any], prog: str, argv: Sequence[str]) -> bool:
+    """Print one line per :func:`parameter_problems`; True if ``strict_parameters`` (declared here
+    on every node) makes them an error."""
+    strict = False
+    for n in nodes:
+        table = getattr(n, "params", None)
+        table = table if isinstance(table, ParameterTable) else ParameterTable(n)
+        strict = table.declare([STRICT_PARAMETERS])["strict_parameters"] or strict
+    problems = parameter_problems(nodes, argv)
+    for line in problems:
+        print(f"{prog}: {'error' if strict else 'warning'}: {line}", file=sys.stderr, flush=True)
+    return bool(problems) and strict
+
+
+def spin_node(nodes: Any, prog: str, stop: StopSignals) -> None:
+    """Spin ``nodes`` (one node or the nodes of one process) until ``stop`` is requested or their
+    context shuts down: their hot entities (:class:`~pneumatic_control.nodes.hotloop.HotGroup`)
+    in this thread by one ``HotLoop``, the rest (parameter services, ...) by a
+    ``SingleThreadedExecutor`` (in a background thread when there are hot entities)."""
+    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+
+    from pneumatic_control.nodes.hotloop import HotGroup, HotLoop
+
+    nodes = list(nodes) if isinstance(nodes, (list, tuple)) else [nodes]
+    hot = any(isinstance(e.callback_group, HotGroup) for n in nodes for e in (*n.subscriptions, *n.timers))
+    executor = SingleThreadedExecutor(context=nodes[0].context)
+    for n in nodes:
+        executor.add_node(n)
+    if not hot:
+        stop.on_stop(executor.wake)
+        try:
+            while not stop.requested and nodes[0].context.ok():
+                executor.spin_once(timeout_sec=0.1)
+        except ExternalShutdownException:
+            pass
+        finally:
+            executor.shutdown(timeout_sec=1.0)
+        return
+    done = threading.Event()
+    thread = threading.Thread(target=_spin_quietly, args=(executor, done), daemon=True,
+                              name=f"{prog}-executor")
+    thread.start()
+    loop = HotLoop(nodes)
+    stop.on_stop(loop.stop)
+    try:
+        loop.spin()
+    finally:
+        loop.stop()
+        # stop the executor's thread first, then shut the executor down: rclpy 7.1.6's
+        # Executor.shutdown does not wait for a spinning thread and destroys its guard condition
+        # under it (AttributeError in that thread)
+        done.set()
+        executor.wake()
+        thread.join(timeout=2.0)
+        if thread.is_alive():  # (seen once: the process then ended with a C++ terminate)
+            print(f"[{prog}] warning: the parameter-service executor did not stop within 2 s",
+                  file=sys.stderr, flush=True)
+        else:
+            executor.shutdown(timeout_sec=0.0)
+        loop.close()
+
+
+def exit_process(code: int) -> None:
+    """End the process with ``code`` after :func:`run_node` returned (the nodes' ``__main__``).
+
+    The ROS side is torn down already; what is left is the interpreter's finalization, 0.7-3 s
+    here (numpy, numba's LLVM), during which Python has put the default signal actions back: a
+    SIGTERM from a supervisor that lost patience would then kill a node that stopped cleanly. So
+    stop signals are ignored from here on, the ``atexit`` hooks run (rcl's log files are
+    flushed), and the process exits at once.
+    """
+    for sig in StopSignals.SIGNALS:
+        signal.signal(sig, signal.SIG_IGN)
+    try:
+        import atexit
+
+        atexit._run_exitfuncs()
+    finally:
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(int(code))
+
+
+def spin_node(node: Any, prog: str, stop: StopSignals) -> None:
+    """Spin ``node`` until ``stop`` is requested or its context shuts down: its hot entities
+    (:class:`~pneumatic_control.nodes.hotloop.HotGroup`) in this thread by a ``HotLoop``, the rest
+    (parameter services, ...) by a ``SingleThreadedExecutor`` (in a background thread when there
+    are hot entities)."""
+    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+
+    from pneumatic_control.nodes.hotloop import HotGroup, HotLoop
+
+    hot = any(isinstance(e.callback_group, HotGroup) for e in (*node.subscriptions, *node.timers))
+    executor = SingleThreadedExecutor(context=node.context)
+    executor.add_node(node)
+    if not hot:
+        stop.on_stop(executor.wake)
+        try:
+            while not stop.requested and node.context.ok():
+                executor.spin_once(timeout_sec=0.1)
+        except ExternalShutdownException:
+            pass
+        finally:
+            executor.shutdown(timeout_sec=1.0)
+        return
+    done = threading.Event()
+    thread = threading.Thread(target=_spin_quietly, args=(executor, done), daemon=True,
+                              name=f"{prog}-executor")
+    thread.start()
+    loop = HotLoop(node)
+    stop.on_stop(loop.stop)
+    try:
+        loop.spin()
+    finally:
+        loop.stop()
+        # stop the executor's thread first, then shut the executor down: rclpy 7.1.6's
+        # Executor.shutdown does not wait for a spinning thread and destroys its guard condition
+        # under it (AttributeError in that thread)
+        done.set()
+        executor.wake()
+        thread.join(timeout=2.0)
+        if thread.is_alive():  # (seen once: the process then ended with a C++ terminate)
+            print(f"[{prog}] warning: the parameter-service executor did not stop within 2 s",
+                  file=sys.stderr, flush=True)
+        else:
+            executor.shutdown(timeout_sec=0.0)
+        loop.close()
 
 
 #: Environment variable: SCHED_FIFO priority (1-99) for the node process, set before rclpy starts
@@ -359,11 +603,12 @@ def _realtime(prog: str) -> None:
               file=sys.stderr, flush=True)
 
 
-def _spin_quietly(executor: Any) -> None:
+def _spin_quietly(executor: Any, done: threading.Event) -> None:
     from rclpy.executors import ExternalShutdownException
 
     try:
-        executor.spin()
+        while not done.is_set() and executor.context.ok():
+            executor.spin_once(timeout_sec=0.1)
     except (ExternalShutdownException, KeyboardInterrupt):
         pass
     except RuntimeError:  # the context shut down while the executor built its wait set

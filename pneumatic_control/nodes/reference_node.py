@@ -1,11 +1,14 @@
 """``reference_node``: the desired trajectory (``ros2 run pneumatic_control reference_node``).
 
-On each ``measurement`` it publishes the case's reference (position and its first three
-derivatives) evaluated at ``tau = stamp - t0`` and stamped with the measurement's stamp, so the
-reference runs on the plant's time base (the node's clock is not read: it works the same on
-``use_sim_time``). ``t0`` is the first measurement's stamp, or the parameter ``time_origin`` (s,
-on the node clock) when it is > 0. ``tau`` of sample ``k`` is computed as ``k * Ts`` (``Ts = 1 /
-rate_hz``), the offline simulator's ``t_k``, so both evaluate the reference at the same double.
+On each ``measurement`` that passes the input guard (:mod:`pneumatic_control.nodes.guard`) it
+publishes the case's reference (position and its first three derivatives) evaluated at
+``tau = stamp - t0`` and stamped with the measurement's stamp, so the reference runs on the
+plant's time base (the node's clock is not read: it works the same on ``use_sim_time``). ``t0`` is
+the first measurement's stamp, or the parameter ``time_origin`` (s, on the node clock) when it is
+> 0. ``tau`` of sample ``k`` is computed as ``k * Ts`` (``Ts = 1 / rate_hz``), the offline
+simulator's ``t_k``, so both evaluate the reference at the same double. When the measurement stream restarts on a new time base (the
+plant restarted, a bag is replayed, or the first message was bogus) ``t0`` starts again from the
+new stream unless ``time_origin`` fixes it. Health on ``/diagnostics`` (task ``inputs``).
 """
 from __future__ import annotations
 
@@ -13,9 +16,11 @@ from typing import Any
 
 from rclpy.node import Node
 
-from pneumatic_control.nodes.hotloop import HotGroup
-from pneumatic_control.nodes.params import ParameterTable, ParamSpec, run_node
 from pneumatic_control.core.scenarios import SCENARIO_NAMES, get_scenario
+from pneumatic_control.nodes import diagnostics as dg
+from pneumatic_control.nodes.guard import RESTART, DropLog, GuardedInput, StampGate
+from pneumatic_control.nodes.hotloop import HotGroup
+from pneumatic_control.nodes.params import ParameterTable, ParamSpec, exit_process, run_node
 from pneumatic_msgs_py import topics as tp
 
 
@@ -32,25 +37,38 @@ class ReferenceNode(Node):
             ParamSpec("rate_hz", tp.RATE_HZ, "sample rate of the measurements, Hz", 1.0, 2000.0)])
         self.trajectory = get_scenario(p["case"]).reference
         self.trajectory.sample(0.0)  # compile the kernel now, not on the first sample
-        self.t0 = int(round(p["time_origin"] * 1e9)) if p["time_origin"] > 0 else None
+        self.fixed_t0 = p["time_origin"] > 0
+        self.t0 = int(round(p["time_origin"] * 1e9)) if self.fixed_t0 else None
         self.period_ns = int(round(1e9 / p["rate_hz"]))
         self.dt = self.period_ns / 1e9
         self.published = 0
+        self.drops = DropLog(self.get_logger().warning)
+        self.gate = StampGate(self.period_ns)
+        self.meas_in = GuardedInput(tp.MEASUREMENT, self.drops, gate=self.gate)
+        self.health = dg.InputMonitor(tp.MEASUREMENT.name, rate_hz=p["rate_hz"])
         self.pub = self.create_publisher(tp.REFERENCE.msg_type, tp.REFERENCE.name, tp.CONTROL_QOS)
-        self.create_subscription(tp.MEASUREMENT.msg_type, tp.MEASUREMENT.name, self.on_measurement,
-                                 tp.CONTROL_QOS, callback_group=HotGroup())
+        sub = self.create_subscription(tp.MEASUREMENT.msg_type, tp.MEASUREMENT.name, self.on_measurement,
+                                       tp.CONTROL_QOS, callback_group=HotGroup(),
+                                       event_callbacks=self.health.event_callbacks())
+        dg.serve_events(self, sub)
+        self.diag = dg.Updater(self, hardware_id=f"pneumatic cylinder {self.get_namespace()}")
+        self.diag.add("inputs", dg.InputsTask([self.health], self.drops, {"measurement": self.gate}))
 
     def on_measurement(self, msg: Any) -> None:
-        stamp = tp.stamp_to_ns(msg.header.stamp)
-        if self.t0 is None:
-            self.t0 = stamp
-        k, rest = divmod(stamp - self.t0, self.period_ns)
+        got = self.meas_in.take(msg)
+        if got is None:
+            return
+        self.health.tick()
+        if self.t0 is None or (got.event == RESTART and not self.fixed_t0):
+            self.t0 = got.stamp_ns
+        k, rest = divmod(got.stamp_ns - self.t0, self.period_ns)
         ref = self.trajectory.sample(k * self.dt + rest / 1e9)
-        self.pub.publish(tp.encode(tp.REFERENCE, ref, stamp))
+        self.pub.publish(tp.encode(tp.REFERENCE, ref, got.stamp_ns))
         self.published += 1
 
     def summary(self) -> str:
-        return f"{self.published} reference samples"
+        return (f"{self.published} reference samples, {self.gate.restarts} restarts, "
+                f"{self.drops.total} inputs dropped")
 
 
 def main(args: list[str] | None = None) -> int:
@@ -59,4 +77,4 @@ def main(args: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    exit_process(main())

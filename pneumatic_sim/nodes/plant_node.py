@@ -38,7 +38,7 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 
 from pneumatic_control.nodes.hotloop import HotGroup
 from pneumatic_control.errors import UsageError
-from pneumatic_control.nodes.params import ParameterTable, ParamSpec, run_node
+from pneumatic_control.nodes.params import ParameterTable, ParamSpec, exit_process, run_node
 from pneumatic_control.core.scenarios import SCENARIO_NAMES, get_scenario
 from pneumatic_msgs_py import topics as tp
 from pneumatic_sim.nodes.clock import (
@@ -284,4 +284,4 @@ def main(args: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    exit_process(main())

@@ -304,3 +304,19 @@ def test_bsmc_gain_change_is_the_law_with_the_new_gains():
                     est.disturbance, *ref, MODEL.u_max)
     assert (got.voltage, got.unsaturated_voltage) == want[:2]
     assert got.diagnostics[:4] == want[2:]
+
+
+def test_pid_resume_keeps_the_integral_and_restarts_the_derivative():
+    from pneumatic_control.core.controllers import PID, PID_PRESETS
+    from pneumatic_msgs_py.samples import Measurement, Reference
+
+    pid = PID(PID_PRESETS["200hz-sim"])
+    ref, dt = Reference(0.01, 0.0, 0.0, 0.0), 0.005
+    for _ in range(50):
+        pid.step(ref, Measurement(0.0, 3e5, 3e5, 0.0), None, dt)
+    integral = pid._state[0]
+    pid.resume()
+    out = pid.step(ref, Measurement(-0.02, 3e5, 3e5, 0.0), None, dt)  # the piston moved during the gap
+    _, p, i, d, *_ = out.diagnostics
+    assert i == integral  # bumpless: the integral term carries on
+    assert d == 0.0  # no derivative of the jump across the gap

@@ -1,0 +1,87 @@
+"""The observer's per-sample rules (eso_node and the bag analyser): resets on gaps and restarts,
+the divergence guard, and that the guard never fires in a nominal run of any case."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from pneumatic_control.core.controllers import ESO_BANDWIDTH_PRESETS
+from pneumatic_control.core.eso import ESO, DivergenceGuard
+from pneumatic_control.core.model import DesignModel
+from pneumatic_control.core.scenarios import SCENARIO_NAMES, get_scenario
+from pneumatic_control.core.simulate import simulate
+from pneumatic_control.nodes.guard import StampGate
+from pneumatic_control.nodes.observing import ObserverStream, rerun
+from pneumatic_msgs_py.samples import Measurement
+
+P = 5_000_000
+
+
+def _stream(case="1", **guard):
+    sc = get_scenario(case)
+    eso = ESO(DesignModel.from_plant(sc.plant), bandwidth=ESO_BANDWIDTH_PRESETS[sc.controller_preset], dt=sc.dt)
+    return ObserverStream(eso, divergence=DivergenceGuard(**guard))
+
+
+def _measurements(res):
+    u = res["voltage"]
+    applied = np.concatenate([[0.0], u[:-1]])  # held over the interval that ended at sample k
+    return [(k * P, Measurement(float(y), float(p1), float(p2), float(a)))
+            for k, (y, p1, p2, a) in enumerate(zip(res["position"], res["pressure_1"], res["pressure_2"], applied))]
+
+
+@pytest.mark.parametrize("case", SCENARIO_NAMES)
+@pytest.mark.parametrize("controller", ["bsmc", "pid"])
+def test_the_divergence_guard_never_fires_in_a_nominal_run(case, controller):
+    res = simulate(get_scenario(case), controller)
+    stream = _stream(case)
+    out = list(rerun(stream, StampGate(P), _measurements(res)))
+    assert len(out) == len(res["t"])
+    assert stream.divergence_resets == 0 and stream.resets == 1
+    # the largest position error after the correction is far below the threshold
+    assert stream.residual_max < 0.1 * stream.divergence.threshold, stream.residual_max
+    if controller == "bsmc":  # the same observer as the offline loop's
+        est = np.array([e.position for _, e in out])
+        assert np.max(np.abs(est - res["est_position"])) < 1e-9
+
+
+def test_gaps_and_restarts_reset_the_observer_from_the_measurement():
+    stream = _stream()
+    m = Measurement(0.01, 3e5, 3e5, 0.0)
+    samples = [(k * P, m) for k in range(10)] + [(k * P, m) for k in range(20, 30)]  # 10 lost
+    samples += [(10**12 + 17 + k * P, m._replace(position=0.05)) for k in range(5)]  # a new time base
+    out = list(rerun(stream, StampGate(P), samples))
+    assert stream.resets == 3  # first, gap, restart
+    assert out[-1][1].position == pytest.approx(0.05, abs=1e-6)
+    assert len(out) == 10 + 9 + 3  # a gap is confirmed by its 2nd sample, a new time base by its 3rd
+
+
+def test_a_diverging_observer_is_reset_after_n_samples():
+    stream = _stream(threshold=0.001, samples=5)
+    m = Measurement(0.0, 3e5, 3e5, 0.0)
+    stream.step(m, "first")
+    stream.eso.L = -stream.eso.L  # a broken observer: its error grows every sample
+    stream.step(m._replace(position=0.002), "next")  # a 2 mm step the broken observer cannot follow
+    diverged = [stream.step(m._replace(position=0.002), "next")[1] for _ in range(40)]
+    first = diverged.index(True)
+    assert 3 <= first <= 5 and stream.divergence_resets >= 1
+    assert stream.residual == pytest.approx(0.0, abs=1e-12)  # reset: at the measured position
+
+
+def test_a_non_finite_estimate_is_reset_at_once():
+    stream = _stream()
+    m = Measurement(0.0, 3e5, 3e5, 0.0)
+    stream.step(m, "first")
+    stream.eso._z[:] = math.inf
+    est, diverged = stream.step(m, "next")
+    assert diverged and math.isfinite(est.position)
+
+
+@pytest.mark.parametrize("kwargs, match", [({"threshold": 0.0}, "threshold must be finite and > 0"),
+                                           ({"threshold": math.nan}, "threshold must be finite"),
+                                           ({"samples": 0}, "samples must be >= 1")])
+def test_divergence_guard_refuses_bad_settings(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        DivergenceGuard(**kwargs)

@@ -1,0 +1,147 @@
+"""Rogue inputs over real DDS (issue 7, the attacks on eso_node, controller_node and
+reference_node): malformed, non-finite, future- and past-stamped messages on ``measurement``,
+``estimate`` and ``reference`` during a run, and a bogus first measurement before the plant
+starts. Every node keeps running, drops and counts them, stops cleanly; the loop tracks."""
+from __future__ import annotations
+
+import math
+import threading
+import time
+
+import pytest
+
+from pneumatic_control.core.scenarios import get_scenario
+from pneumatic_control.core.simulate import simulate
+from pneumatic_control.harness import run_graph
+from pneumatic_msgs_py import topics as tp
+from rostest_helpers import child_env
+
+pytestmark = pytest.mark.ros
+
+P = 5_000_000
+HOUR = 3600 * 10**9
+DURATION = 3.0
+
+
+def _msg(stamp: int, names, values):
+    from sensor_msgs.msg import JointState
+
+    m = JointState()
+    m.header.stamp = tp.ns_to_stamp(stamp)
+    m.name, m.position = list(names), [float(v) for v in values]
+    return m
+
+
+def _attacks(last: int) -> list[tuple[tp.Topic, object]]:
+    """(topic, message) for each attack; ``last`` is the newest real measurement stamp."""
+    out = []
+    for t in (tp.MEASUREMENT, tp.ESTIMATE, tp.REFERENCE):
+        n = len(t.fields)
+        ok = [0.0] * n
+        out += [
+            (t, _msg(last + P, list(reversed(t.fields)), ok)),  # wrong labels
+            (t, _msg(last + P, t.fields[:-1], ok)),  # name/value count mismatch
+            (t, _msg(last + P, t.fields, ok[:-1])),
+            (t, _msg(last + HOUR, t.fields, [math.nan] * n)),  # NaN stamped +1 h
+            (t, _msg(last + P, t.fields, [math.inf] + ok[1:])),  # non-finite, next sample
+            (t, _msg(last + 10**6 * P, t.fields, [0.05] + ok[1:])),  # 1e6 samples ahead, on the grid
+            (t, _msg(last + P + 1234, t.fields, [0.05] + ok[1:])),  # off the grid
+            (t, _msg(last - HOUR, t.fields, [0.05] + ok[1:])),  # an hour in the past
+        ]
+    return out
+
+
+class Rogue:
+    """A node in the test process publishing on the graph's topics (same domain and namespace)."""
+
+    def __init__(self, ctx) -> None:
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.node import Node
+
+        self.node = Node("rogue", context=ctx)
+        self.pubs = {t.name: self.node.create_publisher(t.msg_type, t.name, tp.CONTROL_QOS)
+                     for t in (tp.MEASUREMENT, tp.ESTIMATE, tp.REFERENCE)}
+        self.stamps: list[int] = []
+        self.node.create_subscription(tp.MEASUREMENT.msg_type, tp.MEASUREMENT.name,
+                                      lambda m: self.stamps.append(tp.stamp_to_ns(m.header.stamp)),
+                                      tp.listener_qos(depth=1000))
+        self.ex = SingleThreadedExecutor(context=ctx)
+        self.ex.add_node(self.node)
+
+    def spin_until(self, cond, timeout: float) -> bool:
+        deadline = time.monotonic() + timeout
+        while not cond() and time.monotonic() < deadline:
+            self.ex.spin_once(timeout_sec=0.02)
+        return cond()
+
+    def close(self) -> None:
+        self.ex.shutdown()
+        self.node.destroy_node()
+
+
+def _run_in_thread(domain_id, controller, out):
+    def run():
+        try:
+            out["res"] = run_graph("1", controller, duration=DURATION, seed=3, env=child_env(domain_id))
+        except BaseException as exc:  # reported by the test
+            out["res"] = exc
+    t = threading.Thread(target=run)
+    t.start()
+    return t
+
+
+def _check(res, controller):
+    assert not isinstance(res, BaseException), res
+    logs = {n.name: open(n.log).read() if n.log else "" for n in res.nodes}
+    assert res.clean_stop, [(n.name, n.returncode, n.signal, logs[n.name][-800:]) for n in res.nodes]
+    n = int(DURATION * 200)
+    assert res.topics["estimate"].count >= 0.9 * n  # the observer was neither killed nor latched
+    assert res.topics["valve_command"].count >= 0.9 * n
+    offline = simulate(get_scenario("1"), controller, seed=3, duration=DURATION).metrics
+    assert res.metrics["max_error_m"] < 0.01
+    assert res.metrics["rmse_m"] <= 2.5 * offline["rmse_m"]
+    return logs
+
+
+@pytest.mark.parametrize("controller", ["bsmc", "pid"])
+def test_rogue_messages_mid_run_are_dropped_and_counted(ros_context, domain_id, controller, tmp_path):
+    rogue = Rogue(ros_context)
+    out: dict = {}
+    thread = _run_in_thread(domain_id, controller, out)
+    try:
+        assert rogue.spin_until(lambda: len(rogue.stamps) >= 200 or "res" in out, 120), out
+        attacks = _attacks(rogue.stamps[-1])
+        for topic, msg in attacks:
+            rogue.pubs[topic.name].publish(msg)
+        rogue.spin_until(lambda: "res" in out, 120)
+    finally:
+        thread.join(timeout=120)
+        rogue.close()
+    res = out["res"]
+    if isinstance(res, BaseException):
+        raise res
+    # the harness keeps its logs only for a run that failed: the counts are on /diagnostics and
+    # in the summary lines, which the clean run removed; the tracking says it all here
+    _check(res, controller)
+
+
+def test_a_bogus_first_measurement_does_not_capture_the_graph(ros_context, domain_id):
+    """A finite measurement stamped +1 h reaches every node before the plant's first sample (the
+    harness holds the plant until every reader is matched): the nodes follow the real stream
+    after two of its samples, and the loop tracks."""
+    rogue = Rogue(ros_context)
+    out: dict = {}
+    thread = _run_in_thread(domain_id, "bsmc", out)
+    try:
+        # the nodes' measurement subscriptions are matched once the plant can start: publish as
+        # soon as all three (and the harness monitor) see our publisher
+        pub = rogue.pubs[tp.MEASUREMENT.name]
+        assert rogue.spin_until(lambda: pub.get_subscription_count() >= 5 or "res" in out, 120)
+        assert not rogue.stamps, "the plant started before the bogus message"
+        bogus = time.time_ns() + HOUR
+        pub.publish(_msg(bogus, tp.MEASUREMENT.fields, [0.05, 3e5, 3e5, 0.0]))
+        rogue.spin_until(lambda: "res" in out, 120)
+    finally:
+        thread.join(timeout=120)
+        rogue.close()
+    _check(out["res"], "bsmc")
