@@ -53,6 +53,7 @@ class EsoNode(Node):
         eso = ESO(design_model(sc, p["model_file"]), bandwidth=p["bandwidth"], dt=dt)
         warm = Measurement(0.0, 3e5, 3e5, 0.0)  # compile the kernels now, not on the first sample
         eso.reset(warm), eso.update(warm, dt), eso.reset()
+        self.eso = eso
         self.stream = ObserverStream(eso, divergence=DivergenceGuard(
             threshold=p["divergence_threshold"], samples=p["divergence_samples"]))
         self.drops = DropLog(self.get_logger().warning)

@@ -79,10 +79,11 @@ class Rogue:
         self.node.destroy_node()
 
 
-def _run_in_thread(domain_id, controller, out):
+def _run_in_thread(domain_id, controller, out, log_dir):
     def run():
         try:
-            out["res"] = run_graph("1", controller, duration=DURATION, seed=3, env=child_env(domain_id))
+            out["res"] = run_graph("1", controller, duration=DURATION, seed=3, env=child_env(domain_id),
+                                   log_dir=log_dir)
         except BaseException as exc:  # reported by the test
             out["res"] = exc
     t = threading.Thread(target=run)
@@ -107,7 +108,7 @@ def _check(res, controller):
 def test_rogue_messages_mid_run_are_dropped_and_counted(ros_context, domain_id, controller, tmp_path):
     rogue = Rogue(ros_context)
     out: dict = {}
-    thread = _run_in_thread(domain_id, controller, out)
+    thread = _run_in_thread(domain_id, controller, out, tmp_path)
     try:
         assert rogue.spin_until(lambda: len(rogue.stamps) >= 200 or "res" in out, 120), out
         attacks = _attacks(rogue.stamps[-1])
@@ -120,18 +121,23 @@ def test_rogue_messages_mid_run_are_dropped_and_counted(ros_context, domain_id, 
     res = out["res"]
     if isinstance(res, BaseException):
         raise res
-    # the harness keeps its logs only for a run that failed: the counts are on /diagnostics and
-    # in the summary lines, which the clean run removed; the tracking says it all here
-    _check(res, controller)
+    logs = _check(res, controller)
+    # each node dropped what reached it, by reason (summary lines at shutdown); the stray
+    # finite ones at +1e6 samples, off the grid and an hour back arrive mid-stream: dropped
+    for node, topics in (("eso_node", 1), ("reference_node", 1), ("controller_node", 3 if controller == "bsmc" else 2)):
+        line = [ln for ln in logs[node].splitlines() if ln.startswith(f"[{node}]")][-1]
+        for reason in ("labels", "length", "non_finite", "future", "off_grid", "past"):
+            assert f"{reason} " in line, (node, line)
+    assert "message dropped (labels)" in logs["eso_node"]  # logged, rate-limited
 
 
-def test_a_bogus_first_measurement_does_not_capture_the_graph(ros_context, domain_id):
+def test_a_bogus_first_measurement_does_not_capture_the_graph(ros_context, domain_id, tmp_path):
     """A finite measurement stamped +1 h reaches every node before the plant's first sample (the
     harness holds the plant until every reader is matched): the nodes follow the real stream
     after two of its samples, and the loop tracks."""
     rogue = Rogue(ros_context)
     out: dict = {}
-    thread = _run_in_thread(domain_id, "bsmc", out)
+    thread = _run_in_thread(domain_id, "bsmc", out, tmp_path)
     try:
         # the nodes' measurement subscriptions are matched once the plant can start: publish as
         # soon as all three (and the harness monitor) see our publisher
@@ -144,4 +150,16 @@ def test_a_bogus_first_measurement_does_not_capture_the_graph(ros_context, domai
     finally:
         thread.join(timeout=120)
         rogue.close()
-    _check(out["res"], "bsmc")
+    res = out["res"]
+    assert not isinstance(res, BaseException), res
+    assert res.clean_stop
+    # the bogus sample (stamped an hour ahead) is the only one it affects: every real sample
+    # after the first two is answered, and tracks
+    a = res.arrays
+    real = a["stamp_ns"] < bogus
+    err = abs(a["position"][real] - a["reference"][real])
+    assert real.sum() >= 0.9 * DURATION * 200
+    assert err.max() < 0.01, err.max()
+    logs = {n.name: open(n.log).read() for n in res.nodes}
+    for node in ("eso_node", "reference_node"):  # followed the real stream: one restart each
+        assert " 1 restarts" in logs[node], logs[node][-500:]
