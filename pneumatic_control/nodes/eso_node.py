@@ -46,9 +46,11 @@ class EsoNode(Node):
         p.update(self.params.declare([
             ParamSpec("bandwidth", float(w_o), "observer bandwidth w_o, rad/s", 1.0, 2000.0),
             ParamSpec("rate_hz", tp.RATE_HZ, "sample rate of the measurements, Hz", 1.0, 2000.0),
-            ParamSpec("divergence_threshold", DIVERGENCE_THRESHOLD, "reset the observer when "
-                      "|measured - estimated position| stays above this, m", 1e-5, 1.0),
-            ParamSpec("divergence_samples", DIVERGENCE_SAMPLES, "... for this many samples", 1, 10000)]))
+            ParamSpec("divergence_threshold", DIVERGENCE_THRESHOLD, "the observer is reset from the "
+                      "measurement when the position error (measured - estimated) stays above this, m",
+                      1e-5, 1.0),
+            ParamSpec("divergence_samples", DIVERGENCE_SAMPLES, "samples the position error must "
+                      "stay above divergence_threshold before the observer is reset", 1, 10000)]))
         dt = 1.0 / p["rate_hz"]
         eso = ESO(design_model(sc, p["model_file"]), bandwidth=p["bandwidth"], dt=dt)
         warm = Measurement(0.0, 3e5, 3e5, 0.0)  # compile the kernels now, not on the first sample
