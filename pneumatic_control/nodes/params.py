@@ -538,52 +538,6 @@ def exit_process(code: int) -> None:
         os._exit(int(code))
 
 
-def spin_node(node: Any, prog: str, stop: StopSignals) -> None:
-    """Spin ``node`` until ``stop`` is requested or its context shuts down: its hot entities
-    (:class:`~pneumatic_control.nodes.hotloop.HotGroup`) in this thread by a ``HotLoop``, the rest
-    (parameter services, ...) by a ``SingleThreadedExecutor`` (in a background thread when there
-    are hot entities)."""
-    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
-
-    from pneumatic_control.nodes.hotloop import HotGroup, HotLoop
-
-    hot = any(isinstance(e.callback_group, HotGroup) for e in (*node.subscriptions, *node.timers))
-    executor = SingleThreadedExecutor(context=node.context)
-    executor.add_node(node)
-    if not hot:
-        stop.on_stop(executor.wake)
-        try:
-            while not stop.requested and node.context.ok():
-                executor.spin_once(timeout_sec=0.1)
-        except ExternalShutdownException:
-            pass
-        finally:
-            executor.shutdown(timeout_sec=1.0)
-        return
-    done = threading.Event()
-    thread = threading.Thread(target=_spin_quietly, args=(executor, done), daemon=True,
-                              name=f"{prog}-executor")
-    thread.start()
-    loop = HotLoop(node)
-    stop.on_stop(loop.stop)
-    try:
-        loop.spin()
-    finally:
-        loop.stop()
-        # stop the executor's thread first, then shut the executor down: rclpy 7.1.6's
-        # Executor.shutdown does not wait for a spinning thread and destroys its guard condition
-        # under it (AttributeError in that thread)
-        done.set()
-        executor.wake()
-        thread.join(timeout=2.0)
-        if thread.is_alive():  # (seen once: the process then ended with a C++ terminate)
-            print(f"[{prog}] warning: the parameter-service executor did not stop within 2 s",
-                  file=sys.stderr, flush=True)
-        else:
-            executor.shutdown(timeout_sec=0.0)
-        loop.close()
-
-
 #: Environment variable: SCHED_FIFO priority (1-99) for the node process, set before rclpy starts
 #: its threads (so the DDS threads inherit it). Unset: the normal scheduler.
 RT_PRIORITY_ENV = "PNEUMATIC_RT_PRIORITY"
