@@ -167,7 +167,7 @@ def main() -> int:
     print(f"({len(log)} pneumatic commands; the first of each kind:)")
     seen = set()
     for c in log:
-        key = " ".join(c.split()[:2])
+        key = (c.split()[1], "--record" in c, "--model-file" in c)
         if key not in seen:
             seen.add(key)
             print(f"  {c}")
