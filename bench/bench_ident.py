@@ -36,6 +36,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from pneumatic_control.cli.identify import truth_table  # noqa: E402
 from pneumatic_control.cli.main import main as pneumatic  # noqa: E402
 from pneumatic_control.core.model_file import write_model_file  # noqa: E402
 from pneumatic_control.core.scenarios import get_scenario  # noqa: E402
@@ -49,9 +50,6 @@ CHANGES = {
     "all three": lambda p: {"mass": 4.0 * p.mass, "supply_pressure": 5.0e6 + P_ATM,
                             "sonic_conductance": 0.7 * p.sonic_conductance},
 }
-#: Parameters in table A (the ones the acceptance bounds, plus the load and dead volumes).
-TABLE_A = ("mass", "viscous_friction", "coulomb_friction", "sonic_conductance", "supply_pressure",
-           "dead_volume_1", "dead_volume_2", "load_force")
 
 
 def run(argv: list[str], log: list[str], *, ok: tuple[int, ...] = (0,)) -> dict:
@@ -89,15 +87,7 @@ def identify_changed(name: str, case: str, out: Path, log: list[str]) -> tuple[d
 
 
 def table_a(title: str, res: dict, truth: object) -> list[str]:
-    lines = [f"### {title}", "", "| parameter | truth | identified | std | error % | adopted |",
-             "|---|---:|---:|---:|---:|---|"]
-    for name in TABLE_A:
-        e = res["estimates"][name]
-        tv = float(getattr(truth, name))
-        err = f"{100.0 * (e['value'] - tv) / tv:+.2f}" if tv else f"({e['value'] - tv:+.3g} {e['unit']})"
-        lines.append(f"| {name} ({e['unit']}) | {tv:.5g} | {e['value']:.5g} | {e['std']:.2g} | {err} | "
-                     f"{'yes' if e['adopted'] else 'no: ' + e['note'].split(':')[0]} |")
-    return lines + [""]
+    return [f"### {title}", "", truth_table(res["estimates"], truth), ""]
 
 
 def bsmc_rmse(case: str, diff: dict, model: Path | None, log: list[str]) -> float:

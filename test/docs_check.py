@@ -132,6 +132,39 @@ def _bandwidth_100(case: str) -> str:
     return metrics_table(simulate(get_scenario(case), "bsmc", preset="bandwidth-100").metrics)
 
 
+def _identified_table(change: str) -> str:
+    """Table A of docs/ROBUSTNESS.md for one changed plant (``bench/bench_ident.py``): the
+    identification run simulated and fitted in memory (the bag path gives the same numbers,
+    test_bag_simulated.py)."""
+    from pneumatic_control.cli.identify import estimates_dict, truth_table
+    from pneumatic_control.core import identify as idf
+    from pneumatic_control.core.scenarios import get_scenario
+    from pneumatic_control.core.simulate import simulate
+    from pneumatic_sim.params import P_ATM
+
+    sc = get_scenario("ident")
+    p = sc.plant
+    changes = {"all three": {"mass": 4.0 * p.mass, "supply_pressure": 5.0e6 + P_ATM,
+                             "sonic_conductance": 0.7 * p.sonic_conductance}}[change]
+    true = p.replace(**changes)
+    r = simulate(sc, "pid", plant=true)
+    d = idf.IdentData(sc.dt, r["position"], r["pressure_1"], r["pressure_2"], r["voltage"])
+    return truth_table(estimates_dict(idf.identify(d, p)), true)
+
+
+@functools.lru_cache(maxsize=1)
+def _case1_mass() -> dict[str, str]:
+    """The mass `pneumatic identify bags/case1_bsmc_10s` gives (docs/ROBUSTNESS.md)."""
+    from pneumatic_control.bag.reader import open_bag
+    from pneumatic_control.bag.segments import measurement_segments
+    from pneumatic_control.core.identify import identify
+    from pneumatic_control.core.scenarios import get_scenario
+
+    e = identify(measurement_segments(open_bag(REPO / "bags/case1_bsmc_10s")).data,
+                 get_scenario("1").plant).estimates["mass"]
+    return {"m": f"{e.value:.2f}", "s": f"{e.std:.2f}", "r": f"{100 * e.rel_std:.0f}"}
+
+
 @dataclass(frozen=True)
 class Figure:
     path: str  #: the doc
@@ -183,6 +216,11 @@ FIGURES = (
            _sentence("the current `200hz` BSMC gives {on} mm on time and {late} mm with every command late",
                      on=lambda: _mm(row("1", "bsmc")["metrics"]["rmse_m"]),
                      late=lambda: _mm(row("1", "bsmc")["rmse_one_sample_late_m"]))),
+    Figure("docs/ROBUSTNESS.md", "identification of mass x4, 5 MPa and conductance x0.7 at once",
+           functools.partial(_identified_table, "all three")),
+    Figure("docs/ROBUSTNESS.md", "the mass from a case 1 recording",
+           _sentence("gives {m} kg with a standard error of {s} kg ({r} %)", m=lambda: _case1_mass()["m"],
+                     s=lambda: _case1_mass()["s"], r=lambda: _case1_mass()["r"])),
     Figure("docs/ROS.md", "offline RMSE of the bench case",
            _sentence("offline RMSE {v} mm", v=lambda: _mm(row("1", "bsmc")["metrics"]["rmse_m"]))),
 )

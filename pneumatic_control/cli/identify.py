@@ -92,15 +92,38 @@ def _notes(res: Any) -> dict[str, str]:
     return out
 
 
+def estimates_dict(res: Any, truth: Any = None) -> dict[str, dict[str, Any]]:
+    """The estimates in JSON form (value, std, unit, adopted, base, note; truth if given)."""
+    return {k: {"value": e.value, "std": e.std, "unit": e.unit, "adopted": e.adopted, "base": e.base,
+                "note": e.note, **({"truth": float(getattr(truth, k))} if truth is not None else {})}
+            for k, e in res.estimates.items()}
+
+
+#: Rows of :func:`truth_table` (the parameters the acceptance bounds, then the load).
+TRUTH_TABLE_ROWS = ("mass", "viscous_friction", "coulomb_friction", "sonic_conductance", "supply_pressure",
+                    "dead_volume_1", "dead_volume_2", "load_force")
+
+
+def truth_table(estimates: dict[str, dict[str, Any]], truth: Any) -> str:
+    """Markdown table: parameter | truth | identified | std | error % | adopted (a zero truth gets
+    the absolute error in its unit)."""
+    lines = ["| parameter | truth | identified | std | error % | adopted |", "|---|---:|---:|---:|---:|---|"]
+    for name in TRUTH_TABLE_ROWS:
+        e = estimates[name]
+        tv = float(getattr(truth, name))
+        err = f"{100.0 * (e['value'] - tv) / tv:+.2f}" if tv else f"({e['value'] - tv:+.3g} {e['unit']})"
+        lines.append(f"| {name} ({e['unit']}) | {tv:.5g} | {e['value']:.5g} | {e['std']:.2g} | {err} | "
+                     f"{'yes' if e['adopted'] else 'no: ' + e['note'].split(':')[0]} |")
+    return "\n".join(lines)
+
+
 def result_dict(res: Any, segs: Any, *, bag: str, base_label: str, truth: Any) -> dict[str, Any]:
     """JSON form of the identification (SI units; keys carry them where not obvious)."""
     fits = {k: {"rows": f.rows, "rows_total": f.rows_total, "unit": f.unit,
                 "residual_rms": f.residual_rms, "signal_rms": f.signal_rms,
                 "nrmse_percent": f.nrmse_percent, "condition": f.condition}
             for k, f in res.fits.items()}
-    est = {k: {"value": e.value, "std": e.std, "unit": e.unit, "adopted": e.adopted, "base": e.base,
-               "note": e.note, **({"truth": float(getattr(truth, k))} if truth is not None else {})}
-           for k, e in res.estimates.items()}
+    est = estimates_dict(res, truth)
     return {"bag": bag, "base": base_label, "samples": segs.samples, "stretches": len(segs.data),
             "duration_s": res.duration, "dt_s": segs.dt, "dropped_nonfinite": segs.dropped_nonfinite,
             "dropped_repeated": segs.dropped_repeated, "gaps": segs.gaps, "fits": fits,
