@@ -64,7 +64,8 @@ def measurement_segments(bag: Bag, namespace: str | None = None, *, min_samples:
         raise BagError(f"{bag.path}: {len(meas)} measurement message(s); a run is needed")
     order = np.argsort(meas.stamp_ns, kind="stable")
     stamps = meas.stamp_ns[order]
-    rows = meas.values[order]
+    names = ("position", "pressure_1", "pressure_2", "applied_voltage")
+    rows = np.column_stack([meas.column(n) for n in names])[order]  # by label, not by position
     out = Segments(measurements=len(meas))
     first = np.concatenate([[True], np.diff(stamps) > 0])
     out.dropped_repeated = int(np.sum(~first))
