@@ -320,3 +320,24 @@ def test_pid_resume_keeps_the_integral_and_restarts_the_derivative():
     _, p, i, d, *_ = out.diagnostics
     assert i == integral  # bumpless: the integral term carries on
     assert d == 0.0  # no derivative of the jump across the gap
+
+
+# --- pinned after mutation testing (bench/mutate.py) ----------------------------------------------
+@pytest.mark.parametrize("preset", ["paper-sim", "paper-experiment", "200hz"])
+def test_bsmc_poles_are_the_roots_by_hand(preset):
+    """(l + k3)(l^2 + a1 l + a0), a1 = k1 + k2 + c2, a0 = c1 + 1 + k1 (k2 + c2), by the quadratic
+    formula (Table 5: -50.5, -1000, -1049.5 rad/s)."""
+    g = BSMC_PRESETS[preset]
+    a1 = g["k1"] + g["k2"] + g["c2"]
+    a0 = g["c1"] + 1.0 + g["k1"] * (g["k2"] + g["c2"])
+    disc = complex(a1 * a1 - 4.0 * a0) ** 0.5
+    want = sorted([-g["k3"], ((-a1 + disc) / 2).real, ((-a1 - disc) / 2).real])
+    np.testing.assert_allclose(bsmc_poles(g), want, rtol=1e-9)
+
+
+def test_controller_spec_array_is_in_the_law_order():
+    from pneumatic_control.core.controllers import BSMC_GAIN_NAMES, PID_GAIN_NAMES, ControllerSpec
+
+    for name, names in (("bsmc", BSMC_GAIN_NAMES), ("pid", PID_GAIN_NAMES)):
+        spec = ControllerSpec.resolve(name, "200hz")
+        np.testing.assert_array_equal(spec.array(), [spec.gains[n] for n in names])

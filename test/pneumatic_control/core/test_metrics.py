@@ -42,6 +42,7 @@ def test_paper_headline_reduction():
 @pytest.mark.parametrize("args, match", [
     ((np.arange(3.0), np.zeros(2), np.zeros(3)), "same length"),     # y shorter than t
     ((np.arange(2.0), np.zeros(3), np.zeros(3)), "same length"),     # t shorter than y
+    ((np.arange(4.0), np.zeros(3), np.zeros(3)), "same length"),     # t longer than y and r
     ((np.arange(3.0), np.zeros(3), np.zeros(2)), "same length"),     # r shorter
     ((np.arange(3.0), np.zeros(3), np.zeros(4)), "same length"),     # r longer
     ((np.zeros((3, 2)), np.zeros((3, 2)), np.zeros((3, 2))), "1-D"),  # 2-D

@@ -55,3 +55,75 @@ def test_lumped_force_eq1():
     p = PlantParams(model="paper")
     f = lumped_force(p.to_array(), P1, P2, 0.1, 2.0)
     np.testing.assert_allclose(f, P1 * p.area_1 - P2 * p.area_2 - p.mass * 2.0 - p.viscous_friction * 0.1)
+
+
+# --- pinned after mutation testing (bench/mutate.py) ----------------------------------------------
+def test_lumped_force_eq1_gas_model_subtracts_the_ambient_force_on_the_rod_side():
+    p = PlantParams()  # gas model: absolute pressures, the atmosphere pushes on A1 - A2
+    f = lumped_force(p.to_array(), P1, P2, 0.1, 2.0)
+    want = (P1 * p.area_1 - P2 * p.area_2 - p.ambient_pressure * (p.area_1 - p.area_2)
+            - p.mass * 2.0 - p.viscous_friction * 0.1)
+    np.testing.assert_allclose(f, want, rtol=1e-12)
+
+
+def test_gas_model_bulk_modulus_is_kappa_p_whatever_the_modulus_setting():
+    """The polytropic gas model's stiffness is kappa p per chamber; ``modulus`` is the paper
+    model's option only."""
+    for modulus in ("kappa_p", "constant"):
+        p = PlantParams(modulus=modulus, beta_e=3e6)
+        r1, *_ = DesignModel.from_plant(p).r_terms(Y, P1, P2)
+        v1, v2 = dyn.chamber_volumes(Y, p.to_array())
+        np.testing.assert_allclose(r1, -(p.kappa * P1 * p.area_1**2 / v1 + p.kappa * P2 * p.area_2**2 / v2) / p.mass,
+                                   rtol=1e-12)
+
+
+def test_paper_model_flow_near_the_supply_pressure_is_regularised_over_0_1_percent():
+    """sqrt(ps - p1) has an infinite slope at p1 = ps; the model uses sqrt_reg with a width of
+    1e-3 ps there, and the plain square root well away from it."""
+    p = PlantParams(model="paper")
+    m, ps = DesignModel.from_plant(p), p.supply_pressure
+    v1, v2 = p.v01 + p.area_1 * Y, p.v02 - p.area_2 * Y
+    p1 = ps * (1.0 - 5e-4)  # chamber 1 within 0.05 % of supply: inside the regularised band
+    b1, b2, g = p.kappa * p1, p.kappa * P2, p.paper_flow_gain
+    r3p = m.r_terms(Y, p1, P2)[2]
+    assert dyn.sqrt_reg(ps - p1, 1e-3 * ps) < 0.75 * math.sqrt(ps - p1)  # the band matters here
+    want = (b1 * p.area_1 / v1 * g * dyn.sqrt_reg(ps - p1, 1e-3 * ps)
+            + b2 * p.area_2 / v2 * g * dyn.sqrt_reg(P2 - p.exhaust_pressure, 1e-3 * ps)) / p.mass
+    np.testing.assert_allclose(r3p, want, rtol=1e-12)
+
+
+def test_r3_floor():
+    """Both chambers' flows vanish (chamber 1 at supply, chamber 2 at exhaust, u > 0): R3 is
+    floored at R3_MIN = 1 m/s^3/V, so u = -N / R3 stays finite."""
+    from pneumatic_control.core.model import R3_MIN
+
+    p = PlantParams(model="paper")
+    r3p = DesignModel.from_plant(p).r_terms(0.0, 1e9, 0.0)[2]  # clamped to (ps, pr)
+    assert r3p == R3_MIN == 1.0
+
+
+def test_r1_lower_bound_by_hand():
+    from pneumatic_control.core.model import r1_lower_bound
+
+    p = PlantParams()
+    ps, h = p.supply_pressure, p.half_stroke
+    m = DesignModel.from_plant(p)
+    for frac in (1.0, 0.9, 0.5):
+        want = min(m.r_terms(y, ps, ps)[0] for y in (-frac * h, 0.0, frac * h))
+        assert r1_lower_bound(p, stroke_fraction=frac) == want
+    assert r1_lower_bound(p) == min(m.r_terms(y, ps, ps)[0] for y in (-h, h))
+    assert r1_lower_bound(p, stroke_fraction=0.5) > r1_lower_bound(p)  # smaller range, milder
+    import pytest
+
+    with pytest.raises(TypeError):
+        r1_lower_bound(p, 0.5)  # stroke_fraction is keyword-only
+
+
+def test_design_model_is_frozen():
+    import dataclasses
+
+    import pytest
+
+    m = DesignModel.from_plant(PlantParams())
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        m.params = PlantParams(mass=3.0)

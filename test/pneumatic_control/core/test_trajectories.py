@@ -16,6 +16,10 @@ TRAJS = {
     "steps": tr.steps(0.0, 0.2, 0.25, 0.4, 0.5),
     "ident": tr.ident(),
     "ident-chirp": tr.ident(times=(0.5,), levels=(0.1,), chirp_start=1.5, chirp_duration=10.0, f1=3.0),
+    # parameters off the cases' (whose fade-in and blend of 1 s hide a wrong power of them)
+    "sine-fade-0.4": tr.sine(0.1, 0.5, 0.4),
+    "ramps-blend-0.3": tr.ramps((0.5, 4.0), (0.05, -0.03), 0.3),
+    "steps-1hz": tr.steps(0.05, 0.15, 1.0, 0.2, 0.333),  # (grid points off the edges)
 }
 
 
@@ -108,3 +112,45 @@ def test_bad_trajectory(kw, match):
 def test_sample_rejects_nan_time():
     with pytest.raises(ValueError, match="finite"):
         TRAJS["sine"].sample(float("nan"))
+
+
+
+# --- pinned after mutation testing (bench/mutate.py) ----------------------------------------------
+def test_factory_defaults_are_the_papers_cases():
+    assert tr.paper_sim() == TRAJS["paper-sim"]
+    assert tr.sine() == TRAJS["sine"]
+    assert tr.ramps() == TRAJS["ramps"]
+    assert tr.steps() == TRAJS["steps"]
+
+
+@pytest.mark.parametrize("traj, title", [
+    (tr.paper_sim(), "200 mm sin(2 t)(1 - exp(-0.01 t^3))"),
+    (tr.sine(), "200 mm sin(2 pi 0.25 t), 1 s fade-in"),
+    (tr.ramps(), "ramps +20 mm/s from 0.5 s, -20 mm/s from 10.5 s, +0 mm/s from 20.5 s"),
+    (tr.steps(), "steps 0 <-> 200 mm at 0.25 Hz, 0.4 s edges"),
+])
+def test_titles_say_the_trajectory_in_mm(traj, title):
+    assert title in traj.description
+
+
+def test_step_edges_are_shaped_both_ways():
+    """Half-way through the rising and the falling edge (0.4 s each) the level is half-way."""
+    st = tr.steps(0.0, 0.2, 0.25, 0.4, 0.5)
+    for t_mid, v_sign in ((0.5 + 0.2, 1.0), (0.5 + 2.0 + 0.2, -1.0)):
+        r = st.sample(t_mid)
+        np.testing.assert_allclose(r.position, 0.1, rtol=1e-12)
+        assert np.sign(r.velocity) == v_sign and abs(r.velocity) > 0.2
+    assert st.sample(0.5 + 2.0 + 0.45).position == 0.0  # low again after the falling edge
+
+
+@pytest.mark.parametrize("edge", [0.0, -0.1, 2.0, 2.5])
+def test_steps_edge_must_fit_half_a_period(edge):
+    with pytest.raises(Exception, match="edge"):
+        tr.steps(0.0, 0.2, 0.25, edge, 0.5)
+
+
+def test_sine_without_fade_in_is_the_plain_sine():
+    r = tr.sine(0.2, 0.25, 0.0).sample(0.3)
+    w = 2 * math.pi * 0.25
+    np.testing.assert_allclose(tuple(r), (0.2 * math.sin(w * 0.3), 0.2 * w * math.cos(w * 0.3),
+                                          -0.2 * w * w * math.sin(w * 0.3), -0.2 * w**3 * math.cos(w * 0.3)))
