@@ -226,3 +226,50 @@ def test_copy_of_a_bag_directory_is_still_readable(synthetic_bag, tmp_path):
     copy = tmp_path / "renamed"
     shutil.copytree(bag_dir, copy)
     assert len(open_bag(copy).messages) == 35
+
+
+# --- pinned after mutation testing (bench/mutate.py) ----------------------------------------------
+def test_two_namespaces_need_a_choice(synthetic_bag, tmp_path):
+    """A bag with the topics of two graphs: naming none of them is an error that lists both."""
+    from pneumatic_control.bag import format as fmt
+    from pneumatic_control.bag.writer import BagWriter
+
+    specs = [fmt.TopicSpec(name=f"{ns}/measurement", type_name=tp.MEASUREMENT.type_name,
+                           qos=(fmt.qos_dict(depth=10),)) for ns in ("/cyl_a", "/cyl_b")]
+    with BagWriter(tmp_path / "two", specs, threaded=False):
+        pass
+    bag = open_bag(tmp_path / "two")
+    assert bag.namespaces() == ["/cyl_a", "/cyl_b"]
+    with pytest.raises(BagError, match=r"several namespaces \(/cyl_a, /cyl_b\); choose one"):
+        bag.contract_topics()
+    assert bag.contract_topics("/cyl_b") == {"measurement": "/cyl_b/measurement"}
+    assert bag.start_ns == 0 and bag.end_ns == 0 and bag.duration == 0.0  # empty
+
+
+def test_unknown_field_is_named(synthetic_bag):
+    s = open_bag(synthetic_bag(ticks=3)).samples("measurement")
+    with pytest.raises(BagError, match=r"measurement: no field 'speed' \(fields: position"):
+        s.column("speed")
+
+
+@pytest.mark.parametrize("files", [[], ["a.mcap", "b.mcap"]])
+def test_metadata_must_list_one_storage_file(synthetic_bag, files):
+    bag_dir = synthetic_bag(ticks=3)
+    meta = bag_dir / "metadata.yaml"
+    doc = yaml.safe_load(meta.read_text())
+    doc["rosbag2_bagfile_information"]["relative_file_paths"] = files
+    meta.write_text(yaml.safe_dump(doc))
+    with pytest.raises(BagError, match=rf"{len(files)} storage files listed in metadata.yaml"):
+        open_bag(bag_dir)
+
+
+def test_truncated_record_says_how_many_bytes_are_left(synthetic_bag):
+    bag_dir = synthetic_bag(ticks=50)
+    f = next(bag_dir.glob("*.mcap"))
+    data = f.read_bytes()
+    f.write_bytes(data[:len(data) // 2])
+    problem = scan_mcap(f).problem
+    m = __import__("re").search(r"record at byte (\d+) needs (\d+) bytes, the file ends (\d+) bytes later", problem)
+    assert m, problem
+    offset, need, left = map(int, m.groups())
+    assert left == len(data) // 2 - offset - 9 and need > left

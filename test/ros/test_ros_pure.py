@@ -183,3 +183,37 @@ def test_reference_buffer_default_capacity_is_64_samples():
     for k in range(65):
         buf.add(k * TS, Reference(float(k), 0.0, 0.0, 0.0))
     assert len(buf) == 64 and buf.at(0) == (Reference(1.0, 0.0, 0.0, 0.0), False)
+
+
+def test_grid_period_and_bad_rates():
+    g = SampleGrid(1_000, 200.0)
+    assert g.period_ns == 5_000_000 and g.period == 0.005
+    assert g.index(1_000) == 0 and g.index(1_000 - TS) is None  # before sample 0: not a sample
+    for rate in (0.0, -200.0, float("nan"), float("inf")):
+        with pytest.raises(ValueError, match="rate must be finite and > 0 Hz"):
+            SampleGrid(0, rate)
+
+
+def test_tracker_latency_percentiles_nearest_rank():
+    t = CommandTracker()
+    assert all(math.isnan(v) for v in t.latency_percentiles())
+    for k in range(200):  # latencies 1 .. 200 ms
+        t.published(k, 0, lateness=0.0, period=0.005)
+        t.received(k, (k + 1) * 1_000_000)
+    p50, p99, pmax = t.latency_percentiles()
+    assert (p50, p99, pmax) == (0.1, 0.198, 0.2)  # ranks ceil(0.5 n) and ceil(0.99 n), exact ns / 1e9
+
+
+def test_tracker_marks_only_earlier_samples_late_and_gives_up_after_max_wait():
+    t = CommandTracker(max_wait=3)
+    for k in range(3):
+        t.published(k, 1_000, lateness=0.0, period=0.005)
+    assert t.published_at(1) == 1_000 and t.published_at(7) == 0
+    assert t.tick(1) == []  # sample 0 is late now, 1 and 2 are not
+    rows = dict(t.received(1, 2_000) + t.received(2, 3_000))
+    assert rows[1].command_late == 0.0 and rows[2].command_late == 0.0
+    assert rows[0].command_late == 1.0 and math.isnan(rows[0].command_latency)  # lost: 1 came first
+    t.published(3, 0, lateness=0.0, period=0.005)
+    assert t.tick(6) == [] and t.pending == 1  # 3 < 6 - 3 is False: still waited for
+    (j, row), = t.tick(7)
+    assert j == 3 and row.command_late == 1.0 and t.lost == 2
