@@ -217,3 +217,22 @@ def test_tracker_marks_only_earlier_samples_late_and_gives_up_after_max_wait():
     assert t.tick(6) == [] and t.pending == 1  # 3 < 6 - 3 is False: still waited for
     (j, row), = t.tick(7)
     assert j == 3 and row.command_late == 1.0 and t.lost == 2
+
+
+def test_matcher_keeps_capacity_samples_waiting_and_options_are_keyword_only():
+    m = SampleMatcher(needs_estimate=True, capacity=3)
+    m.reference(0, Reference(0.0, 0.0, 0.0, 0.0))
+    for k in (1, 2, 3):  # three measurements wait for their estimates: all kept
+        m.measurement(k * TS, Measurement(0.1, 3e5, 3e5, 0.0))
+    assert [r.stamp_ns for r in m.estimate(TS, Estimate(0.1, 0, 0, 0, 0))] == [TS]
+    with pytest.raises(TypeError):
+        SampleMatcher(True)
+
+
+def test_reference_buffer_of_one():
+    buf = ReferenceBuffer(1)
+    buf.add(TS, Reference(1.0, 0.0, 0.0, 0.0))
+    buf.add(2 * TS, Reference(2.0, 0.0, 0.0, 0.0))
+    assert len(buf) == 1 and buf.at(2 * TS) == (Reference(2.0, 0.0, 0.0, 0.0), True)
+    with pytest.raises(ValueError, match="capacity must be >= 1"):
+        ReferenceBuffer(0)
