@@ -90,11 +90,12 @@ SERVER = Path(__file__).resolve().parent / "mutate_server.py"
 
 
 def _config(t: Target, timeout: float, sock: Path) -> str:
+    server = sock.parent / SERVER.name  # the run's own copy (bench/ may change during a run)
     tests = " ".join(t.tests)
     deselect = " ".join(f"--deselect {d}" for d in t.deselect)
     excluded = ", ".join(json.dumps(x) for x in EXCLUDED_OPERATORS)
     return (f'[cosmic-ray]\nmodule-path = "{t.module}"\ntimeout = {timeout}\nexcluded-modules = []\n'
-            f'test-command = "{sys.executable} {SERVER} run {sock} -- -x -q -p no:cacheprovider -m \'not slow\' '
+            f'test-command = "{sys.executable} {server} run {sock} -- -x -q -p no:cacheprovider -m \'not slow\' '
             f'{deselect} {tests}"\n'
             f'[cosmic-ray.distributor]\nname = "local"\n'
             f'[cosmic-ray.filters.operators-filter]\nexclude-operators = [{excluded}]\n')
@@ -182,7 +183,8 @@ def main(argv: list[str] | None = None) -> int:
     root = copy_tree(work / "tree")
     # the scratch copy stays for a look at a session: cosmic-ray dump <work>/tree/cr_KEY.sqlite
     sock = work / "pytest.sock"
-    server = subprocess.Popen([sys.executable, str(SERVER), "serve", str(sock), str(root), str(a.timeout)],
+    shutil.copy2(SERVER, work / SERVER.name)  # a checkout that changes mid-run (a rebase) cannot break it
+    server = subprocess.Popen([sys.executable, str(work / SERVER.name), "serve", str(sock), str(root), str(a.timeout)],
                               env=env, stdout=subprocess.PIPE, text=True)
     assert server.stdout.readline().strip() == "ready"
     try:
@@ -249,7 +251,8 @@ def recheck(targets, work: Path, timeout: float, lines: list[str], report: str) 
         shutil.rmtree(new_root)
     copy_tree(new_root)
     sock = work / "recheck.sock"
-    server = subprocess.Popen([sys.executable, str(SERVER), "serve", str(sock), str(new_root), str(timeout)],
+    shutil.copy2(SERVER, work / SERVER.name)
+    server = subprocess.Popen([sys.executable, str(work / SERVER.name), "serve", str(sock), str(new_root), str(timeout)],
                               env=env, stdout=subprocess.PIPE, text=True)
     assert server.stdout.readline().strip() == "ready"
     still = []
@@ -264,6 +267,7 @@ def recheck(targets, work: Path, timeout: float, lines: list[str], report: str) 
             pristine = (new_root / t.module).read_bytes()
             surv = _survivors(db, old_root)
             cmd = _config(t, timeout, sock).split('test-command = "', 1)[1].split('"\n', 1)[0]
+            cmd = cmd.replace(str(sock.parent / SERVER.name), str(work / SERVER.name))
             killed = 0
             for m in surv:
                 _cr("cosmic-ray", "apply", m["module_path"], m["operator_name"], str(m["occurrence"]),

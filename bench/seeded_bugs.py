@@ -42,7 +42,7 @@ class Bug:
 
 
 GRAPH = "test/ros/test_ros_graph.py::test_graph_tracks_case_1"
-LOCKSTEP = "test/ros/test_ros_lockstep.py::test_lockstep_bag_equals_offline[3-bsmc-5.0]"
+LOCKSTEP = "test/ros/test_ros_lockstep.py::test_lockstep_bag_equals_offline[3-bsmc-5.0-False]"
 BUGS = (
     Bug("z4_sign", "BSMC: the disturbance estimate z4 enters Eq. (25) with the wrong sign",
         "pneumatic_control/core/controllers.py", "R2 * z3 + z4 - dz3d", "R2 * z3 - z4 - dz3d",
@@ -72,6 +72,10 @@ BUGS = (
     Bug("eso_half_bandwidth", "eso_node at half its bandwidth",
         "pneumatic_control/nodes/eso_node.py", 'bandwidth=p["bandwidth"], dt=self.dt)',
         'bandwidth=p["bandwidth"] / 2, dt=self.dt)', (GRAPH, LOCKSTEP)),
+    Bug("eso_three_substeps", "ESO: 3 RK4 sub-steps in the prediction instead of 4 (a mutant the "
+        "fast unit tests miss)", "pneumatic_control/core/eso.py", "PREDICTION_SUBSTEPS = 4",
+        "PREDICTION_SUBSTEPS = 3",
+        ("test/pneumatic_control/core/test_golden.py::test_compare_table_equals_the_golden_file",)),
     Bug("pid_no_d", "PID: u = p + i (derivative term left out)",
         "pneumatic_control/core/controllers.py", "u = p + i + d", "u = p + i",
         ("test/pneumatic_control/core/test_controllers.py::test_pid_is_p_plus_i_plus_d_with_both_saturation_sides",)),
@@ -111,8 +115,16 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--only", default="", help="comma-separated bug keys (default: all)")
     ap.add_argument("--list", action="store_true", help="list the bugs and their tests")
     ap.add_argument("--no-clean-run", action="store_true", help="skip the run of the unmodified copy")
+    ap.add_argument("--tests-matching", default="", metavar="TEXT",
+                    help="run only the named tests whose id contains TEXT (e.g. lockstep: the "
+                         "simulated-time ones, which do not depend on how loaded the machine is)")
     a = ap.parse_args(argv)
     bugs = [b for b in BUGS if not a.only or b.key in a.only.split(",")]
+    if a.tests_matching:
+        from dataclasses import replace
+
+        bugs = [replace(b, tests=tuple(t for t in b.tests if a.tests_matching in t)) for b in bugs]
+        bugs = [b for b in bugs if b.tests]
     if a.list:
         for b in bugs:
             print(f"{b.key}: {b.what}\n  {b.path}: {b.old!r} -> {b.new!r}")
