@@ -17,6 +17,9 @@ Conventions kept from ``diagnostic_updater``:
   (:data:`pneumatic_msgs_py.topics.DIAGNOSTICS`) once per ``period`` (1 s), plus once when a task
   is added ("Node starting up").
 
+A task whose level changes is logged once per episode (into WARN / ERROR, and back to OK), so a
+controller that gets no estimates says so in its log as well as on ``/diagnostics``.
+
 Differences: the timer runs on the **steady clock** (the 1 Hz report is for humans; it works with
 and without ``/clock`` / ``use_sim_time``) and in the node's ordinary callback group (served by the
 executor thread, never by the 200 Hz loop).
@@ -242,6 +245,7 @@ class Updater:
         self.pub = node.create_publisher(tp.DIAGNOSTICS.msg_type, tp.DIAGNOSTICS.name, tp.DIAGNOSTICS.qos)
         self.timer = node.create_timer(period, self.update, clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.published = 0
+        self._levels: dict[str, int] = {}
 
     def add(self, task: str, fn: Callable[[Status], Any]) -> None:
         """Add a task; publishes it once at once with OK "Node starting up"."""
@@ -254,8 +258,17 @@ class Updater:
         return [run_task(name, fn, self.hardware_id) for name, fn in self.tasks]
 
     def update(self) -> None:
-        """Run every task and publish the results (the timer's callback)."""
-        self.publish(self.statuses())
+        """Run every task and publish the results (the timer's callback); a task whose level
+        changed is logged once (one line per episode: into WARN / ERROR, and back to OK)."""
+        statuses = self.statuses()
+        for st in statuses:
+            before = self._levels.get(st.name, OK)
+            self._levels[st.name] = st.level
+            if st.level != before and st.level in (WARN, ERROR):
+                self.node.get_logger().warning(f"{st.name}: {LEVEL_NAMES[st.level]}: {st.message}")
+            elif st.level == OK and before in (WARN, ERROR):
+                self.node.get_logger().info(f"{st.name}: back to OK: {st.message}")
+        self.publish(statuses)
 
     def publish(self, statuses: Sequence[Status]) -> None:
         from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue

@@ -16,9 +16,10 @@ logic; whatever fails is dropped, counted by reason, and logged at most once per
    * the first message is accepted at once (a nominal run is unchanged: the observer starts from
      the plant's first sample, as offline);
    * a message exactly one period after the newest accepted one is accepted (``event`` "next");
-   * once the stream is established (``confirm`` consecutive samples), a message at or up to
-     ``past`` samples before the newest accepted one is dropped (:data:`PAST`; a duplicate or a
-     second publisher of the same stream);
+   * once the stream is established (``confirm`` consecutive samples) and alive (fewer than
+     ``confirm`` messages dropped since its newest accepted one), a message at or up to ``past``
+     samples before the newest accepted one is dropped (:data:`PAST`; a duplicate or a second
+     publisher of the same stream);
    * anything else -- off the grid (:data:`OFF_GRID`), more than one sample ahead (:data:`FUTURE`),
      further back than ``past`` (:data:`PAST`) -- is dropped *and* starts a candidate chain. A chain
      is extended by a message exactly one period after its last one, and thrown away as soon as
@@ -32,7 +33,8 @@ logic; whatever fails is dropped, counted by reason, and logged at most once per
      by the real stream after 2 samples, the real stream once established needs ``confirm``).
 
    So one bad message affects at most the sample it claims (and only if it is the very first);
-   a real restart is followed within ``confirm`` samples, counted (``gate.gaps``,
+   a real restart is followed within ``confirm`` samples (``2 * confirm`` if the new stream repeats
+   stamps the old one had just delivered: a bag replayed twice), counted (``gate.gaps``,
    ``gate.restarts``) and reported; a node that takes ``event`` "gap" / "restart" re-initialises
    (observer reset, matcher cleared).
 
@@ -200,6 +202,7 @@ class StampGate:
         self.anchor: int | None = None  #: newest accepted stamp, ns
         self.run = 0  #: consecutive samples of the current stream (capped at ``confirm``)
         self._chains: list[list[int]] = []  # [last stamp, length, 1 if a gap of the current grid]
+        self.misses = 0  #: messages dropped since the newest accepted one
         self.accepted = self.gaps = self.restarts = 0
 
     def admit(self, stamp_ns: int) -> tuple[str | None, str | None]:
@@ -211,8 +214,10 @@ class StampGate:
         if n == 1:
             self._chains.clear()  # the current stream is alive: no take-over
             return self._accept(s, NEXT, min(self.run + 1, self.confirm)), None
-        if n is not None and -self.past <= n <= 0 and self.run >= self.confirm:
-            return None, PAST  # (an established stream: a duplicate or a second publisher)
+        if n is not None and -self.past <= n <= 0 and self.run >= self.confirm and self.misses < self.confirm:
+            self.misses += 1
+            return None, PAST  # (an established, live stream: a duplicate or a second publisher)
+        self.misses += 1
         reason = OFF_GRID if n is None else (FUTURE if n > 0 else PAST)
         gap = n is not None and 1 < n <= self.window
         chain = self._extend(s, n is not None and n > 1)
@@ -238,7 +243,7 @@ class StampGate:
         return c
 
     def _accept(self, s: int, event: str, run: int) -> str:
-        self.anchor, self.run = s, run
+        self.anchor, self.run, self.misses = s, run, 0
         self.accepted += 1
         return event
 

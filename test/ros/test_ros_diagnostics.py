@@ -1,0 +1,88 @@
+"""Health on /diagnostics over DDS (issue 7 point 6): a controller that gets measurements but no
+estimates says so (ERROR on /diagnostics, one WARN line in its log) instead of idling silently;
+with the observer there, every node reports OK."""
+from __future__ import annotations
+
+import signal
+import subprocess
+import time
+
+import pytest
+
+from rostest_helpers import node_cmd
+from pneumatic_msgs_py import topics as tp
+
+pytestmark = pytest.mark.ros
+
+ERROR, OK = bytes([2]), bytes([0])
+
+
+def _collect(ctx, until, procs, timeout=90.0) -> dict:
+    """Latest DiagnosticStatus per name, until ``until(latest)`` or the timeout."""
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.node import Node
+
+    node = Node("diag_listener", context=ctx)
+    latest: dict = {}
+    node.create_subscription(tp.DIAGNOSTICS.msg_type, tp.DIAGNOSTICS.name,
+                             lambda m: latest.update({s.name: s for s in m.status}), tp.DIAGNOSTICS.qos)
+    ex = SingleThreadedExecutor(context=ctx)
+    ex.add_node(node)
+    try:
+        deadline = time.monotonic() + timeout
+        while not until(latest) and time.monotonic() < deadline:
+            assert all(p.poll() is None for p in procs), [p.poll() for p in procs]
+            ex.spin_once(timeout_sec=0.05)
+        return latest
+    finally:
+        ex.shutdown()
+        node.destroy_node()
+
+
+def _stop(procs) -> list[str]:
+    outs = []
+    for p in procs:
+        p.send_signal(signal.SIGINT)
+    for p in procs:
+        outs.append(p.communicate(timeout=30)[1])
+        assert p.returncode == 0, outs[-1][-1500:]
+    return outs
+
+
+def test_a_controller_without_estimates_says_so(ros_context, node_env):
+    plant = subprocess.Popen(node_cmd("pneumatic_sim.nodes.plant_node"), env=node_env,
+                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    ctl = subprocess.Popen(node_cmd("pneumatic_control.nodes.controller_node"), env=node_env,
+                           stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    name = "/controller_node: inputs"
+    try:
+        latest = _collect(ros_context, lambda d: name in d and d[name].level == ERROR, [plant, ctl])
+        st = latest.get(name)
+        assert st is not None and st.level == ERROR, latest
+        assert "no estimate yet while measurement comes" in st.message, st.message
+        values = {kv.key: kv.value for kv in st.values}
+        assert float(values["measurement rate (Hz)"]) > 100.0 and values["estimate messages"] == "0"
+        assert st.hardware_id
+    finally:
+        _, err = _stop([plant, ctl])
+    warned = [ln for ln in err.splitlines() if "[controller_node]: inputs: ERROR: " in ln and "no estimate" in ln]
+    assert len(warned) == 1, err[-2000:]  # once per episode, not once per report
+
+
+def test_a_complete_loop_reports_ok(ros_context, node_env):
+    mods = ["pneumatic_sim.nodes.plant_node", "pneumatic_control.nodes.eso_node",
+            "pneumatic_control.nodes.reference_node", "pneumatic_control.nodes.controller_node"]
+    procs = [subprocess.Popen(node_cmd(m), env=node_env, stdout=subprocess.DEVNULL,
+                              stderr=subprocess.PIPE, text=True) for m in mods]
+    want = {"/eso_node: inputs", "/eso_node: observer", "/reference_node: inputs",
+            "/controller_node: inputs", "/controller_node: control"}
+    try:
+        latest = _collect(ros_context, lambda d: want <= set(d) and all(
+            d[n].level == OK and d[n].message != "Node starting up" for n in want), procs)
+    finally:
+        _stop(procs)
+    assert want <= set(latest), sorted(latest)
+    for n in want:  # (a stall of the loaded machine can make one report WARN: then it is named)
+        assert latest[n].level == OK, (n, latest[n].message)
+    observer = {kv.key: kv.value for kv in latest["/eso_node: observer"].values}
+    assert float(observer["residual max (m)"]) < 1e-3 and observer["divergence resets"] == "0"
