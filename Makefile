@@ -11,7 +11,7 @@ export AMENT_PREFIX_PATH := $(abspath $(VENV))
 # Loopback-only network namespace for anything that starts ROS nodes (see scripts/isolated).
 ISOLATE := scripts/isolated
 
-.PHONY: install run test test-core bench bench-loop bench-record reference-bags compare results golden bugs docs mutate clean
+.PHONY: soak install run test test-core bench bench-loop bench-record reference-bags compare results golden bugs docs mutate clean
 
 SOURCES := $(shell find pneumatic_control pneumatic_sim pneumatic_msgs_py -name '*.py' 2>/dev/null)
 
@@ -44,6 +44,10 @@ bench: $(STAMP)
 	$(PY) bench/bench_sim.py
 	$(ISOLATE) $(PY) bench/bench_loop.py
 	$(ISOLATE) $(PY) bench/bench_record.py
+
+# 10-minute soak of the graph (issue 7): memory per node, latency drift, losses (bench, not a test).
+soak: $(STAMP)
+	$(ISOLATE) $(PY) bench/bench_soak.py --duration 600
 
 bench-loop: $(STAMP)
 	$(ISOLATE) $(PY) bench/bench_loop.py --repeats 3

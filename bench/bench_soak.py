@@ -1,0 +1,142 @@
+"""Soak bench (issue 7 point 12): the graph runs for a long time; memory, latency and losses must
+not drift.
+
+    make soak                                   # 600 s (10 min), case 1, BSMC
+    .venv/bin/python bench/bench_soak.py --duration 60    # a 1-minute check
+
+Prints the machine, the command, and for the run: each node's resident memory (VmRSS) at the
+first sample and at the end, the growth (goal < 10 MB per node); the command latency p50 of each
+minute (or tenth of the run) and the drift of the last window against the first (goal < 10 %);
+lost commands and missing samples (goal 0); with the bare ``time.sleep`` loop's lateness over the
+same run beside them (bench_loop.sleep_baseline), since this VM stalls every process now and
+then. A bench, not a test: it prints figures and a verdict, exit status 0 either way (2 for bad
+arguments).
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from bench_loop import machine, sleep_baseline  # noqa: E402
+from pneumatic_control.harness import run_graph  # noqa: E402
+from pneumatic_control.harness.graph import NODE_MODULES  # noqa: E402
+
+RSS_GOAL_MB, DRIFT_GOAL = 10.0, 0.10
+
+
+def _children() -> dict[str, int]:
+    """node name -> pid of this process's node children (found by their command line)."""
+    out = {}
+    me = str(os.getpid())
+    for d in Path("/proc").iterdir():
+        if not d.name.isdigit():
+            continue
+        try:
+            ppid = (d / "stat").read_text().rsplit(")", 1)[1].split()[1]
+            cmd = (d / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+        except OSError:
+            continue
+        if ppid != me:
+            continue
+        for name, module in NODE_MODULES.items():
+            if f"-m {module} " in cmd + " ":
+                out[name] = int(d.name)
+    return out
+
+
+def _rss_mb(pid: int) -> float:
+    try:
+        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) / 1024.0
+    except OSError:
+        pass
+    return float("nan")
+
+
+class RssSampler(threading.Thread):
+    """VmRSS of every node process every ``period`` s while the run goes."""
+
+    def __init__(self, period: float) -> None:
+        super().__init__(daemon=True)
+        self.period = period
+        self.samples: dict[str, list[tuple[float, float]]] = {}
+        self.stop = threading.Event()
+
+    def run(self) -> None:
+        t0 = time.monotonic()
+        while not self.stop.wait(self.period):
+            for name, pid in _children().items():
+                self.samples.setdefault(name, []).append((time.monotonic() - t0, _rss_mb(pid)))
+
+
+def _latency_windows(res, windows: int) -> list[float]:
+    """p50 command latency (ms) of each of ``windows`` equal parts of the run."""
+    rows = sorted(res.samples["plant/timing"])
+    lat = np.array([r.command_latency for _, r in rows], dtype=float)
+    parts = np.array_split(lat, windows)
+    return [float(1e3 * np.nanmedian(p)) if np.isfinite(p).any() else float("nan") for p in parts]
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], prog="bench_soak.py")
+    ap.add_argument("--duration", type=float, default=600.0, help="s of plant time (default 600)")
+    ap.add_argument("--case", default="1")
+    ap.add_argument("--controller", default="bsmc", choices=("bsmc", "pid"))
+    ap.add_argument("--rss-period", type=float, default=5.0, help="s between memory samples")
+    a = ap.parse_args(argv)
+    if not a.duration >= 30.0:
+        print("bench_soak.py: error: --duration must be >= 30 s", file=sys.stderr)
+        return 2
+    print(f"machine: {machine()}")
+    print(f"command: {' '.join([Path(sys.executable).name, *sys.argv])}")
+    sampler = RssSampler(a.rss_period)
+    base: dict = {}
+    bare = threading.Thread(target=lambda: base.update(sleep_baseline(a.duration)), daemon=True)
+    sampler.start()
+    t0 = time.monotonic()
+    bare.start()
+    res = run_graph(a.case, a.controller, duration=a.duration, seed=0)
+    sampler.stop.set()
+    bare.join(timeout=5.0)
+    print(f"run: case {a.case}, {a.controller}, {a.duration:g} s of plant time, {time.monotonic() - t0:.0f} s wall, "
+          f"clean stop {res.clean_stop}")
+    ok = True
+    print(f"{'node':16s} {'RSS first (MB)':>15s} {'RSS end (MB)':>13s} {'growth (MB)':>12s}")
+    for name, rows in sorted(sampler.samples.items()):
+        rows = [r for r in rows if np.isfinite(r[1])]
+        if len(rows) < 2:
+            continue
+        skip = rows[min(len(rows) - 1, 2):]  # after the start-up (imports, first compilations)
+        growth = skip[-1][1] - skip[0][1]
+        ok &= growth < RSS_GOAL_MB
+        print(f"{name:16s} {skip[0][1]:15.1f} {skip[-1][1]:13.1f} {growth:12.2f}")
+    windows = max(2, min(10, int(round(a.duration / 60.0))))
+    p50 = _latency_windows(res, windows)
+    drift = (p50[-1] - p50[0]) / p50[0] if p50[0] > 0 else float("nan")
+    ok &= abs(drift) < DRIFT_GOAL
+    print(f"latency p50 per {a.duration / windows:g} s window (ms): " + ", ".join(f"{v:.3f}" for v in p50))
+    print(f"latency p50 drift, last vs first window: {100 * drift:+.1f} % (goal < {100 * DRIFT_GOAL:g} %)")
+    lost, missing = res.timing.get("lost_commands", float("nan")), res.timing.get("missing_samples", float("nan"))
+    ok &= lost == 0 and missing == 0
+    print(f"lost commands: {lost:g}, missing samples: {missing:g}, late fraction {res.timing['late_fraction']:.4f}, "
+          f"RMSE {1e3 * res.metrics['rmse_m']:.4f} mm")
+    if base:
+        print(f"bare sleep loop, same time: late p50 {base['late_p50_ms']:.3f} ms, p99 {base['late_p99_ms']:.3f} ms, "
+              f"max {base['late_max_ms']:.1f} ms, > 2.5 ms late {100 * base['late_fraction']:.2f} %")
+    print(f"verdict: {'PASS' if ok else 'FAIL'} (RSS growth < {RSS_GOAL_MB:g} MB per node, p50 drift < "
+          f"{100 * DRIFT_GOAL:g} %, no lost command, no missing sample)")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
