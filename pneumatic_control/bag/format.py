@@ -90,18 +90,26 @@ def message_definition(type_name: str) -> tuple[str, str]:
     return text, digest
 
 
-def qos_dict(*, depth: int, reliable: bool = True, transient_local: bool = False) -> dict[str, Any]:
-    """One QoS profile as rosbag2 v9 metadata writes it (keep last ``depth``)."""
+def qos_dict(*, depth: int, reliable: bool = True, transient_local: bool = False,
+             deadline_s: float = 0.0, lease_s: float = 0.0) -> dict[str, Any]:
+    """One QoS profile as rosbag2 v9 metadata writes it (keep last ``depth``; deadline and
+    liveliness lease in s, 0 = none). ``ros2 bag play`` offers these profiles: a bag of the 200 Hz
+    topics must carry the contract's deadline, or nodes that request one get nothing from it."""
     zero = {"sec": 0, "nsec": 0}
+
+    def dur(s: float) -> dict[str, int]:
+        sec, nsec = divmod(int(round(s * 1e9)), 1_000_000_000)
+        return {"sec": sec, "nsec": nsec}
+
     return {
         "history": "keep_last",
         "depth": int(depth),
         "reliability": "reliable" if reliable else "best_effort",
         "durability": "transient_local" if transient_local else "volatile",
-        "deadline": dict(zero),
+        "deadline": dur(deadline_s),
         "lifespan": dict(zero),
         "liveliness": "automatic",
-        "liveliness_lease_duration": dict(zero),
+        "liveliness_lease_duration": dur(lease_s),
         "avoid_ros_namespace_conventions": False,
     }
 

@@ -129,7 +129,8 @@ class RecorderNode(Node):
             qos.append(q)
             specs.append(fmt.TopicSpec(
                 name=self.resolve_topic_name(t.name), type_name=t.type_name,
-                qos=(fmt.qos_dict(depth=t.qos.depth),)))
+                qos=(fmt.qos_dict(
+                    depth=t.qos.depth, deadline_s=tp.DEADLINE_S, lease_s=tp.LIVELINESS_LEASE_S),)))
         info = {"namespace": self.get_namespace(), **dict(run_info or {})}
         self.writer = BagWriter(out_dir, specs, force=force, run_info=info,
                                 chunk_interval=chunk_interval, threaded=True)
