@@ -113,7 +113,8 @@ class ControllerNode(Node):
         self.diag = dg.Updater(self, hardware_id=f"pneumatic cylinder {self.get_namespace()}")
         order = sorted(self.health.values(), key=lambda mon: mon.topic != tp.MEASUREMENT.name)
         self.diag.add("inputs", dg.InputsTask(order, self.drops,
-                                              {n: i.gate for n, i in self.inputs.items()}))
+                                              {n: i.gate for n, i in self.inputs.items()},
+                                              real_time=lambda: not self.get_parameter("use_sim_time").value))
         self.diag.add("control", self._control_status)
 
     def _gains(self, values: Mapping[str, float]) -> dict[str, float]:

@@ -161,8 +161,9 @@ class InputsTask:
     gaps and restarts of the stamp gates.
 
     Level: OK when every input comes at its rate; WARN on a rate off by more than the tolerance,
-    or when dropped messages, deadline misses, lost liveliness, gaps or restarts went up since the
-    previous report; ERROR when an input is silent while the ``primary`` one (the node's trigger,
+    or when dropped messages, lost liveliness, gaps or restarts went up since the previous report
+    (QoS deadline misses are counted, not warned about: every stall of the host longer than the
+    deadline is one); ERROR when an input is silent while the ``primary`` one (the node's trigger,
     e.g. ``measurement``) comes, or the primary input stopped after it had come. Before the first
     message of the primary input the node is idle: OK "waiting for the first ...".
 
@@ -170,12 +171,16 @@ class InputsTask:
         inputs: the node's inputs (the first is the primary one).
         drops: the node's :class:`~pneumatic_control.nodes.guard.DropLog` (``counts``, ``total``).
         gates: ``{label: StampGate}`` (``gaps``, ``restarts``).
+        real_time: whether the node runs on wall-clock time (False on ``use_sim_time``: a
+            lockstep graph runs as fast as it can, so the rate is not checked; silence still is).
     """
 
     def __init__(self, inputs: Sequence[InputMonitor], drops: Any = None,
-                 gates: Mapping[str, Any] | None = None) -> None:
+                 gates: Mapping[str, Any] | None = None, *,
+                 real_time: Callable[[], bool] = lambda: True) -> None:
         if not inputs:
             raise ValueError("at least one input is needed")
+        self.real_time = real_time  # False on simulated time: the wall-clock rate means nothing
         self.inputs = list(inputs)
         self.drops = drops
         self.gates = dict(gates or {})
@@ -198,7 +203,7 @@ class InputsTask:
                 st.merge(ERROR, f"no {m.topic} " + ("yet" if silent is None else f"for {silent:.3g} s")
                          + f" while {prim.topic} comes")
             elif (m is prim or prim_on) and m.last is not None and math.isfinite(rate) \
-                    and abs(rate / m.rate_hz - 1.0) > m.tolerance:
+                    and abs(rate / m.rate_hz - 1.0) > m.tolerance and self.real_time():
                 st.merge(WARN, f"{m.topic} at {rate:.4g} Hz (expected {m.rate_hz:g} Hz)")
         for name, gate in self.gates.items():
             st.add(f"{name} gaps", gate.gaps)
@@ -211,9 +216,8 @@ class InputsTask:
 
     def _warn_on_increase(self, st: Status) -> None:
         now = {"dropped inputs": self.drops.total if self.drops is not None else 0}
-        for m in self.inputs:
-            now[f"{m.topic} deadline missed"] = m.deadline_missed
-            now[f"{m.topic} liveliness lost"] = m.liveliness_lost
+        for m in self.inputs:  # (deadline misses are counted, not warned about: every stall
+            now[f"{m.topic} liveliness lost"] = m.liveliness_lost  # of the host > 25 ms is one)
         for name, gate in self.gates.items():
             now[f"{name} gaps or restarts"] = gate.gaps + gate.restarts
         risen = [k for k, v in now.items() if v > self._prev.get(k, 0)]

@@ -68,8 +68,12 @@ class EsoNode(Node):
                                        event_callbacks=self.health.event_callbacks())
         dg.serve_events(self, sub)
         self.diag = dg.Updater(self, hardware_id=f"pneumatic cylinder {self.get_namespace()}")
-        self.diag.add("inputs", dg.InputsTask([self.health], self.drops, {"measurement": self.gate}))
+        self.diag.add("inputs", dg.InputsTask([self.health], self.drops, {"measurement": self.gate},
+                                              real_time=self._real_time))
         self.diag.add("observer", self._observer_status)
+
+    def _real_time(self) -> bool:
+        return not self.get_parameter("use_sim_time").value
 
     def on_measurement(self, msg: Any) -> None:
         got = self.meas_in.take(msg)

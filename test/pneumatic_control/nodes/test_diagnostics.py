@@ -78,7 +78,8 @@ def test_inputs_task_levels_over_a_run():
     drops.drop("estimate", "future")
     est.on_deadline()
     st = _run(task, clock, {meas: True, est: True})
-    assert st.level == d.WARN and "dropped inputs" in st.message and "estimate deadline missed" in st.message
+    assert st.level == d.WARN and "dropped inputs" in st.message
+    assert st.get("estimate deadline missed") == "1"
     assert st.get("dropped (future)") == "1"
     st = _run(task, clock, {meas: True, est: True})
     assert st.level == d.OK  # (counters that did not rise again)
@@ -102,3 +103,16 @@ def test_inputs_task_warns_on_a_wrong_rate():
 def test_inputs_task_needs_an_input():
     with pytest.raises(ValueError, match="at least one input"):
         d.InputsTask([])
+
+
+def test_inputs_task_skips_the_rate_on_simulated_time():
+    clock = Clock()
+    meas = d.InputMonitor("measurement", rate_hz=200.0, clock=clock)
+    task = d.InputsTask([meas], real_time=lambda: False)
+    _run(task, clock, {meas: True})
+    for _ in range(20):  # a lockstep graph at 20 Hz of wall time
+        clock.t += 0.05
+        meas.tick()
+    st = d.Status()
+    task(st)
+    assert st.level == d.OK, st.message
