@@ -73,3 +73,23 @@ def test_simulate_json_from_the_installed_command():
                         "--controller", "pid", "--json"], capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr
     assert json.loads(r.stdout)["metrics"] == simulate(get_scenario("4"), "pid").metrics
+
+
+def test_presets_are_the_ones_the_golden_table_was_made_with():
+    """Fast (no simulation): every gain and observer bandwidth of the golden table's rows equals
+    the preset table now. A retune without `make golden` fails here first."""
+    from pneumatic_control.core.controllers import ESO_BANDWIDTH_PRESETS, PRESETS
+
+    seen = 0
+    for line in golden.GOLDEN.read_text().splitlines():
+        parts = line.split()
+        if line.startswith(("#", "-")) or len(parts) != 5 or parts[1] not in PRESETS:
+            continue
+        case, ctl, preset, key, value = parts
+        if key.startswith("gain."):
+            assert PRESETS[ctl][preset][key[5:]] == float(value), line
+            seen += 1
+        elif key == "eso_bandwidth_rad_s" and ctl == "bsmc":
+            assert ESO_BANDWIDTH_PRESETS[preset] == float(value), line
+            seen += 1
+    assert seen == 5 * (6 + 5) * 2  # 5 cases x (BSMC: 5 gains + bandwidth; PID: 5 gains) x 2 presets
