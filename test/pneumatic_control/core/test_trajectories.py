@@ -154,3 +154,26 @@ def test_sine_without_fade_in_is_the_plain_sine():
     w = 2 * math.pi * 0.25
     np.testing.assert_allclose(tuple(r), (0.2 * math.sin(w * 0.3), 0.2 * w * math.cos(w * 0.3),
                                           -0.2 * w * w * math.sin(w * 0.3), -0.2 * w**3 * math.cos(w * 0.3)))
+
+
+@pytest.mark.parametrize("make, match", [
+    (lambda: tr.ramps((0.5, 2.0), (0.02,)), "same length"),
+    (lambda: tr.ramps((0.5,), (0.02, 0.0)), "same length"),
+    (lambda: tr.ident(times=(0.5, 2.0), levels=(0.1,)), "same length"),
+    (lambda: tr.ident(times=(0.5,), levels=(0.1, 0.2)), "same length"),
+    (lambda: tr.ident(edge=-0.5), "edge must be > 0"),
+    (lambda: tr.ident(fade=0.0), "chirp_duration > 2 fade > 0"),
+])
+def test_factories_refuse_inconsistent_arguments(make, match):
+    with pytest.raises(ValueError, match=match):
+        make()
+
+
+def test_trajectory_is_frozen_and_peak_covers_the_whole_duration():
+    import dataclasses
+
+    t = tr.sine(0.2, 0.25, 0.0)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        t.kind = "steps"
+    ramp = tr.ramps((0.0,), (0.02,), 0.1)  # rises all the time: the peak is at the end
+    np.testing.assert_allclose(ramp.peak(2.0), ramp.sample(2.0).position, rtol=1e-12)
