@@ -177,3 +177,11 @@ def test_trajectory_is_frozen_and_peak_covers_the_whole_duration():
         t.kind = "steps"
     ramp = tr.ramps((0.0,), (0.02,), 0.1)  # rises all the time: the peak is at the end
     np.testing.assert_allclose(ramp.peak(2.0), ramp.sample(2.0).position, rtol=1e-12)
+
+
+def test_steps_between_two_nonzero_levels():
+    """low = 50 mm, high = 150 mm: half-way up the rising edge is 100 mm, and high, then low."""
+    st = tr.steps(0.05, 0.15, 1.0, 0.2, 0.333)
+    np.testing.assert_allclose(st.sample(0.333 + 0.1).position, 0.1, rtol=1e-12)
+    np.testing.assert_allclose(st.sample(0.333 + 0.4).position, 0.15, rtol=1e-12)
+    np.testing.assert_allclose(st.sample(0.333 + 0.9).position, 0.05, rtol=1e-12)
