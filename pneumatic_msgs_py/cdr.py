@@ -22,9 +22,10 @@ from __future__ import annotations
 
 import struct
 from functools import lru_cache
-from typing import Any, Sequence
+from typing import TYPE_CHECKING, Any, Sequence
 
-from pneumatic_msgs_py import topics as tp
+if TYPE_CHECKING:  # (no rclpy at import: the pure input guards use :func:`unpack`)
+    from pneumatic_msgs_py.topics import Topic
 
 #: CDR little-endian encapsulation (representation identifier 0x0001, options 0).
 ENCAPSULATION = b"\x00\x01\x00\x00"
@@ -67,7 +68,7 @@ def _layout(labels: tuple[str, ...]) -> _Layout:
     return _Layout(labels)
 
 
-def encode(topic: tp.Topic, values: Sequence[float], stamp_ns: int,
+def encode(topic: Topic, values: Sequence[float], stamp_ns: int,
            fields: Sequence[str] | None = None) -> bytes:
     """The serialized message :func:`pneumatic_msgs_py.topics.encode` would build (same arguments).
 
@@ -76,7 +77,8 @@ def encode(topic: tp.Topic, values: Sequence[float], stamp_ns: int,
     """
     labels = topic.fields if fields is None else tuple(fields)
     if len(values) != len(labels):
-        raise tp.ContractError(f"{topic.name}: {len(values)} values for {len(labels)} fields")
+        from pneumatic_msgs_py.topics import ContractError
+        raise ContractError(f"{topic.name}: {len(values)} values for {len(labels)} fields")
     lay = _layout(labels)
     sec, nsec = divmod(int(stamp_ns), _NS)
     return b"".join((ENCAPSULATION, _STAMP.pack(sec, nsec), lay.head, lay.values.pack(*values), lay.tail))
@@ -93,7 +95,7 @@ def unpack(labels: Sequence[str], data: bytes) -> tuple[int, int, tuple[float, .
     return None
 
 
-def deserialize(topic: tp.Topic, data: bytes) -> Any:
+def deserialize(topic: Topic, data: bytes) -> Any:
     """The message object of serialized ``data`` (rclpy's deserialisation).
 
     Raises:
@@ -107,7 +109,7 @@ def deserialize(topic: tp.Topic, data: bytes) -> Any:
         raise ValueError(f"{topic.name}: not a serialized {topic.type_name}: {exc}") from None
 
 
-def decode(topic: tp.Topic, data: bytes, fields: Sequence[str] | None = None) -> tuple[int, Any]:
+def decode(topic: Topic, data: bytes, fields: Sequence[str] | None = None) -> tuple[int, Any]:
     """``(stamp_ns, row)`` of a serialized message of ``topic``, as :func:`topics.decode` gives.
 
     ``fields``: the labels to expect on the fast path (topics whose labels vary, such as
@@ -120,6 +122,7 @@ def decode(topic: tp.Topic, data: bytes, fields: Sequence[str] | None = None) ->
     labels = topic.fields if fields is None else tuple(fields)
     got = unpack(labels, data) if labels else None
     if got is None:
-        return tp.decode(topic, deserialize(topic, data))
+        from pneumatic_msgs_py.topics import decode as decode_message
+        return decode_message(topic, deserialize(topic, data))
     sec, nsec, values = got
     return sec * _NS + nsec, (topic.row(*values) if topic.row is not None else dict(zip(labels, values)))

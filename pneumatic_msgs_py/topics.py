@@ -69,6 +69,14 @@ def control_qos(*, depth: int) -> QoSProfile:
                       liveliness_lease_duration=q.liveliness_lease_duration)
 
 
+#: History of every *publisher* of a 200 Hz topic (subscriptions keep :data:`CONTROL_QOS`'s 100): a
+#: reliable reader that falls behind -- a recorder or monitor whose process the host stops, or a
+#: lockstep run that goes ten times faster than real time -- gets the samples it missed from the
+#: writer's history once it runs again, instead of losing the oldest. 10000 samples: 50 s at 200 Hz,
+#: several seconds of a lockstep run; memory is taken only while a reader lags.
+PUBLISHER_DEPTH = 10_000
+
+
 def listener_qos(*, depth: int) -> QoSProfile:
     """A profile that matches every publisher of a 200 Hz topic and asks for no deadline or
     liveliness (the recorder's and the harness monitor's: they listen, they do not act)."""
@@ -255,3 +263,7 @@ def markdown_table() -> str:
                     f"| {t.rate_hz:g} Hz | {f} | reliable, keep last {t.qos.depth}, volatile, deadline "
                     f"{DEADLINE_S * 1e3:g} ms, liveliness automatic {LIVELINESS_LEASE_S:g} s |")
     return head + "\n".join(rows) + "\n"
+
+
+#: :data:`CONTROL_QOS` with the publishers' deeper history (:data:`PUBLISHER_DEPTH`).
+PUBLISHER_QOS = control_qos(depth=PUBLISHER_DEPTH)

@@ -205,7 +205,7 @@ def run_graph(case: str, controller: str, *, duration: float, seed: int = 0, pre
     logs = Path(tempfile.mkdtemp(prefix="pneumatic_run_")) if own_logs else Path(log_dir)
     logs.mkdir(parents=True, exist_ok=True)
     t_start = time.monotonic()
-    monitor = Monitor(plan.domain_id, plan.namespace, plan.env)
+    monitor = Monitor(plan.domain_id, plan.namespace, plan.env, depth=_reader_depth(plan))
     procs: dict[str, subprocess.Popen] = {}
     files: list[IO[bytes]] = []
     failed = True
@@ -306,6 +306,13 @@ def _node_commands(plan: _Plan, logs: Path) -> dict[str, list[str]]:
     return {"graph_node": [plan.python, "-m", COMPOSED_MODULE] + args}
 
 
+def _reader_depth(plan: _Plan) -> int:
+    """History of the monitor's and the recorder's readers: 1000 samples (5 s at 200 Hz), or, in
+    lockstep, the writers' whole history (several seconds of a run ten times faster than real
+    time), so a reader whose process the host stops catches up instead of losing samples."""
+    return tp.PUBLISHER_DEPTH if plan.lockstep else 1000
+
+
 def _spawn(cmd: list[str], env: Mapping[str, str], log: Path, files: list[IO[bytes]]) -> subprocess.Popen:
     f = open(log, "wb")
     files.append(f)
@@ -327,7 +334,8 @@ def _start_recorder(plan: _Plan, record_dir: str | Path, force: bool, logs: Path
 
         meta.update(model_file=model_file,
                     model_params=json.dumps(load_model_file(model_file).to_dict(), sort_keys=True))
-    cmd = [plan.python, "-m", RECORDER_MODULE, str(record_dir), "--namespace", plan.namespace]
+    cmd = [plan.python, "-m", RECORDER_MODULE, str(record_dir), "--namespace", plan.namespace,
+           "--depth", str(_reader_depth(plan))]
     cmd += [a for k, v in meta.items() for a in ("--meta", f"{k}={v}")]
     cmd += ["--force"] if force else []
     return _spawn(cmd, plan.env, logs / "recorder.log", files)

@@ -23,7 +23,7 @@ class Monitor:
     """
 
     def __init__(self, domain_id: int, namespace: str, env: Mapping[str, str], *,
-                 poll_interval: float = 0.01) -> None:
+                 poll_interval: float = 0.01, depth: int = 1000) -> None:
         import rclpy
         from rclpy.context import Context
         from rclpy.node import Node
@@ -49,7 +49,7 @@ class Monitor:
                 else:
                     os.environ[k] = v
         self.received: dict[str, list[tuple[int, bytes]]] = {t.name: [] for t in MONITORED}
-        self._qos = {t.name: QoSProfile(history=t.qos.history, depth=1000, reliability=t.qos.reliability,
+        self._qos = {t.name: QoSProfile(history=t.qos.history, depth=int(depth), reliability=t.qos.reliability,
                                         durability=t.qos.durability) for t in MONITORED}
         # measurement last (open_gate): the plant starts when it has every subscriber, so the
         # monitor's other readers are matched before the first sample

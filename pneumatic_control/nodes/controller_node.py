@@ -38,6 +38,7 @@ from pneumatic_control.nodes.matching import Ready, SampleMatcher
 from pneumatic_control.nodes.hotloop import HotGroup
 from pneumatic_control.nodes.params import ParameterTable, ParamSpec, exit_process, run_node
 from pneumatic_control.core.scenarios import SCENARIO_NAMES, get_scenario
+from pneumatic_msgs_py import cdr
 from pneumatic_msgs_py import topics as tp
 from pneumatic_msgs_py.samples import Estimate, Measurement, Reference
 
@@ -90,9 +91,11 @@ class ControllerNode(Node):
                                      exact_reference=p["exact_reference"])
         self.drops = DropLog(self.get_logger().warning)
         qos, hot = tp.CONTROL_QOS, HotGroup(on_drained=self._drained)  # the 200 Hz path: HotLoop
-        self.pub_cmd = self.create_publisher(tp.VALVE_COMMAND.msg_type, tp.VALVE_COMMAND.name, qos)
+        self.pub_cmd = self.create_publisher(tp.VALVE_COMMAND.msg_type, tp.VALVE_COMMAND.name, tp.PUBLISHER_QOS,
+                                             callback_group=hot)
         self.pub_diag = self.create_publisher(tp.CONTROLLER_DIAGNOSTICS.msg_type,
-                                              tp.CONTROLLER_DIAGNOSTICS.name, qos)
+                                              tp.CONTROLLER_DIAGNOSTICS.name, tp.PUBLISHER_QOS,
+                                              callback_group=hot)
         m = self.matcher
         inputs = [(tp.REFERENCE, m.reference), (tp.MEASUREMENT, m.measurement)]  # (the order served)
         inputs += [(tp.ESTIMATE, m.estimate)] if self.ctl.needs_estimate else []
@@ -101,10 +104,9 @@ class ControllerNode(Node):
             inp = GuardedInput(topic, self.drops, gate=StampGate(self.period_ns))
             mon = dg.InputMonitor(topic.name, rate_hz=p["rate_hz"])
             self.inputs[topic.name], self.health[topic.name] = inp, mon
-            sub = self.create_subscription(
+            self.create_subscription(
                 topic.msg_type, topic.name, lambda msg, inp=inp, mon=mon, add=add: self._take(inp, mon, add, msg),
-                qos, callback_group=hot, event_callbacks=mon.event_callbacks())
-            dg.serve_events(self, sub)
+                qos, callback_group=hot, raw=True, event_callbacks=mon.event_callbacks())
         self.pending: list[Ready] = []
         self.prev_stamp: int | None = None
         self.failed = self.backlog = self.resumes = 0
@@ -180,8 +182,8 @@ class ControllerNode(Node):
         self.window["answered"] += 1
         self.window["saturated"] += out.voltage != out.unsaturated_voltage
         self.last_voltage = out.voltage
-        self.pub_cmd.publish(tp.encode(tp.VALVE_COMMAND, (out.voltage, out.unsaturated_voltage), r.stamp_ns))
-        self.pub_diag.publish(tp.encode(tp.CONTROLLER_DIAGNOSTICS, out.diagnostics, r.stamp_ns,
+        self.pub_cmd.publish(cdr.encode(tp.VALVE_COMMAND, (out.voltage, out.unsaturated_voltage), r.stamp_ns))
+        self.pub_diag.publish(cdr.encode(tp.CONTROLLER_DIAGNOSTICS, out.diagnostics, r.stamp_ns,
                                         fields=self.ctl.diagnostic_fields))
 
     def _control_status(self, st: dg.Status) -> None:

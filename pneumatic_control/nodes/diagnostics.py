@@ -3,7 +3,7 @@
 
 Pure part (no rclpy): :class:`Status` (what a task reports: level, message, key/values),
 :class:`InputMonitor` (rate, silence, QoS deadline / liveliness events of one 200 Hz input) and
-:class:`InputsTask` (the ``inputs`` task every node has). ROS part: :class:`Updater` and :func:`serve_events`.
+:class:`InputsTask` (the ``inputs`` task every node has). ROS part: :class:`Updater`.
 
 Conventions kept from ``diagnostic_updater``:
 
@@ -31,9 +31,8 @@ Use in a node::
     self.diag.add("inputs", InputsTask([self.meas_health], self.drops, {"measurement": gate}))
     ...
     self.meas_health.tick()                     # on each accepted message (200 Hz path)
-    sub = self.create_subscription(..., callback_group=HotGroup(),
-                                   event_callbacks=self.meas_health.event_callbacks())
-    serve_events(self, sub)                     # so that the executor runs its QoS events
+    self.create_subscription(..., callback_group=HotGroup(),   # the HotLoop also serves its
+                             event_callbacks=self.meas_health.event_callbacks())  # QoS events
 
 A task callback gets a :class:`Status` and fills it: ``st.summary(WARN, "...")``,
 ``st.merge(ERROR, "...")`` (keeps the worst level), ``st.add("rate (Hz)", 199.8)``.
@@ -289,16 +288,3 @@ class Updater:
         except Exception:  # the context is going down (stop in progress): nothing to report to
             if self.node.context.ok():
                 raise
-
-
-def serve_events(node: Any, subscription: Any, group: Any = None) -> None:
-    """Move the QoS event handlers of a hot subscription to ``group`` (default: the node's
-    default callback group), so that the node's executor runs them: rclpy gives them the
-    subscription's own group, which for a :class:`~pneumatic_control.nodes.hotloop.HotGroup` no
-    executor serves (nor does the HotLoop, which waits on subscriptions and timers only)."""
-    group = group or node.default_callback_group
-    for handler in list(getattr(subscription, "event_handlers", ())):
-        node.remove_waitable(handler)
-        handler.callback_group = group
-        group.add_entity(handler)
-        node.add_waitable(handler)

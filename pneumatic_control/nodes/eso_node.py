@@ -26,6 +26,7 @@ from pneumatic_control.nodes.guard import DropLog, GuardedInput, StampGate
 from pneumatic_control.nodes.hotloop import HotGroup
 from pneumatic_control.nodes.observing import ObserverStream
 from pneumatic_control.nodes.params import ParameterTable, ParamSpec, exit_process, run_node
+from pneumatic_msgs_py import cdr
 from pneumatic_msgs_py import topics as tp
 from pneumatic_msgs_py.samples import Measurement
 
@@ -62,11 +63,12 @@ class EsoNode(Node):
         self.gate = StampGate(int(round(1e9 / p["rate_hz"])))
         self.meas_in = GuardedInput(tp.MEASUREMENT, self.drops, gate=self.gate)
         self.health = dg.InputMonitor(tp.MEASUREMENT.name, rate_hz=p["rate_hz"])
-        self.pub = self.create_publisher(tp.ESTIMATE.msg_type, tp.ESTIMATE.name, tp.CONTROL_QOS)
-        sub = self.create_subscription(tp.MEASUREMENT.msg_type, tp.MEASUREMENT.name, self.on_measurement,
-                                       tp.CONTROL_QOS, callback_group=HotGroup(),
-                                       event_callbacks=self.health.event_callbacks())
-        dg.serve_events(self, sub)
+        hot = HotGroup()  # the 200 Hz path (and its QoS events): served by HotLoop
+        self.pub = self.create_publisher(tp.ESTIMATE.msg_type, tp.ESTIMATE.name, tp.PUBLISHER_QOS,
+                                         callback_group=hot)
+        self.create_subscription(tp.MEASUREMENT.msg_type, tp.MEASUREMENT.name, self.on_measurement,
+                                 tp.CONTROL_QOS, callback_group=hot, raw=True,
+                                 event_callbacks=self.health.event_callbacks())
         self.diag = dg.Updater(self, hardware_id=f"pneumatic cylinder {self.get_namespace()}")
         self.diag.add("inputs", dg.InputsTask([self.health], self.drops, {"measurement": self.gate},
                                               real_time=self._real_time))
@@ -85,7 +87,7 @@ class EsoNode(Node):
             self.drops.note("divergence", f"observer diverged (|y - z1_hat| > "
                             f"{self.stream.divergence.threshold:g} m for {self.stream.divergence.samples} "
                             f"samples, or not finite): reset from the measurement at stamp {got.stamp_ns} ns")
-        self.pub.publish(tp.encode(tp.ESTIMATE, est, got.stamp_ns))
+        self.pub.publish(cdr.encode(tp.ESTIMATE, est, got.stamp_ns))
 
     def _observer_status(self, st: dg.Status) -> None:
         s = self.stream

@@ -62,6 +62,8 @@ import math
 import time
 from typing import Any, Callable, NamedTuple, Sequence
 
+from pneumatic_msgs_py import cdr
+
 #: Drop reasons (also the keys of ``DropLog.counts`` and of the nodes' diagnostics).
 LABELS = "labels"  #: names differ from the contract's labels
 LENGTH = "length"  #: as many names as values, and as the contract, not the case
@@ -276,10 +278,20 @@ class GuardedInput:
         self.fields = tuple(topic.fields) if getattr(topic, "row", None) is not None else None
 
     def take(self, msg: Any) -> Taken | None:
-        """The sample of ``msg`` (a ``sensor_msgs/JointState``), or None if it was dropped."""
+        """The sample of ``msg``, or None if it was dropped: a ``sensor_msgs/JointState``, or its
+        serialized bytes (a subscription with ``raw=True``; :mod:`pneumatic_msgs_py.cdr` reads
+        the contract's own layout directly and deserializes anything else)."""
         try:
-            sec, nanosec = int(msg.header.stamp.sec), int(msg.header.stamp.nanosec)
-            names, values = msg.name, msg.position
+            fast = None
+            if isinstance(msg, (bytes, bytearray, memoryview)):
+                fast = cdr.unpack(self.fields, msg) if self.fields is not None else None
+                if fast is None:
+                    msg = cdr.deserialize(self.topic, msg)
+            if fast is not None:
+                (sec, nanosec, values), names = fast, self.fields
+            else:
+                sec, nanosec = int(msg.header.stamp.sec), int(msg.header.stamp.nanosec)
+                names, values = msg.name, msg.position
             reason = check_message(self.fields, sec, nanosec, names, values,
                                    allow_non_finite=self.allow_non_finite)
         except (AttributeError, TypeError, ValueError) as exc:  # not a JointState at all

@@ -9,9 +9,17 @@ and calls their callbacks directly, taking every message that is waiting. Parame
 other timers and the rest of the node are spun by a ``SingleThreadedExecutor`` in a background
 thread, as usual (so ``ros2 param set`` and the on-set callbacks work unchanged).
 
+The QoS events (deadline, liveliness, incompatible QoS) of the hot subscriptions, and of the
+publishers created with ``callback_group=`` a :class:`HotGroup`, stay in that group and are served
+here too, in the same wait set. Left to the executor they cost far more than the messages:
+rmw_fastrtps wakes every wait set attached to a subscription or publisher when a message arrives
+or is written, so an executor waiting on their events alone wakes up, finds nothing and rebuilds
+its wait set for every message (measured: the observer process went from 0.45 to 2.5 ms of CPU
+per sample in a lockstep run, most of it in the executor thread).
+
 On ``use_sim_time`` rclpy's TimeSource subscribes the node to ``/clock`` in its default group;
-the loop moves that subscription into a hot group and serves it too (the executor would wake up
-on every sample of a lockstep run for it, at several times the cost).
+the loop moves that subscription (and its events) into a hot group and serves it too, for the
+same reason.
 
 Used by :func:`pneumatic_control.nodes.params.run_node` when the node has hot entities.
 """
@@ -21,6 +29,7 @@ import threading
 from typing import Any, Sequence
 
 from rclpy.callback_groups import CallbackGroup
+from rclpy.event_handler import EventHandler
 from rclpy.exceptions import InvalidHandle
 from rclpy.guard_condition import GuardCondition
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
@@ -84,6 +93,7 @@ class HotLoop:
         self._sigint = SignalHandlerGuardCondition(context=self.context)
         self.context.on_shutdown(self.wake)
         self._stop = threading.Event()
+        self._entities()  # /clock out of the executor's group now (before it starts, in run_node)
 
     def wake(self) -> None:
         """Make the loop look again (after a new hot entity, or to stop)."""
@@ -96,48 +106,56 @@ class HotLoop:
         self._stop.set()
         self.wake()
 
-    def _entities(self) -> tuple[list, list]:
-        subs, timers = [], []
+    def _entities(self) -> tuple[list, list, list]:
+        subs, timers, events = [], [], []
         for node in self.nodes:
             for s in node.subscriptions:
                 if not isinstance(s.callback_group, HotGroup) and _is_clock(s):
-                    s.callback_group = _CLOCK_GROUP  # the time source's /clock: served here too,
-                    for h in getattr(s, "event_handlers", ()):  # with its QoS events (left in the
-                        h.callback_group = _CLOCK_GROUP  # executor, they were seen waking it non-stop)
+                    s.callback_group = _CLOCK_GROUP  # the time source's /clock: served here too;
+                    for h in getattr(s, "event_handlers", ()):  # its QoS events (incompatible QoS
+                        h.callback_group = _CLOCK_GROUP  # logs) out of the executor and ignored
                 if isinstance(s.callback_group, HotGroup):
                     subs.append(s)
             timers += [t for t in node.timers if isinstance(t.callback_group, HotGroup)]
-        return subs, timers
+            # QoS events of hot subscriptions and of publishers created with callback_group=hot
+            # (not /clock's: the executor may still hold them in a wait set, and an EventHandler
+            # keeps its index in the last wait set it was added to)
+            events += [w for w in node.waitables if isinstance(w, EventHandler)
+                       and isinstance(w.callback_group, HotGroup) and w.callback_group is not _CLOCK_GROUP]
+        return subs, timers, events
+
+    @staticmethod
+    def _serve_events(events: list, ws: Any) -> None:
+        for h in events:
+            try:
+                if h.is_ready(ws):
+                    data = h.take_data()
+                    if data is not None:
+                        h.callback(data)
+            except InvalidHandle:  # destroyed meanwhile
+                continue
 
     def spin(self) -> None:
         """Run until the context shuts down or :meth:`stop` (SIGINT stops it via rclpy's handler)."""
         ws = None
         size = None
         while self.context.ok() and not self._stop.is_set():
-            subs, timers = self._entities()  # a callback may have added or destroyed some
-            if ws is None or (len(subs), len(timers)) != size:
-                size = (len(subs), len(timers))
-                ws = _rclpy.WaitSet(len(subs), 2, len(timers), 0, 0, 0, self.context.handle)
+            subs, timers, events = self._entities()  # a callback may have added or destroyed some
+            if ws is None or (len(subs), len(timers), len(events)) != size:
+                size = (len(subs), len(timers), len(events))
+                ws = _rclpy.WaitSet(len(subs), 2, len(timers), 0, 0, len(events), self.context.handle)
             ws.clear_entities()
             for s in subs:
                 ws.add_subscription(s.handle)
             for t in timers:
                 ws.add_timer(t.handle)
+            for h in events:
+                h.add_to_wait_set(ws)
             ws.add_guard_condition(self._wake.handle)
             ws.add_guard_condition(self._sigint.handle)
             ws.wait(self.timeout_ns)
             if self._stop.is_set() or not self.context.ok():
                 break
-            if timers:
-                ready_t = ws.get_ready_entities("timer")
-                for t in timers:
-                    if t.handle.pointer in ready_t:
-                        try:
-                            with t.handle:
-                                t.handle.call_timer()
-                        except (InvalidHandle, RuntimeError):  # cancelled or destroyed meanwhile
-                            continue
-                        t.callback()
             ready_s = ws.get_ready_entities("subscription")
             drained = []
             for s in subs:
@@ -156,6 +174,20 @@ class HotLoop:
                     s.callback(got[0])
             for group in drained:
                 group.on_drained()
+            # timers after the messages: a command that came with (or during a stall before) the
+            # plant's tick is in when the tick runs
+            if timers:
+                ready_t = ws.get_ready_entities("timer")
+                for t in timers:
+                    if t.handle.pointer in ready_t:
+                        try:
+                            with t.handle:
+                                t.handle.call_timer()
+                        except (InvalidHandle, RuntimeError):  # cancelled or destroyed meanwhile
+                            continue
+                        t.callback()
+            if events:
+                self._serve_events(events, ws)
 
     def close(self) -> None:
         for gc in (self._sigint, self._wake):

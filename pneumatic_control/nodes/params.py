@@ -493,11 +493,11 @@ def spin_node(nodes: Any, prog: str, stop: StopSignals) -> None:
         finally:
             executor.shutdown(timeout_sec=1.0)
         return
+    loop = HotLoop(nodes)  # (first: it takes /clock away from the executor before that spins)
     done = threading.Event()
     thread = threading.Thread(target=_spin_quietly, args=(executor, done), daemon=True,
                               name=f"{prog}-executor")
     thread.start()
-    loop = HotLoop(nodes)
     stop.on_stop(loop.stop)
     try:
         loop.spin()

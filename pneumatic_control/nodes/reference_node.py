@@ -21,6 +21,7 @@ from pneumatic_control.nodes import diagnostics as dg
 from pneumatic_control.nodes.guard import RESTART, DropLog, GuardedInput, StampGate
 from pneumatic_control.nodes.hotloop import HotGroup
 from pneumatic_control.nodes.params import ParameterTable, ParamSpec, exit_process, run_node
+from pneumatic_msgs_py import cdr
 from pneumatic_msgs_py import topics as tp
 
 
@@ -46,11 +47,12 @@ class ReferenceNode(Node):
         self.gate = StampGate(self.period_ns)
         self.meas_in = GuardedInput(tp.MEASUREMENT, self.drops, gate=self.gate)
         self.health = dg.InputMonitor(tp.MEASUREMENT.name, rate_hz=p["rate_hz"])
-        self.pub = self.create_publisher(tp.REFERENCE.msg_type, tp.REFERENCE.name, tp.CONTROL_QOS)
-        sub = self.create_subscription(tp.MEASUREMENT.msg_type, tp.MEASUREMENT.name, self.on_measurement,
-                                       tp.CONTROL_QOS, callback_group=HotGroup(),
-                                       event_callbacks=self.health.event_callbacks())
-        dg.serve_events(self, sub)
+        hot = HotGroup()  # the 200 Hz path (and its QoS events): served by HotLoop
+        self.pub = self.create_publisher(tp.REFERENCE.msg_type, tp.REFERENCE.name, tp.PUBLISHER_QOS,
+                                         callback_group=hot)
+        self.create_subscription(tp.MEASUREMENT.msg_type, tp.MEASUREMENT.name, self.on_measurement,
+                                 tp.CONTROL_QOS, callback_group=hot, raw=True,
+                                 event_callbacks=self.health.event_callbacks())
         self.diag = dg.Updater(self, hardware_id=f"pneumatic cylinder {self.get_namespace()}")
         self.diag.add("inputs", dg.InputsTask([self.health], self.drops, {"measurement": self.gate},
                                               real_time=self._real_time))
@@ -67,7 +69,7 @@ class ReferenceNode(Node):
             self.t0 = got.stamp_ns
         k, rest = divmod(got.stamp_ns - self.t0, self.period_ns)
         ref = self.trajectory.sample(k * self.dt + rest / 1e9)
-        self.pub.publish(tp.encode(tp.REFERENCE, ref, got.stamp_ns))
+        self.pub.publish(cdr.encode(tp.REFERENCE, ref, got.stamp_ns))
         self.published += 1
 
     def summary(self) -> str:

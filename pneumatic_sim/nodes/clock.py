@@ -24,9 +24,11 @@ import math
 
 #: Values of the plant's ``clock`` parameter.
 CLOCK_MODES = ("realtime", "lockstep")
-#: Default wall-clock wait for the command of a sample in lockstep, s: longer than any stall of a
-#: loaded virtual machine (tens to a few hundred ms), short enough to notice a dead node at once.
-DEFAULT_LOCKSTEP_TIMEOUT = 1.0
+#: Default wall-clock wait for the command of a sample in lockstep, s: far longer than any stall of
+#: a loaded virtual machine (seen here: up to about 1 s with twenty busy processes on two cores),
+#: so a nominal run stays exact; a dead node still stops the run only for seconds. (Simulated time
+#: stands still while the plant waits: the wait itself costs the simulated cylinder nothing.)
+DEFAULT_LOCKSTEP_TIMEOUT = 5.0
 
 
 def sim_time_refusal(name: str, value: object) -> str | None:

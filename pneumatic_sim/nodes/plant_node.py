@@ -40,6 +40,7 @@ from pneumatic_control.nodes.hotloop import HotGroup
 from pneumatic_control.errors import UsageError
 from pneumatic_control.nodes.params import ParameterTable, ParamSpec, exit_process, run_node
 from pneumatic_control.core.scenarios import SCENARIO_NAMES, get_scenario
+from pneumatic_msgs_py import cdr
 from pneumatic_msgs_py import topics as tp
 from pneumatic_sim.nodes.clock import (
     CLOCK_MODES, DEFAULT_LOCKSTEP_TIMEOUT, LockstepGate, sim_time_refusal)
@@ -119,13 +120,16 @@ class PlantNode(Node):
         self.sim_clock = (LockstepGate(timeout=p["lockstep_timeout"], period=1.0 / p["rate_hz"])
                           if p["clock"] == "lockstep" else None)
         qos, self.hot = tp.CONTROL_QOS, HotGroup()  # the 200 Hz path: served by HotLoop
-        self.pub_clock = (self.create_publisher(ClockMsg, tp.CLOCK_TOPIC, tp.CLOCK_QOS)
+        self.pub_clock = (self.create_publisher(ClockMsg, tp.CLOCK_TOPIC, tp.CLOCK_QOS, callback_group=self.hot)
                           if self.sim_clock is not None else None)
-        self.pub_meas = self.create_publisher(tp.MEASUREMENT.msg_type, tp.MEASUREMENT.name, qos)
-        self.pub_truth = self.create_publisher(tp.TRUTH.msg_type, tp.TRUTH.name, qos)
-        self.pub_timing = self.create_publisher(tp.TIMING.msg_type, tp.TIMING.name, qos)
+        self.pub_meas = self.create_publisher(tp.MEASUREMENT.msg_type, tp.MEASUREMENT.name, tp.PUBLISHER_QOS,
+                                              callback_group=self.hot)
+        self.pub_truth = self.create_publisher(tp.TRUTH.msg_type, tp.TRUTH.name, tp.PUBLISHER_QOS,
+                                               callback_group=self.hot)
+        self.pub_timing = self.create_publisher(tp.TIMING.msg_type, tp.TIMING.name, tp.PUBLISHER_QOS,
+                                                callback_group=self.hot)
         self.sub_cmd = self.create_subscription(tp.VALVE_COMMAND.msg_type, tp.VALVE_COMMAND.name,
-                                                self.on_command, qos, callback_group=self.hot)
+                                                self.on_command, qos, callback_group=self.hot, raw=True)
         self.timer = None  # the sample timer, once the graph is up
         self.wait_timer = self.create_timer(0.01, self.wait_for_graph, callback_group=self.hot)
 
@@ -212,7 +216,7 @@ class PlantNode(Node):
 
     def _publish_sample(self, k: int, *, lateness: float, period: float, safe: bool = False) -> None:
         for j, row in self.tracker.tick(k):
-            self.pub_timing.publish(tp.encode(tp.TIMING, row, self.grid.stamp(j)))
+            self.pub_timing.publish(cdr.encode(tp.TIMING, row, self.grid.stamp(j)))
         if k == 0:
             meas = self.plant.reset()
         else:
@@ -224,12 +228,12 @@ class PlantNode(Node):
             meas = self.plant.step(self.hold.safe if safe else u, self.grid.period)
         stamp = self.grid.stamp(k)
         self.tracker.published(k, time.monotonic_ns(), lateness=lateness, period=period)
-        self.pub_meas.publish(tp.encode(tp.MEASUREMENT, meas, stamp))
-        self.pub_truth.publish(tp.encode(tp.TRUTH, self.plant.truth, stamp))
+        self.pub_meas.publish(cdr.encode(tp.MEASUREMENT, meas, stamp))
+        self.pub_truth.publish(cdr.encode(tp.TRUTH, self.plant.truth, stamp))
 
     def on_command(self, msg: Any) -> None:
         received = time.monotonic_ns()
-        stamp, cmd = tp.decode(tp.VALVE_COMMAND, msg)
+        stamp, cmd = cdr.decode(tp.VALVE_COMMAND, msg)
         k = self.grid.index(stamp) if self.grid is not None else None
         if k is None:
             self.tracker.unmatched += 1
@@ -238,7 +242,7 @@ class PlantNode(Node):
         if self.hold.command(k, cmd.voltage) and was_tripped:  # the newest finite command wins
             self.get_logger().info(f"valve command back (sample {k}): watchdog released")
         for j, row in self.tracker.received(k, received):
-            self.pub_timing.publish(tp.encode(tp.TIMING, row, self.grid.stamp(j)))
+            self.pub_timing.publish(cdr.encode(tp.TIMING, row, self.grid.stamp(j)))
         if self.sim_clock is not None:
             was_answering = self.sim_clock.answering
             go = self.timer is not None and self.sim_clock.answered(k)

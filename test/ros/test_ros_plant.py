@@ -146,7 +146,7 @@ def test_lockstep_publishes_clock_and_waits_for_each_command(ros_context, node_e
     assert clock == [k * PERIOD_NS for k in range(100)], out
     assert applied == {k: (0.0 if k == 0 else answer(k - 1)) for k in range(100)}, out
     assert set(late.values()) == {0.0} and len(late) >= 99, out
-    assert "0 samples advanced on the 1 s wall-clock timeout" in out
+    assert "0 samples advanced on the 5 s wall-clock timeout" in out
 
 
 def test_lockstep_timeout_takes_the_safe_path(ros_context, node_env):

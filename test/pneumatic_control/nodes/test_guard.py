@@ -186,3 +186,24 @@ def test_drop_log_is_rate_limited_per_reason():
     assert drops.counts == {g.NON_FINITE: 1000, g.FUTURE: 1000}
     assert len(lines) == 10  # one per second per reason
     assert "(and 199 more since the last line)" in lines[-1]
+
+
+def test_guarded_input_takes_serialized_bytes_like_messages():
+    """raw=True subscriptions: the contract's own bytes (fast path) and anyone else's (rclpy's
+    serialisation, another layout) give the same sample, and the same drops, as the message."""
+    from rclpy.serialization import serialize_message
+
+    from pneumatic_msgs_py import cdr
+
+    values = (0.01, 3.1e5, 2.9e5, 1.5)
+    msg = tp.encode(tp.MEASUREMENT, values, T0)
+    want = GuardedInput(tp.MEASUREMENT, DropLog()).take(msg)
+    for data in (cdr.encode(tp.MEASUREMENT, values, T0), serialize_message(msg)):
+        assert GuardedInput(tp.MEASUREMENT, DropLog()).take(data) == want
+    other = tp.encode(tp.REFERENCE, (0.0, 0.0, 0.0, 0.0), T0)
+    bad = {g.LABELS: serialize_message(other), g.NON_FINITE: cdr.encode(tp.MEASUREMENT, (math.nan, 0, 0, 0), T0),
+           g.LENGTH: cdr.encode(tp.MEASUREMENT, values, T0)[:30]}  # cut: not a JointState
+    for reason, data in bad.items():
+        drops = DropLog()
+        assert GuardedInput(tp.MEASUREMENT, drops).take(data) is None
+        assert drops.counts == {reason: 1}, (reason, drops.counts)
