@@ -341,3 +341,79 @@ def test_controller_spec_array_is_in_the_law_order():
     for name, names in (("bsmc", BSMC_GAIN_NAMES), ("pid", PID_GAIN_NAMES)):
         spec = ControllerSpec.resolve(name, "200hz")
         np.testing.assert_array_equal(spec.array(), [spec.gains[n] for n in names])
+
+
+def test_pid_error_is_reference_minus_measured_position():
+    pid = PID({"kp": 100.0, "ki": 0.0, "kd": 0.0, "derivative_filter": 0.01, "tracking_time": 0.1})
+    out = pid.step(Reference(0.03, 0, 0, 0), Measurement(0.01, 1e6, 1e6, 0.0), None, 0.005)
+    e, p, *_ = out.diagnostics
+    assert e == pytest.approx(0.02) and p == pytest.approx(2.0)
+
+
+@pytest.mark.parametrize("r0, saturated", [(0.1, 1.0), (0.0005, 0.0)])
+def test_bsmc_saturated_flag(r0, saturated):
+    ctl = make_controller("bsmc", model=MODEL)
+    out = ctl.step(Reference(r0, 0, 0, 0), Measurement(0.0, 2e6, 2e6, 0.0), Estimate(0.0, 0, 0, 0, 0), 0.005)
+    assert out.diagnostics[5] == saturated and (out.voltage != out.unsaturated_voltage) == bool(saturated)
+
+
+def test_which_controller_needs_the_estimate():
+    assert make_controller("bsmc", model=MODEL).needs_estimate is True
+    assert make_controller("pid", model=MODEL).needs_estimate is False
+
+
+def test_options_are_keyword_only():
+    with pytest.raises(TypeError):
+        make_controller("pid", MODEL)
+    with pytest.raises(TypeError):
+        PID(resolve_gains("pid"), 10.0)
+
+
+@pytest.mark.parametrize("lam, ok", [(2.0, False), (1.5, False), (float("nan"), False), (2.5, True)])
+def test_bandwidth_design_needs_more_than_2_rad_s(lam, ok):
+    if ok:
+        assert bsmc_gains_for_bandwidth(lam)["k3"] == lam
+    else:
+        with pytest.raises(UsageError, match="finite and > 2 rad/s"):
+            bsmc_gains_for_bandwidth(lam)
+
+
+@pytest.mark.parametrize("name", ["bsmc", "pid"])
+def test_negative_dt_refused(name):
+    ctl = make_controller(name, model=MODEL)
+    with pytest.raises(ValueError, match="dt must be"):
+        ctl.step(Reference(0, 0, 0, 0), Measurement(0, 1e6, 1e6, 0), Estimate(0, 0, 0, 0, 0), -0.005)
+
+
+def test_bsmc_checks_the_estimate_it_uses_only():
+    """z2..z4 must be finite; the lumped force (not used by the law) may be NaN."""
+    ctl = make_controller("bsmc", model=MODEL)
+    ref, meas = Reference(0.01, 0, 0, 0), Measurement(0.0, 2e6, 2e6, 0.0)
+    ctl.step(ref, meas, Estimate(0.0, 0.0, 0.0, 0.0, float("nan")), 0.005)
+    with pytest.raises(ValueError, match="estimate must be finite"):
+        ctl.step(ref, meas, Estimate(0.0, 0.0, 0.0, float("nan"), 0.0), 0.005)
+
+
+def test_r3_branch_for_a_small_positive_numerator():
+    """A numerator of +0.5 (|u| tiny) still takes R3 of u < 0 (Eq. 9): the branch follows the
+    sign, not a threshold."""
+    g = np.array([40.0, 30.0, 60.0, 9.0e3, 35.0])
+    st = dict(y=0.012, p1=3.69e6, p2=1.23e6, z2=0.03, z3=-0.4)
+    R = MODEL.r_terms(st["y"], st["p1"], st["p2"])
+
+    def u_of(z4):
+        return bsmc_law(MODEL.array, g, st["y"], st["p1"], st["p2"], st["z2"], st["z3"], z4,
+                        0.01, 0.0, 0.0, 0.0, 1e9)[1]
+    u0 = u_of(0.0)
+    num0 = -u0 * (R[2] if u0 >= 0 else R[3])
+    u = u_of(0.5 - num0)  # numerator = +0.5
+    np.testing.assert_allclose(u, -0.5 / R[3], rtol=1e-6)
+
+
+def test_controller_spec_is_frozen():
+    import dataclasses
+
+    from pneumatic_control.core.controllers import ControllerSpec
+
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        ControllerSpec.resolve("pid").name = "bsmc"
