@@ -65,3 +65,16 @@ def test_composed_nodes_take_their_parameters_like_separate_ones(ros_context, ya
 def test_a_refused_parameter_destroys_the_nodes_already_built(ros_context):
     with pytest.raises(ValueError, match="controller = 'lqr' is not one of"):
         make_graph(context=ros_context, parameter_overrides=[Parameter("controller", value="lqr")])
+
+
+def test_use_sim_time_for_the_process_leaves_the_plant_on_its_own_clock(ros_context):
+    """The composed lockstep graph: -p use_sim_time:=true goes to every node of the process; the
+    plant, the clock source, keeps its own (it would refuse it as a separate node)."""
+    nodes = make_graph(context=ros_context, parameter_overrides=[Parameter("use_sim_time", value=True),
+                                                                 Parameter("clock", value="lockstep")])
+    try:
+        assert [n.get_parameter("use_sim_time").value for n in nodes] == [False, True, True, True]
+        assert nodes[0].get_parameter("clock").value == "lockstep"
+    finally:
+        for n in nodes:
+            n.destroy_node()
