@@ -30,6 +30,9 @@ from pneumatic_control.nodes.matching import extrapolate
 #: command. The nodes run the same float64 kernels on the same inputs: the differences are 0.
 TOL = 1e-9
 COMMAND_TOL = 1e-9
+#: controller_node's ``resume_after`` default: a sample more than this many periods after the
+#: previous answered one resumes the controller (PID derivative restarted, nominal dt).
+RESUME_AFTER = 3
 
 
 def _by_stamp(rows):
@@ -105,9 +108,17 @@ def command_error(res) -> float:
     state = np.zeros(4)
     worst, prev = 0.0, None
     for s, cmd in sorted(res.samples["valve_command"], key=lambda x: x[0]):
-        s, best, best_state = int(s), math.inf, state
-        dt = 1.0 / res.rate_hz if prev is None else (s - prev) / 1e9  # as the node: from the stamps
+        s = int(s)
+        period = 1e9 / res.rate_hz
+        gap = None if prev is None else s - prev
         prev = s
+        if gap is None or gap > RESUME_AFTER * period or gap <= 0:  # as the node: start or outage
+            state = state.copy()
+            state[1:] = 0.0  # PID.resume: the integral kept, the derivative restarted
+            dt = 1.0 / res.rate_hz
+        else:
+            dt = gap / 1e9  # as the node: from the stamps
+        best, best_state = math.inf, state
         for ref in _candidates(refs, stamps, s):
             if res.controller == "bsmc":
                 u = ctl.step(ref, meas[s], ests[s], 1.0 / res.rate_hz).voltage
