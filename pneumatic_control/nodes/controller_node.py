@@ -213,8 +213,7 @@ class ControllerNode(Node):
         return (f"{self.name_}: {m.answered - self.backlog} samples answered, {self.backlog} backlog "
                 f"dropped, {self.resumes} resumes, reference extrapolated for {m.extrapolated}, "
                 f"{m.waited} waited for a reference, {m.skipped} skipped, {m.stale} stale inputs, "
-                f"{self.failed} failed, {d.total} inputs dropped"
-                + (f" ({', '.join(f'{k} {v}' for k, v in sorted(d.counts.items()))})" if d.total else ""))
+                f"{self.failed} failed, {d.describe('inputs dropped')}")
 
 
 def main(args: list[str] | None = None) -> int:

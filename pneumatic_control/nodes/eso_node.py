@@ -107,8 +107,7 @@ class EsoNode(Node):
     def summary(self) -> str:
         s, d = self.stream, self.drops
         return (f"{s.updates} updates, {s.resets} resets ({self.gate.gaps} gaps, {self.gate.restarts} "
-                f"restarts), {s.divergence_resets} divergence resets, {d.total} dropped"
-                + (f" ({', '.join(f'{k} {v}' for k, v in sorted(d.counts.items()))})" if d.total else ""))
+                f"restarts), {s.divergence_resets} divergence resets, {d.describe()}")
 
 
 def main(args: list[str] | None = None) -> int:

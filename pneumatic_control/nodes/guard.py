@@ -149,6 +149,12 @@ class DropLog:
     def total(self) -> int:
         return sum(self.counts.values())
 
+    def describe(self, noun: str = "dropped") -> str:
+        """``"N <noun>"``, then the count of each reason, for a node's summary line:
+        ``"3 inputs dropped (future 1, labels 2)"``."""
+        by_reason = ", ".join(f"{k} {v}" for k, v in sorted(self.counts.items()))
+        return f"{self.total} {noun}" + (f" ({by_reason})" if by_reason else "")
+
     def drop(self, topic: str, reason: str, detail: str = "") -> str | None:
         """Count one dropped message; returns (and logs) the line if one is due."""
         self.counts[reason] = self.counts.get(reason, 0) + 1

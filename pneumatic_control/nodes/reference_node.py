@@ -74,7 +74,7 @@ class ReferenceNode(Node):
 
     def summary(self) -> str:
         return (f"{self.published} reference samples, {self.gate.restarts} restarts, "
-                f"{self.drops.total} inputs dropped")
+                f"{self.drops.describe('inputs dropped')}")
 
 
 def main(args: list[str] | None = None) -> int:

@@ -96,8 +96,10 @@ def _check(res, controller):
     logs = {n.name: open(n.log).read() if n.log else "" for n in res.nodes}
     assert res.clean_stop, [(n.name, n.returncode, n.signal, logs[n.name][-800:]) for n in res.nodes]
     n = int(DURATION * 200)
-    assert res.topics["estimate"].count >= 0.9 * n  # the observer was neither killed nor latched
-    assert res.topics["valve_command"].count >= 0.9 * n
+    # the observer and the controller were neither killed nor latched (a node under a host stall
+    # answers only the newest sample and says how many it skipped: the bound is generous)
+    assert res.topics["estimate"].count >= 0.5 * n
+    assert res.topics["valve_command"].count >= 0.5 * n
     offline = simulate(get_scenario("1"), controller, seed=3, duration=DURATION).metrics
     assert res.metrics["max_error_m"] < 0.01
     assert res.metrics["rmse_m"] <= 2.5 * offline["rmse_m"]

@@ -207,3 +207,11 @@ def test_guarded_input_takes_serialized_bytes_like_messages():
         drops = DropLog()
         assert GuardedInput(tp.MEASUREMENT, drops).take(data) is None
         assert drops.counts == {reason: 1}, (reason, drops.counts)
+
+
+def test_drop_log_describes_the_total_and_each_reason():
+    drops = DropLog()
+    assert drops.describe("inputs dropped") == "0 inputs dropped"
+    for reason in ("labels", "future", "labels"):
+        drops.drop("measurement", reason)
+    assert drops.describe() == "3 dropped (future 1, labels 2)"
