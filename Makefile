@@ -33,9 +33,14 @@ run: $(STAMP)
 compare: $(STAMP)
 	$(VENV)/bin/pneumatic compare
 
-# Whole test suite (real rclpy + Fast DDS, inside a loopback-only network namespace when root).
+# Whole test suite (real rclpy + Fast DDS, inside a loopback-only network namespace when root):
+# first every test that may share the machine, on two workers; then the real-time ones
+# (marker `realtime`, test/conftest.py) one at a time. Fails if either part fails or collects nothing.
 test: $(STAMP)
-	$(ISOLATE) $(PY) -m pytest -q
+	@rc=0; \
+	$(ISOLATE) $(PY) -m pytest -q -n 2 -m "not realtime" || rc=$$?; \
+	$(ISOLATE) $(PY) -m pytest -q -m realtime || rc=$$(( rc ? rc : $$? )); \
+	exit $$rc
 
 test-core: $(STAMP)
 	$(PY) -m pytest -q test/pneumatic_sim test/pneumatic_control

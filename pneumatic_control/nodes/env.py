@@ -15,10 +15,33 @@ from typing import Mapping
 DOMAIN_RANGE = (1, 101)
 
 
+#: Environment variable that narrows :data:`DOMAIN_RANGE` (``LO-HI``, inclusive): runners that start
+#: graphs side by side (test workers, CI jobs on one host) give each its own range.
+RANGE_VARIABLE = "PNEUMATIC_DOMAIN_RANGE"
+
+
+def domain_range(environ: Mapping[str, str] | None = None) -> tuple[int, int]:
+    """The domain IDs to pick from: ``$PNEUMATIC_DOMAIN_RANGE`` if set, else :data:`DOMAIN_RANGE`.
+
+    Raises:
+        ValueError: the variable is not ``LO-HI`` with integers inside :data:`DOMAIN_RANGE`.
+    """
+    text = (os.environ if environ is None else environ).get(RANGE_VARIABLE, "").strip()
+    if not text:
+        return DOMAIN_RANGE
+    try:
+        lo, hi = (int(v) for v in text.split("-"))
+    except ValueError:
+        raise ValueError(f"{RANGE_VARIABLE} must be LO-HI (two integers), got {text!r}") from None
+    if not DOMAIN_RANGE[0] <= lo <= hi <= DOMAIN_RANGE[1]:
+        raise ValueError(f"{RANGE_VARIABLE} must lie within {DOMAIN_RANGE[0]}-{DOMAIN_RANGE[1]}, got {text!r}")
+    return lo, hi
+
+
 def pick_domain_id(rng: random.Random | None = None) -> int:
-    """A random domain ID in :data:`DOMAIN_RANGE` (a new one per harness run)."""
+    """A random domain ID in :func:`domain_range` (a new one per harness run)."""
     r = rng or random.SystemRandom()
-    return r.randint(*DOMAIN_RANGE)
+    return r.randint(*domain_range())
 
 
 def isolated_env(domain_id: int | None = None, *, base: Mapping[str, str] | None = None,
