@@ -185,10 +185,8 @@ def evaluate(kind: int, p: np.ndarray, t: float) -> tuple:
             tau = t - t_first - k * period  # time since this period's rising edge
             if tau < 0.5 * period:
                 s0, s1, s2, s3 = smoothstep(tau / te)
-                sign = 1.0
             else:
                 s0, s1, s2, s3 = smoothstep((tau - 0.5 * period) / te)
-                sign = -1.0
                 x0 = high
                 h = -h
             x0 += h * s0
