@@ -1,6 +1,9 @@
 #!/usr/bin/env bash
 # Regenerates docs/RESULTS.md from the commands it quotes (run from the repository root after
 # `make install`).   Usage: scripts/make_results.sh [--no-tune]
+# RESULTS_TUNE_CACHE=DIR: a `pneumatic tune` command whose output DIR holds (as written by an
+# earlier run of this script with the same DIR, at the same commit) is not run again; its saved
+# output is quoted (tuning depends on the code only, not on the presets; the robust runs take long).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PN=.venv/bin/pneumatic
@@ -8,6 +11,20 @@ PY=.venv/bin/python
 out=docs/RESULTS.md
 tmp=$(mktemp)
 run() { echo '```'; echo "\$ $*"; "$@" 2>&1; echo '```'; }
+tune() {
+  local key cache
+  key=$(echo "tune $*" | tr ' ,/' '___')
+  cache=${RESULTS_TUNE_CACHE:+$RESULTS_TUNE_CACHE/$key.txt}
+  if [ -n "$cache" ] && [ -f "$cache" ]; then
+    echo '```'; echo "\$ $PN tune $*"; cat "$cache"; echo '```'
+  elif [ -n "$cache" ]; then
+    mkdir -p "$RESULTS_TUNE_CACHE"
+    $PN tune "$@" > "$cache" 2>&1
+    echo '```'; echo "\$ $PN tune $*"; cat "$cache"; echo '```'
+  else
+    run $PN tune "$@"
+  fi
+}
 {
 cat <<'HEAD'
 # Results
@@ -38,18 +55,35 @@ Table 5 gains at 200 Hz: two of the three BSMC poles of those gains
 The PID gains of the paper, read as V/mm, saturate the valve as well.
 
 ## How the presets were obtained
-Both controllers were tuned with the same budget (800 random candidates + 200 local refinements,
-at most 8 % saturated samples), on the bench plant (cases 1-4) and on the simulation plant. The
-objective is the mean RMSE over the cases with every command on time and with every command one
+Both controllers were tuned with the same budget and the same objective, on the bench plant
+(cases 1-4) and on the simulation plant, with at most 8 % saturated samples (on the nominal
+plant). Every objective averages the runs with every command on time and with every command one
 5 ms sample late (`--latencies 0,0.005`, the default): a real-time loop misses a deadline now and
 then, and gains tuned on time only lose their delay margin (the first presets tuned that way gave
 case 1 0.174 mm on time but 11.3 mm with every command late, and oscillated over ROS when a few
-commands were late). The presets in `pneumatic_control/core/controllers.py` are these results rounded
-to three digits.
+commands were late). The presets in `pneumatic_control/core/controllers.py` are these results
+rounded to three digits.
+
+### `200hz` (cases 1-4): tuned for the nominal plant and the envelope (`--robust`)
+Each candidate also runs on nine one-at-a-time plants of issue 8's envelope (mass x0.5, x2, x4,
+supply 3 and 5 MPa, conductance x0.7 and x1.3, friction x3, valve 40 Hz) and three plants drawn
+jointly from it, with the design model nominal; the objective is 0.5 x the nominal RMSE + 0.5 x
+the mean RMSE over those twelve plants (docs/ROBUSTNESS.md). Budget: 300 random candidates + 100
+refinements for each controller.
 MID
 if [ "${1:-}" != "--no-tune" ]; then
+  for c in bsmc pid; do tune $c --cases 1,2,3,4 --robust --samples 300 --refine 100 --quiet; done
+fi
+cat <<'NOMINAL'
+
+### `200hz-nominal` (cases 1-4) and `200hz-sim` (simulation case): tuned for the nominal plant
+The objective is the mean RMSE on the nominal plant; budget 800 random candidates + 200
+refinements for each controller. `200hz-nominal` is the contrast of docs/ROBUSTNESS.md: lower
+RMSE on the nominal plant, less robust.
+NOMINAL
+if [ "${1:-}" != "--no-tune" ]; then
   for args in "bsmc --cases 1,2,3,4" "pid --cases 1,2,3,4" "bsmc --cases sim" "pid --cases sim"; do
-    run $PN tune $args --quiet
+    tune $args --quiet
   done
 fi
 cat <<'ONTIME'
@@ -60,7 +94,7 @@ mean over cases 1-4, so the reduction of the averages is 1 - BSMC mean / PID mea
 margin (check one with `pneumatic simulate --case 1 --latency 0.005 --gain ...`).
 ONTIME
 if [ "${1:-}" != "--no-tune" ]; then
-  for c in bsmc pid; do run $PN tune $c --cases 1,2,3,4 --latencies 0 --quiet; done
+  for c in bsmc pid; do tune $c --cases 1,2,3,4 --latencies 0 --quiet; done
 fi
 cat <<'BW'
 

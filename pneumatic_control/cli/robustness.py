@@ -118,6 +118,16 @@ def _header(args: argparse.Namespace, res: Any) -> list[str]:
     ]
 
 
+def targets_text(checks: list[dict[str, Any]]) -> str:
+    """One line: how many of issue 8's BSMC targets the study met, and which it did not."""
+    if not checks:
+        return "Issue 8 targets (BSMC): none covered by this study"
+    missed = [c for c in checks if not c["ok"]]
+    head = f"Issue 8 targets (BSMC, docs/ROBUSTNESS.md): {len(checks) - len(missed)} of {len(checks)} met"
+    return head + ("; not met: " + "; ".join(f"case {c['case']} {c['target'].split(':')[0]} ({c['measured']})"
+                                             for c in missed) if missed else "")
+
+
 def study_json(res: Any) -> dict[str, Any]:
     from pneumatic_control.core import robustness as rb
 
@@ -130,7 +140,7 @@ def study_json(res: Any) -> dict[str, Any]:
             "thresholds": {"oscillation_amplitude_m": rb.OSCILLATION_AMPLITUDE,
                            "oscillation_flag_hz": rb.OSCILLATION_FLAG_HZ,
                            "end_stop_flag_m": rb.END_STOP_FLAG_M, "saturation_flag": rb.SATURATION_FLAG},
-            "one_at_a_time": rb.row_table(res),
+            "one_at_a_time": rb.row_table(res), "targets": rb.target_check(res),
             "monte_carlo": {"n": len(next(iter(res.draws.values()))) if res.draws else 0,
                             "draws": {k: v.tolist() for k, v in res.draws.items()},
                             "summary": rb.monte_carlo_summary(res), "runs": runs},
@@ -179,6 +189,7 @@ def cmd_robustness(args: argparse.Namespace) -> int:
     if res.draws:
         print(f"\nMonte Carlo: {args.monte_carlo} plants, every factor drawn at once: {_ranges_text(envelope)}")
         print(mc_markdown(rb.monte_carlo_summary(res), controllers))
+    print("\n" + targets_text(rb.target_check(res)))
     if args.plot:
         print(f"figure: {args.plot}")
     return 0

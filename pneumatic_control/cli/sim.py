@@ -295,46 +295,82 @@ def cmd_compare(args: argparse.Namespace) -> int:
 
 
 # --- tune ---------------------------------------------------------------------------------
-def cmd_tune(args: argparse.Namespace) -> int:
-    from pneumatic_control.core.tuning import tune
+def _robust_objective(args: argparse.Namespace) -> Any:
+    """``--robust`` (with ``--envelope``, ``--robust-draws``, ``--nominal-weight``) or None."""
+    if not args.robust:
+        if args.envelope or args.robust_draws is not None or args.nominal_weight is not None:
+            raise UsageError("--envelope, --robust-draws and --nominal-weight need --robust")
+        return None
+    from pneumatic_control.core import robustness as rb
+    from pneumatic_control.core.tuning import ROBUST_ENVELOPE, RobustObjective
 
-    cases = [c.strip() for c in args.cases.split(",") if c.strip()]
-    from pneumatic_control.core.scenarios import get_scenario
+    env = rb.load_envelope(args.envelope) if args.envelope else ROBUST_ENVELOPE
+    draws = 3 if args.robust_draws is None else args.robust_draws
+    w = 0.5 if args.nominal_weight is None else args.nominal_weight
+    return RobustObjective(env, draws=draws, seed=0, nominal_weight=w)
 
-    for c in cases:
-        get_scenario(c)
-    if args.samples < 1 or args.refine < 0:
-        raise UsageError("--samples must be >= 1 and --refine >= 0")
-    t0 = time.perf_counter()
-    log = (lambda s: print(s, file=sys.stderr, flush=True)) if not args.quiet else None
-    latencies = _latencies(args.latencies)
-    model = None
-    if args.model_file is not None:
-        from pneumatic_control.core.model import DesignModel
-        from pneumatic_control.core.model_file import load_model_file
 
-        model = DesignModel(load_model_file(args.model_file))
-    r = tune(args.controller, cases, samples=args.samples, refine=args.refine,
-             max_saturation=args.max_saturation, seed=args.seed, latencies=latencies, model=model,
-             progress=log)
-    out = dict(r.__dict__, model_file=str(args.model_file) if args.model_file else None)
-    out["wall_time_s"] = time.perf_counter() - t0
-    if args.json:
-        print(json.dumps(out, indent=2))
-        return 0
+def _tune_model(args: argparse.Namespace) -> Any:
+    if args.model_file is None:
+        return None
+    from pneumatic_control.core.model import DesignModel
+    from pneumatic_control.core.model_file import load_model_file
+
+    return DesignModel(load_model_file(args.model_file))
+
+
+def _print_tune(args: argparse.Namespace, cases: Sequence[str], r: Any, wall: float, robust: Any) -> None:
     from pneumatic_control.core.controllers import GAIN_UNITS
 
     print(f"{args.controller} tuned on cases {','.join(cases)} at command latencies "
           f"{', '.join(f'{1e3 * x:g}' for x in r.latencies)} ms ({r.evaluated} candidates, "
-          f"{out['wall_time_s']:.1f} s wall, {machine()})")
+          f"{wall:.1f} s wall, {machine()})")
     if args.model_file is not None:
         print(f"  design model: {args.model_file} (the simulated plants are the cases')")
+    if robust is not None:
+        rows = ", ".join(f"{n} {v:g}" for n, v in robust.envelope.rows())
+        print(f"  robust: objective = {robust.nominal_weight:g} x nominal RMSE + {1 - robust.nominal_weight:g} x "
+              f"mean RMSE over {len(robust.envelope.rows())} envelope rows ({rows}) and {robust.draws} "
+              "joint draws (seed 0), design model nominal")
     for k, v in r.gains.items():
         print(f"  {k:<18} {v:12.6g} {GAIN_UNITS[k]}")
     if args.controller == "bsmc":
         print(f"  {'eso_bandwidth':<18} {r.eso_bandwidth:12.6g} rad/s")
     print("  RMSE per case@latency: " + ", ".join(f"{c}: {v * 1e3:.4f} mm" for c, v in r.rmse_per_case.items()))
-    print(f"  mean RMSE {r.mean_rmse * 1e3:.4f} mm; max saturation {100 * r.saturation_per_case['max']:.2f} %")
+    if robust is not None:
+        print("  envelope mean RMSE per case@latency: "
+              + ", ".join(f"{c}: {v * 1e3:.4f} mm" for c, v in r.envelope_rmse_per_case.items()))
+        print(f"  objective {r.objective * 1e3:.4f} mm; nominal mean RMSE {r.mean_rmse * 1e3:.4f} mm; "
+              f"max saturation (nominal runs) {100 * r.saturation_per_case['max']:.2f} %")
+    else:
+        print(f"  mean RMSE {r.mean_rmse * 1e3:.4f} mm; max saturation {100 * r.saturation_per_case['max']:.2f} %")
+
+
+def cmd_tune(args: argparse.Namespace) -> int:
+    from pneumatic_control.core.scenarios import get_scenario
+    from pneumatic_control.core.tuning import tune
+
+    cases = [c.strip() for c in args.cases.split(",") if c.strip()]
+    for c in cases:
+        get_scenario(c)
+    if args.samples < 1 or args.refine < 0:
+        raise UsageError("--samples must be >= 1 and --refine >= 0")
+    robust = _robust_objective(args)
+    t0 = time.perf_counter()
+    log = (lambda s: print(s, file=sys.stderr, flush=True)) if not args.quiet else None
+    r = tune(args.controller, cases, samples=args.samples, refine=args.refine,
+             max_saturation=args.max_saturation, seed=args.seed, latencies=_latencies(args.latencies),
+             model=_tune_model(args), robust=robust, progress=log)
+    wall = time.perf_counter() - t0
+    if args.json:
+        out = dict(r.__dict__, model_file=str(args.model_file) if args.model_file else None,
+                   robust=None if robust is None else {"envelope": robust.envelope.to_dict(),
+                                                       "draws": robust.draws, "seed": robust.seed,
+                                                       "nominal_weight": robust.nominal_weight},
+                   wall_time_s=wall)
+        print(json.dumps(out, indent=2))
+        return 0
+    _print_tune(args, cases, r, wall, robust)
     return 0
 
 
@@ -401,6 +437,16 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "(default 0,0.005: on time, and every command one 5 ms sample late)")
     p.add_argument("--seed", type=int, default=1)
     add_model_file_argument(p)
+    p.add_argument("--robust", action="store_true",
+                   help="also run every candidate on an envelope's plants (design model nominal); "
+                        "objective = w x nominal RMSE + (1 - w) x mean envelope RMSE (docs/ROBUSTNESS.md)")
+    p.add_argument("--envelope", metavar="YAML",
+                   help="with --robust: the envelope (rows and Monte Carlo ranges, as for "
+                        "`pneumatic robustness`; default: the targets' rows of issue 8)")
+    p.add_argument("--robust-draws", type=int, default=None, metavar="N",
+                   help="with --robust: joint draws from the envelope's ranges (default 3)")
+    p.add_argument("--nominal-weight", type=float, default=None, metavar="W",
+                   help="with --robust: weight w of the nominal plant, 0 .. 1 (default 0.5)")
     p.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_tune)

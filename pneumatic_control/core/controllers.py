@@ -76,36 +76,45 @@ def bsmc_poles(g: Mapping[str, float]) -> np.ndarray:
 
 
 #: BSMC presets. ``paper-sim``: Table 2. ``paper-experiment``: Table 5 (both cannot be realised at
-#: 200 Hz: see the module docstring). ``200hz`` (bench plant, cases 1-4) and ``200hz-sim`` (the
-#: simulation plant): tuned at 200 Hz by ``pneumatic tune bsmc --cases 1,2,3,4`` and
-#: ``--cases sim`` (same search budget as the PID; docs/RESULTS.md), rounded to 3 digits. The
-#: objective averages commands on time and one sample (5 ms) late (``tuning.DEFAULT_LATENCIES``),
-#: so a late command over ROS costs accuracy, not stability.
-#: ``bandwidth-100``: all three poles at -100 rad/s (``bsmc_gains_for_bandwidth``), the simple
-#: one-number design.
+#: 200 Hz: see the module docstring). Tuned at 200 Hz with the same search budget and objective as
+#: the PID (docs/RESULTS.md), rounded to 3 digits; every objective averages commands on time and
+#: one sample (5 ms) late (``tuning.DEFAULT_LATENCIES``), so a late command over ROS costs
+#: accuracy, not stability:
+#:
+#: * ``200hz`` (bench plant, cases 1-4; the default): ``pneumatic tune bsmc --cases 1,2,3,4
+#:   --robust --samples 300 --refine 100``, the nominal plant and issue 8's envelope weighed
+#:   half and half (``tuning.RobustObjective``; docs/ROBUSTNESS.md). Observer bandwidth 40 rad/s:
+#:   a lighter or heavier payload (mass x0.5 .. x4) does not make the loop oscillate.
+#: * ``200hz-nominal``: ``pneumatic tune bsmc --cases 1,2,3,4`` (the nominal plant only): lower
+#:   RMSE when the design model is right (e.g. identified, docs/ROBUSTNESS.md), less robust.
+#: * ``200hz-sim`` (the simulation plant): ``pneumatic tune bsmc --cases sim``.
+#: * ``bandwidth-100``: all three poles at -100 rad/s (``bsmc_gains_for_bandwidth``), the simple
+#:   one-number design.
 BSMC_PRESETS: dict[str, dict[str, float]] = {
     "paper-sim": {"k1": 10.0, "k2": 10.0, "k3": 1.0e3, "c1": 1.0e2, "c2": 1.0e3},
     "paper-experiment": {"k1": 50.0, "k2": 50.0, "k3": 1.0e3, "c1": 5.0e2, "c2": 1.0e3},
-    "200hz": {"k1": 54.5, "k2": 31.3, "k3": 63.5, "c1": 8.98e3, "c2": 35.3},
-    "200hz-sim": {"k1": 59.6, "k2": 47.8, "k3": 29.0, "c1": 2.12e4, "c2": 33.4},
+    "200hz": {"k1": 20.8, "k2": 5.07, "k3": 98.8, "c1": 3.81e3, "c2": 66.9},
+    "200hz-nominal": {"k1": 38.0, "k2": 50.3, "k3": 53.8, "c1": 1.21e4, "c2": 25.7},
+    "200hz-sim": {"k1": 72.1, "k2": 37.7, "k3": 26.9, "c1": 2.19e4, "c2": 37.1},
     "bandwidth-100": bsmc_gains_for_bandwidth(100.0),
 }
-#: PID presets. ``paper-sim`` / ``paper-experiment``: Tables 2 / 5 read as V/mm.
-#: ``200hz`` (bench) and ``200hz-sim`` (simulation plant): tuned at 200 Hz by
-#: ``pneumatic tune pid`` (random search + refinement on the mean RMSE, on time and one sample
-#: late, as the BSMC; docs/RESULTS.md).
+#: PID presets. ``paper-sim`` / ``paper-experiment``: Tables 2 / 5 read as V/mm. ``200hz``,
+#: ``200hz-nominal``, ``200hz-sim``: tuned by ``pneumatic tune pid`` with the same options, budget
+#: and objective as the BSMC preset of the same name (docs/RESULTS.md).
 PID_PRESETS: dict[str, dict[str, float]] = {
     "paper-sim": {"kp": 15.0e3, "ki": 1.0e3, "kd": 3.0e3, "derivative_filter": 0.005, "tracking_time": 0.1},
     "paper-experiment": {"kp": 15.0e3, "ki": 10.0e3, "kd": 0.3e3, "derivative_filter": 0.005,
                          "tracking_time": 0.1},
-    "200hz": {"kp": 92.5, "ki": 2180.0, "kd": 0.0, "derivative_filter": 0.0307, "tracking_time": 0.0621},
+    "200hz": {"kp": 65.0, "ki": 1440.0, "kd": 0.418, "derivative_filter": 0.00635, "tracking_time": 0.0174},
+    "200hz-nominal": {"kp": 92.5, "ki": 2180.0, "kd": 0.0, "derivative_filter": 0.0307,
+                      "tracking_time": 0.0621},
     "200hz-sim": {"kp": 243.0, "ki": 1430.0, "kd": 5.33, "derivative_filter": 0.00142,
                   "tracking_time": 0.0133},
 }
 #: Observer bandwidth (rad/s) that goes with each BSMC preset (the paper's Table 2: 100 rad/s).
 ESO_BANDWIDTH_PRESETS: dict[str, float] = {
-    "paper-sim": 100.0, "paper-experiment": 100.0, "200hz": 92.3, "200hz-sim": 200.0,
-    "bandwidth-100": 100.0}
+    "paper-sim": 100.0, "paper-experiment": 100.0, "200hz": 40.0, "200hz-nominal": 72.4,
+    "200hz-sim": 200.0, "bandwidth-100": 100.0}
 DEFAULT_PRESET = "200hz"
 PRESETS = {"bsmc": BSMC_PRESETS, "pid": PID_PRESETS}
 #: The ``bandwidth-100`` preset names a BSMC design only; a PID asked for it gets ``200hz``.

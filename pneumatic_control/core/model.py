@@ -56,16 +56,27 @@ _PA = IDX["ambient_pressure"]
 
 #: Floor of R3 (m/s^3 per V): keeps u = -N/R3 finite if both chambers' flows vanish.
 R3_MIN = 1.0
+#: The supply pressure the model uses is at least this factor times the higher measured chamber
+#: pressure. A chamber above the assumed supply proves the supply is higher (a regulator set above
+#: the datasheet); a model that clipped the chamber to the assumed supply would believe it cannot be
+#: filled (its fill edge's share of R3 zero) and divide by a far too small input gain. The factor
+#: leaves the pressure drop that drives the flow into the chamber being filled. Measured
+#: (docs/ROBUSTNESS.md): a 5 MPa supply under a 4 MPa model, case 1, 8.9x the nominal RMSE without
+#: the floor, 1.1x with it.
+SUPPLY_FLOOR = 1.05
 
 
 @jit
 def r_terms(P: np.ndarray, y: float, p1: float, p2: float) -> tuple:
-    """(R1 1/s^2, R2 1/s, R3 for u >= 0, R3 for u < 0 in m/s^3/V) of Eq. (10) at (y, p1, p2)."""
+    """(R1 1/s^2, R2 1/s, R3 for u >= 0, R3 for u < 0 in m/s^3/V) of Eq. (10) at (y, p1, p2).
+
+    The supply pressure is the model's, raised to ``SUPPLY_FLOOR`` times the higher of ``p1, p2``
+    when a measured chamber is above it; pressures are clipped to [exhaust, that supply]."""
     v1, v2 = chamber_volumes(y, P)
     a1 = P[_A1]
     a2 = P[_A2]
     m = P[_M]
-    ps = P[_PS]
+    ps = max(P[_PS], SUPPLY_FLOOR * max(p1, p2))  # no chamber above the supply (SUPPLY_FLOOR)
     pr = P[_PR]
     p1c = min(max(p1, pr), ps)
     p2c = min(max(p2, pr), ps)

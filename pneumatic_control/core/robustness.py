@@ -268,24 +268,38 @@ class StudyResult:
         return slice(1 + self.n_rows, None)
 
 
+#: A design model per run: (the case's plant, the true plant) -> DesignModel (e.g. a model that
+#: knows the true supply pressure, as a supply sensor would give).
+ModelRule = Callable[[PlantParams, PlantParams], Any]
+
+
+def _models(model: Any, sc: Scenario, plants: Sequence[PlantParams]) -> Any:
+    if isinstance(model, str):
+        return model
+    if callable(model):
+        return [model(sc.plant, p) for p in plants]
+    return [model] * len(plants)
+
+
 def run_study(cases: Sequence[str], controllers: Sequence[str], envelope: Envelope, *,
               n_monte_carlo: int = 0, seed: int = 0, presets: Mapping[str, str] | None = None,
-              model: ModelChoice = NOMINAL, latency: float = 0.0, duration: float | None = None,
+              model: ModelChoice | ModelRule = NOMINAL, latency: float = 0.0,
+              duration: float | None = None,
               progress: Callable[[str], None] | None = None) -> StudyResult:
     """Run the study: per case and controller one batch of the nominal, one-at-a-time and Monte
     Carlo plants (the same draws for every case), noise seed ``seed``.
 
     Args:
         presets: gain preset per controller (default: each case's ``controller_preset``).
-        model: design model (``simulate.NOMINAL`` = the case's plant, ``MATCHED``, or a
-            ``DesignModel`` used for every case).
+        model: design model (``simulate.NOMINAL`` = the case's plant, ``MATCHED``, a
+            ``DesignModel`` used for every case, or a :data:`ModelRule`).
         latency: command latency, s (0 .. one sample; see ``simulate``).
         duration: run length override, s.
     """
     if n_monte_carlo < 0:
         raise UsageError(f"Monte Carlo size must be >= 0, got {n_monte_carlo}")
     draws = draw_factors(envelope, n_monte_carlo, seed) if n_monte_carlo and envelope.monte_carlo else {}
-    label = model if isinstance(model, str) else "model file"
+    label = model if isinstance(model, str) else ("rule" if callable(model) else "model file")
     res = StudyResult(tuple(cases), tuple(controllers), envelope, draws, dict(presets or {}), seed,
                       latency, duration, label)
     res.load_average = os.getloadavg()[0]
@@ -295,7 +309,7 @@ def run_study(cases: Sequence[str], controllers: Sequence[str], envelope: Envelo
         sc = get_scenario(case)
         sc = sc.with_duration(duration) if duration is not None else sc
         plants = study_plants(sc, envelope, draws)
-        models = model if isinstance(model, str) else [model] * len(plants)
+        models = _models(model, sc, plants)
         t1 = time.perf_counter()
         m = simulate_batch(sc, ctl, plants=plants, models=models, preset=res.presets.get(ctl),
                            seed=seed, latency=latency)
@@ -356,7 +370,41 @@ def row_table(res: StudyResult) -> list[dict[str, Any]]:
     return rows
 
 
+
+#: Issue 8's targets for the BSMC (point 3): in every one-at-a-time row with a value in these
+#: ranges, RMSE <= 2x its nominal and below the PID's; at mass x4 neither ``osc`` nor ``stop``;
+#: Monte Carlo p95 <= 2x nominal.
+TARGET_RANGES = {"mass": (0.5, 2.0), "supply_pressure": (3.0, 5.0), "sonic_conductance": (0.7, 1.3),
+                 "friction": (1.0, 3.0), "valve_frequency": (40.0, 80.0)}
+TARGET_RATIO = 2.0
+STRESS_ROW = ("mass", 4.0)
+
+
+def target_check(res: StudyResult) -> list[dict[str, Any]]:
+    """Each of issue 8's targets that the study covers, with ``ok`` and the measured figure."""
+    out = []
+    for r in row_table(res):
+        name, v = r["factor"], r["value"]
+        if "bsmc" not in r or name is None:
+            continue
+        b = r["bsmc"]
+        if (name, v) == STRESS_ROW:
+            bad = [f for f in ("osc", "stop") if f in b["flags"]]
+            out.append({"case": r["case"], "target": f"{r['row']}: no osc, no stop", "ok": not bad,
+                        "measured": ",".join(bad) or "-"})
+        elif name in TARGET_RANGES and TARGET_RANGES[name][0] <= v <= TARGET_RANGES[name][1]:
+            below = r["pid"]["rmse_m"] if "pid" in r else math.inf
+            ok = b["x_nominal"] <= TARGET_RATIO and b["rmse_m"] < below
+            out.append({"case": r["case"], "target": f"{r['row']}: <= 2x nominal, < pid", "ok": ok,
+                        "measured": f"x{b['x_nominal']:.2f}, bsmc/pid {r.get('bsmc_over_pid', math.nan):.2f}"})
+    for case, s in monte_carlo_summary(res).items() if res.draws else ():
+        if "bsmc" in s:
+            x = s["bsmc"]["p95_over_nominal"]
+            out.append({"case": case, "target": "Monte Carlo p95 <= 2x nominal", "ok": x <= TARGET_RATIO,
+                        "measured": f"x{x:.2f}"})
+    return out
+
 __all__ = ["FACTORS", "Factor", "Envelope", "DEFAULT_ENVELOPE", "parse_envelope", "load_envelope",
            "draw_factors", "changed_plant", "study_plants", "flags", "run_study", "StudyResult",
            "monte_carlo_summary", "row_table", "OSCILLATION_AMPLITUDE", "OSCILLATION_FLAG_HZ",
-           "END_STOP_FLAG_M", "SATURATION_FLAG"]
+           "END_STOP_FLAG_M", "SATURATION_FLAG", "TARGET_RANGES", "target_check"]

@@ -6,6 +6,14 @@ the valve saturating in at most ``max_saturation`` of the samples in every run (
 is bang-bang most of the time is not a tuning result). Every candidate runs through
 :func:`simulate_batch`.
 
+Robust tuning (``robust=RobustObjective(...)``, ``pneumatic tune --robust``): every candidate also
+runs, at every case and latency, on plants of an envelope (``core.robustness``; default
+:data:`ROBUST_ENVELOPE`: the one-at-a-time rows of the issue's targets and a few joint draws), with
+the design model nominal. The objective per case and latency is then
+``w RMSE(nominal) + (1 - w) mean RMSE(envelope plants)`` (``w = nominal_weight``, 0.5), averaged
+as before; the saturation limit applies to the nominal runs (a changed plant may need the valve's
+full range). Both controllers get the same envelope, objective and budget.
+
 Latencies (:data:`DEFAULT_LATENCIES`): 0 s (every command applied at its sample instant, which
 is what the ROS graph does when the command is on time) and one sample (5 ms: every command a
 sample late, what a late command is). Tuning for both keeps the loop's delay margin: gains
@@ -15,21 +23,23 @@ Search spaces (log-uniform unless stated):
     * BSMC: ``k3`` in [30, 400] 1/s; the (e1, e2) loop ``l^2 + a1 l + a0`` with natural frequency
       in [30, 250] rad/s and damping in [0.6, 2]; ``k1 = f a1`` (f uniform in [0.1, 0.45]),
       ``k2 = k1 g`` (g uniform in [0.3, 1]), ``c2 = a1 - k1 - k2``, ``c1 = a0 - 1 - k1 (k2 + c2)``;
-      observer bandwidth in [60, 200] rad/s.
+      observer bandwidth in [40, 200] rad/s.
     * PID: ``kp`` in [10, 3000] V/m, ``ki`` in [10, 2e4] V/(m s), ``kd`` 0 (30 %) or in
       [0.1, 100] V s/m, derivative filter in [2, 50] ms, tracking time in [0.01, 1] s.
 """
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Callable, Sequence
 
 import numpy as np
 
-from pneumatic_control.core.scenarios import get_scenario
+from pneumatic_control.core import robustness as rb
+from pneumatic_control.core.scenarios import Scenario, get_scenario
 from pneumatic_control.core.model import DesignModel
 from pneumatic_control.core.simulate import NOMINAL, simulate_batch
+from pneumatic_sim.params import PlantParams
 
 Candidate = tuple[dict, float]  # (gains, observer bandwidth rad/s)
 
@@ -42,7 +52,7 @@ def _log(rng: np.random.Generator, lo: float, hi: float) -> float:
 
 
 #: Observer bandwidths searched, rad/s (the refinement stays inside too).
-BANDWIDTH_RANGE = (60.0, 200.0)
+BANDWIDTH_RANGE = (40.0, 200.0)
 
 
 def sample_bsmc(rng: np.random.Generator) -> Candidate:
@@ -72,6 +82,36 @@ def perturb(c: Candidate, rng: np.random.Generator, scale: float) -> Candidate:
     return g, min(BANDWIDTH_RANGE[1], max(BANDWIDTH_RANGE[0], bw * math.exp(rng.normal(0.0, scale))))
 
 
+#: The envelope of robust tuning: the one-at-a-time rows of issue 8's targets (mass x0.5, x2 and
+#: the x4 stress row, supply 3 and 5 MPa, conductance x0.7 and x1.3, friction x3, valve 40 Hz) and
+#: the study's Monte Carlo ranges for the joint draws.
+ROBUST_ENVELOPE = rb.Envelope(
+    {"mass": (0.5, 2.0, 4.0), "supply_pressure": (3.0, 5.0), "sonic_conductance": (0.7, 1.3),
+     "friction": (3.0,), "valve_frequency": (40.0,)}, dict(rb.DEFAULT_ENVELOPE.monte_carlo))
+
+
+@dataclass(frozen=True)
+class RobustObjective:
+    """Plants besides the nominal one that every candidate runs on, and the nominal's weight."""
+
+    envelope: rb.Envelope = ROBUST_ENVELOPE
+    draws: int = 3  #: joint Monte Carlo draws from ``envelope.monte_carlo`` (seeded by ``seed``)
+    seed: int = 0
+    nominal_weight: float = 0.5  #: w of the objective (module docstring), 0 .. 1
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.nominal_weight <= 1.0:
+            raise rb.UsageError(f"nominal weight must be within 0 .. 1, got {self.nominal_weight}")
+        if self.draws < 0:
+            raise rb.UsageError(f"robust draws must be >= 0, got {self.draws}")
+
+    def plants(self, sc: Scenario) -> list[PlantParams]:
+        """The envelope's one-at-a-time plants, then the draws, of case ``sc`` (nominal left out)."""
+        draws = rb.draw_factors(self.envelope, self.draws, self.seed) if self.draws and \
+            self.envelope.monte_carlo else {}
+        return rb.study_plants(sc, self.envelope, draws)[1:]
+
+
 @dataclass
 class TuneResult:
     controller: str
@@ -80,9 +120,12 @@ class TuneResult:
     eso_bandwidth: float
     rmse_per_case: dict  #: ``{"<case>@<latency ms>ms": RMSE m}``
     saturation_per_case: dict
-    mean_rmse: float
+    mean_rmse: float  #: mean RMSE of the nominal runs, m
     evaluated: int
     latencies: tuple[float, ...] = DEFAULT_LATENCIES
+    objective: float = math.nan  #: the minimised objective, m (= ``mean_rmse`` unless robust)
+    #: robust tuning: ``{"<case>@<latency>ms": mean RMSE over the envelope plants, m}``
+    envelope_rmse_per_case: dict = field(default_factory=dict)
 
 
 def run_keys(cases: Sequence[str], latencies: Sequence[float]) -> list[str]:
@@ -90,66 +133,87 @@ def run_keys(cases: Sequence[str], latencies: Sequence[float]) -> list[str]:
     return [f"{c}@{1e3 * lat:g}ms" for c in cases for lat in latencies]
 
 
+def _runs(controller: str, sc: Scenario, cands: Sequence[Candidate], plants: Sequence[PlantParams],
+          latency: float, seed: int, model: DesignModel | None) -> dict[str, np.ndarray]:
+    """RMSE and saturation of every candidate on every plant: arrays (candidates, plants)."""
+    n, k = len(cands), len(plants)
+    models = NOMINAL if model is None else [model] * (n * k)
+    r = simulate_batch(sc, controller, plants=[p for _ in cands for p in plants],
+                       gains=[c[0] for c in cands for _ in plants], models=models,
+                       eso_bandwidths=[c[1] for c in cands for _ in plants], seed=seed, latency=latency)
+    rm = np.where(np.isfinite(r["rmse_m"]), r["rmse_m"], np.inf)
+    return {"rmse_m": rm.reshape(n, k), "saturation_fraction": r["saturation_fraction"].reshape(n, k)}
+
+
 def evaluate(controller: str, cases: Sequence[str], cands: Sequence[Candidate], *, seed: int = 0,
-             latencies: Sequence[float] = DEFAULT_LATENCIES, model: DesignModel | None = None
-             ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(mean RMSE m, max saturation fraction, per-run RMSE (runs x N)) of each candidate; the runs
-    are every case at every latency (s), in the order of :func:`run_keys`. ``model``: the design
-    model of every run (default: each case's plant, nominal)."""
-    per = []
+             latencies: Sequence[float] = DEFAULT_LATENCIES, model: DesignModel | None = None,
+             robust: RobustObjective | None = None
+             ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(objective m, max saturation fraction of the nominal runs, nominal RMSE (runs x N), mean
+    envelope RMSE (runs x N; NaN without ``robust``)) of each candidate; the runs are every case at
+    every latency (s), in the order of :func:`run_keys`. ``model``: the design model of every run
+    (default: each case's plant, nominal). ``robust``: the envelope plants (module docstring)."""
+    nom, env = [], []
     sat = np.zeros(len(cands))
     for case in cases:
         sc = get_scenario(case)
-        models = NOMINAL if model is None else [model] * len(cands)
+        plants = [sc.plant] + (robust.plants(sc) if robust else [])
         for lat in latencies:
-            r = simulate_batch(sc, controller, gains=[c[0] for c in cands], models=models,
-                               eso_bandwidths=[c[1] for c in cands], seed=seed, latency=lat)
-            rm = np.where(np.isfinite(r["rmse_m"]), r["rmse_m"], np.inf)
-            per.append(rm)
-            sat = np.maximum(sat, r["saturation_fraction"])
-    per_a = np.array(per)
-    return per_a.mean(axis=0), sat, per_a
+            r = _runs(controller, sc, cands, plants, lat, seed, model)
+            nom.append(r["rmse_m"][:, 0])
+            env.append(r["rmse_m"][:, 1:].mean(axis=1) if robust else np.full(len(cands), np.nan))
+            sat = np.maximum(sat, r["saturation_fraction"][:, 0])
+    nom_a, env_a = np.array(nom), np.array(env)
+    w = robust.nominal_weight if robust else 1.0
+    objective = (w * nom_a + (1.0 - w) * env_a).mean(axis=0) if robust else nom_a.mean(axis=0)
+    return objective, sat, nom_a, env_a
+
+
+def _refine(controller: str, center: Candidate, rng: np.random.Generator, n: int, scale: float
+            ) -> list[Candidate]:
+    local = [perturb(center, rng, scale) for _ in range(n)]
+    if controller == "bsmc":
+        local = [c for c in local if c[0]["c2"] > 0 and c[0]["k3"] > 0]
+    return local
 
 
 def tune(controller: str, cases: Sequence[str], *, samples: int = 800, refine: int = 200,
          max_saturation: float = 0.08, seed: int = 1,
          latencies: Sequence[float] = DEFAULT_LATENCIES, model: DesignModel | None = None,
+         robust: RobustObjective | None = None,
          progress: Callable[[str], None] | None = None) -> TuneResult:
     """Random search (``samples``) then local refinement around the best (``refine``).
 
     Args:
         latencies: command latencies the objective averages over, s (each ``0 .. dt``).
         model: design model of every run, e.g. from a model file (default: each case's plant).
+        robust: also run every candidate on an envelope's plants (module docstring).
     """
     rng = np.random.default_rng(seed)
     draw = sample_bsmc if controller == "bsmc" else sample_pid
-    cands = [draw(rng) for _ in range(samples)]
     lat = tuple(float(x) for x in latencies)
-    mean, sat, per = evaluate(controller, cases, cands, latencies=lat, model=model)
-    score = np.where(sat <= max_saturation, mean, np.inf)
-    best = int(np.argmin(score))
-    if progress:
-        progress(f"random search: {samples} candidates x {len(cases)} cases x {len(lat)} latencies, best mean RMSE "
-                 f"{score[best] * 1e3:.3f} mm")
-    all_c, all_score, all_per, all_sat = list(cands), list(score), list(per.T), list(sat)
+    all_c: list[Candidate] = []
+    cols: list[list] = [[], [], [], []]  # score, nominal per run, envelope per run, saturation
+    batch = [draw(rng) for _ in range(samples)]
     rounds = 4
-    for k in range(rounds):
-        n = max(1, refine // rounds)
-        center = all_c[int(np.argmin(all_score))]
-        local = [perturb(center, rng, 0.3 / (k + 1)) for _ in range(n)]
-        if controller == "bsmc":
-            local = [c for c in local if c[0]["c2"] > 0 and c[0]["k3"] > 0]
-        m, s, p = evaluate(controller, cases, local, latencies=lat, model=model)
-        sc = np.where(s <= max_saturation, m, np.inf)
-        all_c += local
-        all_score += list(sc)
-        all_per += list(p.T)
-        all_sat += list(s)
+    for k in range(rounds + 1):
+        obj, sat, nom, env = evaluate(controller, cases, batch, latencies=lat, model=model, robust=robust)
+        all_c += batch
+        for col, vals in zip(cols, (np.where(sat <= max_saturation, obj, np.inf), nom.T, env.T, sat)):
+            col += list(vals)
         if progress:
-            progress(f"refinement {k + 1}/{rounds}: best mean RMSE {min(all_score) * 1e3:.3f} mm")
-    i = int(np.argmin(all_score))
+            what = (f"random search: {samples} candidates x {len(cases)} cases x {len(lat)} latencies"
+                    + (f" x {1 + len(robust.plants(get_scenario(cases[0])))} plants" if robust else "")
+                    if k == 0 else f"refinement {k}/{rounds}")
+            progress(f"{what}: best objective {min(cols[0]) * 1e3:.3f} mm")
+        if k < rounds:
+            center = all_c[int(np.argmin(cols[0]))]
+            batch = _refine(controller, center, rng, max(1, refine // rounds), 0.3 / (k + 1))
+    i = int(np.argmin(cols[0]))
     gains, bw = all_c[i]
+    keys = run_keys(cases, lat)
     return TuneResult(controller, tuple(cases), {k: float(v) for k, v in gains.items()},
                       float(bw) if controller == "bsmc" else math.nan,
-                      {c: float(v) for c, v in zip(run_keys(cases, lat), all_per[i])},
-                      {"max": float(all_sat[i])}, float(all_score[i]), len(all_c), lat)
+                      {c: float(v) for c, v in zip(keys, cols[1][i])}, {"max": float(cols[3][i])},
+                      float(np.mean(cols[1][i])), len(all_c), lat, float(cols[0][i]),
+                      {c: float(v) for c, v in zip(keys, cols[2][i])} if robust else {})

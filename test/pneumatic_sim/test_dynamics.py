@@ -149,8 +149,11 @@ def test_quantize():
 #: Stated tolerances of the sub-step convergence check (m): halving the default sub-step changes
 #: a 10 s trajectory by less than this. The paper's simulation plant sticks at every reversal
 #: against 1000 N of Coulomb friction; each stick event is located to within a sub-step, hence the
-#: looser bound there (it drops to ~0.01 mm for the next halving; docs/RESULTS.md).
-CONVERGENCE_TOLERANCE = {"sim": 1.0e-3, "1": 0.02e-3, "2": 0.02e-3, "3": 0.02e-3, "4": 0.02e-3}
+#: looser bound there (it drops to ~0.01 mm for the next halving; docs/RESULTS.md). Case 2's
+#: 20 mm/s ramps stick and slip under the ``200hz`` BSMC (small valve openings): replayed open
+#: loop, with no feedback to correct it, each stick event that moves by a sub-step shifts the rest
+#: of the trajectory, hence 1 mm there too (8 -> 16 -> 32 -> 64 sub-steps: 0.63, 0.29, 0.015 mm).
+CONVERGENCE_TOLERANCE = {"sim": 1.0e-3, "1": 0.02e-3, "2": 1.0e-3, "3": 0.02e-3, "4": 0.02e-3}
 
 
 def replay(P, u, substeps):

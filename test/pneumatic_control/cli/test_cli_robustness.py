@@ -98,3 +98,22 @@ def test_model_file_is_the_design_model_of_every_case(tmp_path):
     assert s.returncode == 0, s.stderr
     want = json.loads(s.stdout)["metrics"]["rmse_m"]  # (the batch sums in the kernel: equal to 1e-12)
     assert out["one_at_a_time"][1]["bsmc"]["rmse_m"] == pytest.approx(want, rel=1e-12)
+
+
+def test_table_ends_with_the_targets_line(envelope):
+    r = run("robustness", *SHORT, "--envelope", envelope, "--quiet")
+    assert r.returncode == 0, r.stderr
+    last = r.stdout.strip().splitlines()[-1]
+    assert last.startswith("Issue 8 targets (BSMC, docs/ROBUSTNESS.md): ") and " of 3 met" in last
+
+
+@pytest.mark.parametrize("args, message", [
+    (("--nominal-weight", "0.3"), "--envelope, --robust-draws and --nominal-weight need --robust"),
+    (("--robust", "--nominal-weight", "2"), "nominal weight must be within 0 .. 1"),
+    (("--robust", "--robust-draws", "-1"), "robust draws must be >= 0"),
+    (("--robust", "--envelope", "/nonexistent.yaml"), "cannot read envelope file /nonexistent.yaml"),
+])
+def test_tune_robust_bad_input_one_line_exit_2(args, message):
+    r = run("tune", "pid", "--cases", "1", "--samples", "1", "--refine", "0", "--latencies", "0", *args)
+    assert r.returncode == 2
+    assert message in r.stderr and "Traceback" not in r.stderr

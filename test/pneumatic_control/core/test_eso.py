@@ -78,11 +78,14 @@ def test_estimates_converge_in_closed_loop(case):
 @pytest.mark.parametrize("case", ["sim", "1"])
 def test_disturbance_estimate_follows_xi(case):
     """z4_hat against the true compound disturbance xi of Eq. (10). The true xi carries impulses
-    (-dF/dt / m at every friction reversal) that a 100 rad/s observer cannot follow, so both are
-    compared through the same 80 ms moving average."""
-    r = simulate(get_scenario(case), "bsmc")
+    (-dF/dt / m at every friction reversal) that an observer of bandwidth w_o cannot follow, so
+    both are compared through the same moving average of 8 / w_o (80 ms at 100 rad/s). The bench
+    case runs the paper's 100 rad/s observer (``bandwidth-100``): the default ``200hz`` preset's
+    40 rad/s observer is chosen for robustness (docs/ROBUSTNESS.md) and follows xi more slowly."""
+    r = simulate(get_scenario(case), "bsmc", preset=None if case == "sim" else "bandwidth-100")
     m = r["t"] > 5.0
-    k = np.ones(16) / 16
+    n = max(1, round(8.0 / r.eso_bandwidth / get_scenario(case).dt))
+    k = np.ones(n) / n
     xi = np.convolve(r["true_disturbance"], k, mode="same")[m]
     z4 = np.convolve(r["est_disturbance"], k, mode="same")[m]
     assert np.corrcoef(xi, z4)[0, 1] > 0.45

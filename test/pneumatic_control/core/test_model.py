@@ -5,7 +5,9 @@ import math
 
 import numpy as np
 
-from pneumatic_control.core.model import DesignModel, lumped_force
+import pytest
+
+from pneumatic_control.core.model import R3_MIN, SUPPLY_FLOOR, DesignModel, lumped_force
 from pneumatic_sim import dynamics as dyn
 from pneumatic_sim.params import PlantParams
 
@@ -77,28 +79,29 @@ def test_gas_model_bulk_modulus_is_kappa_p_whatever_the_modulus_setting():
                                    rtol=1e-12)
 
 
-def test_paper_model_flow_near_the_supply_pressure_is_regularised_over_0_1_percent():
-    """sqrt(ps - p1) has an infinite slope at p1 = ps; the model uses sqrt_reg with a width of
-    1e-3 ps there, and the plain square root well away from it."""
+def test_paper_model_flow_near_the_exhaust_pressure_is_regularised_over_0_1_percent():
+    """sqrt(p2 - pr) has an infinite slope at p2 = pr; the model uses sqrt_reg with a width of
+    1e-3 ps there, and the plain square root well away from it. (Near the supply no chamber gets
+    within 0.1 %: the model's supply is at least SUPPLY_FLOOR x the higher chamber pressure.)"""
     p = PlantParams(model="paper")
-    m, ps = DesignModel.from_plant(p), p.supply_pressure
+    m, ps, pr = DesignModel.from_plant(p), p.supply_pressure, p.exhaust_pressure
     v1, v2 = p.v01 + p.area_1 * Y, p.v02 - p.area_2 * Y
-    p1 = ps * (1.0 - 5e-4)  # chamber 1 within 0.05 % of supply: inside the regularised band
-    b1, b2, g = p.kappa * p1, p.kappa * P2, p.paper_flow_gain
-    r3p = m.r_terms(Y, p1, P2)[2]
-    assert dyn.sqrt_reg(ps - p1, 1e-3 * ps) < 0.75 * math.sqrt(ps - p1)  # the band matters here
-    want = (b1 * p.area_1 / v1 * g * dyn.sqrt_reg(ps - p1, 1e-3 * ps)
-            + b2 * p.area_2 / v2 * g * dyn.sqrt_reg(P2 - p.exhaust_pressure, 1e-3 * ps)) / p.mass
+    p2 = pr + 5e-4 * ps  # chamber 2 within 0.05 % of supply above exhaust: inside the band
+    b1, b2, g = p.kappa * P1, p.kappa * p2, p.paper_flow_gain
+    r3p = m.r_terms(Y, P1, p2)[2]
+    assert dyn.sqrt_reg(p2 - pr, 1e-3 * ps) < 0.75 * math.sqrt(p2 - pr)  # the band matters here
+    want = (b1 * p.area_1 / v1 * g * dyn.sqrt_reg(ps - P1, 1e-3 * ps)
+            + b2 * p.area_2 / v2 * g * dyn.sqrt_reg(p2 - pr, 1e-3 * ps)) / p.mass
     np.testing.assert_allclose(r3p, want, rtol=1e-12)
 
 
 def test_r3_floor():
-    """Both chambers' flows vanish (chamber 1 at supply, chamber 2 at exhaust, u > 0): R3 is
-    floored at R3_MIN = 1 m/s^3/V, so u = -N / R3 stays finite."""
+    """R3 is floored at R3_MIN = 1 m/s^3/V, so u = -N / R3 stays finite: a design model so heavy
+    (1e4 kg) that chamber 1 filling from the supply and chamber 2 at exhaust give less."""
     from pneumatic_control.core.model import R3_MIN
 
-    p = PlantParams(model="paper")
-    r3p = DesignModel.from_plant(p).r_terms(0.0, 1e9, 0.0)[2]  # clamped to (ps, pr)
+    p = PlantParams(model="paper", mass=1.0e4)
+    r3p = DesignModel.from_plant(p).r_terms(0.0, p.exhaust_pressure, p.exhaust_pressure)[2]
     assert r3p == R3_MIN == 1.0
 
 
@@ -127,3 +130,15 @@ def test_design_model_is_frozen():
     m = DesignModel.from_plant(PlantParams())
     with pytest.raises(dataclasses.FrozenInstanceError):
         m.params = PlantParams(mass=3.0)
+
+
+@pytest.mark.parametrize("model", ["gas", "paper"])
+def test_a_chamber_above_the_assumed_supply_raises_the_models_supply(model):
+    """The model's supply is at least SUPPLY_FLOOR x the higher chamber pressure (the chamber is
+    not clipped to an assumed supply it has already exceeded)."""
+    p = PlantParams(model=model)  # supply 4.1 MPa absolute
+    high = 4.5e6
+    got = DesignModel.from_plant(p).r_terms(Y, P1, high)
+    want = DesignModel.from_plant(p.replace(supply_pressure=SUPPLY_FLOOR * high)).r_terms(Y, P1, high)
+    assert got == want
+    assert got[3] > 100.0 * R3_MIN  # chamber 2 can still be filled: its fill edge is in R3-

@@ -202,3 +202,31 @@ def test_flags_of_real_runs(case, ctl, gains, want):
 def test_study_refuses_a_negative_monte_carlo_size():
     with pytest.raises(UsageError, match="Monte Carlo size must be >= 0"):
         rb.run_study(["1"], ["bsmc"], SMALL, n_monte_carlo=-1)
+
+
+def test_target_check_names_each_target_and_its_figure():
+    env = rb.Envelope({"mass": (2.0, 4.0), "encoder_coarser": (4.0,)}, {"mass": (0.8, 1.2)})
+    res = rb.run_study(["1"], ["bsmc", "pid"], env, n_monte_carlo=2, duration=3.0)
+    checks = {c["target"]: c for c in rb.target_check(res)}
+    assert set(checks) == {"mass x2: <= 2x nominal, < pid", "mass x4: no osc, no stop",
+                           "Monte Carlo p95 <= 2x nominal"}  # encoder rows are no target
+    row = next(r for r in rb.row_table(res) if r["row"] == "mass x2")
+    want = row["bsmc"]["x_nominal"] <= 2.0 and row["bsmc"]["rmse_m"] < row["pid"]["rmse_m"]
+    assert checks["mass x2: <= 2x nominal, < pid"]["ok"] == want
+    p95 = rb.monte_carlo_summary(res)["1"]["bsmc"]["p95_over_nominal"]
+    assert checks["Monte Carlo p95 <= 2x nominal"] == {"case": "1", "target": "Monte Carlo p95 <= 2x nominal",
+                                                      "ok": p95 <= 2.0, "measured": f"x{p95:.2f}"}
+
+
+def test_a_model_rule_gives_each_run_its_design_model():
+    """A rule (case plant, true plant) -> model: here the true supply, as a supply sensor would."""
+    from pneumatic_control.core.model import DesignModel
+
+    env = rb.Envelope({"supply_pressure": (5.0,)}, {})
+    rule = lambda nominal, true: DesignModel(nominal.replace(supply_pressure=true.supply_pressure))  # noqa: E731
+    res = rb.run_study(["1"], ["bsmc"], env, model=rule, duration=3.0)
+    assert res.model == "rule"
+    sc = get_scenario("1").with_duration(3.0)
+    plant = rb.changed_plant(sc.plant, {"supply_pressure": 5.0}, 3.0)
+    m = simulate(sc, "bsmc", plant=plant, model=MATCHED).metrics  # only the supply differs: matched
+    assert res.runs["1"]["bsmc"]["rmse_m"][1] == pytest.approx(m["rmse_m"], rel=1e-12)

@@ -181,6 +181,38 @@ def test_tune_objective_is_the_mean_over_cases_and_latencies():
     r = tune("pid", ["1", "4"], samples=6, refine=4, latencies=(0.0, 0.005), seed=3)
     assert list(r.rmse_per_case) == ["1@0ms", "1@5ms", "4@0ms", "4@5ms"]
     np.testing.assert_allclose(r.mean_rmse, np.mean(list(r.rmse_per_case.values())), rtol=1e-12)
-    mean, sat, per = evaluate("pid", ["1", "4"], [(r.gains, 100.0)], latencies=(0.0, 0.005))
+    mean, sat, per, env = evaluate("pid", ["1", "4"], [(r.gains, 100.0)], latencies=(0.0, 0.005))
     np.testing.assert_allclose(per[:, 0], list(r.rmse_per_case.values()), rtol=1e-12)
-    assert sat[0] <= 0.08
+    assert sat[0] <= 0.08 and np.isnan(env).all() and r.objective == r.mean_rmse
+
+
+def test_robust_tune_objective_weighs_nominal_and_envelope():
+    """tune --robust: objective = mean over runs of w nominal + (1 - w) mean over the envelope's
+    plants (issue 8, point 3), the plants being the one-at-a-time rows then the joint draws."""
+    from pneumatic_control.core import robustness as rb
+    from pneumatic_control.core.tuning import RobustObjective, evaluate, tune
+
+    obj = RobustObjective(rb.Envelope({"mass": (2.0,)}, {"friction": (1.0, 3.0)}), draws=1, seed=5,
+                          nominal_weight=0.25)
+    sc = get_scenario("1").with_duration(2.0)
+    plants = obj.plants(sc)
+    assert len(plants) == 2 and plants[0] == sc.plant.replace(mass=3.2)
+    f = rb.draw_factors(obj.envelope, 1, 5)["friction"][0]
+    assert plants[1].coulomb_friction == pytest.approx(40.0 * f)
+    r = tune("pid", ["1"], samples=3, refine=0, latencies=(0.0,), robust=obj, seed=2)
+    g = r.gains
+    nominal = simulate(get_scenario("1"), "pid", gains=g).metrics["rmse_m"]
+    env = [simulate(get_scenario("1"), "pid", gains=g, plant=p).metrics["rmse_m"]
+           for p in obj.plants(get_scenario("1"))]
+    assert r.rmse_per_case["1@0ms"] == pytest.approx(nominal, rel=1e-12)
+    assert r.envelope_rmse_per_case["1@0ms"] == pytest.approx(np.mean(env), rel=1e-12)
+    assert r.objective == pytest.approx(0.25 * nominal + 0.75 * np.mean(env), rel=1e-12)
+
+
+@pytest.mark.parametrize("kw, match", [({"nominal_weight": 1.5}, "nominal weight must be within 0 .. 1"),
+                                       ({"draws": -1}, "robust draws must be >= 0")])
+def test_robust_objective_refuses_bad_settings(kw, match):
+    from pneumatic_control.core.tuning import RobustObjective
+
+    with pytest.raises(UsageError, match=match):
+        RobustObjective(**kw)
