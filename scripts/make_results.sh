@@ -48,7 +48,10 @@ cat <<'MID'
 
 Reading: BSMC+ESO has the lower RMSE in every case, with commands on time and with every command
 one sample late (last column); the reduction of the average RMSE over cases
-1-4 (the paper's way of computing its 77.04 %) is in the table. The `paper-*` rows run Table 2 /
+1-4 (the paper's way of computing its 77.04 %) is in the table. The `200hz` presets of both
+controllers are tuned for the nominal plant and for issue 8's envelope of changed plants at once
+(next section; docs/ROBUSTNESS.md): the BSMC's nominal RMSE is a little higher than the
+`200hz-nominal` design's, and it stays stable from half to four times the payload. The `paper-*` rows run Table 2 /
 Table 5 gains at 200 Hz: two of the three BSMC poles of those gains
 (Table 2: -10.1, -1000, -1009.9 rad/s; Table 5: -50.5, -1000, -1049.5 rad/s) lie beyond the
 628 rad/s Nyquist frequency of a 5 ms loop, and the valve is saturated in >90 % of the samples.

@@ -285,7 +285,8 @@ def cmd_compare(args: argparse.Namespace) -> int:
         return 0
     print(f"pneumatic compare --cases {','.join(cases)} --seed {args.seed}   ({machine()})")
     print("RMSE = usual root-mean-square of (measured position - reference); Eq.34 = the paper's 'RMSE'.")
-    print("Tuned presets: bsmc/pid '200hz' (bench plant), '200hz-sim' (simulation plant); "
+    print("Tuned presets: bsmc/pid '200hz' (bench plant, tuned for the nominal plant and issue 8's envelope), "
+          "'200hz-sim' (simulation plant); "
           "'paper-*' rows are the paper's gains (Tables 2, 5) run at 200 Hz.")
     print("Commands take effect at their sample instant (the paper's assumption); the last column "
           "reruns each row with every command one 5 ms sample late (simulate --latency 0.005).")
