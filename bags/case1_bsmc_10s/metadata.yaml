@@ -4,9 +4,9 @@ rosbag2_bagfile_information:
   relative_file_paths:
   - case1_bsmc_10s_0.mcap
   duration:
-    nanoseconds: 9995253050
+    nanoseconds: 9995262343
   starting_time:
-    nanoseconds_since_epoch: 1797056206857099149
+    nanoseconds_since_epoch: 1797148963989901842
   message_count: 14000
   topics_with_message_count:
   - topic_metadata:
@@ -168,9 +168,9 @@ rosbag2_bagfile_information:
   files:
   - path: case1_bsmc_10s_0.mcap
     starting_time:
-      nanoseconds_since_epoch: 1797056206857099149
+      nanoseconds_since_epoch: 1797148963989901842
     duration:
-      nanoseconds: 9995253050
+      nanoseconds: 9995262343
     message_count: 14000
   custom_data:
     pneumatic_control.namespace: /
@@ -181,5 +181,5 @@ rosbag2_bagfile_information:
     pneumatic_control.duration: '10.0'
     pneumatic_control.dt: '0.005'
     pneumatic_control.rate_hz: '200.0'
-    pneumatic_control.eso_bandwidth: '92.3'
+    pneumatic_control.eso_bandwidth: '40.0'
   ros_distro: jazzy
