@@ -4,9 +4,9 @@ rosbag2_bagfile_information:
   relative_file_paths:
   - case1_bsmc_10s_0.mcap
   duration:
-    nanoseconds: 9995262343
+    nanoseconds: 9997605888
   starting_time:
-    nanoseconds_since_epoch: 1797148963989901842
+    nanoseconds_since_epoch: 1797149431168022232
   message_count: 14000
   topics_with_message_count:
   - topic_metadata:
@@ -20,13 +20,13 @@ rosbag2_bagfile_information:
         durability: volatile
         deadline:
           sec: 0
-          nsec: 0
+          nsec: 25000000
         lifespan:
           sec: 0
           nsec: 0
         liveliness: automatic
         liveliness_lease_duration:
-          sec: 0
+          sec: 1
           nsec: 0
         avoid_ros_namespace_conventions: false
       type_description_hash: RIHS01_a13ee3a330e346c9d87b5aa18d24e11690752bd33a0350f11c5882bc9179260e
@@ -42,13 +42,13 @@ rosbag2_bagfile_information:
         durability: volatile
         deadline:
           sec: 0
-          nsec: 0
+          nsec: 25000000
         lifespan:
           sec: 0
           nsec: 0
         liveliness: automatic
         liveliness_lease_duration:
-          sec: 0
+          sec: 1
           nsec: 0
         avoid_ros_namespace_conventions: false
       type_description_hash: RIHS01_a13ee3a330e346c9d87b5aa18d24e11690752bd33a0350f11c5882bc9179260e
@@ -64,13 +64,13 @@ rosbag2_bagfile_information:
         durability: volatile
         deadline:
           sec: 0
-          nsec: 0
+          nsec: 25000000
         lifespan:
           sec: 0
           nsec: 0
         liveliness: automatic
         liveliness_lease_duration:
-          sec: 0
+          sec: 1
           nsec: 0
         avoid_ros_namespace_conventions: false
       type_description_hash: RIHS01_a13ee3a330e346c9d87b5aa18d24e11690752bd33a0350f11c5882bc9179260e
@@ -86,13 +86,13 @@ rosbag2_bagfile_information:
         durability: volatile
         deadline:
           sec: 0
-          nsec: 0
+          nsec: 25000000
         lifespan:
           sec: 0
           nsec: 0
         liveliness: automatic
         liveliness_lease_duration:
-          sec: 0
+          sec: 1
           nsec: 0
         avoid_ros_namespace_conventions: false
       type_description_hash: RIHS01_a13ee3a330e346c9d87b5aa18d24e11690752bd33a0350f11c5882bc9179260e
@@ -108,13 +108,13 @@ rosbag2_bagfile_information:
         durability: volatile
         deadline:
           sec: 0
-          nsec: 0
+          nsec: 25000000
         lifespan:
           sec: 0
           nsec: 0
         liveliness: automatic
         liveliness_lease_duration:
-          sec: 0
+          sec: 1
           nsec: 0
         avoid_ros_namespace_conventions: false
       type_description_hash: RIHS01_a13ee3a330e346c9d87b5aa18d24e11690752bd33a0350f11c5882bc9179260e
@@ -130,13 +130,13 @@ rosbag2_bagfile_information:
         durability: volatile
         deadline:
           sec: 0
-          nsec: 0
+          nsec: 25000000
         lifespan:
           sec: 0
           nsec: 0
         liveliness: automatic
         liveliness_lease_duration:
-          sec: 0
+          sec: 1
           nsec: 0
         avoid_ros_namespace_conventions: false
       type_description_hash: RIHS01_a13ee3a330e346c9d87b5aa18d24e11690752bd33a0350f11c5882bc9179260e
@@ -152,13 +152,13 @@ rosbag2_bagfile_information:
         durability: volatile
         deadline:
           sec: 0
-          nsec: 0
+          nsec: 25000000
         lifespan:
           sec: 0
           nsec: 0
         liveliness: automatic
         liveliness_lease_duration:
-          sec: 0
+          sec: 1
           nsec: 0
         avoid_ros_namespace_conventions: false
       type_description_hash: RIHS01_a13ee3a330e346c9d87b5aa18d24e11690752bd33a0350f11c5882bc9179260e
@@ -168,9 +168,9 @@ rosbag2_bagfile_information:
   files:
   - path: case1_bsmc_10s_0.mcap
     starting_time:
-      nanoseconds_since_epoch: 1797148963989901842
+      nanoseconds_since_epoch: 1797149431168022232
     duration:
-      nanoseconds: 9995262343
+      nanoseconds: 9997605888
     message_count: 14000
   custom_data:
     pneumatic_control.namespace: /
