@@ -198,9 +198,13 @@ DIVERGENCE_SAMPLES = 20
 class DivergenceGuard:
     """Resets the observer when its position estimate has left the measurement (issue 7).
 
-    The observer's position error ``|y - z1_hat|`` after the correction is tiny in any nominal
-    run (below 0.1 mm in every case, BSMC and PID: test_eso.py runs them all with this logic). If
-    it stays above ``threshold`` for ``samples`` consecutive samples the estimate is no longer
+    The observer's position error ``|y - z1_hat|`` after the correction is small in any nominal
+    run: it peaks for a few samples at each friction reversal (the friction force swings by twice
+    the Coulomb force within milliseconds, a disturbance the observer follows with its bandwidth:
+    up to 1.0 mm with the 40 rad/s observer of the ``200hz`` presets, case ``ident``), and no
+    level above a tenth of the default threshold is held for the default ``samples`` in any case,
+    BSMC or PID (test_observing.py runs them all with this logic). If it stays above
+    ``threshold`` for ``samples`` consecutive samples the estimate is no longer
     worth feeding to the controller (an unstable observer, a plant far from the design model):
     :meth:`update` says to reset it from the measurement. A non-finite residual (the estimate
     overflowed) asks for a reset at once. ``episodes`` counts the resets asked for.

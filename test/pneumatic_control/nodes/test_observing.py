@@ -2,13 +2,14 @@
 the divergence guard, and that the guard never fires in a nominal run of any case."""
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
 import pytest
 
 from pneumatic_control.core.controllers import ESO_BANDWIDTH_PRESETS
-from pneumatic_control.core.eso import ESO, DivergenceGuard
+from pneumatic_control.core.eso import DIVERGENCE_SAMPLES, DIVERGENCE_THRESHOLD, ESO, DivergenceGuard
 from pneumatic_control.core.model import DesignModel
 from pneumatic_control.core.scenarios import SCENARIO_NAMES, get_scenario
 from pneumatic_control.core.simulate import simulate
@@ -40,11 +41,50 @@ def test_the_divergence_guard_never_fires_in_a_nominal_run(case, controller):
     out = list(rerun(stream, StampGate(P), _measurements(res)))
     assert len(out) == len(res["t"])
     assert stream.divergence_resets == 0 and stream.resets == 1
-    # the largest position error after the correction is far below the threshold
-    assert stream.residual_max < 0.1 * stream.divergence.threshold, stream.residual_max
     if controller == "bsmc":  # the same observer as the offline loop's
         est = np.array([e.position for _, e in out])
         assert np.max(np.abs(est - res["est_position"])) < 1e-9
+    # The margin, by the guard's own rule (an error *held* for `samples` samples): a guard at a
+    # tenth of the default threshold still never fires. The error of a sample alone peaks higher,
+    # for a few samples at each friction reversal (up to 1.0 mm with the 40 rad/s observer of the
+    # 200hz presets, case ident), and stays below half the threshold.
+    tight = _stream(case, threshold=0.1 * DIVERGENCE_THRESHOLD)
+    assert len(list(rerun(tight, StampGate(P), _measurements(res)))) == len(out)
+    assert tight.divergence_resets == 0
+    assert stream.residual_max < 0.5 * DIVERGENCE_THRESHOLD, stream.residual_max
+
+
+def _longest_run_over(residuals, threshold):
+    longest = run = 0
+    for r in residuals:
+        run = run + 1 if not abs(r) <= threshold else 0
+        longest = max(longest, run)
+    return longest
+
+
+@pytest.mark.parametrize("case", ["1", "ident"])
+def test_the_default_guard_resets_an_observer_that_really_diverges(case):
+    """The default guard (5 mm held for 20 samples) and the case's observer (40 rad/s) on a design
+    model with 1/100 of the plant's mass: its pneumatic spring R1 is 100x the plant's, beyond what
+    a 5 ms prediction can integrate, so the estimate runs away (without the guard it overflows)."""
+    sc = get_scenario(case)
+    res = simulate(sc, "bsmc")
+    model = DesignModel.from_plant(dataclasses.replace(sc.plant, mass=sc.plant.mass / 100))
+    eso = ESO(model, bandwidth=ESO_BANDWIDTH_PRESETS[sc.controller_preset], dt=sc.dt)
+    unguarded = ObserverStream(eso)
+    est = np.array([e.position for _, e in rerun(unguarded, StampGate(P), _measurements(res))])
+    assert not np.all(np.isfinite(est))
+    stream = ObserverStream(ESO(model, bandwidth=eso.bandwidth, dt=sc.dt), divergence=DivergenceGuard())
+    residuals, published = [], []
+    for k, meas in _measurements(res):
+        e, diverged = stream.step(meas, "first" if k == 0 else "next")
+        residuals.append(stream.residual)
+        published.append(e.position)
+        if diverged:  # reset at the measured position
+            assert e.position == pytest.approx(meas.position, abs=1e-12)
+    assert stream.divergence_resets >= 10 and np.all(np.isfinite(published))
+    # never more than `samples` samples in a row beyond the threshold: each episode ends in a reset
+    assert _longest_run_over(residuals, DIVERGENCE_THRESHOLD) < DIVERGENCE_SAMPLES
 
 
 def test_gaps_and_restarts_reset_the_observer_from_the_measurement():
