@@ -207,12 +207,18 @@ class DivergenceGuard:
     ``threshold`` for ``samples`` consecutive samples the estimate is no longer
     worth feeding to the controller (an unstable observer, a plant far from the design model):
     :meth:`update` says to reset it from the measurement. A non-finite residual (the estimate
-    overflowed) asks for a reset at once. ``episodes`` counts the resets asked for.
+    overflowed), or one above ``IMMEDIATE_FACTOR`` times the threshold (50 mm by default: no
+    transient of a working observer comes near it, and an observer that runs away would otherwise
+    feed the controller up to ``samples - 1`` absurd estimates first), asks for a reset at once.
+    ``episodes`` counts the resets asked for.
 
     Args:
         threshold: position error above which a sample counts, m.
         samples: consecutive such samples that trigger a reset.
     """
+
+    #: An error this many times the threshold resets the observer on its first sample.
+    IMMEDIATE_FACTOR = 10.0
 
     def __init__(self, *, threshold: float = DIVERGENCE_THRESHOLD, samples: int = DIVERGENCE_SAMPLES) -> None:
         if not (math.isfinite(threshold) and threshold > 0.0):
@@ -234,7 +240,8 @@ class DivergenceGuard:
             self.over = 0
             return False
         self.over += 1
-        if self.over >= self.samples or not math.isfinite(residual):
+        if (self.over >= self.samples or not math.isfinite(residual)
+                or abs(residual) > self.IMMEDIATE_FACTOR * self.threshold):
             self.over = 0
             self.episodes += 1
             return True

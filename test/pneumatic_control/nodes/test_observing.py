@@ -85,6 +85,23 @@ def test_the_default_guard_resets_an_observer_that_really_diverges(case):
     assert stream.divergence_resets >= 10 and np.all(np.isfinite(published))
     # never more than `samples` samples in a row beyond the threshold: each episode ends in a reset
     assert _longest_run_over(residuals, DIVERGENCE_THRESHOLD) < DIVERGENCE_SAMPLES
+    # and no absurd estimate reaches the controller while an episode lasts (reset at once beyond
+    # IMMEDIATE_FACTOR x the threshold): within the error that triggered the reset of the stroke
+    assert max(abs(p - m.position) for p, (_, m) in zip(published, _measurements(res))) \
+        <= DivergenceGuard.IMMEDIATE_FACTOR * DIVERGENCE_THRESHOLD
+
+
+@pytest.mark.parametrize("residuals, reset_at", [
+    ([0.006] * 25, 19),  # above the threshold: the 20th sample resets
+    ([0.006] * 3 + [0.051], 3),  # beyond 10x the threshold: at once
+    ([-0.06], 0),
+    ([math.nan], 0),
+    ([0.049] * 10 + [0.0] + [0.049] * 25, 30),  # a sample back within restarts the count
+])
+def test_the_guard_resets_after_n_samples_or_at_once_on_an_absurd_error(residuals, reset_at):
+    guard = DivergenceGuard(threshold=0.005, samples=20)
+    fired = [guard.update(r) for r in residuals]
+    assert fired.index(True) == reset_at and guard.episodes >= 1
 
 
 def test_gaps_and_restarts_reset_the_observer_from_the_measurement():
@@ -106,7 +123,8 @@ def test_a_diverging_observer_is_reset_after_n_samples():
     stream.step(m._replace(position=0.002), "next")  # a 2 mm step the broken observer cannot follow
     diverged = [stream.step(m._replace(position=0.002), "next")[1] for _ in range(40)]
     first = diverged.index(True)
-    assert 3 <= first <= 5 and stream.divergence_resets >= 1
+    # (the error grows about 4x a sample: past 10x the threshold, the reset comes at once)
+    assert 1 <= first <= 5 and stream.divergence_resets >= 1
     assert stream.residual == pytest.approx(0.0, abs=1e-12)  # reset: at the measured position
 
 
