@@ -72,6 +72,12 @@ class Plant:
         self.measurement = self._measure()
         return self.measurement
 
+    def set_params(self, params: PlantParams) -> None:
+        """Change the parameters mid-run, keeping the state (a supply-pressure or load step of
+        fault injection); the next :meth:`step` integrates with them."""
+        self.params = params
+        self._P = params.to_array()
+
     def step(self, u: float, dt: float) -> Measurement:
         """Hold the valve voltage ``u`` (V, saturated to +-u_max) for ``dt`` seconds.
 

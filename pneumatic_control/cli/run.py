@@ -49,6 +49,8 @@ def cmd_run(args: argparse.Namespace) -> int:
     if args.record is not None and Path(args.record).exists() and not args.force:
         raise UsageError(f"{args.record} exists; use --force to replace it")
     params: dict[str, dict] = {"plant_node": {"catch_up": args.catch_up}}
+    if args.fault:
+        params["plant_node"]["faults"] = ";".join(str(f) for f in args.fault)
     if args.model_file is not None:
         from pneumatic_control.core.model_file import load_model_file
 
@@ -69,6 +71,8 @@ def cmd_run(args: argparse.Namespace) -> int:
     print(f"controller {res.controller}, preset {res.preset}, seed {res.seed}; {res.duration:g} s at "
           f"{res.rate_hz:g} Hz over ROS 2 (namespace {res.namespace}, ROS_DOMAIN_ID {res.domain_id}, "
           f"localhost only); {layout}; {clock}; {res.wall_s:.1f} s wall")
+    if args.fault:
+        print("faults: " + ", ".join(str(f) for f in args.fault) + " (s of plant time; docs/RELIABILITY.md)")
     print(f"tracking ({int(len(res.arrays['t']))} samples)")
     print(metrics_table(res.metrics))
     print("loop timing")
@@ -101,17 +105,31 @@ def _domain(text: str) -> int:
     return v
 
 
+def _fault(text: str):
+    from pneumatic_sim.nodes.faults import FaultError, parse_fault
+
+    try:
+        return parse_fault(text)
+    except FaultError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
 def register(sub: argparse._SubParsersAction) -> None:
     """Add ``pneumatic run``."""
+    import textwrap
+
     from pneumatic_control.core.controllers import CONTROLLER_NAMES
+    from pneumatic_sim.nodes.faults import describe
 
     p = sub.add_parser(
         "run", help="run a case over ROS 2 (plant, ESO, controller, reference as processes)",
-        description="Start the node graph headless (one process per node, as `ros2 run` would, or "
-                    "all four in one with --composed), run "
-                    "one case, stop every node with SIGINT and print the tracking metrics of "
-                    "`pneumatic simulate` plus the loop timing. DDS stays on this host "
-                    "(ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST) on a ROS_DOMAIN_ID of its own.")
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        description=textwrap.fill(
+            "Start the node graph headless (one process per node, as `ros2 run` would, or all four "
+            "in one with --composed), run one case, stop every node with SIGINT and print the "
+            "tracking metrics of `pneumatic simulate` plus the loop timing. DDS stays on this host "
+            "(ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST) on a ROS_DOMAIN_ID of its own.", 88),
+        epilog="fault kinds (--fault KIND@TIME[:ARGS], TIME in s of plant time):\n" + describe())
     p.add_argument("--case", default="1", help="sim, 1, 2, 3, 4 or ident (default 1)")
     p.add_argument("--controller", default=None, choices=CONTROLLER_NAMES,
                    help="control law (default: the case's: bsmc, or pid for case ident)")
@@ -141,5 +159,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--composed", action="store_true",
                    help="the four nodes in one graph_node process with one hot loop (same nodes, "
                         "parameters and topics; less CPU and latency)")
+    p.add_argument("--fault", type=_fault, action="append", default=[], metavar="KIND@TIME[:ARGS]",
+                   help="inject a fault into the plant (repeatable), e.g. supply_pressure@5:3e6, "
+                        "load@5:200, encoder_dropout@5:200 (kinds below)")
     p.add_argument("--json", action="store_true", help="print exact figures as JSON")
     p.set_defaults(func=cmd_run)

@@ -36,7 +36,7 @@ import tempfile
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import IO, Any, Mapping
+from typing import IO, Any, Callable, Mapping
 
 from pneumatic_control.errors import PneumaticError, UsageError
 from pneumatic_control.harness.monitor import MONITORED, Monitor, decode_raw
@@ -163,7 +163,8 @@ def run_graph(case: str, controller: str, *, duration: float, seed: int = 0, pre
               record_force: bool = False, env: Mapping[str, str] | None = None, domain_id: int | None = None,
               start_delay: float = 0.5, start_timeout: float = 60.0, grace: float = 2.0,
               log_dir: str | Path | None = None, python: str = sys.executable,
-              rt_priority: int | None = None, lockstep: bool = False, composed: bool = False) -> RunResult:
+              rt_priority: int | None = None, lockstep: bool = False, composed: bool = False,
+              during: Callable[["RunHandle"], None] | None = None) -> RunResult:
     """Start the graph, run one case for ``duration`` s of plant time, stop it, measure it.
 
     Args:
@@ -191,6 +192,8 @@ def run_graph(case: str, controller: str, *, duration: float, seed: int = 0, pre
             CAP_SYS_NICE, else they warn and run normally). None: the normal scheduler.
         lockstep: run on simulated time, as fast as the loop allows (module docstring).
         composed: the four nodes in one ``graph_node`` process instead of four processes.
+        during: called about every 50 ms while the samples come, with a :class:`RunHandle`
+            (kill, restart, pause or add node processes mid-run: fault benches and tests).
 
     Raises:
         UsageError: bad arguments (unknown case or controller, duration <= 0).
@@ -217,7 +220,8 @@ def run_graph(case: str, controller: str, *, duration: float, seed: int = 0, pre
         _wait_connected(monitor, plan, procs, logs, start_timeout)
         pids = {n: p.pid for n, p in procs.items()}
         cpu0, t0 = cpu_seconds(pids), time.monotonic()
-        _wait_finished(monitor, plan, procs, logs)
+        handle = RunHandle(plan, procs, logs, files, monitor)
+        _wait_finished(monitor, plan, procs, logs, during and (lambda: during(handle)), handle.expected)
         cpu1, t1 = cpu_seconds(pids), time.monotonic()
         cpu = {n: 100.0 * (cpu1[n] - cpu0[n]) / (t1 - t0) for n in cpu1 if n in cpu0 and t1 > t0}
         info = monitor.topic_info()
@@ -341,9 +345,10 @@ def _start_recorder(plan: _Plan, record_dir: str | Path, force: bool, logs: Path
     return _spawn(cmd, plan.env, logs / "recorder.log", files)
 
 
-def _check_alive(procs: Mapping[str, subprocess.Popen], logs: Path, stage: str) -> None:
+def _check_alive(procs: Mapping[str, subprocess.Popen], logs: Path, stage: str,
+                 expected: frozenset[str] | set[str] = frozenset()) -> None:
     for name, p in procs.items():
-        if p.poll() is not None:
+        if name not in expected and p.poll() is not None:
             raise GraphError(f"{name} exited with status {p.returncode} {stage}: "
                              f"{last_line(logs / (name + '.log'))}")
 
@@ -375,13 +380,16 @@ def _wait_connected(monitor: Monitor, plan: _Plan, procs: Mapping[str, subproces
         time.sleep(0.05)
 
 
-def _wait_finished(monitor: Monitor, plan: _Plan, procs: Mapping[str, subprocess.Popen], logs: Path) -> None:
+def _wait_finished(monitor: Monitor, plan: _Plan, procs: Mapping[str, subprocess.Popen], logs: Path,
+                   during: Callable[[], None] | None = None, expected: set[str] | None = None) -> None:
     """Every measurement (plant time, with a generous allowance for a loaded machine), then the
     answers to the last samples; what has not come after 2 s quiet never will."""
     n = plan.n_samples
     deadline = time.monotonic() + 2.0 * plan.duration + 30.0
     while monitor.count(tp.MEASUREMENT.name) < n:
-        _check_alive(procs, logs, "during the run")
+        if during is not None:
+            during()
+        _check_alive(procs, logs, "during the run", expected or set())
         if time.monotonic() > deadline:
             raise GraphError(f"run incomplete: {monitor.count(tp.MEASUREMENT.name)} of {n} "
                              f"measurements (logs: {logs})")
@@ -394,6 +402,66 @@ def _wait_finished(monitor: Monitor, plan: _Plan, procs: Mapping[str, subprocess
         if counts != last:
             last, quiet_since = counts, time.monotonic()
         time.sleep(0.05)
+
+
+class RunHandle:
+    """What a ``during`` callback of :func:`run_graph` may do to the running graph.
+
+    Attributes:
+        procs: name -> process of every node (and the recorder); restarted ones are replaced.
+        expected: nodes that are down on purpose (killed and not restarted yet).
+    """
+
+    def __init__(self, plan: _Plan, procs: dict[str, subprocess.Popen], logs: Path,
+                 files: list[IO[bytes]], monitor: Monitor) -> None:
+        self.plan, self.procs, self.logs, self._files, self.monitor = plan, procs, logs, files, monitor
+        self.expected: set[str] = set()
+        self._cmds: dict[str, list[str]] = {}
+        self._starts: dict[str, int] = {}
+
+    @property
+    def samples(self) -> int:
+        """Measurements the harness has received so far."""
+        return self.monitor.count(tp.MEASUREMENT.name)
+
+    @property
+    def rate_hz(self) -> float:
+        return self.plan.rate_hz
+
+    def _cmd(self, name: str) -> list[str]:
+        if name not in self._cmds:
+            module = NODE_MODULES[name]
+            self._cmds[name] = [self.plan.python, "-m", module] + ros_args(
+                self.plan.namespace, self.plan.node_params[name], self.plan.params_file)
+        return self._cmds[name]
+
+    def signal(self, name: str, sig: int) -> None:
+        """Send ``sig`` to node ``name`` (SIGKILL: it is down on purpose until :meth:`restart`)."""
+        import signal as _signal
+
+        if sig in (_signal.SIGKILL, _signal.SIGTERM, _signal.SIGINT):
+            self.expected.add(name)
+        self.procs[name].send_signal(sig)
+
+    def restart(self, name: str) -> None:
+        """Start node ``name`` again (after a kill), with the same command line; its log is
+        ``NAME.N.log``."""
+        old = self.procs[name]
+        if old.poll() is None:
+            old.kill()
+        old.wait()
+        self._cmd(name)
+        n = self._starts[name] = self._starts.get(name, 1) + 1
+        self.procs[name] = _spawn(self._cmds[name], self.plan.node_env, self.logs / f"{name}.{n}.log", self._files)
+        self.expected.discard(name)
+
+    def add(self, name: str, node: str, params: Mapping[str, Any]) -> subprocess.Popen:
+        """Start one more process of ``node`` (a NODE_MODULES name) as ``name`` in the graph's
+        namespace, with the run's parameters for it updated by ``params`` (a second controller)."""
+        cmd = [self.plan.python, "-m", NODE_MODULES[node]] + ros_args(
+            self.plan.namespace, {**self.plan.node_params[node], **params}, self.plan.params_file)
+        self.procs[name] = _spawn(cmd, self.plan.node_env, self.logs / f"{name}.log", self._files)
+        return self.procs[name]
 
 
 def _result(plan: _Plan, monitor: Monitor, info: Mapping[str, tuple[str, list[str], list[str]]],

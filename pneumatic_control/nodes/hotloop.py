@@ -5,7 +5,9 @@ wake-up: about 0.2-0.3 ms of CPU per message on this class of machine, three tim
 along plant -> ESO -> controller -> plant. The subscriptions and the timer on that path are
 created in :data:`HOT` callback groups (:class:`HotGroup`), which no rclpy executor runs
 (``can_execute`` is False); :class:`HotLoop` waits on exactly those entities with one rcl wait set
-and calls their callbacks directly, taking every message that is waiting. Parameter services,
+and calls their callbacks directly, taking every message that is waiting (a subscription with a
+``hot_take`` attribute is taken with it instead, and its callback gets what it returns: the plant
+takes ``valve_command`` with the publisher's GID). Parameter services,
 other timers and the rest of the node are spun by a ``SingleThreadedExecutor`` in a background
 thread, as usual (so ``ros2 param set`` and the on-set callbacks work unchanged).
 
@@ -163,15 +165,19 @@ class HotLoop:
                     continue
                 if s.callback_group.on_drained is not None and s.callback_group not in drained:
                     drained.append(s.callback_group)
+                take = getattr(s, "hot_take", None)  # its own take: (message, source), or None
                 while True:
                     try:
-                        with s.handle:
-                            got = s.handle.take_message(s.msg_type, s.raw)
+                        if take is not None:
+                            got = take()
+                        else:
+                            with s.handle:
+                                got = s.handle.take_message(s.msg_type, s.raw)
                     except InvalidHandle:
                         break
                     if got is None:
                         break
-                    s.callback(got[0])
+                    s.callback(got if take is not None else got[0])
             for group in drained:
                 group.on_drained()
             # timers after the messages: a command that came with (or during a stall before) the

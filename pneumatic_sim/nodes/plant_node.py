@@ -1,50 +1,68 @@
 """``plant_node``: the simulated cylinder at ``rate_hz`` (``ros2 run pneumatic_control plant_node``).
 
-A timer advances :class:`~pneumatic_sim.plant.Plant` by one sample with the latest valve command
-held (0 V until one arrives) and publishes ``measurement``, ``plant/truth`` and (once the command
-answering it arrives) ``plant/timing``, all stamped ``t_first + k / rate_hz`` (see
+A timer advances :class:`~pneumatic_sim.plant.Plant` by one sample with the output of its valve
+driver (:class:`~pneumatic_sim.nodes.valve.ValveDriver`: the newest valve command, 0 V until one
+arrives) and publishes ``measurement``, ``plant/truth`` and (once the command answering it
+arrives) ``plant/timing``, all stamped ``t_first + k / rate_hz`` (see
 :mod:`pneumatic_sim.nodes.sampling`). The plant starts when ``measurement`` has
 ``wait_for_subscribers`` subscribers (and ``valve_command`` a publisher), plus ``start_delay`` s;
-after ``duration`` s (0 = forever) it stops publishing.
+after ``duration`` s (0 = forever) it stops publishing and puts the valve at 0 V.
 
 Catch-up (``catch_up``): when the plant's own tick comes late (its process, or the whole
 machine, stalled), the samples it missed are published in ``lockstep`` by default: each one once
 the command answering the previous one has come (or ``catch_up_wait`` s have passed; a loop that
-had stopped answering before is not waited for), so a stall
-of the simulator is a pause of the simulated world, not a stretch of held commands the controller
-never had a chance to answer. ``hold`` integrates every missed sample at once with the held
-command (what a physical plant would do if its controller froze). Only the plant's own lateness
-triggers this: with the plant on time, a late command is applied late either way.
+had stopped answering before is not waited for), so a stall of the simulator is a pause of the
+simulated world, not a stretch of held commands the controller never had a chance to answer.
+``hold`` integrates every missed sample at once with the held command (what a physical plant
+would do if its controller froze). Only the plant's own lateness triggers this.
 
-Fail-safe: if no fresh command has come for ``command_timeout`` s of samples (the controller or
-the observer died, or stalls), the valve goes to 0 V (closed centre) until one comes
-(:class:`~pneumatic_sim.nodes.sampling.CommandHold`); each trip is logged and counted.
+Inputs are untrusted. A ``valve_command`` is applied only if it decodes, is finite and within
+``+-u_max``, is stamped with one of the last ``command_timeout`` s of published samples, and comes
+from the one commander (:mod:`pneumatic_sim.nodes.commander`; ``command_sources`` is an optional
+allow-list); anything else is dropped and counted by reason, one log line per reason per second.
+
+Fail-safe (:mod:`pneumatic_sim.nodes.valve`): the valve goes to 0 V when the held command's sample
+is ``command_timeout`` s old, checked by a watchdog thread on its own deadline (so also when this
+node's sample loop stops), until a fresh command comes (``latch_faults``: until ``~/reset``).
+``~/emergency_stop`` and ``~/reset`` (std_srvs/srv/Trigger) latch and clear the safe state. On
+resume the command is slew-limited (``resume_slew_rate``). Faults are injected with the ``faults``
+parameter (:mod:`pneumatic_sim.nodes.faults`).
 
 Clock (``clock``): ``realtime`` as above, or ``lockstep``: simulated time, sample ``k`` stamped
 ``k / rate_hz``, ``/clock`` published before each measurement, sample ``k + 1`` computed once the
 command answering sample ``k`` is in (no timer paces it; ``lockstep_timeout`` s of wall time
-without that command: the sample goes with the valve safe, counted); see
-:mod:`pneumatic_sim.nodes.clock`. The plant is the clock source: it refuses ``use_sim_time``.
+without that command: the watchdog path, the valve safe, counted); see
+:mod:`pneumatic_sim.nodes.clock`. In lockstep the simulated world waits with the loop, so the
+valve's wall-clock watchdog is ``lockstep_timeout``'s. The plant is the clock source: it refuses
+``use_sim_time``.
 """
 from __future__ import annotations
 
 import time
-from typing import Any
+from typing import Any, Mapping
 
 from rclpy.clock import Clock
 from rclpy.clock_type import ClockType
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock as ClockMsg
+from std_srvs.srv import Trigger
 
-from pneumatic_control.nodes.hotloop import HotGroup
 from pneumatic_control.errors import UsageError
+from pneumatic_control.nodes import diagnostics as dg
+from pneumatic_control.nodes.guard import DropLog, GuardedInput
+from pneumatic_control.nodes.hotloop import HotGroup
 from pneumatic_control.nodes.params import ParameterTable, ParamSpec, exit_process, run_node
 from pneumatic_control.core.scenarios import SCENARIO_NAMES, get_scenario
 from pneumatic_msgs_py import cdr
 from pneumatic_msgs_py import topics as tp
 from pneumatic_sim.nodes.clock import (
     CLOCK_MODES, DEFAULT_LOCKSTEP_TIMEOUT, LockstepGate, sim_time_refusal)
-from pneumatic_sim.nodes.sampling import CommandHold, CommandTracker, SampleGrid
+from pneumatic_sim.nodes.commander import UNKNOWN, CommanderGate, SourceTaker, duplicate_names
+from pneumatic_sim.nodes.faults import FaultError, FaultInjector, parse_faults
+from pneumatic_sim.nodes.plant_health import LoopStatus, commander_status, faults_status, valve_status
+from pneumatic_sim.nodes.sampling import CommandTracker, PublishedSamples, SampleGrid
+from pneumatic_sim.nodes.valve import ValveDriver, ValveEvent, Watchdog
+from pneumatic_sim.nodes.valve_watchdog import WatchdogProcess
 from pneumatic_sim.params import PLANT_PRESETS, plant_preset
 from pneumatic_sim.plant import DEFAULT_SUBSTEPS, Plant
 
@@ -69,19 +87,33 @@ LOOP_PARAMS = (
               choices=("lockstep", "hold")),
     ParamSpec("catch_up_wait", 0.005, "longest wait for a command during lockstep catch-up, s",
               0.0, 1.0),
-    ParamSpec("command_timeout", 0.1, "valve to 0 V after this long without a fresh command, s "
-              "(0 = hold the last command forever)", 0.0, 10.0),
     ParamSpec("clock", "realtime", "time source: realtime (the system clock paces the samples) or "
               "lockstep (simulated time: publishes /clock, sample k+1 once the command answering "
               "sample k is in)", choices=CLOCK_MODES),
     ParamSpec("lockstep_timeout", DEFAULT_LOCKSTEP_TIMEOUT, "lockstep: longest wall-clock wait for "
               "the command of a sample before it goes with the valve safe, s", 0.001, 60.0),
 )
-
+SAFETY_PARAMS = (
+    ParamSpec("command_timeout", 0.1, "valve to 0 V once the newest command's sample is this old, s "
+              "(0 = hold the last command forever); also the stamp window of a command", 0.0, 10.0),
+    ParamSpec("latch_faults", False, "a watchdog trip latches: valve at 0 V until ~/reset", read_only=False),
+    ParamSpec("resume_slew_rate", 200.0, "largest rate of the valve command on resume after an "
+              "outage (trip, reset, gap), V/s (0 = no limit)", 0.0, 1.0e5),
+    ParamSpec("resume_gap", 0.02, "a command this long after the previous one's sample is a resume, s",
+              0.0, 10.0),
+    ParamSpec("watchdog_rt_priority", 20, "SCHED_FIFO priority of the valve's watchdog process and "
+              "thread (0 = normal scheduling; needs CAP_SYS_NICE, else normal)", 0, 99),
+    ParamSpec("command_sources", "", "allow-list: comma-separated fully qualified node names that "
+              "may command the valve ('' = the first publisher)"),
+    ParamSpec("faults", "", "faults to inject: KIND@TIME[:ARGS] separated by ';' (TIME: s of plant "
+              "time; see docs/RELIABILITY.md)", read_only=False),
+)
 
 #: Lockstep catch-up waits for the command of sample k - 1 only if one of the LOCKSTEP_WINDOW
 #: samples before it was answered (the loop is alive).
 LOCKSTEP_WINDOW = 3
+#: Seconds between two log lines of the same dropped-input reason.
+DROP_LOG_PERIOD = 1.0
 
 
 class PlantNode(Node):
@@ -89,11 +121,8 @@ class PlantNode(Node):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("plant_node", **kwargs)
-        refused = sim_time_refusal("use_sim_time", self.get_parameter("use_sim_time").value)
-        if refused:
-            raise UsageError(refused)
-        self.add_on_set_parameters_callback(_refuse_sim_time)
-        self.params = ParameterTable(self)
+        self._refuse_sim_time()
+        self.params = ParameterTable(self, check=_check_faults)
         p = self.params.declare([
             ParamSpec("case", "1", "scenario whose plant is simulated", choices=SCENARIO_NAMES),
             ParamSpec("plant_preset", "", "plant preset instead of the case's ('' = the case's)",
@@ -101,7 +130,7 @@ class PlantNode(Node):
         base = plant_preset(p["plant_preset"]) if p["plant_preset"] else get_scenario(p["case"]).plant
         p.update(self.params.declare(
             [ParamSpec(n, float(getattr(base, n)), d, lo, hi) for n, d, lo, hi in PLANT_FIELDS]
-            + list(LOOP_PARAMS)))
+            + list(LOOP_PARAMS) + list(SAFETY_PARAMS)))
         self.plant = Plant(base.replace(**{n: p[n] for n, *_ in PLANT_FIELDS}),
                            seed=p["seed"], substeps=p["substeps"])
         self.plant.step(0.0, 1.0 / p["rate_hz"]), self.plant.truth  # compile the kernels now,
@@ -110,15 +139,13 @@ class PlantNode(Node):
         self.n_samples = int(round(p["duration"] * p["rate_hz"])) if p["duration"] > 0 else None
         self.tracker = CommandTracker()
         self.grid: SampleGrid | None = None
+        self.gate: PublishedSamples | None = None
         self.k = 0  # next sample to publish
-        timeout = int(round(p["command_timeout"] * p["rate_hz"]))
-        self.hold = CommandHold(max(1, timeout) if p["command_timeout"] > 0 else None)
+        self._setup_safety(p)
         self.last_tick, self.ready_at = None, None
         self.lockstep = p["catch_up"] == "lockstep"
         self.wait_ns = int(p["catch_up_wait"] * 1e9)
         self.catch_up_published = 0
-        self.sim_clock = (LockstepGate(timeout=p["lockstep_timeout"], period=1.0 / p["rate_hz"])
-                          if p["clock"] == "lockstep" else None)
         qos, self.hot = tp.CONTROL_QOS, HotGroup()  # the 200 Hz path: served by HotLoop
         self.pub_clock = (self.create_publisher(ClockMsg, tp.CLOCK_TOPIC, tp.CLOCK_QOS, callback_group=self.hot)
                           if self.sim_clock is not None else None)
@@ -129,9 +156,94 @@ class PlantNode(Node):
         self.pub_timing = self.create_publisher(tp.TIMING.msg_type, tp.TIMING.name, tp.PUBLISHER_QOS,
                                                 callback_group=self.hot)
         self.sub_cmd = self.create_subscription(tp.VALVE_COMMAND.msg_type, tp.VALVE_COMMAND.name,
-                                                self.on_command, qos, callback_group=self.hot, raw=True)
+                                                self.on_command, qos, callback_group=self.hot, raw=True,
+                                                event_callbacks=self.cmd_health.event_callbacks())
+        try:  # the publisher's GID with each command (one commander)
+            self.taker: SourceTaker | None = SourceTaker(self.sub_cmd)
+            self.sub_cmd.hot_take = self.taker.take
+        except (OSError, AttributeError) as exc:
+            self.taker = None
+            self.get_logger().warning(f"no publisher GID per command ({exc}): a second commander is "
+                                      f"detected from the graph only")
+        self.create_service(Trigger, "~/emergency_stop", self._on_estop)
+        self.create_service(Trigger, "~/reset", self._on_reset)
+        steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self.create_timer(0.5, self._watch_graph, clock=steady)
+        self._setup_diagnostics()
         self.timer = None  # the sample timer, once the graph is up
         self.wait_timer = self.create_timer(0.01, self.wait_for_graph, callback_group=self.hot)
+        self.watchdog.start()
+        if self.watchdog.priority_error:
+            self.get_logger().info(f"watchdog thread at normal priority ({self.watchdog.priority_error})")
+
+    # --- set-up ------------------------------------------------------------------------------
+
+    def _refuse_sim_time(self) -> None:
+        refused = sim_time_refusal("use_sim_time", self.get_parameter("use_sim_time").value)
+        if refused:
+            raise UsageError(refused)
+        self.add_on_set_parameters_callback(_refuse_sim_time)  # runs before the TimeSource's
+
+    def _setup_safety(self, p: Mapping[str, Any]) -> None:
+        rate, timeout = p["rate_hz"], p["command_timeout"]
+        self.sim_clock = (LockstepGate(timeout=p["lockstep_timeout"], period=1.0 / rate)
+                          if p["clock"] == "lockstep" else None)
+        if self.sim_clock is not None:  # the world waits with the loop: lockstep_timeout is the watchdog
+            timeout = 0.0
+        gap = int(round(p["resume_gap"] * rate))
+        self.external = None  # the valve's watchdog process (none needed in lockstep: the world waits)
+        if timeout > 0:
+            try:
+                self.external = WatchdogProcess(priority=p["watchdog_rt_priority"])
+            except OSError as exc:
+                self.get_logger().warning(f"no watchdog process ({exc}): the watchdog thread alone keeps "
+                                          f"the deadline")
+        self.valve = ValveDriver(period=1.0 / rate, u_max=self.plant.params.u_max,
+                                 timeout=timeout if timeout > 0 else None, latch_faults=p["latch_faults"],
+                                 slew_rate=p["resume_slew_rate"], gap_samples=gap if gap >= 1 else None,
+                                 on_event=self._on_valve_event, external=self.external)
+        self.window = max(1, int(round(p["command_timeout"] * rate))) if p["command_timeout"] > 0 else self.tracker.max_wait
+        self.watchdog = Watchdog(self.valve, priority=p["watchdog_rt_priority"])
+        self.commander = CommanderGate(allowed=tuple(s.strip() for s in p["command_sources"].split(",") if s.strip()))
+        self.faults = FaultInjector(supply_pressure=self.plant.params.supply_pressure,
+                                    load_force=self.plant.params.load_force, rate_hz=rate)
+        self.faults.schedule(parse_faults(p["faults"]))
+        self.nominal_params, self._plant_changes = self.plant.params, {}
+        self.delayed: list[tuple[int, int, float, int]] = []  # (release ns, k, V, published ns)
+        self.clock_offset_ns = 0  # clock_jump faults
+        self.drops = DropLog(self.get_logger().warning)
+        self.cmd_in = GuardedInput(tp.VALVE_COMMAND, self.drops)  # decode; the stamp: our own grid
+        self.cmd_health = dg.InputMonitor(tp.VALVE_COMMAND.name, rate_hz=rate)
+        self._cmd_publishers: dict[bytes, str] = {}
+        self._duplicates: list[str] = []
+        self._dup_reported: set[str] = set()
+        self._graph_looked = -1.0
+        self.params.on_change(self._on_params)
+
+    def _setup_diagnostics(self) -> None:
+        self.diag = dg.Updater(self, hardware_id=f"pneumatic cylinder {self.get_namespace()}")
+        inputs = dg.InputsTask([self.cmd_health], self.drops)
+
+        def inputs_status(st: dg.Status) -> None:
+            inputs(st)
+            if self.valve.state == "finished":  # (no command is expected any more)
+                st.summary(dg.OK, f"run finished after {self.k} samples")
+
+        self.diag.add("inputs", inputs_status)
+        self.diag.add("valve", lambda st: valve_status(st, self.valve))
+        self.diag.add("loop", LoopStatus(self, clock=time.monotonic))
+        self.diag.add("commander", lambda st: commander_status(
+            st, self.commander, self._cmd_publishers, self._duplicates, attributed=self.taker is not None))
+        self.diag.add("faults", lambda st: faults_status(st, self.faults))
+
+    def _on_params(self, changed: Mapping[str, Any]) -> None:
+        if "faults" in changed:
+            self.faults.schedule(parse_faults(changed["faults"]))
+            self.get_logger().info(f"faults scheduled: {changed['faults'] or '(none)'}")
+        if "latch_faults" in changed:
+            self.valve.latch_faults = bool(changed["latch_faults"])
+
+    # --- the sample loop -------------------------------------------------------------------
 
     def wait_for_graph(self) -> None:
         need = self.cfg["wait_for_subscribers"]
@@ -147,11 +259,13 @@ class PlantNode(Node):
                                f"clock {self.cfg['clock']}")
         if self.sim_clock is not None:  # sim time from 0; a steady-clock timer only for the timeout
             self.grid = SampleGrid(0, rate)
+            self.gate = PublishedSamples(self.grid, self.window)
             self.timer = self.create_timer(self.grid.period, self.on_lockstep_timer, callback_group=self.hot,
                                            clock=Clock(clock_type=ClockType.STEADY_TIME))
-            self._lockstep_next(safe=False)
+            self._lockstep_next()
             return
         self.grid = SampleGrid(self.get_clock().now().nanoseconds + int(round(1e9 / rate)), rate)
+        self.gate = PublishedSamples(self.grid, self.window)
         self.timer = self.create_timer(self.grid.period, self.on_tick, callback_group=self.hot)
 
     def on_tick(self) -> None:
@@ -163,19 +277,21 @@ class PlantNode(Node):
     def _publish_due(self, period: float) -> None:
         """Publish every sample whose instant has passed; in lockstep catch-up, stop at the first
         one whose previous command has not come yet (on_command resumes)."""
-        now_ns = self.get_clock().now().nanoseconds
+        now_ns = self.get_clock().now().nanoseconds + self.clock_offset_ns
         due = self.grid.due(now_ns)
         while self.k <= due:
             if self.n_samples is not None and self.k >= self.n_samples:
                 self._finish()
                 return
-            if self.lockstep and self.k < due and self.k - 1 - LOCKSTEP_WINDOW <= self.hold.index < self.k - 1:
+            if self.lockstep and self.k < due and self.k - 1 - LOCKSTEP_WINDOW <= self.valve.index < self.k - 1:
                 # behind, and the loop answered one of the last few samples: give it its chance to
                 # answer k - 1 (a loop that is not answering at all is not waited for)
                 waited = time.monotonic_ns() - self.tracker.published_at(self.k - 1)
                 if waited < self.wait_ns:
                     return
             self.catch_up_published += int(self.k < due)
+            if self._inject(self.k):  # a plant_stall / clock_jump fault: start over
+                return
             self._publish_sample(self.k, lateness=(now_ns - self.grid.stamp(self.k)) / 1e9, period=period)
             period = 0.0
             self.k += 1
@@ -184,7 +300,8 @@ class PlantNode(Node):
         if self.timer is not None:
             self.timer.cancel()
             self.timer = None
-            self.get_logger().info(f"finished: {self.k} samples published")
+            self.valve.finish()
+            self.get_logger().info(f"finished: {self.k} samples published, valve at 0 V")
 
     def on_lockstep_timer(self) -> None:
         """Lockstep: the command of the newest sample is overdue (wall clock): advance, valve safe."""
@@ -197,50 +314,74 @@ class PlantNode(Node):
             if answering:
                 self.get_logger().warning(
                     f"lockstep: no valve command for sample {self.k - 1} within "
-                    f"{self.cfg['lockstep_timeout']:g} s: valve to {self.hold.safe:g} V, advancing at "
+                    f"{self.cfg['lockstep_timeout']:g} s: valve to 0 V, advancing at "
                     f"{self.cfg['rate_hz']:g} Hz until the loop answers again")
-            self._lockstep_next(safe=True)
+            self.valve.trip("lockstep timeout")  # (the watchdog path: one episode)
+            self._lockstep_next()
 
-    def _lockstep_next(self, *, safe: bool) -> None:
-        """Lockstep: publish the next sample now (``safe``: without its command, valve safe)."""
+    def _lockstep_next(self) -> None:
+        """Lockstep: publish the next sample now."""
         if self.n_samples is not None and self.k >= self.n_samples:
             self._finish()
             return
+        self._inject(self.k)  # (plant_stall pauses sim time with the loop; clock_jump: no effect)
         mono = time.monotonic_ns()
         period = (mono - self.last_tick) / 1e9 if self.last_tick is not None else 0.0
         self.last_tick = mono
         self.pub_clock.publish(tp.clock_message(self.grid.stamp(self.k)))
-        self._publish_sample(self.k, lateness=0.0, period=period, safe=safe)
+        self._publish_sample(self.k, lateness=0.0, period=period)
         self.sim_clock.published(self.k, time.monotonic_ns())
         self.k += 1
 
-    def _publish_sample(self, k: int, *, lateness: float, period: float, safe: bool = False) -> None:
+    def _publish_sample(self, k: int, *, lateness: float, period: float) -> None:
+        self._release_delayed()
         for j, row in self.tracker.tick(k):
             self.pub_timing.publish(cdr.encode(tp.TIMING, row, self.grid.stamp(j)))
-        if k == 0:
-            meas = self.plant.reset()
-        else:
-            u, tripped = self.hold.held(k - 1)
-            if tripped:
-                self.get_logger().warning(
-                    f"no fresh valve command for {self.hold.timeout_samples} samples (newest answers "
-                    f"sample {self.hold.index}): valve to {self.hold.safe:g} V until one comes")
-            meas = self.plant.step(self.hold.safe if safe else u, self.grid.period)
+        meas = self.plant.reset() if k == 0 else self.plant.step(self.valve.interval(k - 1), self.grid.period)
         stamp = self.grid.stamp(k)
-        self.tracker.published(k, time.monotonic_ns(), lateness=lateness, period=period)
-        self.pub_meas.publish(cdr.encode(tp.MEASUREMENT, meas, stamp))
+        if self.faults.publishes(k):  # (an encoder dropout publishes no measurement)
+            mono = time.monotonic_ns()
+            self.tracker.published(k, mono, lateness=lateness, period=period)
+            self.gate.published(k, mono)
+            self.pub_meas.publish(cdr.encode(tp.MEASUREMENT, self.faults.sense(k, meas), stamp))
         self.pub_truth.publish(cdr.encode(tp.TRUTH, self.plant.truth, stamp))
 
-    def on_command(self, msg: Any) -> None:
+    # --- valve commands --------------------------------------------------------------------
+
+    def on_command(self, got: Any) -> None:
         received = time.monotonic_ns()
-        stamp, cmd = cdr.decode(tp.VALVE_COMMAND, msg)
-        k = self.grid.index(stamp) if self.grid is not None else None
-        if k is None:
-            self.tracker.unmatched += 1
+        msg, gid = got if isinstance(got, tuple) else (got, None)
+        taken = self.cmd_in.take(msg)  # labels, lengths, finite values, a sane stamp
+        if taken is None:
             return
-        was_tripped = self.hold.tripped
-        if self.hold.command(k, cmd.voltage) and was_tripped:  # the newest finite command wins
-            self.get_logger().info(f"valve command back (sample {k}): watchdog released")
+        stamp, cmd = taken.stamp_ns, taken.row
+        where = self.gate.check(stamp) if self.gate is not None else "before_start"
+        if isinstance(where, str):
+            newest = self.gate.newest if self.gate is not None else -1
+            self.drops.drop(tp.VALVE_COMMAND.name, where, f"stamp {stamp} ns is not one of the last "
+                            f"{self.window} samples' (newest published: {newest})")
+            return
+        k, published_ns = where
+        ok, line = self.commander.offer(gid, self._source_name(gid))
+        if not ok:
+            if line:
+                self.get_logger().error(line)
+            self.drops.drop(tp.VALVE_COMMAND.name, "source")
+            return
+        if line:
+            self.get_logger().info(line)
+        self.cmd_health.tick()
+        if self.faults.command_delay_ns:
+            self.delayed.append((received + self.faults.command_delay_ns, k, cmd.voltage, published_ns))
+            return
+        self._apply(k, cmd.voltage, published_ns, received)
+
+    def _apply(self, k: int, voltage: float, published_ns: int, received: int) -> None:
+        refused = self.valve.command(k, voltage, published_ns=published_ns, newest=self.gate.newest)
+        if refused is not None:
+            self.drops.drop(tp.VALVE_COMMAND.name, refused, f"{voltage!r} V for sample {k}")
+        else:
+            self.commander.commander_applied()
         for j, row in self.tracker.received(k, received):
             self.pub_timing.publish(cdr.encode(tp.TIMING, row, self.grid.stamp(j)))
         if self.sim_clock is not None:
@@ -250,25 +391,120 @@ class PlantNode(Node):
                 self.get_logger().info(f"lockstep: a valve command came again (sample {k}): waiting "
                                        f"for the newest sample's, lockstep resumes with it")
             if go:
-                self._lockstep_next(safe=False)  # lockstep on sim time: the next sample now
+                self._lockstep_next()  # lockstep on sim time: the next sample now
         elif self.lockstep and self.timer is not None and k == self.k - 1:
             self._publish_due(0.0)  # lockstep catch-up: the next missed sample can go now
 
+    def _release_delayed(self) -> None:
+        now = time.monotonic_ns()
+        while self.delayed and self.delayed[0][0] <= now:
+            _, k, v, pub = self.delayed.pop(0)
+            self._apply(k, v, pub, now)
+
+    def _source_name(self, gid: bytes | None) -> str:
+        name = self.commander.name_of(gid)
+        now = time.monotonic()
+        if name is None and gid is not None and now - self._graph_looked >= 0.05:
+            self._graph_looked = now  # a publisher the graph did not name yet: look again
+            self._watch_graph(report=False)
+            name = self.commander.name_of(gid)
+        return name or UNKNOWN
+
+    # --- faults ------------------------------------------------------------------------------
+
+    def _inject(self, k: int) -> bool:
+        """Apply the faults due at sample ``k``; True if the loop must look at the clock again."""
+        again = False
+        for f in self.faults.due(k):
+            self.get_logger().warning(f"fault injected at sample {k}: {f}")
+            if f.kind == "plant_stall":
+                time.sleep(f.value / 1e3)  # (the fault: this loop stops; the watchdog must not)
+                again = True
+            elif f.kind == "clock_jump":
+                self.clock_offset_ns += int(round(f.value * 1e9))
+                again = True
+        changes = self.faults.plant_changes
+        if changes != self._plant_changes:  # a supply-pressure or load step (or its end)
+            self._plant_changes = changes
+            self.plant.set_params(self.nominal_params.replace(**changes))
+        return again
+
+    # --- safety services, graph, events --------------------------------------------------
+
+    def _on_estop(self, _req: Any, resp: Any) -> Any:
+        resp.success, resp.message = True, self.valve.emergency_stop()
+        return resp
+
+    def _on_reset(self, _req: Any, resp: Any) -> Any:
+        latched, text = self.valve.reset()
+        forgiven = self.commander.forgive()
+        if forgiven:
+            text += f"; {forgiven} refused source(s) may command again"
+            self.get_logger().info(f"reset: {forgiven} refused source(s) forgotten")
+        resp.success, resp.message = latched or forgiven > 0, text
+        return resp
+
+    def _on_valve_event(self, ev: ValveEvent) -> None:
+        log = self.get_logger()
+        if ev.kind == "trip":
+            self.commander.commander_silent()
+            log.warning(ev.detail)
+        elif ev.kind == "estop":
+            log.error(ev.detail)
+        else:
+            log.info(ev.detail)
+
+    def _watch_graph(self, report: bool = True) -> None:
+        try:
+            infos = self.get_publishers_info_by_topic(self.sub_cmd.topic_name)
+            names = self.get_node_names_and_namespaces()
+        except Exception:  # noqa: BLE001  (the context is shutting down)
+            return
+        pubs = {bytes(i.endpoint_gid): _fq(i.node_namespace, i.node_name) for i in infos}
+        self._cmd_publishers = pubs
+        for line in self.commander.graph(pubs):
+            self.get_logger().warning(line)
+        if report:
+            self._duplicates = duplicate_names(names)
+            for dup in self._duplicates:
+                if dup not in self._dup_reported:
+                    self._dup_reported.add(dup)
+                    self.get_logger().error(f"two or more nodes are named {dup} on this ROS domain")
+
     def summary(self) -> str:
-        t = self.tracker
-        p50, p99, pmax = (1e3 * v for v in t.latency_percentiles())
-        h = self.hold
+        t, v = self.tracker, self.valve
+        p50, p99, pmax = (1e3 * x for x in t.latency_percentiles())
+        drops = dict(sorted(self.drops.counts.items()))
+        late = max(v.trip_late_ns, default=0) / 1e6
         return (f"{self.k} samples, {t.answered} commands ({t.late} late, {t.lost} lost, "
-                f"{t.unmatched} unmatched, {h.refused} non-finite refused), latency p50 {p50:.3f} ms, "
-                f"p99 {p99:.3f} ms, max {pmax:.3f} ms; watchdog tripped {h.trips} times, "
-                f"{h.safe_samples} samples at {h.safe:g} V; {self.catch_up_published} samples caught "
-                f"up ({'lockstep' if self.lockstep else 'hold'})" + self._clock_summary())
+                f"{t.unmatched} unmatched), latency p50 {p50:.3f} ms, p99 {p99:.3f} ms, max {pmax:.3f} ms; "
+                f"dropped {sum(drops.values())} {drops or ''}; watchdog tripped {v.trips} times (at most "
+                f"{late:.1f} ms after its deadline), {v.safe_samples} samples at 0 V, {v.estops} e-stops, "
+                f"{v.resets} resets, {v.slewed_samples} samples slew-limited; "
+                f"{self.catch_up_published} samples caught up ({'lockstep' if self.lockstep else 'hold'})"
+                + self._clock_summary())
 
     def _clock_summary(self) -> str:
         if self.sim_clock is None:
             return ""
         return (f"; clock lockstep (sim time): {self.sim_clock.timeouts} samples advanced on the "
-                f"{self.cfg['lockstep_timeout']:g} s wall-clock timeout, valve at {self.hold.safe:g} V")
+                f"{self.cfg['lockstep_timeout']:g} s wall-clock timeout, valve at 0 V")
+
+    def destroy_node(self) -> None:
+        self.watchdog.stop()
+        if self.external is not None:
+            self.external.close()
+        if self.taker is not None:
+            self.sub_cmd.hot_take = None
+        super().destroy_node()
+        if self.taker is not None:
+            self.taker.close()
+
+
+def _fq(namespace: str, name: str) -> str:
+    if "_NODE_NAME_UNKNOWN_" in name:  # (the endpoint is known before its node)
+        return UNKNOWN
+    return namespace.rstrip("/") + "/" + name
 
 
 def _refuse_sim_time(params: list) -> Any:
@@ -280,6 +516,14 @@ def _refuse_sim_time(params: list) -> Any:
         if reason:
             return SetParametersResult(successful=False, reason=reason)
     return SetParametersResult(successful=True)
+
+
+def _check_faults(proposed: Mapping[str, Any]) -> str | None:
+    try:
+        parse_faults(str(proposed.get("faults", "")))
+    except FaultError as exc:
+        return str(exc)
+    return None
 
 
 def main(args: list[str] | None = None) -> int:

@@ -23,6 +23,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from pneumatic_control.nodes.guard import FUTURE, OFF_GRID, PAST, grid_offset, window_reason
 from pneumatic_msgs_py.samples import Timing
 
 
@@ -54,6 +55,49 @@ class SampleGrid:
         """Sample index of a stamp on this grid, or None if it is not a grid instant."""
         k, rem = divmod(int(stamp_ns) - self.t_first_ns, self.period_ns)
         return k if rem == 0 and k >= 0 else None
+
+
+class PublishedSamples:
+    """When each recent measurement went out: the plant applies a command only if its stamp is
+    the stamp of one of the last ``window`` measurements it published (the plant's stamp gate,
+    with the reasons of :mod:`pneumatic_control.nodes.guard`).
+
+    Args:
+        grid: the plant's sample grid.
+        window: samples back from the newest published one that a command may answer.
+    """
+
+    #: Why a command's stamp is refused: off the grid, for a sample not published yet, for one
+    #: older than the window, for one whose measurement was not published (an encoder dropout).
+    REASONS = (OFF_GRID, FUTURE, PAST, "unpublished")
+
+    def __init__(self, grid: SampleGrid, window: int) -> None:
+        if window < 1:
+            raise ValueError(f"window must be >= 1 sample, got {window}")
+        self.grid = grid
+        self.window = int(window)
+        self.newest = -1  #: newest published sample
+        self._at: dict[int, int] = {}
+
+    def published(self, k: int, mono_ns: int) -> None:
+        """Measurement ``k`` went out at monotonic ``mono_ns``."""
+        self._at[k] = int(mono_ns)
+        self.newest = max(self.newest, int(k))
+        for j in [j for j in self._at if j < self.newest - self.window]:
+            del self._at[j]
+
+    def check(self, stamp_ns: int) -> tuple[int, int] | str:
+        """``(sample, monotonic ns it was published)`` a command stamped ``stamp_ns`` answers, or
+        why it cannot be applied (one of :attr:`REASONS`)."""
+        if self.newest < 0:
+            return FUTURE
+        offset = grid_offset(stamp_ns, self.grid.stamp(self.newest), self.grid.period_ns)
+        reason = window_reason(offset, future=0, past=min(self.window, self.newest))
+        if reason is not None:
+            return reason
+        k = self.newest + offset
+        at = self._at.get(k)
+        return "unpublished" if at is None else (k, at)
 
 
 @dataclass
@@ -137,57 +181,3 @@ class CommandTracker:
     def pending(self) -> int:
         """Measurements still waiting for their command."""
         return len(self._pending)
-
-
-class CommandHold:
-    """The valve command the plant holds over each sample interval, with a watchdog.
-
-    Commands are stamped with the sample they answer; the newest one wins (an older one arriving
-    late is ignored) and a non-finite one is refused. The plant holds the newest command over
-    ``[t_k, t_k+1]``; if the newest command answers a sample more than ``timeout_samples``
-    before ``k`` (the controller has stopped answering), the valve goes to ``safe`` (0 V: the
-    closed centre of a 5/3 proportional valve, the piston held by the trapped air) until a fresh
-    command comes. This is the fail-safe of a valve driver with a command watchdog.
-
-    Args:
-        timeout_samples: samples without a fresh command before the watchdog trips (None = never).
-        safe: command held while tripped (and before the first command), V.
-    """
-
-    def __init__(self, timeout_samples: int | None, *, safe: float = 0.0) -> None:
-        if timeout_samples is not None and timeout_samples < 1:
-            raise ValueError(f"timeout must be >= 1 sample or None, got {timeout_samples}")
-        if not math.isfinite(safe):
-            raise ValueError(f"safe command must be finite, got {safe}")
-        self.timeout_samples = timeout_samples
-        self.safe = float(safe)
-        self.reset()
-
-    def reset(self) -> None:
-        """Forget every command: hold ``safe`` until the first one."""
-        self.voltage, self.index = self.safe, -1
-        self.tripped = False
-        self.trips = 0  #: times the watchdog tripped
-        self.safe_samples = 0  #: intervals held at ``safe`` because of the watchdog
-        self.refused = 0  #: non-finite commands refused
-
-    def command(self, k: int, voltage: float) -> bool:
-        """A command answering sample ``k`` arrived; True if it is the one now held."""
-        if not math.isfinite(voltage):
-            self.refused += 1
-            return False
-        if k <= self.index:
-            return False
-        self.voltage, self.index = float(voltage), int(k)
-        return True
-
-    def held(self, k: int) -> tuple[float, bool]:
-        """(command held over ``[t_k, t_k+1]``, V; True if the watchdog tripped just now)."""
-        stale = self.timeout_samples is not None and self.index >= 0 and k - self.index > self.timeout_samples
-        just = stale and not self.tripped
-        self.tripped = stale
-        if stale:
-            self.trips += int(just)
-            self.safe_samples += 1
-            return self.safe, just
-        return self.voltage, False  # (safe until the first command)

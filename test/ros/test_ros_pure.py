@@ -1,5 +1,5 @@
 """Pure parts of the graph (no rclpy): sample matching, reference extrapolation, plant command
-bookkeeping and the run metrics."""
+bookkeeping and the run metrics (the valve driver: test/pneumatic_sim/nodes/test_valve.py)."""
 from __future__ import annotations
 
 import itertools
@@ -12,7 +12,7 @@ from pneumatic_control.nodes.matching import ReferenceBuffer, SampleMatcher, ext
 from pneumatic_control.harness.run_metrics import arrays_from_samples, metrics_from_arrays
 from pneumatic_control.core.scenarios import get_scenario
 from pneumatic_msgs_py.samples import Command, Estimate, Measurement, Reference, Timing
-from pneumatic_sim.nodes.sampling import CommandHold, CommandTracker, SampleGrid
+from pneumatic_sim.nodes.sampling import CommandTracker, SampleGrid
 
 TS = 5_000_000
 
@@ -107,45 +107,6 @@ def test_run_metrics_from_samples():
     assert t["rate_hz"] == pytest.approx(200.0) and t["missing_samples"] == 0
 
 
-# --- CommandHold: the plant's held command and its watchdog ---------------------------------
-def test_command_hold_newest_wins_and_non_finite_is_refused():
-    h = CommandHold(5)
-    assert h.held(0) == (0.0, False)  # before any command: the safe value
-    assert h.command(3, 2.0)
-    assert not h.command(2, 9.0)  # older than the held one: ignored
-    assert not h.command(4, math.nan)
-    assert h.refused == 1
-    assert h.held(4) == (2.0, False)
-
-
-@pytest.mark.parametrize("timeout, last, first_safe", [(1, 10, 12), (5, 10, 16), (20, 0, 21)])
-def test_command_hold_watchdog_trips_after_timeout_and_releases(timeout, last, first_safe):
-    h = CommandHold(timeout, safe=0.0)
-    h.command(last, 4.0)
-    held = [h.held(k) for k in range(last, first_safe + 5)]
-    volts = [v for v, _ in held]
-    assert volts[:first_safe - last] == [4.0] * (first_safe - last)
-    assert volts[first_safe - last:] == [0.0] * 5
-    assert [k for k, (_, just) in zip(range(last, first_safe + 5), held) if just] == [first_safe]
-    assert (h.trips, h.safe_samples, h.tripped) == (1, 5, True)
-    assert h.command(first_safe + 5, -1.5)  # a fresh command releases it
-    assert h.held(first_safe + 5) == (-1.5, False) and not h.tripped
-
-
-def test_command_hold_without_timeout_holds_forever():
-    h = CommandHold(None)
-    h.command(0, 3.0)
-    assert h.held(10_000) == (3.0, False)
-
-
-@pytest.mark.parametrize("kwargs, match", [({"timeout_samples": 0}, ">= 1 sample"),
-                                           ({"timeout_samples": 2, "safe": math.inf}, "finite")])
-def test_command_hold_bad_settings(kwargs, match):
-    with pytest.raises(ValueError, match=match):
-        CommandHold(**kwargs)
-
-
-# --- pinned after mutation testing (bench/mutate.py) ----------------------------------------------
 def test_extrapolation_is_exact_for_a_cubic():
     """The third-order Taylor expansion carries a cubic exactly: p(t) = 1 + 2t + 3t^2 + 4t^3."""
     def cubic(t):
