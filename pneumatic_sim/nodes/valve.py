@@ -23,8 +23,8 @@ Fail-safes, each one an *episode* (one :class:`ValveEvent`, one log line):
 * **emergency stop** (:meth:`emergency_stop`): safe at once, latched until :meth:`reset`.
 * **resume slew limit** (``slew_rate``, V/s): after an outage (watchdog trip, reset, or a gap of
   more than ``gap_samples`` samples between two commands) the output moves to the command at most
-  ``slew_rate * period`` V per sample until it has caught up; inactive otherwise, so a nominal
-  run is untouched.
+  ``slew_rate * period`` V per sample until the command has stayed within that of the output for
+  :data:`SETTLE_SAMPLES` samples; inactive otherwise, so a nominal run is untouched.
 
 Thread-safe: commands and :meth:`interval` come from the sample loop, :meth:`expire` from the
 watchdog thread, :meth:`emergency_stop` / :meth:`reset` from the service thread.
@@ -56,6 +56,10 @@ REFUSALS = ("non_finite", "out_of_range", "old", "latched", "finished", "expired
 #: newest RELEASE_WINDOW + 1 published samples.
 RELEASE_AGE = 0.5
 RELEASE_WINDOW = 2
+#: The resume slew limit stays active until it has left the command unchanged for this many
+#: consecutive samples (the controller's recovery after an outage can move faster than the limit
+#: after it first caught up: no step larger than the limit while it settles).
+SETTLE_SAMPLES = 40
 
 
 @dataclass(frozen=True)
@@ -122,6 +126,7 @@ class ValveDriver:
         self.output = SAFE_VOLTAGE  #: V over the interval integrated last
         self.last_interval = -1  #: the interval integrated last
         self.slewing = False  #: the resume slew limit is active
+        self.settled = 0  #: consecutive samples the limit has not changed the output (while active)
         self.estopped = False  #: the latch is an e-stop (not a latched watchdog trip)
         self.safe_at_ns: int | None = None  #: monotonic ns the valve last went safe
         self.trips = 0  #: watchdog trips
@@ -179,13 +184,13 @@ class ValveDriver:
         """Make the command answering ``k`` the held one (under the lock); the release event, if any."""
         event = None
         if self.state == "tripped":
-            self.slewing = True
+            self.slewing, self.settled = True, 0
             self.releases += 1
             event = ValveEvent("release", self.clock(), int(k), detail=(
                 f"valve command back (sample {k}): watchdog released"
                 + (", slew-limited" if self.step < math.inf else "")))
         elif self.state == "on" and self.gap_samples is not None and k - self.index > self.gap_samples:
-            self.slewing = True
+            self.slewing, self.settled = True, 0
             self.gaps += 1
         was_idle = self.state == "idle"
         self.state = "on"
@@ -220,7 +225,8 @@ class ValveDriver:
                 if self.slewing:
                     out = self.output + min(max(target - self.output, -self.step), self.step)
                     self.slewed_samples += int(out != target)
-                    self.slewing = out != target
+                    self.settled = self.settled + 1 if out == target else 0
+                    self.slewing = self.settled < SETTLE_SAMPLES
                 self.output = out
             out = self.output
         self._emit(event)

@@ -7,7 +7,7 @@ import time
 
 import pytest
 
-from pneumatic_sim.nodes.valve import SAFE_VOLTAGE, ValveDriver, Watchdog
+from pneumatic_sim.nodes.valve import SAFE_VOLTAGE, SETTLE_SAMPLES, ValveDriver, Watchdog
 
 TS = 0.005
 MS = 1_000_000
@@ -96,7 +96,15 @@ def test_emergency_stop_latches_until_reset_then_resumes_slew_limited():
     out = [v.interval(j) for j in range(4, 12)]
     assert out == pytest.approx([1.0, 2.0, 3.0, 4.0, 5.0, 5.0, 5.0, 5.0])
     assert max(b - a for a, b in zip([0.0] + out, out)) <= 2.0  # the step at resume
-    assert not v.slewing and v.slewed_samples == 4
+    assert v.slewing and v.slewed_samples == 4
+    v.command(12, -5.0, published_ns=0)  # the controller's recovery jumps: still limited
+    assert [v.interval(j) for j in range(12, 15)] == pytest.approx([4.0, 3.0, 2.0])
+    for j in range(15, 15 + SETTLE_SAMPLES + 10):
+        v.command(j, -5.0, published_ns=0)
+        v.interval(j)
+    assert not v.slewing  # settled: the limit is off again
+    v.command(100, 5.0, published_ns=0)
+    assert v.interval(100) == 5.0  # (a 10 V step: nominal, unlimited)
     assert [e.kind for e in events] == ["estop", "reset", "release"]
 
 
@@ -117,6 +125,7 @@ def test_a_gap_in_the_commands_is_a_resume():
     assert v.interval(4) == 3.0
     v.command(9, -3.0, published_ns=0)  # 5 samples later: a gap, slew from 3 V
     assert [v.interval(j) for j in range(9, 12)] == pytest.approx([2.0, 1.0, 0.0]) and v.gaps == 1
+    assert v.interval(12) == -1.0
 
 
 def test_finish_puts_the_valve_safe_for_good():
