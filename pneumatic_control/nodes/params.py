@@ -391,6 +391,9 @@ def run_node(factory: Callable[..., Any], prog: str, args: Sequence[str] | None 
         prog: name used in error lines (``plant_node``).
         args: command line (default ``sys.argv``), including ``--ros-args ...``.
 
+    When spinning ends, each node's ``stopped()`` (if it has one) runs, then its ``summary()``
+    line (if any) is printed.
+
     Returns:
         0 after a clean stop (also when a stop signal came during start-up), 2 on bad startup
         input (also unknown parameters with ``strict_parameters``), 1 on another failure of the
@@ -439,6 +442,10 @@ def run_node(factory: Callable[..., Any], prog: str, args: Sequence[str] | None 
         if not stop.requested:
             spin_node(nodes, prog, stop)
     finally:
+        for n in nodes:  # (e.g. the plant: valve to its safe state, watchdog disarmed)
+            stopped = getattr(n, "stopped", None)
+            if callable(stopped):
+                stopped()
         for n in nodes:
             summary = getattr(n, "summary", None)
             label = prog if len(nodes) == 1 else f"{prog}/{n.get_name()}"

@@ -255,17 +255,18 @@ class PlantNode(Node):
             return
         self.destroy_timer(self.wait_timer)
         rate = self.cfg["rate_hz"]
+        # lockstep: sim time from 0; realtime: the node's clock, sample 0 one period from now
+        lockstep = self.sim_clock is not None
+        self.grid = SampleGrid(0 if lockstep else self.get_clock().now().nanoseconds + int(round(1e9 / rate)), rate)
+        self.gate = PublishedSamples(self.grid, self.window)
+        # (the stamp of sample 0 numbers the samples of the log lines for anyone reading the topics)
         self.get_logger().info(f"starting: {rate:g} Hz, {self.plant.params.supply_pressure:.4g} Pa supply, "
-                               f"clock {self.cfg['clock']}")
-        if self.sim_clock is not None:  # sim time from 0; a steady-clock timer only for the timeout
-            self.grid = SampleGrid(0, rate)
-            self.gate = PublishedSamples(self.grid, self.window)
+                               f"clock {self.cfg['clock']}, sample 0 stamped {self.grid.t_first_ns} ns")
+        if lockstep:  # a steady-clock timer only for the timeout
             self.timer = self.create_timer(self.grid.period, self.on_lockstep_timer, callback_group=self.hot,
                                            clock=Clock(clock_type=ClockType.STEADY_TIME))
             self._lockstep_next()
             return
-        self.grid = SampleGrid(self.get_clock().now().nanoseconds + int(round(1e9 / rate)), rate)
-        self.gate = PublishedSamples(self.grid, self.window)
         self.timer = self.create_timer(self.grid.period, self.on_tick, callback_group=self.hot)
 
     def on_tick(self) -> None:
@@ -471,14 +472,18 @@ class PlantNode(Node):
                     self._dup_reported.add(dup)
                     self.get_logger().error(f"two or more nodes are named {dup} on this ROS domain")
 
+    def stopped(self) -> None:
+        """The node no longer spins (``run_node``, before the summary line): the run is over for
+        the valve too (0 V, the watchdog disarmed: no trip of a loop that was stopped on purpose)."""
+        self.valve.finish()
+
     def summary(self) -> str:
         t, v = self.tracker, self.valve
         p50, p99, pmax = (1e3 * x for x in t.latency_percentiles())
-        drops = dict(sorted(self.drops.counts.items()))
         late = max(v.trip_late_ns, default=0) / 1e6
         return (f"{self.k} samples, {t.answered} commands ({t.late} late, {t.lost} lost, "
                 f"{t.unmatched} unmatched), latency p50 {p50:.3f} ms, p99 {p99:.3f} ms, max {pmax:.3f} ms; "
-                f"dropped {sum(drops.values())} {drops or ''}; watchdog tripped {v.trips} times (at most "
+                f"{self.drops.describe('inputs dropped')}; watchdog tripped {v.trips} times (at most "
                 f"{late:.1f} ms after its deadline), {v.safe_samples} samples at 0 V, {v.estops} e-stops, "
                 f"{v.resets} resets, {v.slewed_samples} samples slew-limited; "
                 f"{self.catch_up_published} samples caught up ({'lockstep' if self.lockstep else 'hold'})"

@@ -3,6 +3,7 @@ process, or as a process of its own that can be killed and stopped), rogue publi
 clients of the plant's services and parameters."""
 from __future__ import annotations
 
+import re
 import subprocess
 import sys
 import threading
@@ -14,6 +15,8 @@ from rostest_helpers import node_cmd
 from pneumatic_msgs_py import topics as tp
 
 PERIOD_NS = 5_000_000
+#: plant_node's start line, with the stamp of its sample 0.
+START = re.compile(r"starting: .* sample 0 stamped (\d+) ns")
 HERE = Path(__file__).resolve().parent
 
 
@@ -41,13 +44,17 @@ class PlantRig:
         self.plant = subprocess.Popen(node_cmd("pneumatic_sim.nodes.plant_node", *args), env=env,
                                       stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
         self.children: list[subprocess.Popen] = []
+        self._lines: list[str] = []  # the plant's output so far
+        self._started = threading.Event()  # the plant's start line: the stamp of its sample 0
+        self.reader = threading.Thread(target=self._read_output, daemon=True)
+        self.reader.start()
         self.node = Node("plant_test", context=ctx)
         self.applied: dict[int, float] = {}  #: k -> applied_voltage of measurement k (held over k-1)
         self.meas: dict[int, Any] = {}
         self.truth: dict[int, Any] = {}
         self.late: dict[int, float] = {}
         self.latency: dict[int, float] = {}  #: k -> command latency of sample k, s (plant/timing)
-        self.first: list[int] = []
+        self.first: list[int] = []  #: stamp of the plant's sample 0, ns (from its start line)
         self.answer = answer
         self.pub = self.node.create_publisher(tp.VALVE_COMMAND.msg_type, tp.VALVE_COMMAND.name, tp.CONTROL_QOS)
         deep = QoSProfile(history=tp.CONTROL_QOS.history, depth=1000, reliability=tp.CONTROL_QOS.reliability)
@@ -81,9 +88,19 @@ class PlantRig:
                 if not self._stop.is_set():
                     raise
 
+    def _read_output(self) -> None:
+        for line in self.plant.stdout:
+            self._lines.append(line)
+            m = START.search(line)
+            if m and not self.first:
+                self.first.append(int(m.group(1)))
+                self._started.set()
+
     def k_of(self, stamp: int) -> int:
-        if not self.first:
-            self.first.append(stamp)
+        """The plant's own number of the sample stamped ``stamp`` (as in its log lines), whenever
+        this rig's readers were matched (a late DDS match loses the first samples, not the count)."""
+        if not self._started.wait(timeout=30):
+            raise AssertionError("a sample before the plant's start line")
         return (stamp - self.first[0]) // PERIOD_NS
 
     def stamp_of(self, k: int) -> int:
@@ -132,8 +149,9 @@ class PlantRig:
         deadline = time.monotonic() + timeout
         while not cond():
             if self.plant.poll() is not None:
+                self.reader.join(timeout=10)
                 raise AssertionError(f"plant_node exited ({self.plant.returncode}) waiting for {what}: "
-                                     f"{self.plant.stdout.read()}")
+                                     f"{''.join(self._lines)}")
             if time.monotonic() > deadline:
                 out = self.stop()
                 raise AssertionError(f"timeout waiting for {what} (newest sample {self.newest}); the plant: {out}")
@@ -191,7 +209,9 @@ class PlantRig:
             if p.poll() is None:
                 p.send_signal(signal.SIGCONT)
                 p.send_signal(signal.SIGINT)
-        out = self.plant.communicate(timeout=20)[0]
+        self.plant.wait(timeout=20)
+        self.reader.join(timeout=10)
+        out = "".join(self._lines)
         for p in self.children:
             try:
                 p.communicate(timeout=10)

@@ -63,8 +63,14 @@ def test_a_controller_without_estimates_says_so(ros_context, node_env):
     ctl = subprocess.Popen(node_cmd("pneumatic_control.nodes.controller_node"), env=node_env,
                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     name = "/controller_node: inputs"
+
+    def full_window(d) -> bool:  # ERROR, reported over a window with the measurement in all along
+        # (the first report may come just after the plant's first sample: a rate of 1 Hz)
+        values = {kv.key: kv.value for kv in d[name].values} if name in d else {}
+        return d.get(name) is not None and d[name].level == ERROR and float(values.get("measurement rate (Hz)", 0)) > 100.0
+
     try:
-        latest = _collect(ros_context, lambda d: name in d and d[name].level == ERROR, [plant, ctl])
+        latest = _collect(ros_context, full_window, [plant, ctl])
         st = latest.get(name)
         assert st is not None and st.level == ERROR, latest
         assert "no estimate yet while measurement comes" in st.message, st.message

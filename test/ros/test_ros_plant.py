@@ -35,11 +35,13 @@ def trip_lines(out: str) -> list[tuple[int, float, str]]:
     return [(int(a), float(b), c) for a, b, c in TRIP.findall(out)]
 
 
-def one_line_per_episode(out: str) -> None:
+def one_line_per_episode(out: str, estops: int = 0) -> None:
     """Every trip is one line, every release one line (a controller of this test process may
-    stall on a loaded machine: more episodes, never more lines per episode)."""
+    stall on a loaded machine: more episodes, never more lines per episode); ``estops``
+    emergency stops, one line each, are episodes too."""
     n = trips(out)
-    assert len(trip_lines(out)) == n and out.count("watchdog released") in (n - 1, n), out
+    assert len(trip_lines(out)) == n and out.count("watchdog released") in (n + estops - 1, n + estops), out
+    assert out.count("emergency stop: valve to 0 V") == estops, out
 
 
 def first_trip_after(out: str, k: int) -> tuple[int, float, str]:
@@ -75,7 +77,7 @@ def test_valve_goes_to_zero_when_commands_stop(ros_context, node_env):
     k_safe, late_ms, _ = trip_lines(out)[0]
     # (the plant integrates interval k at the tick of k + 1: the trip may land in interval k - 1)
     assert deadline_k - 1 <= k_safe <= deadline_k + 3 and late_ms <= SAFE_WITHIN_MS, out
-    assert "'non_finite': 1" in out and "valve_command: message dropped (non_finite)" in out, out
+    assert "1 inputs dropped (non_finite 1)" in out and "valve_command: message dropped (non_finite)" in out, out
 
 
 @pytest.mark.parametrize("fault", ["plant_stall@0.5:400", "clock_jump@0.5:-0.4"])
@@ -141,8 +143,8 @@ def test_emergency_stop_latches_until_reset_then_resumes_slew_limited(ros_contex
     steps = [b - a for a, b in zip(after, after[1:])]
     assert max(abs(s) for s in steps) <= 2.0 and max(steps) > 0.5, (after, out)  # slew-limited resume
     assert after[-1] == volts, (after, out)
-    assert "'latched':" in out and "1 e-stops, 1 resets" in out, out
-    assert out.count("emergency stop: valve to 0 V") == 1 and out.count("watchdog released") == 1, out
+    assert re.search(r"inputs dropped \([^)]*latched \d+", out) and "1 e-stops, 1 resets" in out, out
+    one_line_per_episode(out, estops=1)
 
 
 def test_latch_faults_set_at_runtime_makes_a_trip_latch(ros_context, node_env):
@@ -208,7 +210,7 @@ def test_controller_stop_and_continue(ros_context, node_env):
     assert late_ms <= SAFE_WITHIN_MS, out
     assert {rig.applied[k] for k in range(k_safe + 1, k_safe + 150) if k in rig.applied} == {0.0}, out
     one_line_per_episode(out)
-    assert re.search(r"'past': \d+", out), out  # the backlog older than command_timeout
+    assert re.search(r"inputs dropped \([^)]*past \d+", out), out  # the backlog older than command_timeout
 
 
 def _cmd(rig: PlantRig, k: int, volts: float):

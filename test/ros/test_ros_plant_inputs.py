@@ -19,9 +19,11 @@ VOLTS = 2.0
 
 
 def dropped(out: str) -> dict[str, int]:
-    m = re.search(r"dropped (\d+) (\{[^}]*\})?", out)
+    """The plant's dropped inputs by reason, from its summary line (``DropLog.describe``)."""
+    m = re.search(r"(\d+) inputs dropped(?: \(([^)]*)\))?", out)
     assert m, out
-    return eval(m.group(2)) if m.group(2) else {}  # noqa: S307  (our own summary line)
+    counts = dict(item.rsplit(" ", 1) for item in m.group(2).split(", ")) if m.group(2) else {}
+    return {reason: int(n) for reason, n in counts.items()}
 
 
 def _js(names, values, stamp):
