@@ -223,7 +223,8 @@ class ValveDriver:
                 target = self.voltage
                 out = target
                 if self.slewing:
-                    out = self.output + min(max(target - self.output, -self.step), self.step)
+                    delta = target - self.output  # (the command itself once within a step: exact)
+                    out = target if abs(delta) <= self.step else self.output + math.copysign(self.step, delta)
                     self.slewed_samples += int(out != target)
                     self.settled = self.settled + 1 if out == target else 0
                     self.slewing = self.settled < SETTLE_SAMPLES
