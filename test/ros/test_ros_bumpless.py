@@ -18,7 +18,11 @@ from rostest_helpers import child_env
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
-OUTAGE_AT, OUTAGE_S, DURATION = 2.0, 1.0, 8.0
+OUTAGE_AT, OUTAGE_S = 2.0, 1.0
+#: s of plant time per run: a controller restarted at once after a SIGKILL got its first input
+#: 6-7 s after the kill here (Fast DDS: the same delay after a 3 s wait before the restart, so it
+#: is the killed participant's, not the start-up's), then it needs 1.5 s of checked tracking
+DURATION = {"stop": 8.0, "kill": 16.0}
 
 
 class Outage:
@@ -48,12 +52,9 @@ class Outage:
 #: Cases that do not meet the issue's bounds yet (measured 2026-12-13 on the 2-core VM, load 5-10):
 #: the PID catches up the 130-190 mm the reference moved during the outage at -10 V and overshoots
 #: into the -250 mm end stop (its integrator is kept, the overshoot is the catch-up itself: a
-#: controller-side re-approach of the reference is missing); a controller_node restarted after a
-#: SIGKILL got no input at all for the 6 s left of the run in most tries (not understood yet: a
-#: fresh start of the same command line outside the harness is answered within 1-2 s).
+#: controller-side re-approach of the reference is missing).
 KNOWN = {("stop", "pid"): "PID catch-up after the outage overshoots into the end stop",
-         ("kill", "pid"): "PID catch-up after the outage overshoots into the end stop",
-         ("kill", "bsmc"): "the restarted controller_node gets no input within the run"}
+         ("kill", "pid"): "PID catch-up after the outage overshoots into the end stop"}
 
 
 @pytest.mark.parametrize("controller", ["bsmc", "pid"])
@@ -62,7 +63,7 @@ def test_resume_after_an_outage_is_bumpless(domain_id, controller, kind, tmp_pat
     if (kind, controller) in KNOWN:
         request.applymarker(pytest.mark.xfail(reason=KNOWN[kind, controller], strict=False))
     outage = Outage(kind)
-    res = run_graph("1", controller, duration=DURATION, seed=1, env=child_env(domain_id), log_dir=tmp_path,
+    res = run_graph("1", controller, duration=DURATION[kind], seed=1, env=child_env(domain_id), log_dir=tmp_path,
                     grace=5.0, during=outage)
     assert outage.at is not None and (kind == "kill" or outage.cont is not None)
     meas = sorted(res.samples["measurement"])
