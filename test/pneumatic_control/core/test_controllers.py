@@ -4,7 +4,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from pneumatic_control.core.controllers import (BSMC_PRESETS, PID, bsmc_gains_for_bandwidth, bsmc_law,
+from pneumatic_control.core.controllers import (BSMC_GAIN_NAMES, BSMC_PRESETS, ESO_BANDWIDTH_PRESETS, PID, PRESETS,
+                                           bsmc_gains_for_bandwidth, bsmc_law,
                                            bsmc_poles, make_controller, resolve_gains)
 from pneumatic_control.errors import UsageError
 from pneumatic_control.core.model import DesignModel
@@ -350,11 +351,18 @@ def test_pid_error_is_reference_minus_measured_position():
     assert e == pytest.approx(0.02) and p == pytest.approx(2.0)
 
 
-@pytest.mark.parametrize("r0, saturated", [(0.1, 1.0), (0.0005, 0.0)])
-def test_bsmc_saturated_flag(r0, saturated):
+@pytest.mark.parametrize("side, r0, voltage, saturated", [
+    ("above +u_max", 0.1, 10.0, 1.0),     # u = +18.7 V
+    ("below -u_max", -0.1, -10.0, 1.0),   # u = -18.9 V: the flag is us != u, not us < u
+    ("inside", 0.0005, None, 0.0),        # u = +0.094 V
+    ("inside, negative", -0.0005, None, 0.0),
+])
+def test_bsmc_saturated_flag(side, r0, voltage, saturated):
     ctl = make_controller("bsmc", model=MODEL)
     out = ctl.step(Reference(r0, 0, 0, 0), Measurement(0.0, 2e6, 2e6, 0.0), Estimate(0.0, 0, 0, 0, 0), 0.005)
     assert out.diagnostics[5] == saturated and (out.voltage != out.unsaturated_voltage) == bool(saturated)
+    assert out.voltage == (out.unsaturated_voltage if voltage is None else voltage)
+    assert out.diagnostics[4] == out.unsaturated_voltage
 
 
 def test_which_controller_needs_the_estimate():
@@ -394,9 +402,10 @@ def test_bsmc_checks_the_estimate_it_uses_only():
         ctl.step(ref, meas, Estimate(0.0, 0.0, 0.0, float("nan"), 0.0), 0.005)
 
 
-def test_r3_branch_for_a_small_positive_numerator():
-    """A numerator of +0.5 (|u| tiny) still takes R3 of u < 0 (Eq. 9): the branch follows the
-    sign, not a threshold."""
+@pytest.mark.parametrize("num, branch", [(0.5, "R3 of u < 0 (Eq. 9)"), (-0.5, "R3 of u >= 0 (Eq. 8)")])
+def test_r3_branch_for_a_small_numerator(num, branch):
+    """A numerator of +-0.5 (|u| tiny) still takes the R3 of the sign of u = -num / R3: the
+    branch follows the sign, not a threshold on either side of 0."""
     g = np.array([40.0, 30.0, 60.0, 9.0e3, 35.0])
     st = dict(y=0.012, p1=3.69e6, p2=1.23e6, z2=0.03, z3=-0.4)
     R = MODEL.r_terms(st["y"], st["p1"], st["p2"])
@@ -406,8 +415,10 @@ def test_r3_branch_for_a_small_positive_numerator():
                         0.01, 0.0, 0.0, 0.0, 1e9)[1]
     u0 = u_of(0.0)
     num0 = -u0 * (R[2] if u0 >= 0 else R[3])
-    u = u_of(0.5 - num0)  # numerator = +0.5
-    np.testing.assert_allclose(u, -0.5 / R[3], rtol=1e-6)
+    u = u_of(num - num0)  # the numerator is z4 plus the rest: num
+    r3 = R[3] if branch.endswith("(Eq. 9)") else R[2]
+    assert abs(R[2] - R[3]) > 0.5 * max(R[2], R[3])  # the wrong branch is far off
+    np.testing.assert_allclose(u, -num / r3, rtol=1e-6)
 
 
 def test_controller_spec_is_frozen():
@@ -417,3 +428,75 @@ def test_controller_spec_is_frozen():
 
     with pytest.raises(dataclasses.FrozenInstanceError):
         ControllerSpec.resolve("pid").name = "bsmc"
+
+
+# --- pinned after the mutation run at 0a92bc4 (docs/TESTING.md lists each survivor) ----------------
+@pytest.mark.parametrize("lam", [2.5, 60.0, 100.0, 333.0])
+def test_bandwidth_design_is_a_triple_pole_at_minus_lambda(lam):
+    """What bsmc_gains_for_bandwidth promises, exactly: (l + k3)(l^2 + a1 l + a0) = (l + L)^3,
+    with a1, a0 by hand from the gains, and through the law itself s = e1'' + 2L e1' + L^2 e1.
+    (bsmc_poles cannot show a wrong c1: a larger a0 splits the double root into a complex pair
+    with the same real part -L.)"""
+    g = bsmc_gains_for_bandwidth(lam)
+    a1 = g["k1"] + g["k2"] + g["c2"]
+    a0 = g["c1"] + 1.0 + g["k1"] * (g["k2"] + g["c2"])
+    np.testing.assert_allclose(np.polymul([1.0, g["k3"]], [1.0, a1, a0]),
+                               [1.0, 3.0 * lam, 3.0 * lam ** 2, lam ** 3], rtol=1e-12)
+    ga = np.array([g[k] for k in BSMC_GAIN_NAMES])
+    y, z2, z3, r0, r1d, r2d = 0.004, 0.03, -0.4, 0.01, 0.05, -0.2  # e1, e1', e1'' all < 0: no cancelling
+    s = bsmc_law(MODEL.array, ga, y, 3.69e6, 1.23e6, z2, z3, 35.0, r0, r1d, r2d, 1.5, 1e9)[5]
+    np.testing.assert_allclose(s, (z3 - r2d) + 2.0 * lam * (z2 - r1d) + lam ** 2 * (y - r0), rtol=1e-12)
+
+
+def test_bandwidth_100_gains():
+    """The module docstring's formula at L = 100 rad/s: k1 = k2 = L/2, k3 = c2 = L, c1 = L^2/4 - 1."""
+    assert bsmc_gains_for_bandwidth(100.0) == {"k1": 50.0, "k2": 50.0, "k3": 100.0, "c1": 2499.0, "c2": 100.0}
+
+
+#: Presets that have no row in the golden table (test_golden.py pins those: paper-sim,
+#: paper-experiment, 200hz, 200hz-sim), with where each number comes from. A string names the
+#: preset whose gains it copies. A retune changes this table, and the docs that quote it, in the
+#: same commit.
+PINNED_HERE = {
+    # `pneumatic tune bsmc|pid --cases 1,2,3,4` on the nominal plant (docs/RESULTS.md), 3 digits
+    ("bsmc", "200hz-nominal"): {"k1": 38.0, "k2": 50.3, "k3": 53.8, "c1": 1.21e4, "c2": 25.7},
+    ("pid", "200hz-nominal"): {"kp": 92.5, "ki": 2180.0, "kd": 0.0, "derivative_filter": 0.0307,
+                               "tracking_time": 0.0621},
+    # all three poles at -100 rad/s (test_bandwidth_100_gains); a PID asked for it gets 200hz
+    ("bsmc", "bandwidth-100"): {"k1": 50.0, "k2": 50.0, "k3": 100.0, "c1": 2499.0, "c2": 100.0},
+    ("pid", "bandwidth-100"): "200hz",
+    # the identification run: proportional only, 40 V/m; the BSMC names its 200hz design
+    ("pid", "ident"): {"kp": 40.0, "ki": 0.0, "kd": 0.0, "derivative_filter": 0.01, "tracking_time": 0.1},
+    ("bsmc", "ident"): "200hz",
+}
+ESO_PINNED_HERE = {"200hz-nominal": 72.4, "bandwidth-100": 100.0, "ident": "200hz"}
+
+
+def _golden_presets() -> set[tuple[str, str]]:
+    from test.pneumatic_control.core import golden
+
+    rows = (line.split() for line in golden.GOLDEN.read_text().splitlines() if not line.startswith(("#", "-")))
+    return {(p[1], p[2]) for p in rows if len(p) == 5 and p[1] in PRESETS}
+
+
+@pytest.mark.parametrize("controller, preset", sorted(PINNED_HERE))
+def test_preset_outside_the_golden_table(controller, preset):
+    want = PINNED_HERE[controller, preset]
+    want = PRESETS[controller][want] if isinstance(want, str) else want
+    assert resolve_gains(controller, preset) == want
+    if controller == "bsmc":
+        eso = ESO_PINNED_HERE[preset]
+        assert ESO_BANDWIDTH_PRESETS[preset] == (ESO_BANDWIDTH_PRESETS[eso] if isinstance(eso, str) else eso)
+
+
+def test_every_preset_is_pinned_by_the_golden_table_or_here():
+    """A new preset gets a golden row or a PINNED_HERE entry; an alias names a golden preset."""
+    golden_rows = _golden_presets()
+    assert golden_rows and not golden_rows & set(PINNED_HERE)
+    for controller, table in PRESETS.items():
+        for preset in table:
+            assert (controller, preset) in golden_rows | set(PINNED_HERE), (controller, preset)
+    assert set(ESO_BANDWIDTH_PRESETS) == {p for c, p in golden_rows | set(PINNED_HERE) if c == "bsmc"}
+    assert set(ESO_PINNED_HERE) == {p for c, p in PINNED_HERE if c == "bsmc"}
+    for (controller, _), alias in PINNED_HERE.items():
+        assert not isinstance(alias, str) or (controller, alias) in golden_rows
