@@ -328,6 +328,10 @@ class ControllerSpec:
     name: str
     gains: dict
 
+    def __post_init__(self) -> None:
+        if self.name not in CONTROLLER_NAMES:  # array() would give any other name the PID order
+            raise UsageError(f"unknown controller {self.name!r}; choose one of {list(CONTROLLER_NAMES)}")
+
     @classmethod
     def resolve(cls, name: str, preset: str | None = None, gains: Mapping[str, float] | None = None
                 ) -> "ControllerSpec":

@@ -421,6 +421,16 @@ def test_r3_branch_for_a_small_numerator(num, branch):
     np.testing.assert_allclose(u, -num / r3, rtol=1e-6)
 
 
+@pytest.mark.parametrize("name", ["abc", "BSMC", ""])
+def test_controller_spec_refuses_an_unknown_name(name):
+    """Built directly (not by resolve), a spec with another name would have handed the law its
+    gains in the PID order."""
+    from pneumatic_control.core.controllers import ControllerSpec
+
+    with pytest.raises(UsageError, match="unknown controller"):
+        ControllerSpec(name, dict(BSMC_PRESETS["200hz"]))
+
+
 def test_controller_spec_is_frozen():
     import dataclasses
 
