@@ -96,10 +96,15 @@ def _mm(x: float, digits: int = 4) -> str:
     return f"{1e3 * x:.{digits}f}"
 
 
-def _poles(preset: str) -> str:
+def _poles(preset: str, sep: str = ", ") -> str:
+    """The preset's BSMC poles (rad/s), slowest first; a complex pair as ``a +- bj``."""
     from pneumatic_control.core.controllers import BSMC_PRESETS, bsmc_poles
 
-    return ", ".join(f"{p:.1f}".removesuffix(".0") for p in bsmc_poles(BSMC_PRESETS[preset])[::-1])
+    def num(x: float) -> str:
+        return f"{x:.1f}".removesuffix(".0")
+
+    return sep.join(num(p.real) if p.imag == 0 else f"{num(p.real)} +- {num(p.imag)}j"
+                    for p in bsmc_poles(BSMC_PRESETS[preset])[::-1] if p.imag >= 0)
 
 
 def _on_time_only() -> dict[str, str]:
@@ -206,6 +211,9 @@ FIGURES = (
     Figure("docs/PAPER.md", "poles of Tables 2 and 5",
            _sentence("Table 2 gives {t2} rad/s. Table 5 gives {t5} rad/s", t2=lambda: _poles("paper-sim"),
                      t5=lambda: _poles("paper-experiment"))),
+    Figure("docs/PAPER.md", "poles of the tuned presets",
+           _sentence("their poles are {p} rad/s (`200hz`) and {s} rad/s (`200hz-sim`)",
+                     p=lambda: _poles("200hz", " and "), s=lambda: _poles("200hz-sim", " and "))),
     Figure("docs/PAPER.md", "saturation with the paper's gains",
            _sentence("saturate the valve in {c1} % of the samples of case 1, and the Table 2 gains in {sim} %",
                      c1=lambda: _sat("1"), sim=lambda: _sat("sim"))),

@@ -69,10 +69,11 @@ def bsmc_gains_for_bandwidth(bandwidth: float) -> dict[str, float]:
 
 
 def bsmc_poles(g: Mapping[str, float]) -> np.ndarray:
-    """Closed-loop error poles (rad/s) of the BSMC gains ``g``: roots of (l + k3)(l^2 + a1 l + a0)."""
+    """Closed-loop error poles (rad/s) of the BSMC gains ``g``: roots of (l + k3)(l^2 + a1 l + a0),
+    complex (the tuned presets' quadratic has a complex pair), sorted by real part then imaginary."""
     a1 = g["k1"] + g["k2"] + g["c2"]
     a0 = g["c1"] + 1.0 + g["k1"] * (g["k2"] + g["c2"])
-    return np.sort(np.concatenate([[-g["k3"]], np.roots([1.0, a1, a0])]).real)
+    return np.sort_complex(np.concatenate([[-g["k3"]], np.roots([1.0, a1, a0])]).astype(np.complex128))
 
 
 #: BSMC presets. ``paper-sim``: Table 2. ``paper-experiment``: Table 5 (both cannot be realised at

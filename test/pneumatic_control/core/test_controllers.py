@@ -55,7 +55,7 @@ def test_bandwidth_gains_put_all_poles_at_minus_lambda():
 def test_table2_poles_are_too_fast_for_200hz():
     p = bsmc_poles(BSMC_PRESETS["paper-sim"])
     np.testing.assert_allclose(p, [-1009.9, -1000.0, -10.1], atol=0.1)
-    assert p.min() < -628.0  # beyond the Nyquist frequency of a 5 ms sample (rad/s)
+    assert not p.imag.any() and p.real.min() < -628.0  # beyond the Nyquist frequency of a 5 ms sample (rad/s)
 
 
 def test_pid_p_i_d_and_units():
@@ -324,16 +324,25 @@ def test_pid_resume_keeps_the_integral_and_restarts_the_derivative():
 
 
 # --- pinned after mutation testing (bench/mutate.py) ----------------------------------------------
-@pytest.mark.parametrize("preset", ["paper-sim", "paper-experiment", "200hz"])
+@pytest.mark.parametrize("preset", sorted(BSMC_PRESETS))
 def test_bsmc_poles_are_the_roots_by_hand(preset):
     """(l + k3)(l^2 + a1 l + a0), a1 = k1 + k2 + c2, a0 = c1 + 1 + k1 (k2 + c2), by the quadratic
-    formula (Table 5: -50.5, -1000, -1049.5 rad/s)."""
+    formula (Table 5: -50.5, -1000, -1049.5 rad/s), complex parts included (200hz: -46.4 +- 56.2j)."""
     g = BSMC_PRESETS[preset]
     a1 = g["k1"] + g["k2"] + g["c2"]
     a0 = g["c1"] + 1.0 + g["k1"] * (g["k2"] + g["c2"])
     disc = complex(a1 * a1 - 4.0 * a0) ** 0.5
-    want = sorted([-g["k3"], ((-a1 + disc) / 2).real, ((-a1 - disc) / 2).real])
-    np.testing.assert_allclose(bsmc_poles(g), want, rtol=1e-9)
+    want = np.sort_complex([-g["k3"], (-a1 + disc) / 2, (-a1 - disc) / 2])
+    np.testing.assert_allclose(bsmc_poles(g), want, rtol=1e-9, atol=1e-6 * abs(want).max())
+    np.testing.assert_allclose(np.poly(bsmc_poles(g)).real, np.polymul([1.0, g["k3"]], [1.0, a1, a0]), rtol=1e-9)
+
+
+def test_tuned_presets_have_a_complex_pair():
+    """The pair's imaginary parts are reported (bsmc_poles gave only the real parts, so the 200hz
+    design read as -46.4, -46.4, -98.8 rad/s)."""
+    p = bsmc_poles(BSMC_PRESETS["200hz"])
+    # a1 = 92.77 1/s, a0 = 5307.976 1/s^2: -a1/2 +- j sqrt(a0 - a1^2/4) = -46.385 +- 56.1819j
+    np.testing.assert_allclose(p, [-98.8, -46.385 - 56.1819j, -46.385 + 56.1819j], atol=1e-4)
 
 
 def test_controller_spec_array_is_in_the_law_order():
