@@ -454,8 +454,8 @@ def test_controller_spec_is_frozen():
 def test_bandwidth_design_is_a_triple_pole_at_minus_lambda(lam):
     """What bsmc_gains_for_bandwidth promises, exactly: (l + k3)(l^2 + a1 l + a0) = (l + L)^3,
     with a1, a0 by hand from the gains, and through the law itself s = e1'' + 2L e1' + L^2 e1.
-    (bsmc_poles cannot show a wrong c1: a larger a0 splits the double root into a complex pair
-    with the same real part -L.)"""
+    (A larger a0 splits the double root into a complex pair with the same real part -L, which
+    bsmc_poles reported alone before it gave complex poles.)"""
     g = bsmc_gains_for_bandwidth(lam)
     a1 = g["k1"] + g["k2"] + g["c2"]
     a0 = g["c1"] + 1.0 + g["k1"] * (g["k2"] + g["c2"])
