@@ -265,3 +265,57 @@ def test_estimate_force_is_eq1_with_the_estimated_motion():
 def test_eso_options_are_keyword_only():
     with pytest.raises(TypeError):
         ESO(DesignModel.from_plant(get_scenario("1").plant), 100.0)
+
+
+# --- the divergence guard, rule by rule (its closed-loop margins: test_observing.py) ---------------
+_TH = 0.005  # m: IMMEDIATE_FACTOR x this = 0.05 m exactly in floats
+
+
+@pytest.mark.parametrize("rule, residuals, fired_at", [
+    ("within: exactly the threshold does not count", [_TH] * 40, []),
+    ("above, either sign: the 20th sample resets", [-0.006] * 25, [19]),
+    ("the count restarts after a reset", [0.006] * 45, [19, 39]),
+    ("a sample back within restarts the count", [0.006] * 19 + [0.0] + [0.006] * 20, [39]),
+    ("exactly 10x the threshold is not at once", [10.0 * _TH] * 20, [19]),
+    ("beyond 10x the threshold: at once", [0.006, 0.0501], [1]),
+    ("beyond 10x, negative: at once", [-0.0501, 0.0], [0]),
+    ("non-finite: at once", [0.0, float("nan"), float("inf"), -float("inf")], [1, 2, 3]),
+])
+def test_divergence_guard_rules(rule, residuals, fired_at):
+    from pneumatic_control.core.eso import DivergenceGuard
+
+    guard = DivergenceGuard(threshold=_TH, samples=20)
+    fired = [k for k, r in enumerate(residuals) if guard.update(r)]
+    assert fired == fired_at
+    assert guard.episodes == len(fired_at)
+
+
+def test_divergence_guard_reset_forgets_the_run_and_samples_1_fires_at_once():
+    from pneumatic_control.core.eso import DivergenceGuard
+
+    guard = DivergenceGuard(threshold=_TH, samples=20)
+    assert not any(guard.update(0.006) for _ in range(19))
+    guard.reset()
+    assert guard.over == 0 and not any(guard.update(0.006) for _ in range(19)) and guard.update(0.006)
+    one = DivergenceGuard(threshold=_TH, samples=1)
+    assert not one.update(_TH) and one.update(0.006) and one.episodes == 1
+
+
+def test_divergence_guard_defaults():
+    """5 mm held for 20 samples (docs/ROS.md, eso_node's parameters), 10x the threshold at once."""
+    from pneumatic_control.core.eso import DIVERGENCE_SAMPLES, DIVERGENCE_THRESHOLD, DivergenceGuard
+
+    guard = DivergenceGuard()
+    assert (guard.threshold, guard.samples, guard.episodes, guard.over) == (0.005, 20, 0, 0)
+    assert (DIVERGENCE_THRESHOLD, DIVERGENCE_SAMPLES, DivergenceGuard.IMMEDIATE_FACTOR) == (0.005, 20, 10.0)
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    ({"threshold": 0.0}, "threshold must be finite and > 0 m"), ({"threshold": -_TH}, "threshold must be"),
+    ({"threshold": float("inf")}, "threshold must be finite"), ({"samples": 0}, "samples must be >= 1"),
+    ({"samples": -3}, "samples must be >= 1")])
+def test_divergence_guard_refuses_bad_settings(kwargs, match):
+    from pneumatic_control.core.eso import DivergenceGuard
+
+    with pytest.raises(ValueError, match=match):
+        DivergenceGuard(**kwargs)
