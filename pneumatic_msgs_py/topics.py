@@ -35,11 +35,15 @@ from pneumatic_msgs_py.samples import (
 #: Nominal sample rate of the loop (dSPACE DS1104 in the paper: 0.2 kHz).
 RATE_HZ = 200.0
 
-#: QoS of every 200 Hz topic: reliable (the recorder must lose nothing), keep last 100, volatile.
+#: QoS of every 200 Hz topic: reliable (the recorder must lose nothing), keep last 100, volatile on
+#: the nodes' subscriptions; the *publishers* offer transient local with a deep history
+#: (:data:`PUBLISHER_QOS`).
 #: Reliable on both ends: a best-effort publisher would never match a reliable subscriber. The
 #: depth (0.5 s at 200 Hz) lets a node whose thread stalls (a loaded or virtual machine: stalls of
 #: 50-150 ms are seen on the development VM) work through the backlog instead of losing samples;
-#: with 10, such a stall dropped measurements and restarted the observer.
+#: with 10, such a stall dropped measurements and restarted the observer. The nodes' subscriptions
+#: are volatile: a node that joins (or restarts in) a running graph starts from the newest sample,
+#: never from the history.
 #:
 #: Deadline and liveliness (the health of the link, issue 7): every publisher *offers* and every
 #: node *requests* a deadline of :data:`DEADLINE_S` (5 periods) and automatic liveliness with a
@@ -47,7 +51,8 @@ RATE_HZ = 200.0
 #: (``deadline`` event) or that its publisher's process is gone or stopped (``liveliness`` event).
 #: Both ends must carry them: a subscriber that requests a deadline gets *nothing* from a
 #: publisher that offers none. Tools that only listen (recorder, monitor) request neither, which
-#: matches any publisher; the replayer publishes with this profile (:func:`control_qos`).
+#: matches any publisher of the contract (:func:`listener_qos`); the replayer publishes with
+#: :func:`publisher_qos`.
 DEADLINE_S = 0.025
 LIVELINESS_LEASE_S = 1.0
 CONTROL_QOS = QoSProfile(
@@ -73,15 +78,37 @@ def control_qos(*, depth: int) -> QoSProfile:
 #: reliable reader that falls behind -- a recorder or monitor whose process the host stops, or a
 #: lockstep run that goes ten times faster than real time -- gets the samples it missed from the
 #: writer's history once it runs again, instead of losing the oldest. 10000 samples: 50 s at 200 Hz,
-#: several seconds of a lockstep run; memory is taken only while a reader lags.
+#: several seconds of a lockstep run.
 PUBLISHER_DEPTH = 10_000
+
+
+def publisher_qos(*, depth: int = PUBLISHER_DEPTH) -> QoSProfile:
+    """What every publisher of a 200 Hz topic offers: :data:`CONTROL_QOS` (deadline and liveliness
+    kept) with a ``depth``-sample history, *transient local*.
+
+    Transient local because DDS matching is asymmetric: a reader matches a writer (its
+    ``get_publisher_count()`` goes to 1, what a recorder reports as "matched") when it learns of
+    the writer, the writer matches the reader when *it* learns of the reader, and the two learn it
+    from different discovery messages. The writer side was seen here up to seconds later (a lost
+    discovery message waits for the next heartbeat), and a volatile writer never sends a reader
+    what it wrote before it matched that reader: a bag missed the first 91 commands of a run. A
+    transient-local writer sends a late-matched transient-local reader its history, so the
+    listeners (:func:`listener_qos`) get every sample however late the writer matches them, while
+    the nodes' volatile subscriptions (:data:`CONTROL_QOS`) never get old samples.
+    """
+    q = control_qos(depth=depth)
+    q.durability = DurabilityPolicy.TRANSIENT_LOCAL
+    return q
 
 
 def listener_qos(*, depth: int) -> QoSProfile:
     """A profile that matches every publisher of a 200 Hz topic and asks for no deadline or
-    liveliness (the recorder's and the harness monitor's: they listen, they do not act)."""
+    liveliness (the recorder's and the harness monitor's: they listen, they do not act);
+    transient local, so a writer that matches it late still sends what it published before
+    (:func:`publisher_qos`; up to ``depth`` samples are kept)."""
     q = CONTROL_QOS
-    return QoSProfile(history=q.history, depth=int(depth), reliability=q.reliability, durability=q.durability)
+    return QoSProfile(history=q.history, depth=int(depth), reliability=q.reliability,
+                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 
 @dataclass(frozen=True)
@@ -260,10 +287,12 @@ def markdown_table() -> str:
         else:
             f = ", ".join(f"{n} ({u})" for n, u in zip(t.fields, t.units))
         rows.append(f"| `{t.name}` | `{t.type_name}` | {t.publisher} | {', '.join(t.subscribers)} "
-                    f"| {t.rate_hz:g} Hz | {f} | reliable, keep last {t.qos.depth}, volatile, deadline "
-                    f"{DEADLINE_S * 1e3:g} ms, liveliness automatic {LIVELINESS_LEASE_S:g} s |")
+                    f"| {t.rate_hz:g} Hz | {f} | reliable, deadline {DEADLINE_S * 1e3:g} ms, liveliness automatic "
+                    f"{LIVELINESS_LEASE_S:g} s; publisher transient local, keep last {PUBLISHER_DEPTH}; "
+                    f"nodes' subscriptions volatile, keep last {t.qos.depth} |")
     return head + "\n".join(rows) + "\n"
 
 
-#: :data:`CONTROL_QOS` with the publishers' deeper history (:data:`PUBLISHER_DEPTH`).
-PUBLISHER_QOS = control_qos(depth=PUBLISHER_DEPTH)
+#: What every publisher of a 200 Hz topic offers (:func:`publisher_qos`): transient local, keep
+#: last :data:`PUBLISHER_DEPTH`.
+PUBLISHER_QOS = publisher_qos()

@@ -114,6 +114,16 @@ def qos_dict(*, depth: int, reliable: bool = True, transient_local: bool = False
     }
 
 
+def contract_qos_dict() -> dict[str, Any]:
+    """The profile every publisher of a 200 Hz contract topic offers
+    (:func:`pneumatic_msgs_py.topics.publisher_qos`: reliable, transient local, keep last
+    ``PUBLISHER_DEPTH``, the contract's deadline and liveliness lease), as bag metadata."""
+    from pneumatic_msgs_py import topics as tp
+
+    return qos_dict(depth=tp.PUBLISHER_DEPTH, transient_local=True, deadline_s=tp.DEADLINE_S,
+                    lease_s=tp.LIVELINESS_LEASE_S)
+
+
 def qos_yaml(profiles: Sequence[Mapping[str, Any]]) -> str:
     """The ``offered_qos_profiles`` string of an MCAP channel (YAML list)."""
     return yaml.safe_dump([dict(p) for p in profiles], default_flow_style=False, sort_keys=False).strip()

@@ -9,24 +9,29 @@ bytes)`` to the :class:`~pneumatic_control.bag.writer.BagWriter` queue; a writer
 MCAP work. Nothing is decoded in the hot path.
 
 It prints ``recording <path>`` once its subscriptions exist, and ``matched <n> topics`` once every
-recorded topic has a publisher matched to it: DDS discovery takes from milliseconds to seconds
-on a loaded machine and a volatile reader gets nothing published before it matched, so a run
-whose every sample must be in the bag starts after that line. SIGINT or SIGTERM stops it: it takes
-what is still queued in DDS (until 0.2 s pass without a message), closes the bag (summary,
-indexes, metadata.yaml), prints ``recorded N messages ...; lost L`` and exits 0. ``lost`` counts
-the gaps in each publisher's sequence numbers (messages it sent while we were matched that never
-arrived: a publisher whose keep-last history wrapped before we acknowledged); what a publisher
-sent before it matched our reader is reported apart ("published before the first recorded
-message"). "matched" is the reader's side: the writer side matches some 70 ms later here
-(``bench/bench_discovery.py``), so a publisher that starts sending the moment the recorder says
-``matched`` loses its first messages to the recorder; wait for the publisher's own
-``get_subscription_count()`` (the harness's plant does, and starts after ``start_delay``). After a SIGKILL, the chunks written so far (one every
+recorded topic has a publisher matched to it. "matched" is the reader's side: DDS matching is
+asymmetric, and the writer may match our reader much later (``bench/bench_discovery.py``; seconds
+when a discovery message is lost and waits for the next heartbeat). The subscriptions are
+therefore *transient local* (:func:`pneumatic_msgs_py.topics.listener_qos`) and every contract
+publisher offers a transient-local history (``publisher_qos``): a writer that matches us late sends
+what it published before, so the bag still gets every sample. What such a writer kept from before
+the recorder started (a recorder started on a running graph) is skipped and counted ("from before
+the recording"): a recording starts when the recorder starts. ``--expect-messages N`` prints
+``received N messages on every topic`` once every topic has N recorded (writer-side proof that
+the run reached the bag; the harness waits for it before stopping the graph). SIGINT or SIGTERM
+stops it: it takes what is still queued in DDS (until 0.2 s pass without a message), closes the
+bag (summary, indexes, metadata.yaml), prints ``recorded N messages ...; lost L`` and exits 0.
+``lost`` counts the gaps in each publisher's sequence numbers (messages it sent while we were
+matched that never arrived: a publisher whose keep-last history wrapped before we acknowledged);
+what a publisher sent before our first recorded message is reported apart ("published before the
+first recorded message"). After a SIGKILL, the chunks written so far (one every
 ``--chunk-interval`` s) stay readable and ``pneumatic recover`` rebuilds the bag.
 
-QoS: reliability and durability of the contract; the subscription's history is deeper than the
+QoS: reliable and transient local (``listener_qos``); the subscription's history is deeper than the
 contract's (``--depth``, default 1000 samples = 5 s per topic at 200 Hz): it holds the messages
-between polls, and DDS acknowledges a sample once it is in that history, so publishers never
-block or drop because of the recorder.
+between polls (and a late-matched writer's history), and DDS acknowledges a sample once it is in
+that history, so publishers never block or drop because of the recorder. The bag's channels
+carry the contract publishers' offered profile (``ros2 bag play`` publishes with it).
 """
 from __future__ import annotations
 
@@ -42,7 +47,6 @@ from typing import Any, Mapping, Sequence
 import rclpy
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
-from rclpy.qos import QoSProfile
 from rclpy.signals import SignalHandlerOptions
 
 from pneumatic_control.bag import format as fmt
@@ -122,15 +126,15 @@ class RecorderNode(Node):
         self.lost = [0] * n
         #: per topic: messages the publisher sent before our first one (before it matched us)
         self.before_first = [0] * n
-        specs, qos = [], []
-        for t in topics:
-            q = QoSProfile(history=t.qos.history, depth=max(int(depth), t.qos.depth),
-                           reliability=t.qos.reliability, durability=t.qos.durability)
-            qos.append(q)
-            specs.append(fmt.TopicSpec(
-                name=self.resolve_topic_name(t.name), type_name=t.type_name,
-                qos=(fmt.qos_dict(
-                    depth=t.qos.depth, deadline_s=tp.DEADLINE_S, lease_s=tp.LIVELINESS_LEASE_S),)))
+        #: per topic: messages recorded
+        self.counts = [0] * n
+        #: messages a transient-local writer sent from its history that were published before
+        #: the recorder started (not recorded)
+        self.before_start = 0
+        self._start_ns = time.time_ns()
+        qos = [tp.listener_qos(depth=max(int(depth), t.qos.depth)) for t in topics]
+        specs = [fmt.TopicSpec(name=self.resolve_topic_name(t.name), type_name=t.type_name,
+                               qos=(fmt.contract_qos_dict(),)) for t in topics]
         info = {"namespace": self.get_namespace(), **dict(run_info or {})}
         self.writer = BagWriter(out_dir, specs, force=force, run_info=info,
                                 chunk_interval=chunk_interval, threaded=True)
@@ -153,8 +157,12 @@ class RecorderNode(Node):
                     if got is None:
                         break
                     data, info = got
+                    if 0 < (info.get("source_timestamp") or 0) < self._start_ns:
+                        self.before_start += 1  # a late joiner's history from before we started
+                        continue
                     t = info.get("received_timestamp") or time.time_ns()
                     self._sequence(i, info.get("publication_sequence_number"))
+                    self.counts[i] += 1
                     batch.append((t, i, data))
         if not batch:
             return 0
@@ -186,11 +194,17 @@ class RecorderNode(Node):
         if early:
             out += (f"; published before the first recorded message: "
                     f"{', '.join(f'{k} {v}' for k, v in early.items())}")
+        if self.before_start:
+            out += f"; {self.before_start} messages from before the recording skipped"
         return out
 
     def all_matched(self) -> bool:
         """True once every recorded topic has at least one publisher matched to our reader."""
         return all(sub.get_publisher_count() > 0 for sub in self._subs)
+
+    def has_at_least(self, n: int) -> bool:
+        """True once every recorded topic has ``n`` messages recorded."""
+        return min(self.counts) >= n
 
     def seconds_since_last_message(self) -> float:
         """s since the last message was taken (or since start)."""
@@ -219,6 +233,8 @@ def record(args: argparse.Namespace) -> int:
         raise UsageError(f"--poll-interval must be in 0.001..0.5 s, got {args.poll_interval}")
     if not 0.01 <= args.chunk_interval <= 60:
         raise UsageError(f"--chunk-interval must be in 0.01..60 s, got {args.chunk_interval}")
+    if args.expect_messages is not None and not args.expect_messages >= 1:
+        raise UsageError(f"--expect-messages must be >= 1, got {args.expect_messages}")
     topics = select_topics(args.topics)
     run_info = parse_meta(args.meta)
     namespace = "/" + args.namespace.strip("/")
@@ -240,7 +256,7 @@ def record(args: argparse.Namespace) -> int:
         print(f"recording {node.writer.path}", flush=True)
         deadline = None if args.duration is None else time.monotonic() + args.duration
         interval = args.poll_interval
-        matched = False
+        matched, expect = False, args.expect_messages
         next_check = 0.0
         try:
             while not stop.is_set() and (deadline is None or time.monotonic() < deadline):
@@ -250,6 +266,9 @@ def record(args: argparse.Namespace) -> int:
                     if node.all_matched():
                         matched = True
                         print(f"matched {len(node.topic_names)} topics", flush=True)
+                if expect is not None and node.has_at_least(expect):
+                    print(f"received {expect} messages on every topic", flush=True)
+                    expect = None
                 stop.wait(interval)
             t_drain = time.monotonic()  # take what DDS still holds, until it goes quiet
             node.poll()

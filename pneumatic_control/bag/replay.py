@@ -7,7 +7,7 @@ skipped), a topic filter, another ``namespace`` for the contract topics, and ``/
 (rosgraph_msgs/Clock carrying the bag's log time, at ``clock_hz`` of bag time) for nodes with
 ``use_sim_time``.
 
-Publishers use the contract's reliability and durability with a deeper history (``depth``) so a
+Publishers use the contract's publisher profile (reliable, transient local) with a ``depth`` history (``depth``) so a
 reader that falls behind briefly still gets every message; at the end the player waits until all
 messages are acknowledged (reliable) before returning.
 """
@@ -237,9 +237,10 @@ class ReplayNode(Node):
             if msg_type is None:
                 raise BagError(f"cannot replay {name}: type {type_name} is not supported "
                                "(JointState topics only)")
-            # the contract's profile (deadline and liveliness offered: nodes that request them
-            # get nothing from a publisher offering none), deeper for bursts
-            self.pubs.append(self.create_publisher(msg_type, name, tp.control_qos(depth=depth)))
+            # the contract's publisher profile (deadline and liveliness offered: nodes that request
+            # them get nothing from a publisher offering none; transient local, as the recorder
+            # and the monitor request), deeper for bursts
+            self.pubs.append(self.create_publisher(msg_type, name, tp.publisher_qos(depth=depth)))
         self.clock_pub = self.create_publisher(Clock, tp.CLOCK_TOPIC, 10) if clock else None
 
     def publish_clock(self, ns: int) -> None:

@@ -112,8 +112,7 @@ def _topic_specs(namespace: str) -> list[fmt.TopicSpec]:
     from pneumatic_msgs_py import topics as tp
 
     return [fmt.TopicSpec(name=fmt.join_topic(namespace, t.name), type_name=t.type_name,
-                          qos=(fmt.qos_dict(
-                    depth=t.qos.depth, deadline_s=tp.DEADLINE_S, lease_s=tp.LIVELINESS_LEASE_S),)) for t in tp.TOPICS]
+                          qos=(fmt.contract_qos_dict(),)) for t in tp.TOPICS]
 
 
 def sample_rows(res: Any, model: Any, *, latency: float, substeps: int) -> dict[str, np.ndarray]:

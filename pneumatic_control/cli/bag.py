@@ -35,6 +35,9 @@ def add_record_arguments(p: argparse.ArgumentParser) -> None:
                    help="take waiting messages every S seconds (default 0.01 s)")
     p.add_argument("--chunk-interval", type=float, default=0.5, metavar="S",
                    help="write a chunk at least every S seconds (default 0.5 s)")
+    p.add_argument("--expect-messages", type=int, default=None, metavar="N",
+                   help="print 'received N messages on every topic' once every topic has N "
+                        "(for scripts that stop the graph only once the bag has the run)")
 
 
 def register(sub: argparse._SubParsersAction) -> None:

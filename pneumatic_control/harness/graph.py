@@ -13,7 +13,8 @@ message arrived.
 Sequence: start the nodes (and the recorder if ``record_dir`` is given) -> the plant waits until
 ``measurement`` has every subscriber (ESO, controller, reference, monitor, recorder) plus
 ``start_delay`` -> it publishes ``duration * rate_hz`` samples and stops -> the harness waits for
-the last sample's command and timing row -> SIGINT to every node (SIGTERM, then SIGKILL, after
+the last sample's command and timing row (and, recording, for the recorder's ``received N
+messages on every topic``) -> SIGINT to every node (SIGTERM, then SIGKILL, after
 ``grace`` s; :class:`NodeExit` says which was needed) -> SIGINT to the recorder -> metrics.
 
 ``lockstep=True`` runs the graph on simulated time: the plant (``clock:=lockstep``) publishes
@@ -223,6 +224,8 @@ def run_graph(case: str, controller: str, *, duration: float, seed: int = 0, pre
         handle = RunHandle(plan, procs, logs, files, monitor)
         _wait_finished(monitor, plan, procs, logs, during and (lambda: during(handle)), handle.expected)
         cpu1, t1 = cpu_seconds(pids), time.monotonic()
+        if "recorder" in procs:
+            _wait_recorded(monitor, plan, procs, logs)
         cpu = {n: 100.0 * (cpu1[n] - cpu0[n]) / (t1 - t0) for n in cpu1 if n in cpu0 and t1 > t0}
         info = monitor.topic_info()
         nodes = {n: p for n, p in procs.items() if n != "recorder"}
@@ -339,7 +342,7 @@ def _start_recorder(plan: _Plan, record_dir: str | Path, force: bool, logs: Path
         meta.update(model_file=model_file,
                     model_params=json.dumps(load_model_file(model_file).to_dict(), sort_keys=True))
     cmd = [plan.python, "-m", RECORDER_MODULE, str(record_dir), "--namespace", plan.namespace,
-           "--depth", str(_reader_depth(plan))]
+           "--depth", str(_reader_depth(plan)), "--expect-messages", str(plan.n_samples)]
     cmd += [a for k, v in meta.items() for a in ("--meta", f"{k}={v}")]
     cmd += ["--force"] if force else []
     return _spawn(cmd, plan.env, logs / "recorder.log", files)
@@ -462,6 +465,21 @@ class RunHandle:
             self.plan.namespace, {**self.plan.node_params[node], **params}, self.plan.params_file)
         self.procs[name] = _spawn(cmd, self.plan.node_env, self.logs / f"{name}.log", self._files)
         return self.procs[name]
+
+
+def _wait_recorded(monitor: Monitor, plan: _Plan, procs: Mapping[str, subprocess.Popen], logs: Path,
+                   timeout: float = 30.0) -> None:
+    """When the monitor has every sample, wait until the recorder says so too (``received N
+    messages on every topic``) before the graph stops: its "matched" line is the reader's side,
+    and a writer that matched the recorder late sends its history only while it is alive."""
+    if min(monitor.count(t.name) for t in MONITORED) < plan.n_samples:
+        return  # an incomplete run: the recorder cannot have more than the monitor
+    deadline = time.monotonic() + timeout
+    while b"messages on every topic" not in (logs / "recorder.log").read_bytes():
+        _check_alive({"recorder": procs["recorder"]}, logs, "while the bag takes the run")
+        if time.monotonic() > deadline:
+            return  # the bag is short; its loss report and the reader say by how much
+        time.sleep(0.05)
 
 
 def _result(plan: _Plan, monitor: Monitor, info: Mapping[str, tuple[str, list[str], list[str]]],

@@ -19,7 +19,9 @@ class Monitor:
     No executor: a thread takes every waiting message (serialized, not decoded) from each reader
     every ``poll_interval`` s, with its DDS receive time, as the recorder does -- a few times less
     CPU per message than executor callbacks, which matters on two cores. The readers' history
-    (1000 samples) holds the messages between polls.
+    (1000 samples) holds the messages between polls. The readers are transient local
+    (:func:`~pneumatic_msgs_py.topics.listener_qos`): a writer that matches one of them after the
+    reader matched it (DDS matching is asymmetric) sends what it published in between.
     """
 
     def __init__(self, domain_id: int, namespace: str, env: Mapping[str, str], *,
@@ -27,7 +29,6 @@ class Monitor:
         import rclpy
         from rclpy.context import Context
         from rclpy.node import Node
-        from rclpy.qos import QoSProfile
         from rclpy.signals import SignalHandlerOptions
 
         self.context = Context()
@@ -49,8 +50,8 @@ class Monitor:
                 else:
                     os.environ[k] = v
         self.received: dict[str, list[tuple[int, bytes]]] = {t.name: [] for t in MONITORED}
-        self._qos = {t.name: QoSProfile(history=t.qos.history, depth=int(depth), reliability=t.qos.reliability,
-                                        durability=t.qos.durability) for t in MONITORED}
+        # transient local: a writer that matches a reader of ours late still sends its history
+        self._qos = {t.name: tp.listener_qos(depth=depth) for t in MONITORED}
         # measurement last (open_gate): the plant starts when it has every subscriber, so the
         # monitor's other readers are matched before the first sample
         self.subs = {t.name: self.node.create_subscription(t.msg_type, t.name, _never_called,

@@ -153,7 +153,7 @@ class ContractPublisher:
         self.rate = rate
         self.node = Node("contract_pub", namespace=namespace, context=context)
         chosen = [tp.TOPICS_BY_NAME[n] for n in topics] if topics else list(tp.TOPICS)
-        self.pubs = {t.name: (t, self.node.create_publisher(t.msg_type, t.name, t.qos))
+        self.pubs = {t.name: (t, self.node.create_publisher(t.msg_type, t.name, tp.PUBLISHER_QOS))
                      for t in chosen}
 
     def wait_matched(self, n: int = 1, timeout: float = 20.0) -> None:
@@ -177,8 +177,9 @@ class ContractPublisher:
     def publish(self, n: int, *, warmup: int = 40) -> PublishReport:
         """Publish ``warmup`` then ``n`` ticks on the 200 Hz grid; wait until all are acknowledged.
 
-        The warm-up ticks (negative sample index, so negative first value) cover DDS discovery:
-        a volatile reader drops what a writer sent before the reader itself matched the writer.
+        The warm-up ticks (negative sample index, so negative first value) cover DDS discovery
+        for readers that are not transient local (a volatile reader gets nothing a writer sent
+        before the reader itself matched the writer).
         The recording window is the ``n`` ticks after them; only those are in the report.
         """
         from rclpy.duration import Duration

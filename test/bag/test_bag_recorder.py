@@ -92,6 +92,43 @@ def test_signal_closes_bag_completely(tmp_path, start_recorder, contract_publish
                                  "controller/diagnostics": 0}
 
 
+def test_a_writer_that_matches_the_recorder_late_still_gets_every_sample_in(
+        tmp_path, start_recorder, contract_publisher, count_window):
+    """The race of a graph start: the recorder exists, the writer publishes before it has matched
+    the recorder's reader (DDS matches each side on its own discovery message). A volatile writer
+    never resends those; the contract's transient-local writer does."""
+    out = tmp_path / "late"
+    rec = start_recorder(out, "--topics", "measurement", "valve_command", "--expect-messages", "40")
+    pub = contract_publisher(NS, topics=["measurement", "valve_command"])
+    unmatched = [n for n, (_, p) in pub.pubs.items() if p.get_subscription_count() == 0]
+    report = pub.publish(40, warmup=0)  # at once: 0.2 s, from before any match
+    assert unmatched == ["measurement", "valve_command"]  # the first samples went out unmatched
+    assert rec.wait_line("received ") == "received 40 messages on every topic"
+    rec.signal(signal.SIGINT)
+    rc, err = rec.finish()
+    assert rc == 0, err
+    assert report.acked and rec.stdout[-1].endswith("lost 0"), rec.stdout[-1]
+    assert count_window(out) == {"measurement": 40, "valve_command": 40}
+
+
+def test_history_from_before_the_recorder_started_is_skipped_and_counted(
+        tmp_path, start_recorder, contract_publisher):
+    pub = contract_publisher(NS, topics=["measurement"])
+    early = pub.publish(10, warmup=0)  # kept in the writer's transient-local history
+    out = tmp_path / "joined"
+    rec = start_recorder(out, "--topics", "measurement", "--expect-messages", "10")
+    assert rec.wait_line("matched ") == "matched 1 topics"
+    pub.wait_matched()
+    late = pub.publish(10, warmup=0)
+    rec.wait_line("received ")
+    rec.signal(signal.SIGINT)
+    rc, err = rec.finish()
+    assert rc == 0, err
+    assert rec.stdout[-1].endswith("10 messages from before the recording skipped"), rec.stdout[-1]
+    stamps = open_bag(out).samples("measurement", NS).stamp_ns.tolist()
+    assert stamps == late.stamps["measurement"] and not set(stamps) & set(early.stamps["measurement"])
+
+
 def _wait_for_messages_on_disk(mcap_file: Path, n: int, timeout: float = 20.0) -> int:
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:

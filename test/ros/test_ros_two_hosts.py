@@ -100,7 +100,8 @@ def _commands(lockstep: bool, bag: Path) -> dict[str, list[str]]:
     }
     cmds = {name: [sys.executable, "-m", MODULES[name]] + ros_args("/", p, None) for name, p in params.items()}
     cmds["recorder"] = [sys.executable, "-m", "pneumatic_control.bag.recorder", str(bag),
-                        "--meta", "case=1", "--meta", "controller=bsmc", "--meta", f"seed={SEED}"]
+                        "--meta", "case=1", "--meta", "controller=bsmc", "--meta", f"seed={SEED}",
+                        "--expect-messages", str(int(DURATION * 200))]
     return cmds
 
 
@@ -127,7 +128,12 @@ def _run(hosts: dict, domain_id: int, tmp_path: Path, lockstep: bool) -> Path:
             dead = {n: logs[n].read_text()[-1500:] for n, p in procs.items() if p.poll() is not None}
             assert not dead, dead
             time.sleep(0.1)
-        time.sleep(1.0)  # the last command and the recorder's last poll
+        # the bag has the run (its "matched" is the reader's side; a writer on the other host may
+        # match the recorder late and then sends its transient-local history): then stop; a
+        # short bag after 30 s is for the assertions below to report
+        settle = time.monotonic() + 30.0
+        while b"messages on every topic" not in logs["recorder"].read_bytes() and time.monotonic() < settle:
+            time.sleep(0.1)
         nodes = {n: p for n, p in procs.items() if n != "recorder"}
         stop_processes(nodes, 5.0)
         stop_processes({"recorder": procs["recorder"]}, 15.0)
