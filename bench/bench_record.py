@@ -48,18 +48,18 @@ def role_main(role: str, namespace: str, ticks: int, out: str | None) -> int:
 
     rclpy.init()
     node = Node(f"bench_{role}", namespace=namespace)
-    q = tp.CONTROL_QOS
+    q, pq = tp.CONTROL_QOS, tp.PUBLISHER_QOS  # subscriptions, publishers (as the nodes)
     done = {"flag": False}
     if role == "eso":
-        pub = node.create_publisher(tp.JointState, tp.ESTIMATE.name, q)
+        pub = node.create_publisher(tp.JointState, tp.ESTIMATE.name, pq)
 
         def on_meas(m):
             pub.publish(tp.encode(tp.ESTIMATE, (m.position[0], 0.0, 0.0, 0.0, 0.0),
                                   tp.stamp_to_ns(m.header.stamp)))
         node.create_subscription(tp.JointState, tp.MEASUREMENT.name, on_meas, q)
     elif role == "controller":
-        cmd = node.create_publisher(tp.JointState, tp.VALVE_COMMAND.name, q)
-        diag = node.create_publisher(tp.JointState, tp.CONTROLLER_DIAGNOSTICS.name, q)
+        cmd = node.create_publisher(tp.JointState, tp.VALVE_COMMAND.name, pq)
+        diag = node.create_publisher(tp.JointState, tp.CONTROLLER_DIAGNOSTICS.name, pq)
         labels = [f for f, _ in tp.DIAGNOSTIC_FIELDS["bsmc"]]
 
         def on_est(m):
@@ -68,13 +68,13 @@ def role_main(role: str, namespace: str, ticks: int, out: str | None) -> int:
             diag.publish(tp.encode(tp.CONTROLLER_DIAGNOSTICS, (0, 0, 0, 0, 1.0, 0), s, fields=labels))
         node.create_subscription(tp.JointState, tp.ESTIMATE.name, on_est, q)
     elif role == "reference":
-        pub = node.create_publisher(tp.JointState, tp.REFERENCE.name, q)
+        pub = node.create_publisher(tp.JointState, tp.REFERENCE.name, pq)
         node.create_timer(0.005, lambda: pub.publish(
             tp.encode(tp.REFERENCE, (0.1, 0.0, 0.0, 0.0), time.time_ns())))
     elif role == "plant":
-        meas = node.create_publisher(tp.JointState, tp.MEASUREMENT.name, q)
-        truth = node.create_publisher(tp.JointState, tp.TRUTH.name, q)
-        timing = node.create_publisher(tp.JointState, tp.TIMING.name, q)
+        meas = node.create_publisher(tp.JointState, tp.MEASUREMENT.name, pq)
+        truth = node.create_publisher(tp.JointState, tp.TRUTH.name, pq)
+        timing = node.create_publisher(tp.JointState, tp.TIMING.name, pq)
         sent: dict[int, float] = {}
         stamps: list[int] = []
         lat: list[float] = []

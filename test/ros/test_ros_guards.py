@@ -59,7 +59,8 @@ class Rogue:
         from rclpy.node import Node
 
         self.node = Node("rogue", context=ctx)
-        self.pubs = {t.name: self.node.create_publisher(t.msg_type, t.name, tp.CONTROL_QOS)
+        # the contract's publisher profile: the harness monitor's readers (transient local) match it
+        self.pubs = {t.name: self.node.create_publisher(t.msg_type, t.name, tp.PUBLISHER_QOS)
                      for t in (tp.MEASUREMENT, tp.ESTIMATE, tp.REFERENCE)}
         self.stamps: list[int] = []
         self.node.create_subscription(tp.MEASUREMENT.msg_type, tp.MEASUREMENT.name,
