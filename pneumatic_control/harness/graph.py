@@ -231,7 +231,7 @@ def run_graph(case: str, controller: str, *, duration: float, seed: int = 0, pre
         nodes = {n: p for n, p in procs.items() if n != "recorder"}
         exits = stop_processes(nodes, grace)
         if "recorder" in procs:
-            exits.update(stop_processes({"recorder": procs["recorder"]}, 15.0))
+            exits.update(_stop_recorder(procs["recorder"], 15.0))
         failed = False
     finally:
         if failed:
@@ -346,6 +346,23 @@ def _start_recorder(plan: _Plan, record_dir: str | Path, force: bool, logs: Path
     cmd += [a for k, v in meta.items() for a in ("--meta", f"{k}={v}")]
     cmd += ["--force"] if force else []
     return _spawn(cmd, plan.env, logs / "recorder.log", files)
+
+
+def _stop_recorder(proc: subprocess.Popen, grace: float) -> dict[str, tuple[int | None, float, str]]:
+    """SIGINT the recorder; if it is still running after ``grace`` s, SIGUSR1 first (its
+    faulthandler writes every thread's stack to its log: where it hangs), then SIGTERM/SIGKILL."""
+    import signal
+
+    t0 = time.monotonic()
+    proc.send_signal(signal.SIGINT)
+    try:
+        proc.wait(timeout=grace)
+        return {"recorder": (proc.returncode, time.monotonic() - t0, "SIGINT")}
+    except subprocess.TimeoutExpired:
+        proc.send_signal(signal.SIGUSR1)
+        time.sleep(0.5)
+    rc, t, sig = stop_processes({"recorder": proc}, 0.0)["recorder"]
+    return {"recorder": (rc, time.monotonic() - t0, "SIGTERM" if sig == "SIGINT" else sig)}
 
 
 def _check_alive(procs: Mapping[str, subprocess.Popen], logs: Path, stage: str,
