@@ -4,9 +4,9 @@ rosbag2_bagfile_information:
   relative_file_paths:
   - case1_pid_10s_0.mcap
   duration:
-    nanoseconds: 9996731209
+    nanoseconds: 9995146891
   starting_time:
-    nanoseconds_since_epoch: 1797149447934917174
+    nanoseconds_since_epoch: 1797153950351274889
   message_count: 14000
   topics_with_message_count:
   - topic_metadata:
@@ -15,9 +15,9 @@ rosbag2_bagfile_information:
       serialization_format: cdr
       offered_qos_profiles:
       - history: keep_last
-        depth: 100
+        depth: 10000
         reliability: reliable
-        durability: volatile
+        durability: transient_local
         deadline:
           sec: 0
           nsec: 25000000
@@ -37,9 +37,9 @@ rosbag2_bagfile_information:
       serialization_format: cdr
       offered_qos_profiles:
       - history: keep_last
-        depth: 100
+        depth: 10000
         reliability: reliable
-        durability: volatile
+        durability: transient_local
         deadline:
           sec: 0
           nsec: 25000000
@@ -59,9 +59,9 @@ rosbag2_bagfile_information:
       serialization_format: cdr
       offered_qos_profiles:
       - history: keep_last
-        depth: 100
+        depth: 10000
         reliability: reliable
-        durability: volatile
+        durability: transient_local
         deadline:
           sec: 0
           nsec: 25000000
@@ -81,9 +81,9 @@ rosbag2_bagfile_information:
       serialization_format: cdr
       offered_qos_profiles:
       - history: keep_last
-        depth: 100
+        depth: 10000
         reliability: reliable
-        durability: volatile
+        durability: transient_local
         deadline:
           sec: 0
           nsec: 25000000
@@ -103,9 +103,9 @@ rosbag2_bagfile_information:
       serialization_format: cdr
       offered_qos_profiles:
       - history: keep_last
-        depth: 100
+        depth: 10000
         reliability: reliable
-        durability: volatile
+        durability: transient_local
         deadline:
           sec: 0
           nsec: 25000000
@@ -125,9 +125,9 @@ rosbag2_bagfile_information:
       serialization_format: cdr
       offered_qos_profiles:
       - history: keep_last
-        depth: 100
+        depth: 10000
         reliability: reliable
-        durability: volatile
+        durability: transient_local
         deadline:
           sec: 0
           nsec: 25000000
@@ -147,9 +147,9 @@ rosbag2_bagfile_information:
       serialization_format: cdr
       offered_qos_profiles:
       - history: keep_last
-        depth: 100
+        depth: 10000
         reliability: reliable
-        durability: volatile
+        durability: transient_local
         deadline:
           sec: 0
           nsec: 25000000
@@ -168,9 +168,9 @@ rosbag2_bagfile_information:
   files:
   - path: case1_pid_10s_0.mcap
     starting_time:
-      nanoseconds_since_epoch: 1797149447934917174
+      nanoseconds_since_epoch: 1797153950351274889
     duration:
-      nanoseconds: 9996731209
+      nanoseconds: 9995146891
     message_count: 14000
   custom_data:
     pneumatic_control.namespace: /
