@@ -20,7 +20,11 @@ clears the matcher, of the reference stream its buffer. After a stall (a backlog
 complete in one wake-up of the loop) the samples more than ``stale_after`` periods older than the
 newest are not answered but counted as ``backlog``; a sample more than ``resume_after`` periods
 after the previous answered one resumes the controller (PID: integrator kept, derivative
-restarted, nominal ``dt``: nothing integrated over the gap). Health on ``/diagnostics`` (``inputs``, ``control``).
+restarted, nominal ``dt``: nothing integrated over the gap), and if the piston is then more than
+1 mm from the reference (it stood still while the reference moved on, or a restarted node starts
+far from it) the controller is given a reference that blends from the measured position into the
+live one over ``resume_blend`` s (:mod:`pneumatic_control.core.resume`): no catch-up at full
+valve. Health on ``/diagnostics`` (``inputs``, ``control``).
 """
 from __future__ import annotations
 
@@ -32,6 +36,7 @@ from pneumatic_control.core.controllers import (
     CONTROLLER_NAMES, GAIN_UNITS, PRESETS, make_controller, resolve_gains)
 from pneumatic_control.errors import UsageError
 from pneumatic_control.core.model_file import MODEL_FILE_HELP, design_model
+from pneumatic_control.core.resume import ResumeBlend
 from pneumatic_control.nodes import diagnostics as dg
 from pneumatic_control.nodes.guard import RESTART, DropLog, GuardedInput, StampGate
 from pneumatic_control.nodes.matching import Ready, SampleMatcher
@@ -66,6 +71,9 @@ class ControllerNode(Node):
                       "forward rather than wait"),
             ParamSpec("resume_after", 3, "a sample more than this many periods after the previous "
                       "answered one resumes the controller (no integration over the gap)", 1, 1000),
+            ParamSpec("resume_blend", 0.7, "s over which the reference is blended from the measured "
+                      "position into the live one after a resume more than 1 mm off it (0 = off)",
+                      0.0, 10.0),
             ParamSpec("stale_after", 20, "samples of a backlog more than this many periods older "
                       "than its newest are not answered (20 = 0.1 s, the plant's command_timeout)",
                       0, 100000)])
@@ -84,6 +92,7 @@ class ControllerNode(Node):
         self.dt = 1.0 / p["rate_hz"]
         self.period_ns = int(round(1e9 / p["rate_hz"]))
         self.resume_ns = p["resume_after"] * self.period_ns
+        self.blend = ResumeBlend(duration=p["resume_blend"])
         self.stale_ns = p["stale_after"] * self.period_ns
         self.inactive_parameters = [f"{c}.{g}" for c, table in PRESETS.items() if c != self.name_
                                     for g in next(iter(table.values()))]
@@ -170,11 +179,13 @@ class ControllerNode(Node):
         if gap is None or gap > self.resume_ns or gap <= 0:  # start, or after an outage
             self.ctl.resume()
             self.resumes += gap is not None
+            self.blend.start(r.stamp_ns * 1e-9, r.measurement.position, r.reference)
             dt = self.dt
         else:
             dt = gap / 1e9  # (as the offline loop computes it: lockstep runs equal it exactly)
         try:
-            out = self.ctl.step(r.reference, r.measurement, r.estimate, dt)
+            out = self.ctl.step(self.blend.apply(r.stamp_ns * 1e-9, r.reference), r.measurement,
+                                r.estimate, dt)
         except ValueError as exc:  # non-finite input (the guards make this unlikely)
             self.failed += 1
             self.drops.note("failed", f"sample not answered: {exc}")
@@ -203,6 +214,7 @@ class ControllerNode(Node):
         st.add("command (V)", self.last_voltage)
         st.add("backlog dropped", self.backlog)
         st.add("resumed after a gap", self.resumes)
+        st.add("resume blends", self.blend.blends)
         st.add("reference extrapolated", self.matcher.extrapolated)
         st.add("waiting for inputs", self.matcher.waiting)
         st.add("failed", self.failed)
@@ -211,7 +223,7 @@ class ControllerNode(Node):
         m = self.matcher
         d = self.drops
         return (f"{self.name_}: {m.answered - self.backlog} samples answered, {self.backlog} backlog "
-                f"dropped, {self.resumes} resumes, reference extrapolated for {m.extrapolated}, "
+                f"dropped, {self.resumes} resumes ({self.blend.blends} blended), reference extrapolated for {m.extrapolated}, "
                 f"{m.waited} waited for a reference, {m.skipped} skipped, {m.stale} stale inputs, "
                 f"{self.failed} failed, {d.describe('inputs dropped')}")
 

@@ -1,0 +1,81 @@
+"""Re-entry to the reference after an outage (bumpless restart, issue 7 point 5).
+
+While a controller is stopped, killed or starved, the valve is at 0 V (the plant's watchdog) and
+the piston stays where it was, but the reference moves on: case 1 moves 130-190 mm in a 1 s
+outage. A controller that resumes on the live reference sees that whole error at once; the PID
+then drives the valve to its limit and its catch-up overshoots into the end stop (measured: the
+-250 mm stop at 1.6 m/s).
+
+:class:`ResumeBlend` gives the controller, for ``duration`` s after the resume, the reference
+
+    r_b(t) = r(t) + d (1 - S(x)),   x = (t - t_r) / duration,   d = y(t_r) - r(t_r),
+
+with S the septic smoothstep of :mod:`pneumatic_control.core.trajectories` (and its derivatives,
+which the BSMC uses: r_b' = r' - d S'(x) / duration, and so on). At the resume r_b equals the
+measured position, so the error starts at 0; after ``duration`` it is the reference itself. The
+peak speed the blend adds is ``2.1875 |d| / duration`` (S' peaks at 35/16).
+
+A blend starts only if ``|d|`` exceeds ``min_offset``: at the start of a nominal run (the piston at
+the reference) nothing changes, so a lockstep graph run still equals the offline loop exactly.
+"""
+from __future__ import annotations
+
+import math
+
+from pneumatic_control.core.trajectories import smoothstep
+from pneumatic_msgs_py.samples import Reference
+
+
+class ResumeBlend:
+    """Blends from the measured position into the reference after a resume (module docstring).
+
+    Args:
+        duration: s over which the offset decays to 0 (0 = never blend).
+        min_offset: |measured - reference| at the resume below which no blend starts, m.
+    """
+
+    def __init__(self, *, duration: float = 0.7, min_offset: float = 0.001) -> None:
+        if not (math.isfinite(duration) and duration >= 0.0):
+            raise ValueError(f"blend duration must be finite and >= 0 s, got {duration}")
+        if not (math.isfinite(min_offset) and min_offset >= 0.0):
+            raise ValueError(f"blend min_offset must be finite and >= 0 m, got {min_offset}")
+        self.duration = float(duration)
+        self.min_offset = float(min_offset)
+        self.blends = 0  #: blends started
+        self.reset()
+
+    def reset(self) -> None:
+        """No blend in progress."""
+        self._t0: float | None = None
+        self._offset = 0.0
+
+    @property
+    def active(self) -> bool:
+        return self._t0 is not None
+
+    def start(self, t: float, position: float, ref: Reference) -> bool:
+        """At a resume (time ``t``, s; measured ``position``, m): start a blend if the piston is
+        more than ``min_offset`` from ``ref``; returns whether one started."""
+        offset = float(position) - float(ref.position)
+        if not (math.isfinite(t) and math.isfinite(offset)):
+            raise ValueError(f"resume time and offset must be finite, got t={t}, offset={offset}")
+        self.reset()
+        if self.duration <= 0.0 or abs(offset) <= self.min_offset:
+            return False
+        self._t0, self._offset = float(t), offset
+        self.blends += 1
+        return True
+
+    def apply(self, t: float, ref: Reference) -> Reference:
+        """The reference to control to at time ``t`` (s): ``ref`` itself when no blend runs."""
+        if self._t0 is None:
+            return ref
+        T = self.duration
+        x = (float(t) - self._t0) / T
+        if x >= 1.0:
+            self.reset()
+            return ref
+        s0, s1, s2, s3 = smoothstep(x)
+        d = self._offset
+        return Reference(ref.position + d * (1.0 - s0), ref.velocity - d * s1 / T,
+                         ref.acceleration - d * s2 / T ** 2, ref.jerk - d * s3 / T ** 3)
