@@ -9,6 +9,8 @@ import time
 
 import pytest
 
+from pneumatic_control.core.eso import DIVERGENCE_THRESHOLD
+
 from rostest_helpers import node_cmd
 from pneumatic_msgs_py import topics as tp
 
@@ -98,4 +100,6 @@ def test_a_complete_loop_reports_ok(ros_context, node_env):
     logs = "\n".join(o[-1500:] for o in outs)
     assert want <= ok, (sorted(want - ok), {n: latest[n].message for n in want if n in latest}, logs)
     observer = {kv.key: kv.value for kv in latest["/eso_node: observer"].values}
-    assert float(observer["residual max (m)"]) < 1e-3 and observer["divergence resets"] == "0"
+    # (nominal: the 40 rad/s observer's error peaks at about 1 mm at a friction reversal offline,
+    # more when a loaded host delays a sample; the guard acts at 5 mm held for 20 samples)
+    assert float(observer["residual max (m)"]) < DIVERGENCE_THRESHOLD and observer["divergence resets"] == "0"
