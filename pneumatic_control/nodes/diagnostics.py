@@ -130,7 +130,8 @@ class InputMonitor:
         self.last = self.clock()
 
     def on_deadline(self, info: Any = None) -> None:
-        self.deadline_missed += 1
+        # (the status accumulates until taken: the HotLoop polls events every 0.1 s)
+        self.deadline_missed += max(1, int(getattr(info, "total_count_change", 1)))
 
     def on_liveliness(self, info: Any) -> None:
         lost = int(getattr(info, "not_alive_count_change", 0))

@@ -12,12 +12,14 @@ other timers and the rest of the node are spun by a ``SingleThreadedExecutor`` i
 thread, as usual (so ``ros2 param set`` and the on-set callbacks work unchanged).
 
 The QoS events (deadline, liveliness, incompatible QoS) of the hot subscriptions, and of the
-publishers created with ``callback_group=`` a :class:`HotGroup`, stay in that group and are served
-here too, in the same wait set. Left to the executor they cost far more than the messages:
-rmw_fastrtps wakes every wait set attached to a subscription or publisher when a message arrives
-or is written, so an executor waiting on their events alone wakes up, finds nothing and rebuilds
-its wait set for every message (measured: the observer process went from 0.45 to 2.5 ms of CPU
-per sample in a lockstep run, most of it in the executor thread).
+publishers created with ``callback_group=`` a :class:`HotGroup`, stay in that group and are
+polled here, every ``event_period`` s, in a wait set of their own (an event's status accumulates
+until it is taken). Left to the executor they cost far more than the messages: rmw_fastrtps wakes
+every wait set attached to a subscription or publisher when a message arrives or is written, so
+an executor waiting on their events alone wakes up, finds nothing and rebuilds its wait set for
+every message (measured: the observer process went from 0.45 to 2.5 ms of CPU per sample in a
+lockstep run, most of it in the executor thread); in the loop's own wait set, the composed graph's
+36 events doubled the cost of every wait.
 
 On ``use_sim_time`` rclpy's TimeSource subscribes the node to ``/clock`` in its default group;
 the loop moves that subscription (and its events) into a hot group and serves it too, for the
@@ -28,6 +30,7 @@ Used by :func:`pneumatic_control.nodes.params.run_node` when the node has hot en
 from __future__ import annotations
 
 import threading
+import time
 from typing import Any, Sequence
 
 from rclpy.callback_groups import CallbackGroup
@@ -83,9 +86,11 @@ class HotLoop:
             set, one thread for all of them); their other entities are left to an executor.
         timeout_sec: the longest wait before entities are looked up again, s (new hot timers or
             subscriptions are picked up within it).
+        event_period: s between two polls of the QoS events.
     """
 
-    def __init__(self, node: Any | Sequence[Any], *, timeout_sec: float = 0.1) -> None:
+    def __init__(self, node: Any | Sequence[Any], *, timeout_sec: float = 0.1,
+                 event_period: float = 0.1) -> None:
         self.nodes = list(node) if isinstance(node, (list, tuple)) else [node]
         if not self.nodes or any(n.context is not self.nodes[0].context for n in self.nodes):
             raise ValueError("HotLoop needs at least one node, all in one context")
@@ -95,6 +100,8 @@ class HotLoop:
         self._sigint = SignalHandlerGuardCondition(context=self.context)
         self.context.on_shutdown(self.wake)
         self._stop = threading.Event()
+        self.event_period_ns = int(event_period * 1e9)
+        self._events_ws: tuple[int, Any] | None = None
         self._entities()  # /clock out of the executor's group now (before it starts, in run_node)
 
     def wake(self) -> None:
@@ -107,6 +114,12 @@ class HotLoop:
     def stop(self) -> None:
         self._stop.set()
         self.wake()
+
+    def _signature(self) -> tuple[int, ...]:
+        """Changes when a node gains or loses a subscription, timer or waitable (cheap: rclpy's
+        own lists; a timer destroyed and another created in one callback changes it too)."""
+        return tuple(id(e) for n in self.nodes
+                     for attr in ("_subscriptions", "_timers", "_Node__waitables") for e in getattr(n, attr, ()))
 
     def _entities(self) -> tuple[list, list, list]:
         subs, timers, events = [], [], []
@@ -126,8 +139,15 @@ class HotLoop:
                        and isinstance(w.callback_group, HotGroup) and w.callback_group is not _CLOCK_GROUP]
         return subs, timers, events
 
-    @staticmethod
-    def _serve_events(events: list, ws: Any) -> None:
+    def _poll_events(self, events: list) -> None:
+        """Take and dispatch the QoS events that are pending (a wait set of their own, no wait)."""
+        if self._events_ws is None or self._events_ws[0] != len(events):
+            self._events_ws = (len(events), _rclpy.WaitSet(0, 0, 0, 0, 0, len(events), self.context.handle))
+        ws = self._events_ws[1]
+        ws.clear_entities()
+        for h in events:
+            h.add_to_wait_set(ws)
+        ws.wait(0)
         for h in events:
             try:
                 if h.is_ready(ws):
@@ -141,18 +161,26 @@ class HotLoop:
         """Run until the context shuts down or :meth:`stop` (SIGINT stops it via rclpy's handler)."""
         ws = None
         size = None
+        last_events = 0
+        ents, sig, refreshed = None, None, 0
         while self.context.ok() and not self._stop.is_set():
-            subs, timers, events = self._entities()  # a callback may have added or destroyed some
-            if ws is None or (len(subs), len(timers), len(events)) != size:
-                size = (len(subs), len(timers), len(events))
-                ws = _rclpy.WaitSet(len(subs), 2, len(timers), 0, 0, len(events), self.context.handle)
+            now = time.monotonic_ns()
+            if ents is None or self._signature() != sig or now - refreshed > self.timeout_ns:
+                sig, refreshed = self._signature(), now  # a callback may have added or destroyed some
+                ents = self._entities()
+            subs, timers, events = ents
+            if ws is None or (len(subs), len(timers)) != size:
+                size = (len(subs), len(timers))
+                ws = _rclpy.WaitSet(len(subs), 2, len(timers), 0, 0, 0, self.context.handle)
             ws.clear_entities()
-            for s in subs:
-                ws.add_subscription(s.handle)
-            for t in timers:
-                ws.add_timer(t.handle)
-            for h in events:
-                h.add_to_wait_set(ws)
+            try:
+                for s in subs:
+                    ws.add_subscription(s.handle)
+                for t in timers:
+                    ws.add_timer(t.handle)
+            except (InvalidHandle, _rclpy.RCLError):  # destroyed since the entities were looked up
+                ents = None
+                continue
             ws.add_guard_condition(self._wake.handle)
             ws.add_guard_condition(self._sigint.handle)
             ws.wait(self.timeout_ns)
@@ -192,8 +220,9 @@ class HotLoop:
                         except (InvalidHandle, RuntimeError):  # cancelled or destroyed meanwhile
                             continue
                         t.callback()
-            if events:
-                self._serve_events(events, ws)
+            if events and now - last_events >= self.event_period_ns:
+                last_events = now
+                self._poll_events(events)
 
     def close(self) -> None:
         for gc in (self._sigint, self._wake):
