@@ -212,15 +212,24 @@ def test_eso_class_is_the_kernel_with_the_previous_samples_model_terms():
     eso.reset(m0)
     z = np.array([0.01, 0.0, 0.0, 0.0])
     for m in (Measurement(0.0102, 4.2e5, 3.2e5, 2.5), Measurement(0.0104, 4.4e5, 3.1e5, -1.5),
-              Measurement(0.0105, 4.5e5, 3.0e5, -0.25), Measurement(0.0105, 4.5e5, 3.0e5, 0.0)):
+              Measurement(0.0105, 4.5e5, 3.0e5, -0.25), Measurement(0.0105, 4.5e5, 3.0e5, 0.0),
+              Measurement(0.0106, 4.5e5, 3.0e5, 0.5)):  # a small positive voltage: R3 of u >= 0
         est = eso.update(m, T)
         r1, r2, bu = input_term(model.array, m0.position, m0.pressure_1, m0.pressure_2, m.applied_voltage)
         _, _, r3p, r3n = model.r_terms(m0.position, m0.pressure_1, m0.pressure_2)
         assert bu == (r3p if m.applied_voltage >= 0 else r3n) * m.applied_voltage
         assert r3p != r3n  # the branch matters: R3 of u >= 0 (Eq. 8) or of u < 0 (Eq. 9)
-        eso_update(z, m.position, bu, r1, r2, discrete_gains(80.0, T), T, PREDICTION_SUBSTEPS)
+        eso_update(z, m.position, bu, r1, r2, discrete_gains(80.0, T), T, 4)  # 4 RK4 sub-steps, as designed
         np.testing.assert_array_equal(est[:4], z)
         m0 = m
+    assert PREDICTION_SUBSTEPS == 4
+
+
+def test_default_bandwidth_is_table_2s():
+    """Table 2's q = (4e2, 6e4, 4e6, 1e8) is w = 100 rad/s: the default observer."""
+    eso = ESO(DesignModel.from_plant(get_scenario("1").plant))
+    assert eso.bandwidth == 100.0 and eso.dt == T
+    np.testing.assert_array_equal(eso.L, discrete_gains(100.0, T))
 
 
 # --- inputs and the small formulas (mutation testing found these unpinned) ------------------------
@@ -308,6 +317,8 @@ def test_divergence_guard_defaults():
     guard = DivergenceGuard()
     assert (guard.threshold, guard.samples, guard.episodes, guard.over) == (0.005, 20, 0, 0)
     assert (DIVERGENCE_THRESHOLD, DIVERGENCE_SAMPLES, DivergenceGuard.IMMEDIATE_FACTOR) == (0.005, 20, 10.0)
+    with pytest.raises(TypeError):
+        DivergenceGuard(0.005, 20)  # keyword-only options
 
 
 @pytest.mark.parametrize("kwargs, match", [
