@@ -119,7 +119,7 @@ class Rogue:
         self.newest = None
         self.mode: str | None = None
         self.sent = 0
-        self.pub = self.node.create_publisher(tp.VALVE_COMMAND.msg_type, tp.VALVE_COMMAND.name, tp.CONTROL_QOS)
+        self.pub = self.node.create_publisher(tp.VALVE_COMMAND.msg_type, tp.VALVE_COMMAND.name, tp.PUBLISHER_QOS)  # (the contract publisher profile: the recorder sees it too)
         self.node.create_subscription(tp.MEASUREMENT.msg_type, tp.MEASUREMENT.name, self._on_meas, tp.CONTROL_QOS)
         self.ex = SingleThreadedExecutor(context=self.ctx)
         self.ex.add_node(self.node)

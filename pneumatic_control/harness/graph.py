@@ -402,11 +402,12 @@ def _wait_connected(monitor: Monitor, plan: _Plan, procs: Mapping[str, subproces
 
 def _wait_finished(monitor: Monitor, plan: _Plan, procs: Mapping[str, subprocess.Popen], logs: Path,
                    during: Callable[[], None] | None = None, expected: set[str] | None = None) -> None:
-    """Every measurement (plant time, with a generous allowance for a loaded machine), then the
-    answers to the last samples; what has not come after 2 s quiet never will."""
+    """Every sample of the plant (its ``plant/truth``, published also while an injected encoder
+    dropout withholds the measurement; plant time, with a generous allowance for a loaded
+    machine), then the answers to the last samples; what has not come after 2 s quiet never will."""
     n = plan.n_samples
     deadline = time.monotonic() + 2.0 * plan.duration + 30.0
-    while monitor.count(tp.MEASUREMENT.name) < n:
+    while max(monitor.count(tp.MEASUREMENT.name), monitor.count(tp.TRUTH.name)) < n:
         if during is not None:
             during()
         _check_alive(procs, logs, "during the run", expected or set())
