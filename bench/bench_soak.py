@@ -4,8 +4,10 @@ not drift.
     make soak                                   # 600 s (10 min), case 1, BSMC
     .venv/bin/python bench/bench_soak.py --duration 60    # a 1-minute check
 
-Prints the machine, the command, and for the run: each node's resident memory (VmRSS) at the
-first sample and at the end, the growth (goal < 10 MB per node); the command latency p50 of each
+Prints the machine, the command, and for the run: each node's resident memory (VmRSS) after the
+start-up, once the publishers' bounded history is full (their last 10000 samples, 50 s at
+200 Hz: the first minute's growth) and at the end, and the growth from then on (goal < 10 MB
+per node: a leak keeps growing, a full history does not); the command latency p50 of each
 minute (or tenth of the run) and the drift of the last window against the first (goal < 10 %);
 lost commands and missing samples (goal 0); with the bare ``time.sleep`` loop's lateness over the
 same run beside them (bench_loop.sleep_baseline), since this VM stalls every process now and
@@ -28,6 +30,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from bench_loop import machine, sleep_baseline  # noqa: E402
 from pneumatic_control.harness import run_graph  # noqa: E402
+from pneumatic_msgs_py import topics as tp  # noqa: E402
+from pneumatic_msgs_py.topics import PUBLISHER_DEPTH  # noqa: E402
 from pneumatic_control.harness.graph import NODE_MODULES  # noqa: E402
 
 RSS_GOAL_MB, DRIFT_GOAL = 10.0, 0.10
@@ -111,15 +115,21 @@ def main(argv: list[str] | None = None) -> int:
     print(f"run: case {a.case}, {a.controller}, {a.duration:g} s of plant time, {time.monotonic() - t0:.0f} s wall, "
           f"clean stop {res.clean_stop}")
     ok = True
-    print(f"{'node':16s} {'RSS first (MB)':>15s} {'RSS end (MB)':>13s} {'growth (MB)':>12s}")
+    # The 200 Hz publishers keep their last PUBLISHER_DEPTH samples (transient local, 50 s at
+    # 200 Hz): that history fills during the first minute and is bounded. Growth is measured from
+    # then on (a leak keeps growing after it); the first column is the start-up, for comparison.
+    full_s = PUBLISHER_DEPTH / tp.RATE_HZ + 10.0
+    print(f"{'node':16s} {'RSS first (MB)':>15s} {f'RSS at {full_s:g} s':>14s} {'RSS end (MB)':>13s} "
+          f"{'growth after (MB)':>18s}")
     for name, rows in sorted(sampler.samples.items()):
         rows = [r for r in rows if np.isfinite(r[1])]
         if len(rows) < 2:
             continue
-        skip = rows[min(len(rows) - 1, 2):]  # after the start-up (imports, first compilations)
-        growth = skip[-1][1] - skip[0][1]
+        first = rows[min(len(rows) - 1, 2)]  # after the start-up (imports, first compilations)
+        full = next((r for r in rows if r[0] >= full_s), rows[-1])
+        growth = rows[-1][1] - full[1]
         ok &= growth < RSS_GOAL_MB
-        print(f"{name:16s} {skip[0][1]:15.1f} {skip[-1][1]:13.1f} {growth:12.2f}")
+        print(f"{name:16s} {first[1]:15.1f} {full[1]:14.1f} {rows[-1][1]:13.1f} {growth:18.2f}")
     windows = max(2, min(10, int(round(a.duration / 60.0))))
     p50 = _latency_windows(res, windows)
     drift = (p50[-1] - p50[0]) / p50[0] if p50[0] > 0 else float("nan")
