@@ -8,7 +8,8 @@ Prints the machine, the command, and for the run: each node's resident memory (V
 start-up, once the publishers' bounded history is full (their last 10000 samples, 50 s at
 200 Hz: the first minute's growth) and at the end, and the growth from then on (goal < 10 MB
 per node: a leak keeps growing, a full history does not); the command latency p50 of each
-minute (or tenth of the run) and the drift of the last window against the first (goal < 10 %);
+minute (or tenth of the run) and their drift: the trend of a line fit through the windows after the
+first (goal < 10 %; the last against the first is printed too);
 lost commands and missing samples (goal 0); with the bare ``time.sleep`` loop's lateness over the
 same run beside them (bench_loop.sleep_baseline), since this VM stalls every process now and
 then. A bench, not a test: it prints figures and a verdict, exit status 0 either way (2 for bad
@@ -91,6 +92,21 @@ def _latency_windows(res, windows: int) -> list[float]:
     return [float(1e3 * np.nanmedian(p)) if np.isfinite(p).any() else float("nan") for p in parts]
 
 
+def latency_drift(p50: list[float]) -> tuple[float, float]:
+    """(trend, last vs first) of the per-window p50 latencies, as fractions. The trend is the
+    least-squares line through the windows after the first (the first holds the start-up:
+    discovery, first compilations), its change from the first of them to the last, over their
+    mean: a drift moves every window, one window the VM stalled more moves the line little (the
+    per-minute medians of a 10-minute run spread over 1.29-2.10 ms with no trend)."""
+    v = np.asarray(p50, dtype=float)
+    last_first = (v[-1] - v[0]) / v[0] if v[0] > 0 else float("nan")
+    rest = v[1:] if len(v) > 2 else v
+    if len(rest) < 2 or not np.isfinite(rest).all() or rest.mean() <= 0:
+        return float("nan"), last_first
+    slope = np.polyfit(np.arange(len(rest)), rest, 1)[0]
+    return float(slope * (len(rest) - 1) / rest.mean()), float(last_first)
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], prog="bench_soak.py")
     ap.add_argument("--duration", type=float, default=600.0, help="s of plant time (default 600)")
@@ -132,10 +148,11 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{name:16s} {first[1]:15.1f} {full[1]:14.1f} {rows[-1][1]:13.1f} {growth:18.2f}")
     windows = max(2, min(10, int(round(a.duration / 60.0))))
     p50 = _latency_windows(res, windows)
-    drift = (p50[-1] - p50[0]) / p50[0] if p50[0] > 0 else float("nan")
+    drift, last_first = latency_drift(p50)
     ok &= abs(drift) < DRIFT_GOAL
     print(f"latency p50 per {a.duration / windows:g} s window (ms): " + ", ".join(f"{v:.3f}" for v in p50))
-    print(f"latency p50 drift, last vs first window: {100 * drift:+.1f} % (goal < {100 * DRIFT_GOAL:g} %)")
+    print(f"latency p50 drift: trend over the windows after the first {100 * drift:+.1f} % of their mean "
+          f"(goal < {100 * DRIFT_GOAL:g} %); last vs first window {100 * last_first:+.1f} %")
     lost, missing = res.timing.get("lost_commands", float("nan")), res.timing.get("missing_samples", float("nan"))
     ok &= lost == 0 and missing == 0
     print(f"lost commands: {lost:g}, missing samples: {missing:g}, late fraction {res.timing['late_fraction']:.4f}, "

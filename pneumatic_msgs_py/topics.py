@@ -36,9 +36,9 @@ from pneumatic_msgs_py.samples import (
 RATE_HZ = 200.0
 
 #: QoS of every 200 Hz topic: reliable (the recorder must lose nothing), keep last 100, volatile on
-#: the nodes' subscriptions; the *publishers* offer transient local with a deep history
-#: (:data:`PUBLISHER_QOS`).
-#: Reliable on both ends: a best-effort publisher would never match a reliable subscriber. The
+#: the nodes' subscriptions (best effort on a real-time clock: :func:`subscription_qos`); the
+#: *publishers* offer transient local with a deep history (:data:`PUBLISHER_QOS`).
+#: Reliable publishers: a best-effort publisher would never match a reliable subscriber. The
 #: depth (0.5 s at 200 Hz) lets a node whose thread stalls (a loaded or virtual machine: stalls of
 #: 50-150 ms are seen on the development VM) work through the backlog instead of losing samples;
 #: with 10, such a stall dropped measurements and restarted the observer. The nodes' subscriptions
@@ -99,6 +99,28 @@ def publisher_qos(*, depth: int = PUBLISHER_DEPTH) -> QoSProfile:
     q = control_qos(depth=depth)
     q.durability = DurabilityPolicy.TRANSIENT_LOCAL
     return q
+
+
+def subscription_qos(*, real_time: bool) -> QoSProfile:
+    """What a node's subscription to a 200 Hz topic requests: :data:`CONTROL_QOS` in lockstep
+    (simulated time: the loop waits for every sample, none may be lost), and the same *best effort*
+    on a real-time clock (``real_time``), where the newest sample is the one that counts.
+
+    Why not reliable in real time: a reliable reader gets its samples in order, so a node whose
+    process was stopped (SIGSTOP, a stalled VM) gets nothing new until the writer has repaired
+    every sample it missed from its history (:data:`PUBLISHER_DEPTH` deep). Measured with a 1 s
+    SIGSTOP of the controller (``test/ros/test_ros_bumpless.py``): the valve got its first fresh
+    command about 1 s after SIGCONT (sample 796 of a stop at 400-600), against 2 samples with a
+    100-sample writer history. A best-effort reader takes what reaches it at once; on one host
+    (and over a veth link) a sample is lost only when the stopped process's socket buffer fills,
+    and the nodes count a lost sample as a gap (:class:`~pneumatic_control.nodes.guard.StampGate`).
+    A best-effort reader matches a reliable writer; the recorder and the monitor stay reliable
+    (:func:`listener_qos`)."""
+    if real_time:
+        q = control_qos(depth=CONTROL_QOS.depth)
+        q.reliability = ReliabilityPolicy.BEST_EFFORT
+        return q
+    return CONTROL_QOS
 
 
 def listener_qos(*, depth: int) -> QoSProfile:
@@ -287,9 +309,10 @@ def markdown_table() -> str:
         else:
             f = ", ".join(f"{n} ({u})" for n, u in zip(t.fields, t.units))
         rows.append(f"| `{t.name}` | `{t.type_name}` | {t.publisher} | {', '.join(t.subscribers)} "
-                    f"| {t.rate_hz:g} Hz | {f} | reliable, deadline {DEADLINE_S * 1e3:g} ms, liveliness automatic "
-                    f"{LIVELINESS_LEASE_S:g} s; publisher transient local, keep last {PUBLISHER_DEPTH}; "
-                    f"nodes' subscriptions volatile, keep last {t.qos.depth} |")
+                    f"| {t.rate_hz:g} Hz | {f} | deadline {DEADLINE_S * 1e3:g} ms, liveliness automatic "
+                    f"{LIVELINESS_LEASE_S:g} s; publisher reliable, transient local, keep last {PUBLISHER_DEPTH}; "
+                    f"nodes' subscriptions volatile, keep last {t.qos.depth}, best effort on a real-time "
+                    f"clock, reliable in lockstep; recorder reliable |")
     return head + "\n".join(rows) + "\n"
 
 

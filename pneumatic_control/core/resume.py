@@ -42,6 +42,7 @@ class ResumeBlend:
         self.duration = float(duration)
         self.min_offset = float(min_offset)
         self.blends = 0  #: blends started
+        smoothstep(0.5)  # compile the kernel now: its first call took 0.4 s, at the resume
         self.reset()
 
     def reset(self) -> None:
@@ -53,9 +54,11 @@ class ResumeBlend:
     def active(self) -> bool:
         return self._t0 is not None
 
-    def start(self, t: float, position: float, ref: Reference) -> bool:
+    def start(self, t: float, position: float, ref: Reference, *, count: bool = True) -> bool:
         """At a resume (time ``t``, s; measured ``position``, m): start a blend if the piston is
-        more than ``min_offset`` from ``ref``; returns whether one started."""
+        more than ``min_offset`` from ``ref``; returns whether one started (counted in
+        :attr:`blends` unless ``count`` is false: a blend anchored again while the valve is
+        held, :class:`ValveHold`)."""
         offset = float(position) - float(ref.position)
         if not (math.isfinite(t) and math.isfinite(offset)):
             raise ValueError(f"resume time and offset must be finite, got t={t}, offset={offset}")
@@ -63,7 +66,7 @@ class ResumeBlend:
         if self.duration <= 0.0 or abs(offset) <= self.min_offset:
             return False
         self._t0, self._offset = float(t), offset
-        self.blends += 1
+        self.blends += bool(count)
         return True
 
     def apply(self, t: float, ref: Reference) -> Reference:
@@ -79,3 +82,52 @@ class ResumeBlend:
         d = self._offset
         return Reference(ref.position + d * (1.0 - s0), ref.velocity - d * s1 / T,
                          ref.acceleration - d * s2 / T ** 2, ref.jerk - d * s3 / T ** 3)
+
+
+class ValveHold:
+    """Whether the valve applies the controller's commands, from the voltage the plant reports.
+
+    Every measurement carries the voltage the valve holds (``applied_voltage``); in its safe state
+    (watchdog tripped, emergency stop, the commands of this controller refused: a restarted
+    controller before the plant takes it as the commander) that is exactly 0 V. When ``samples``
+    measurements in a row report exactly 0 V while the controller's newest command was not 0 V,
+    the valve is *held*: the controller must not go on controlling to the live reference (its
+    error grows while the piston stands; when the valve takes its commands again it would catch
+    up at full valve). While held, :meth:`update` returns True and the caller anchors the resume
+    blend at the measured position every sample (it holds the piston where it is); the first
+    measurement with a voltage applied again ends the hold, and the blend from the last anchor
+    re-enters the reference.
+
+    Args:
+        samples: measurements in a row at 0 V that make a hold (>= 1).
+    """
+
+    def __init__(self, *, samples: int = 5) -> None:
+        if isinstance(samples, bool) or not isinstance(samples, int) or samples < 1:
+            raise ValueError(f"hold samples must be an integer >= 1, got {samples!r}")
+        self.samples = samples
+        self.holds = 0  #: holds started
+        self.held_samples = 0  #: samples answered while held
+        self.reset()
+
+    def reset(self) -> None:
+        """No hold, no count."""
+        self._zero = 0
+
+    @property
+    def held(self) -> bool:
+        return self._zero >= self.samples
+
+    def update(self, applied: float, commanded: float) -> bool:
+        """One measurement: the valve's ``applied`` voltage (V) and the controller's newest
+        ``commanded`` voltage (V; NaN before its first) before this sample's. Returns whether the
+        valve is held (this sample included)."""
+        if not math.isfinite(applied):
+            raise ValueError(f"applied voltage must be finite, got {applied}")
+        if applied == 0.0 and commanded != 0.0:
+            self._zero += 1
+            self.holds += self._zero == self.samples
+        else:
+            self._zero = 0
+        self.held_samples += self.held
+        return self.held

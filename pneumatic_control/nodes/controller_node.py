@@ -24,7 +24,11 @@ restarted, nominal ``dt``: nothing integrated over the gap), and if the piston i
 1 mm from the reference (it stood still while the reference moved on, or a restarted node starts
 far from it) the controller is given a reference that blends from the measured position into the
 live one over ``resume_blend`` s (:mod:`pneumatic_control.core.resume`): no catch-up at full
-valve. Health on ``/diagnostics`` (``inputs``, ``control``).
+valve. The same re-entry follows a *hold*: when ``hold_after`` measurements in a row report 0 V
+applied (the valve's safe state: its watchdog, an emergency stop, or this controller's commands
+refused, as a restarted one's are until the plant takes it as the commander) the controller holds
+the piston where it is (the blend anchored at the measured position every sample) and re-enters
+from there once the valve applies a voltage again. Health on ``/diagnostics`` (``inputs``, ``control``).
 """
 from __future__ import annotations
 
@@ -36,7 +40,7 @@ from pneumatic_control.core.controllers import (
     CONTROLLER_NAMES, GAIN_UNITS, PRESETS, make_controller, resolve_gains)
 from pneumatic_control.errors import UsageError
 from pneumatic_control.core.model_file import MODEL_FILE_HELP, design_model
-from pneumatic_control.core.resume import ResumeBlend
+from pneumatic_control.core.resume import ResumeBlend, ValveHold
 from pneumatic_control.nodes import diagnostics as dg
 from pneumatic_control.nodes.guard import RESTART, DropLog, GuardedInput, StampGate
 from pneumatic_control.nodes.matching import Ready, SampleMatcher
@@ -74,6 +78,9 @@ class ControllerNode(Node):
             ParamSpec("resume_blend", 0.7, "s over which the reference is blended from the measured "
                       "position into the live one after a resume more than 1 mm off it (0 = off)",
                       0.0, 10.0),
+            ParamSpec("hold_after", 5, "measurements in a row with 0 V applied (the valve's safe "
+                      "state) while the newest command was not 0 V, after which the controller "
+                      "holds the piston where it is until the valve applies a voltage again", 1, 1000),
             ParamSpec("stale_after", 20, "samples of a backlog more than this many periods older "
                       "than its newest are not answered (20 = 0.1 s, the plant's command_timeout)",
                       0, 100000)])
@@ -93,13 +100,15 @@ class ControllerNode(Node):
         self.period_ns = int(round(1e9 / p["rate_hz"]))
         self.resume_ns = p["resume_after"] * self.period_ns
         self.blend = ResumeBlend(duration=p["resume_blend"])
+        self.hold = ValveHold(samples=p["hold_after"])
         self.stale_ns = p["stale_after"] * self.period_ns
         self.inactive_parameters = [f"{c}.{g}" for c, table in PRESETS.items() if c != self.name_
                                     for g in next(iter(table.values()))]
         self.matcher = SampleMatcher(needs_estimate=self.ctl.needs_estimate,
                                      exact_reference=p["exact_reference"])
         self.drops = DropLog(self.get_logger().warning)
-        qos, hot = tp.CONTROL_QOS, HotGroup(on_drained=self._drained)  # the 200 Hz path: HotLoop
+        real_time = not self.get_parameter("use_sim_time").value  # best effort on a real-time clock
+        qos, hot = tp.subscription_qos(real_time=real_time), HotGroup(on_drained=self._drained)  # the 200 Hz path: HotLoop
         self.pub_cmd = self.create_publisher(tp.VALVE_COMMAND.msg_type, tp.VALVE_COMMAND.name, tp.PUBLISHER_QOS,
                                              callback_group=hot)
         self.pub_diag = self.create_publisher(tp.CONTROLLER_DIAGNOSTICS.msg_type,
@@ -155,6 +164,7 @@ class ControllerNode(Node):
         if got.event == RESTART:  # a new time base: nothing of the old one is worth keeping
             if inp.topic is tp.MEASUREMENT:
                 self.matcher.reset()
+                self.hold.reset()
                 self.pending.clear()
             elif inp.topic is tp.REFERENCE:
                 self.matcher.references.clear()
@@ -176,13 +186,13 @@ class ControllerNode(Node):
     def _answer(self, r: Ready) -> None:
         gap = None if self.prev_stamp is None else r.stamp_ns - self.prev_stamp
         self.prev_stamp = r.stamp_ns
-        if gap is None or gap > self.resume_ns or gap <= 0:  # start, or after an outage
+        outage = gap is None or gap > self.resume_ns or gap <= 0  # start, or after an outage
+        held = self.hold.update(r.measurement.applied_voltage, self.last_voltage)
+        if outage or held:  # (held: anchored at the measured position again every sample)
             self.ctl.resume()
-            self.resumes += gap is not None
-            self.blend.start(r.stamp_ns * 1e-9, r.measurement.position, r.reference)
-            dt = self.dt
-        else:
-            dt = gap / 1e9  # (as the offline loop computes it: lockstep runs equal it exactly)
+            self.resumes += outage and gap is not None
+            self.blend.start(r.stamp_ns * 1e-9, r.measurement.position, r.reference, count=not held)
+        dt = self.dt if outage else gap / 1e9  # (as the offline loop: lockstep runs equal it)
         try:
             out = self.ctl.step(self.blend.apply(r.stamp_ns * 1e-9, r.reference), r.measurement,
                                 r.estimate, dt)
@@ -206,6 +216,9 @@ class ControllerNode(Node):
         risen = [k for k, a, b in zip(("backlog dropped", "resumed", "failed"), now, prev) if a > b]
         if risen:
             st.merge(dg.WARN, "since the last report: " + ", ".join(risen))
+        if self.hold.held:
+            st.merge(dg.WARN, "valve in its safe state (0 V applied): holding the piston where it "
+                              "is until the valve applies a command again")
         if n and sat / n > 0.5:
             st.merge(dg.WARN, f"valve saturated in {100.0 * sat / n:.0f} % of the samples")
         st.add("answered", self.matcher.answered)
@@ -215,6 +228,7 @@ class ControllerNode(Node):
         st.add("backlog dropped", self.backlog)
         st.add("resumed after a gap", self.resumes)
         st.add("resume blends", self.blend.blends)
+        st.add("valve holds (0 V applied)", self.hold.holds)
         st.add("reference extrapolated", self.matcher.extrapolated)
         st.add("waiting for inputs", self.matcher.waiting)
         st.add("failed", self.failed)
@@ -223,7 +237,8 @@ class ControllerNode(Node):
         m = self.matcher
         d = self.drops
         return (f"{self.name_}: {m.answered - self.backlog} samples answered, {self.backlog} backlog "
-                f"dropped, {self.resumes} resumes ({self.blend.blends} blended), reference extrapolated for {m.extrapolated}, "
+                f"dropped, {self.resumes} resumes ({self.blend.blends} blended), {self.hold.holds} valve holds "
+                f"({self.hold.held_samples} samples), reference extrapolated for {m.extrapolated}, "
                 f"{m.waited} waited for a reference, {m.skipped} skipped, {m.stale} stale inputs, "
                 f"{self.failed} failed, {d.describe('inputs dropped')}")
 

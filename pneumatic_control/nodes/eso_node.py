@@ -67,7 +67,7 @@ class EsoNode(Node):
         self.pub = self.create_publisher(tp.ESTIMATE.msg_type, tp.ESTIMATE.name, tp.PUBLISHER_QOS,
                                          callback_group=hot)
         self.create_subscription(tp.MEASUREMENT.msg_type, tp.MEASUREMENT.name, self.on_measurement,
-                                 tp.CONTROL_QOS, callback_group=hot, raw=True,
+                                 tp.subscription_qos(real_time=self._real_time()), callback_group=hot, raw=True,
                                  event_callbacks=self.health.event_callbacks())
         self.diag = dg.Updater(self, hardware_id=f"pneumatic cylinder {self.get_namespace()}")
         self.diag.add("inputs", dg.InputsTask([self.health], self.drops, {"measurement": self.gate},

@@ -51,7 +51,7 @@ class ReferenceNode(Node):
         self.pub = self.create_publisher(tp.REFERENCE.msg_type, tp.REFERENCE.name, tp.PUBLISHER_QOS,
                                          callback_group=hot)
         self.create_subscription(tp.MEASUREMENT.msg_type, tp.MEASUREMENT.name, self.on_measurement,
-                                 tp.CONTROL_QOS, callback_group=hot, raw=True,
+                                 tp.subscription_qos(real_time=self._real_time()), callback_group=hot, raw=True,
                                  event_callbacks=self.health.event_callbacks())
         self.diag = dg.Updater(self, hardware_id=f"pneumatic cylinder {self.get_namespace()}")
         self.diag.add("inputs", dg.InputsTask([self.health], self.drops, {"measurement": self.gate},

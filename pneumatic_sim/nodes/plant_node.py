@@ -146,7 +146,8 @@ class PlantNode(Node):
         self.lockstep = p["catch_up"] == "lockstep"
         self.wait_ns = int(p["catch_up_wait"] * 1e9)
         self.catch_up_published = 0
-        qos, self.hot = tp.CONTROL_QOS, HotGroup()  # the 200 Hz path: served by HotLoop
+        self.hot = HotGroup()  # the 200 Hz path: served by HotLoop
+        qos = tp.subscription_qos(real_time=p["clock"] == "realtime")  # best effort in real time
         self.pub_clock = (self.create_publisher(ClockMsg, tp.CLOCK_TOPIC, tp.CLOCK_QOS, callback_group=self.hot)
                           if self.sim_clock is not None else None)
         self.pub_meas = self.create_publisher(tp.MEASUREMENT.msg_type, tp.MEASUREMENT.name, tp.PUBLISHER_QOS,

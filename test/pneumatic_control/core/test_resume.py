@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from pneumatic_control.core.resume import ResumeBlend
+from pneumatic_control.core.resume import ResumeBlend, ValveHold
 from pneumatic_msgs_py.samples import Reference
 
 T = 0.5
@@ -81,3 +81,55 @@ def test_bad_settings_are_refused(kwargs, match):
 def test_a_non_finite_resume_is_refused():
     with pytest.raises(ValueError, match="must be finite"):
         ResumeBlend().start(0.0, math.nan, Reference(0.0, 0.0, 0.0, 0.0))
+
+
+# -- ValveHold: the valve's safe state seen in the measured applied voltage ---------------------
+def test_a_hold_starts_after_the_given_zeros_in_a_row_and_ends_with_a_voltage_applied():
+    h = ValveHold(samples=3)
+    assert [h.update(0.0, 2.0) for _ in range(4)] == [False, False, True, True]
+    assert h.holds == 1 and h.held_samples == 2
+    assert not h.update(0.4, 2.0) and not h.held  # the valve applies again: the hold ends
+    assert [h.update(0.0, 2.0) for _ in range(3)] == [False, False, True] and h.holds == 2
+
+
+@pytest.mark.parametrize("applied, commanded, why", [
+    (0.0, 0.0, "a command of exactly 0 V is applied as 0 V"),
+    (1e-9, 2.0, "any voltage applied: the valve follows"),
+    (-3.0, 2.0, "a slew-limited or other voltage: the valve follows"),
+])
+def test_no_hold_while_the_valve_applies_what_it_is_sent(applied, commanded, why):
+    h = ValveHold(samples=2)
+    assert not any(h.update(applied, commanded) for _ in range(10)), why
+    assert h.holds == 0 and h.held_samples == 0
+
+
+def test_a_voltage_between_zeros_restarts_the_count_and_reset_forgets_it():
+    h = ValveHold(samples=3)
+    h.update(0.0, 1.0), h.update(0.0, 1.0), h.update(0.5, 1.0)
+    assert not h.update(0.0, 1.0) and not h.update(0.0, 1.0) and h.update(0.0, 1.0)
+    h.reset()
+    assert not h.held and not h.update(0.0, 1.0)
+
+
+def test_before_the_first_command_nan_counts_as_not_zero():
+    h = ValveHold(samples=1)
+    assert h.update(0.0, float("nan"))  # a controller whose commands the plant never took
+
+
+@pytest.mark.parametrize("samples, match", [(0, "integer >= 1"), (-2, "integer >= 1"), (1.5, "integer"),
+                                            (True, "integer"), ("5", "integer")])
+def test_hold_refuses_a_bad_count(samples, match):
+    with pytest.raises(ValueError, match=match):
+        ValveHold(samples=samples)
+
+
+@pytest.mark.parametrize("applied", [float("nan"), float("inf"), -float("inf")])
+def test_hold_refuses_a_non_finite_applied_voltage(applied):
+    with pytest.raises(ValueError, match="applied voltage must be finite"):
+        ValveHold().update(applied, 1.0)
+
+
+def test_a_blend_anchored_while_held_is_not_counted():
+    b = ResumeBlend(duration=T)
+    assert b.start(1.0, 0.05, _ref(1.0), count=False) and b.active and b.blends == 0
+    assert b.start(1.0, 0.05, _ref(1.0)) and b.blends == 1
