@@ -1,5 +1,6 @@
 """Bumpless restart, measured (issue 7 point 5; the figures of docs/RELIABILITY.md, "Valve hold"):
-the controller is stopped for 1 s (SIGSTOP / SIGCONT) or killed and started again mid-run, and
+the controller is stopped for 1 s (SIGSTOP / SIGCONT) or killed and started again mid-run, or the
+plant is emergency-stopped and reset 1 s later, and
 each run prints its resume: when the valve applied a voltage again, the largest step of the applied
 voltage per sample from then, the error 1-1.5 s after the resume beside the controller's own
 nominal (offline) error over the same samples, and how the controller held the valve.
@@ -25,7 +26,7 @@ from bench_loop import machine  # noqa: E402
 from pneumatic_control.harness import run_graph  # noqa: E402
 from pneumatic_control.harness.outage import OUTAGE_KINDS, Outage, resume_of  # noqa: E402
 
-DURATION = {"stop": 8.0, "kill": 16.0}
+DURATION = {"stop": 8.0, "kill": 16.0, "estop": 8.0}
 
 
 def _holds(log_dir: Path) -> str:
@@ -48,7 +49,7 @@ def main(argv: list[str] | None = None) -> int:
         ap.error("--runs must be 1-100")
     print(f"machine: {machine()}")
     print(f"command: {' '.join([Path(sys.executable).name, *sys.argv])}")
-    print(f"case 1, {a.controller}, {a.kind} at 2 s of plant time, {DURATION[a.kind]:g} s runs")
+    print(f"case 1, {a.controller}, {a.kind} at 2 s of plant time (1 s long), {DURATION[a.kind]:g} s runs")
     print("run  resume (s)  max step (V)  error 1-1.5 s (mm)  nominal (mm)  above nominal (mm)  valve holds")
     for i in range(a.runs):
         with tempfile.TemporaryDirectory(prefix="bumpless-") as tmp:

@@ -9,7 +9,8 @@ start-up, once the publishers' bounded history is full (their last 10000 samples
 200 Hz: the first minute's growth) and at the end, and the growth from then on (goal < 10 MB
 per node: a leak keeps growing, a full history does not); the command latency p50 of each
 minute (or tenth of the run) and their drift: the trend of a line fit through the windows after the
-first (goal < 10 %; the last against the first is printed too);
+first (goal: a rise < 10 %; a soak looks for a loop that slows down, so a fall is printed, not
+failed; the last against the first window is printed too);
 lost commands and missing samples (goal 0); with the bare ``time.sleep`` loop's lateness over the
 same run beside them (bench_loop.sleep_baseline), since this VM stalls every process now and
 then. A bench, not a test: it prints figures and a verdict, exit status 0 either way (2 for bad
@@ -149,10 +150,10 @@ def main(argv: list[str] | None = None) -> int:
     windows = max(2, min(10, int(round(a.duration / 60.0))))
     p50 = _latency_windows(res, windows)
     drift, last_first = latency_drift(p50)
-    ok &= abs(drift) < DRIFT_GOAL
+    ok &= drift < DRIFT_GOAL  # (a soak looks for a loop that slows down; a fall is printed, not failed)
     print(f"latency p50 per {a.duration / windows:g} s window (ms): " + ", ".join(f"{v:.3f}" for v in p50))
     print(f"latency p50 drift: trend over the windows after the first {100 * drift:+.1f} % of their mean "
-          f"(goal < {100 * DRIFT_GOAL:g} %); last vs first window {100 * last_first:+.1f} %")
+          f"(goal: a rise < {100 * DRIFT_GOAL:g} %); last vs first window {100 * last_first:+.1f} %")
     lost, missing = res.timing.get("lost_commands", float("nan")), res.timing.get("missing_samples", float("nan"))
     ok &= lost == 0 and missing == 0
     print(f"lost commands: {lost:g}, missing samples: {missing:g}, late fraction {res.timing['late_fraction']:.4f}, "
@@ -160,7 +161,7 @@ def main(argv: list[str] | None = None) -> int:
     if base:
         print(f"bare sleep loop, same time: late p50 {base['late_p50_ms']:.3f} ms, p99 {base['late_p99_ms']:.3f} ms, "
               f"max {base['late_max_ms']:.1f} ms, > 2.5 ms late {100 * base['late_fraction']:.2f} %")
-    print(f"verdict: {'PASS' if ok else 'FAIL'} (RSS growth < {RSS_GOAL_MB:g} MB per node, p50 drift < "
+    print(f"verdict: {'PASS' if ok else 'FAIL'} (RSS growth < {RSS_GOAL_MB:g} MB per node, p50 rise < "
           f"{100 * DRIFT_GOAL:g} %, no lost command, no missing sample)")
     return 0
 

@@ -476,6 +476,38 @@ class RunHandle:
         self.procs[name] = _spawn(self._cmds[name], self.plan.node_env, self.logs / f"{name}.{n}.log", self._files)
         self.expected.discard(name)
 
+    def trigger(self, node: str, service: str, *, timeout: float = 10.0) -> tuple[bool, str]:
+        """Call the ``std_srvs/srv/Trigger`` service ``~/service`` of node ``node`` (in the graph's
+        namespace: ``plant_node``, ``emergency_stop``) and return its (success, message); raises
+        :class:`GraphError` if it does not answer within ``timeout`` s."""
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.node import Node
+        from std_srvs.srv import Trigger
+
+        mon = self.monitor  # (a node of its own in the monitor's context: an executor must never
+        # spin the monitor's node, whose readers the monitor's thread takes from)
+        caller = Node("pneumatic_harness_caller", namespace=mon.node.get_namespace(), context=mon.context,
+                      enable_rosout=False, start_parameter_services=False)
+        name = f"{mon.node.get_namespace().rstrip('/')}/{node}/{service}"
+        client = caller.create_client(Trigger, name)
+        ex = SingleThreadedExecutor(context=mon.context)
+        try:
+            ex.add_node(caller)
+            deadline = time.monotonic() + timeout
+            while not client.service_is_ready():
+                if time.monotonic() > deadline:
+                    raise GraphError(f"service {name} did not appear within {timeout:g} s")
+                ex.spin_once(timeout_sec=0.05)
+            future = client.call_async(Trigger.Request())
+            ex.spin_until_future_complete(future, timeout_sec=max(0.0, deadline - time.monotonic()))
+            if not future.done():
+                raise GraphError(f"service {name} did not answer within {timeout:g} s")
+            res = future.result()
+            return bool(res.success), str(res.message)
+        finally:
+            ex.shutdown()
+            caller.destroy_node()
+
     def add(self, name: str, node: str, params: Mapping[str, Any]) -> subprocess.Popen:
         """Start one more process of ``node`` (a NODE_MODULES name) as ``name`` in the graph's
         namespace, with the run's parameters for it updated by ``params`` (a second controller)."""

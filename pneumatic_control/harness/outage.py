@@ -12,17 +12,19 @@ import numpy as np
 from pneumatic_control.core.scenarios import get_scenario
 from pneumatic_control.core.simulate import simulate
 
-OUTAGE_KINDS = ("stop", "kill")
+OUTAGE_KINDS = ("stop", "kill", "estop")
 
 
 class Outage:
     """A ``during`` callback of :func:`~pneumatic_control.harness.run_graph`: at measurement
     ``at_s * rate`` (as the harness counts them) SIGSTOP the controller for ``length_s`` of plant
     time, or SIGKILL it and start it again with the same command line at once (as a supervisor
-    would).
+    would), or call the plant's ``~/emergency_stop`` and ``length_s`` later its ``~/reset`` (an
+    operator; the controller runs on all along, its commands refused while latched).
 
     Args:
-        kind: ``stop`` (SIGSTOP, SIGCONT after ``length_s``) or ``kill`` (SIGKILL + restart).
+        kind: ``stop`` (SIGSTOP, SIGCONT after ``length_s``), ``kill`` (SIGKILL + restart) or
+            ``estop`` (emergency stop, reset after ``length_s``).
         at_s: plant time of the outage, s.
         length_s: s of plant time a stop lasts.
     """
@@ -34,7 +36,8 @@ class Outage:
             raise ValueError(f"outage at_s and length_s must be finite and > 0 s, got {at_s}, {length_s}")
         self.kind, self.at_s, self.length_s = kind, float(at_s), float(length_s)
         self.at: int | None = None  #: measurements received when the controller went down
-        self.cont: int | None = None  #: measurements received at SIGCONT
+        self.cont: int | None = None  #: measurements received at SIGCONT (or the reset)
+        self.answers: list[tuple[bool, str]] = []  #: the services' answers (estop)
 
     def __call__(self, h: Any) -> None:
         start, end = int(self.at_s * h.rate_hz), int((self.at_s + self.length_s) * h.rate_hz)
@@ -42,12 +45,17 @@ class Outage:
             self.at = h.samples
             if self.kind == "stop":
                 h.signal("controller_node", signal.SIGSTOP)
-            else:
+            elif self.kind == "kill":
                 h.signal("controller_node", signal.SIGKILL)
                 h.restart("controller_node")
-        elif self.kind == "stop" and self.at is not None and self.cont is None and h.samples >= end:
+            else:
+                self.answers.append(h.trigger("plant_node", "emergency_stop"))
+        elif self.kind != "kill" and self.at is not None and self.cont is None and h.samples >= end:
             self.cont = h.samples
-            h.signal("controller_node", signal.SIGCONT)
+            if self.kind == "stop":
+                h.signal("controller_node", signal.SIGCONT)
+            else:
+                self.answers.append(h.trigger("plant_node", "reset"))
 
 
 @dataclass(frozen=True)

@@ -40,6 +40,10 @@ _TYPE_NAMES = {bool: "PARAMETER_BOOL", int: "PARAMETER_INTEGER", float: "PARAMET
 EXIT_USAGE = 2
 
 
+#: How a refusal names the type a parameter must have.
+_KIND_TEXT = {float: "a float", int: "an integer", str: "a string", bool: "a bool"}
+
+
 @dataclass(frozen=True)
 class ParamSpec:
     """One node parameter.
@@ -141,7 +145,8 @@ class ParameterTable:
                 p = self.node.declare_parameter(s.name, s.default, s.descriptor())
             except InvalidParameterTypeException:
                 got = overrides[s.name].value if s.name in overrides else None
-                raise UsageError(f"parameter {s.name} must be a {s.kind.__name__}, got {got!r}") from None
+                raise UsageError(f"parameter {s.name} must be {_KIND_TEXT.get(s.kind, s.kind.__name__)}, "
+                                 f"got {got!r}") from None
             except InvalidParameterValueException as exc:
                 reason = str(exc).split("Reason: ", 1)[-1].removesuffix(f": {s.name}")
                 raise UsageError(reason if s.name in reason else f"parameter {s.name}: {reason}") from None

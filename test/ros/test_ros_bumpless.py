@@ -1,6 +1,8 @@
 """Bumpless restart (issue 7 point 5, the joint test of the controller and the plant): for the
 BSMC and the PID, the controller is stopped for 1 s (SIGSTOP / SIGCONT) or killed and started
-again mid-run (through the harness's ``during`` handle); from resume on the valve command steps
+again mid-run (through the harness's ``during`` handle), or the plant is emergency-stopped and
+reset 1 s later (the controller runs on meanwhile: it holds the piston while the valve reports
+0 V, core/resume.py ValveHold); from resume on the valve command steps
 by at most 2 V (the plant's resume slew limit and the controller's resume; the valve's own step to
 0 V when its watchdog trips is the safe state, not a resume), no end stop is hit, and the tracking
 error is back within 1 s of resume (the first sample the valve applies a voltage again): within 1 mm
@@ -23,16 +25,18 @@ pytestmark = [pytest.mark.ros, pytest.mark.slow]
 #: s of plant time per run: a controller restarted at once after a SIGKILL got its first input
 #: 1.8-7 s after the kill here (Fast DDS: the same delay after a 3 s wait before the restart, so it
 #: is the killed participant's, not the start-up's), then it needs 1.5 s of checked tracking
-DURATION = {"stop": 8.0, "kill": 16.0}
+DURATION = {"stop": 8.0, "kill": 16.0, "estop": 8.0}
 
 
 @pytest.mark.parametrize("controller", ["bsmc", "pid"])
-@pytest.mark.parametrize("kind", ["stop", "kill"])
+@pytest.mark.parametrize("kind", ["stop", "kill", "estop"])
 def test_resume_after_an_outage_is_bumpless(domain_id, controller, kind, tmp_path):
     outage = Outage(kind, at_s=2.0, length_s=1.0)
     res = run_graph("1", controller, duration=DURATION[kind], seed=1, env=child_env(domain_id), log_dir=tmp_path,
                     grace=5.0, during=outage)
     assert outage.at is not None and (kind == "kill" or outage.cont is not None)
+    if kind == "estop":  # latched, then released by the reset
+        assert [ok for ok, _ in outage.answers] == [True, True], outage.answers
     # resume = the first sample at which the valve applies a voltage again after its 0 V (raises
     # if it never went safe or never came back)
     r = resume_of(res, outage, case="1", controller=controller, duration=DURATION[kind], seed=1)
