@@ -86,6 +86,27 @@ def test_other_nodes_accept_use_sim_time(ros_context, cls):
         node.destroy_node()
 
 
+@pytest.mark.parametrize("cls, overrides, reliability", [
+    (EsoNode, {}, "BEST_EFFORT"), (EsoNode, {"use_sim_time": True}, "RELIABLE"),
+    (ReferenceNode, {}, "BEST_EFFORT"), (ReferenceNode, {"use_sim_time": True}, "RELIABLE"),
+    (ControllerNode, {}, "BEST_EFFORT"), (ControllerNode, {"use_sim_time": True}, "RELIABLE"),
+    (PlantNode, {}, "BEST_EFFORT"), (PlantNode, {"clock": "lockstep"}, "RELIABLE"),
+])
+def test_subscriptions_are_best_effort_on_a_real_time_clock(ros_context, cls, overrides, reliability):
+    """As the graph sees them (``ros2 topic info -v``): a real-time node takes the newest sample,
+    a lockstep one every sample in order (topics.subscription_qos)."""
+    node = _make(cls, ros_context, **overrides)
+    try:
+        topics = [t for t, _ in node.get_topic_names_and_types()
+                  if t.rsplit("/", 1)[-1] in ("measurement", "valve_command", "estimate", "reference")]
+        infos = [i for t in topics for i in node.get_subscriptions_info_by_topic(t)
+                 if i.node_name == node.get_name()]
+        assert infos, topics
+        assert {i.qos_profile.reliability.name for i in infos} == {reliability}, infos
+    finally:
+        node.destroy_node()
+
+
 def test_integer_override_of_a_double_and_a_string_is_accepted(ros_context):
     node = _make(ControllerNode, ros_context, case=3, **{"bsmc.k3": 80})
     try:
