@@ -294,7 +294,11 @@ def synthetic_bag(tmp_path: Path):
 
 
 class Listener:
-    """rclpy node in the test process: raw subscriptions, receive time of every message."""
+    """rclpy node in the test process: raw subscriptions, and of every message the time its
+    publisher sent it (the middleware's ``source_timestamp``, s of system time): the replayer's
+    pacing itself. The time this reader got it is no measure of that: a reliable reader delivers
+    in order, so one sample that needs a repair holds back every later one and they arrive in a
+    burst (seen: 400 measurements within 0.1 ms, 1 run in 6 at 2x)."""
 
     def __init__(self, context, names, *, clock: bool = False) -> None:
         from rclpy.executors import SingleThreadedExecutor
@@ -307,7 +311,8 @@ class Listener:
         qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
         for n in names:
             self.node.create_subscription(
-                JointState, n, lambda d, n=n: self.rx[n].append((time.monotonic(), d)), qos, raw=True)
+                JointState, n, lambda d, info, n=n: self.rx[n].append((info["source_timestamp"] / 1e9, d)),
+                qos, raw=True)
         self.clock: list[int] = []
         if clock:
             from rosgraph_msgs.msg import Clock
