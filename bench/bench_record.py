@@ -107,7 +107,7 @@ def role_main(role: str, namespace: str, ticks: int, out: str | None) -> int:
             s = time.time_ns()
             sent[s] = time.monotonic()
             stamps.append(s)
-            meas.publish(tp.encode(tp.MEASUREMENT, (0.1, 2e5, 2e5, 1.0), s))
+            meas.publish(tp.encode(tp.MEASUREMENT, (0.1, 2e5, 2e5, 1.0, 4.1e6), s))
             truth.publish(tp.encode(tp.TRUTH, (0.1, 0, 0, 2e5, 2e5, 1.0, 0, 0), s))
             timing.publish(tp.encode(tp.TIMING, (lat[-1] if lat else float("nan"), 0, 0, 0.005), s))
             state["k"] += 1

@@ -5,9 +5,10 @@ that differ in what they know, for one pair of gain presets.
 Usage: python bench/robust_means.py [--bsmc-preset 200hz] [--pid-preset 200hz] [--monte-carlo 200]
 
 Design models compared (each true plant of the study gets one):
-    nominal              the case's plant (what the presets are designed with)
-    supply measured      the case's plant with the true supply pressure (what a supply-pressure
-                         sensor in the measurement would give)
+    nominal              the case's plant (what the presets are designed with), its supply assumed
+                         (``measured_supply=False``)
+    supply measured      the case's plant with the true supply pressure, as the nodes take it
+                         from the measurement's supply_pressure (the default of the study)
     input gain x1.25/1.5 the case's plant with the valve conductance, so R3 and the observer's
                          b0, overestimated by that factor (a conservative input gain)
     matched              the true plant (the upper bound: the controller knows the cylinder)
@@ -36,12 +37,13 @@ def _conservative(factor: float) -> rb.ModelRule:
     return lambda nominal, _true: DesignModel(nominal.replace(sonic_conductance=nominal.sonic_conductance * factor))
 
 
-MODELS: dict[str, object] = {
-    "nominal": NOMINAL,
-    "supply measured": lambda nominal, true: DesignModel(nominal.replace(supply_pressure=true.supply_pressure)),
-    "input gain x1.25": _conservative(1.25),
-    "input gain x1.5": _conservative(1.5),
-    "matched": MATCHED,
+#: label -> (design model, the supply measured: ``measured_supply`` of the study).
+MODELS: dict[str, tuple[object, bool]] = {
+    "nominal": (NOMINAL, False),
+    "supply measured": (NOMINAL, True),
+    "input gain x1.25": (_conservative(1.25), False),
+    "input gain x1.5": (_conservative(1.5), False),
+    "matched": (MATCHED, False),
 }
 #: The study's rows that the targets name, and the stress row.
 ENVELOPE = rb.Envelope({"mass": (0.5, 2.0, 4.0), "supply_pressure": (3.0, 5.0), "sonic_conductance": (0.7, 1.3),
@@ -63,10 +65,10 @@ def main() -> int:
           f"Monte Carlo {args.monte_carlo} plants (seed 0)")
     print("| design model | nominal RMSE mm, cases 1/2/3/4 | mean | targets met | not met |")
     print("|---|---|---:|---:|---|")
-    for label, model in MODELS.items():
+    for label, (model, measured) in MODELS.items():
         t0 = time.perf_counter()
         res = rb.run_study(["1", "2", "3", "4"], ["bsmc", "pid"], ENVELOPE, n_monte_carlo=args.monte_carlo,
-                           presets=presets, model=model)
+                           presets=presets, model=model, measured_supply=measured)
         checks = rb.target_check(res)
         nom = [res.runs[c]["bsmc"]["rmse_m"][0] * 1e3 for c in res.cases]
         missed = "; ".join(f"{c['case']}: {c['target'].split(':')[0]} ({c['measured']})"

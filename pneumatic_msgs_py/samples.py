@@ -15,6 +15,13 @@ class Measurement(NamedTuple):
     pressure_1: float  #: absolute pressure, cap-side chamber, Pa
     pressure_2: float  #: absolute pressure, rod-side chamber, Pa
     applied_voltage: float  #: valve voltage held over the interval that ended at this sample, V
+    #: absolute pressure at the valve's supply port, Pa; NaN = not measured (a bag recorded before
+    #: the contract had the field, or a bench without a supply sensor)
+    supply_pressure: float = float("nan")
+
+    def core(self) -> tuple[float, float, float, float]:
+        """The four values every sample must have finite (the supply may be NaN)."""
+        return self[:4]
 
 
 class Truth(NamedTuple):

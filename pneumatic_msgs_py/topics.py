@@ -20,6 +20,7 @@ time its values are evaluated at. ``plant/truth`` and ``plant/timing`` share the
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Any, Sequence
 
@@ -148,6 +149,11 @@ class Topic:
     type_name: str = "sensor_msgs/msg/JointState"
     msg_type: type = JointState
     qos: QoSProfile = field(default_factory=lambda: CONTROL_QOS)
+    #: labels whose value may be NaN ("not measured"; the subscriber decides what to do with it)
+    optional: tuple[str, ...] = ()
+    #: older label sets that still decode: each a prefix of ``fields``, the missing fields NaN
+    #: (bags recorded before a field was added)
+    legacy: tuple[tuple[str, ...], ...] = ()
 
 
 def _units(row: type, units: Sequence[str]) -> tuple[tuple[str, ...], tuple[str, ...]]:
@@ -163,9 +169,11 @@ def _topic(name: str, row: type, units: Sequence[str], **kw: Any) -> Topic:
 
 
 MEASUREMENT = _topic(
-    "measurement", Measurement, ("m", "Pa", "Pa", "V"),
+    "measurement", Measurement, ("m", "Pa", "Pa", "V", "Pa"),
     publisher="plant_node", subscribers=("eso_node", "controller_node", "reference_node"),
-    rate_hz=RATE_HZ, description="encoder position, chamber pressures, held valve voltage")
+    rate_hz=RATE_HZ, description="encoder position, chamber pressures, held valve voltage, "
+    "supply pressure (absolute, at the valve's supply port; NaN = not measured)",
+    optional=("supply_pressure",), legacy=(Measurement._fields[:4],))
 TRUTH = _topic(
     "plant/truth", Truth, ("m", "m/s", "m/s^2", "Pa", "Pa", "V", "N", "N"),
     publisher="plant_node", subscribers=("harness", "recorder"), rate_hz=RATE_HZ,
@@ -293,8 +301,16 @@ def decode(topic: Topic, msg: JointState) -> tuple[int, Any]:
     if topic.row is None:
         return stamp, dict(zip(names, values))
     if names != topic.fields:
-        raise ContractError(f"{topic.name}: labels {list(names)}, expected {list(topic.fields)}")
+        if names not in topic.legacy:
+            raise ContractError(f"{topic.name}: labels {list(names)}, expected {list(topic.fields)}")
+        values = complete(topic, values)
     return stamp, topic.row(*values)
+
+
+def complete(topic: Topic, values: Sequence[float]) -> list[float]:
+    """The values of a message with a :attr:`Topic.legacy` label set, padded with NaN for the
+    fields it lacks."""
+    return list(values) + [math.nan] * (len(topic.fields) - len(values))
 
 
 def markdown_table() -> str:
@@ -307,7 +323,10 @@ def markdown_table() -> str:
             f = "; ".join(f"{c}: " + ", ".join(f"{n} ({u})" for n, u in fl)
                           for c, fl in DIAGNOSTIC_FIELDS.items())
         else:
-            f = ", ".join(f"{n} ({u})" for n, u in zip(t.fields, t.units))
+            f = ", ".join(f"{n} ({u}{', NaN = not measured' if n in t.optional else ''})"
+                          for n, u in zip(t.fields, t.units))
+            f += "".join(f"; {len(old)}-label messages ({', '.join(old)}) still decode, the rest NaN"
+                         for old in t.legacy)
         rows.append(f"| `{t.name}` | `{t.type_name}` | {t.publisher} | {', '.join(t.subscribers)} "
                     f"| {t.rate_hz:g} Hz | {f} | deadline {DEADLINE_S * 1e3:g} ms, liveliness automatic "
                     f"{LIVELINESS_LEASE_S:g} s; publisher reliable, transient local, keep last {PUBLISHER_DEPTH}; "

@@ -113,6 +113,7 @@ class Plant:
             pressure_1=float(x[2] + s * n1),
             pressure_2=float(x[3] + s * n2),
             applied_voltage=self._u,
+            supply_pressure=float(p.supply_pressure),  # (the supply sensor: the true supply)
         )
 
     @property

@@ -4,8 +4,9 @@ Same bag directory, topics, message types, QoS metadata and run description as t
 writes for ``pneumatic run --record`` (docs/BAGS.md), so ``pneumatic analyze``, ``replay``,
 ``identify`` and every ROS tool read it alike. Per sample ``k`` (stamp ``t0 + k dt``):
 
-* ``measurement``: encoder position, noisy pressures, and the voltage held over the interval that
-  ended at ``k`` (0 V at ``k = 0``; with a command latency, its time average, as the observer is fed);
+* ``measurement``: encoder position, noisy pressures, the voltage held over the interval that
+  ended at ``k`` (0 V at ``k = 0``; with a command latency, its time average, as the observer is
+  fed) and the plant's supply pressure;
 * ``plant/truth``: the plant's true state; ``plant/timing``: the simulated command latency;
 * ``reference``, ``valve_command``, ``controller/diagnostics``: what the controller used and sent;
 * ``estimate``: the observer. For the BSMC the closed loop's own ESO; for the PID (which does not
@@ -120,7 +121,8 @@ def sample_rows(res: Any, model: Any, *, latency: float, substeps: int) -> dict[
     dt = _dt(res)
     u = res["voltage"]
     meas = np.column_stack([res["position"], res["pressure_1"], res["pressure_2"],
-                            held_voltages(u, dt, latency, substeps)])
+                            held_voltages(u, dt, latency, substeps),
+                            np.full(len(u), res.plant.supply_pressure)])  # (the supply sensor)
     n = len(u)
     late = 1.0 if latency >= dt else 0.0
     return {

@@ -95,8 +95,11 @@ def _ranges_text(envelope: Any) -> str:
 
 def _model_text(args: argparse.Namespace, res: Any) -> str:
     if args.model_file is not None:
-        return f"{args.model_file} (every case)"
-    return {"nominal": "nominal (each case's plant)", "matched": "matched (each true plant)"}[res.model]
+        text = f"{args.model_file} (every case)"
+    else:
+        text = {"nominal": "nominal (each case's plant)", "matched": "matched (each true plant)"}[res.model]
+    return text + (", supply pressure measured (each true plant's)" if res.measured_supply
+                   else ", supply pressure the model's (not measured)")
 
 
 def _header(args: argparse.Namespace, res: Any) -> list[str]:
@@ -105,7 +108,8 @@ def _header(args: argparse.Namespace, res: Any) -> list[str]:
     presets = ", ".join(f"{c} {res.presets.get(c) or 'the case default (200hz)'}" for c in res.controllers)
     return [
         f"pneumatic robustness --cases {','.join(res.cases)} --controllers {','.join(res.controllers)} "
-        f"--monte-carlo {args.monte_carlo} --seed {args.seed}   ({machine()})",
+        f"--monte-carlo {args.monte_carlo} --seed {args.seed}"
+        f"{'' if res.measured_supply else ' --no-measured-supply'}   ({machine()})",
         f"design model: {_model_text(args, res)}; "
         f"gains: {presets}; command latency {1e3 * res.latency:g} ms; seed {res.seed} "
         f"(noise and draws); {res.wall_time_s:.1f} s wall, load average {res.load_average:.2f} (1 min) "
@@ -135,7 +139,8 @@ def study_json(res: Any) -> dict[str, Any]:
                              for x in v[res.mc_slice()]] for k, v in m.items()}
                    for ctl, m in per.items()} for case, per in res.runs.items()}
     return {"cases": list(res.cases), "controllers": list(res.controllers), "presets": res.presets,
-            "design_model": res.model, "model_file": res.model_file, "seed": res.seed, "latency_s": res.latency,
+            "design_model": res.model, "model_file": res.model_file,
+            "measured_supply": res.measured_supply, "seed": res.seed, "latency_s": res.latency,
             "duration_s": res.duration, "envelope": res.envelope.to_dict(),
             "thresholds": {"oscillation_amplitude_m": rb.OSCILLATION_AMPLITUDE,
                            "oscillation_flag_hz": rb.OSCILLATION_FLAG_HZ,
@@ -172,7 +177,7 @@ def cmd_robustness(args: argparse.Namespace) -> int:
     log = None if args.quiet else (lambda s: print(f"robustness: {s}", file=sys.stderr, flush=True))
     res = rb.run_study(cases, controllers, envelope, n_monte_carlo=args.monte_carlo, seed=args.seed,
                        presets=presets, model=_design_model(args), latency=args.latency,
-                       duration=args.duration, progress=log)
+                       duration=args.duration, measured_supply=args.measured_supply, progress=log)
     res.model_file = str(args.model_file) if args.model_file else None
     if args.plot:
         from pneumatic_control.cli.plotting import plot_robustness
@@ -206,7 +211,7 @@ def _latency(text: str) -> float:
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    from pneumatic_control.cli.sim import _positive_float, add_model_file_argument
+    from pneumatic_control.cli.sim import _positive_float, add_measured_supply_argument, add_model_file_argument
     from pneumatic_control.core.simulate import MATCHED, NOMINAL
 
     p = sub.add_parser(
@@ -228,6 +233,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--model", choices=(NOMINAL, MATCHED), default=NOMINAL,
                    help="design model: nominal (the case's plant, default) or matched (each true plant)")
     add_model_file_argument(p)
+    add_measured_supply_argument(p)
     p.add_argument("--latency", type=_latency, default=0.0, metavar="S",
                    help="command latency, 0 .. 0.005 s (default 0; 0.005 = every command one sample late)")
     p.add_argument("--duration", type=_positive_float, default=None, metavar="S",

@@ -109,7 +109,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     res = simulate(sc, args.controller, preset=args.preset, gains=parse_gains(args.gain),
                    eso_bandwidth=args.eso_bandwidth, seed=args.seed, latency=args.latency,
-                   plant=plant, model=model)
+                   plant=plant, model=model, measured_supply=args.measured_supply)
     wall = time.perf_counter() - t0
     if args.record is not None:
         from pneumatic_control.bag.simulated import write_simulated_bag
@@ -179,6 +179,14 @@ def simulated_plant_and_model(sc: Any, args: argparse.Namespace) -> tuple[Any, A
     if getattr(args, "plant_set", None):
         plant = with_parameters(plant, parse_assignments(args.plant_set, "--plant-set"), prefix="--plant-set ")
     return plant, design_model(sc, getattr(args, "model_file", None))
+
+
+def add_measured_supply_argument(p: argparse.ArgumentParser) -> None:
+    """``--measured-supply`` / ``--no-measured-supply`` (the nodes' ``measured_supply``)."""
+    p.add_argument("--measured-supply", action=argparse.BooleanOptionalAction, default=True,
+                   help="the design model's supply pressure is the measured one (the simulated "
+                        "plant's), as eso_node and controller_node take it from the measurement "
+                        "(default); --no-measured-supply: the design model's own (no supply sensor)")
 
 
 def add_model_file_argument(p: argparse.ArgumentParser) -> None:
@@ -406,7 +414,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--plant-set", action="append", metavar="NAME=VALUE",
                    help="change one parameter of the simulated plant only (repeatable, SI units, "
                         "e.g. --plant-set mass=6.4 --plant-set supply_pressure=5.1013e6); the "
-                        "design model stays the case's unless --model-file is given")
+                        "design model stays the case's unless --model-file is given (but for the "
+                        "supply pressure, which is measured: --no-measured-supply)")
+    add_measured_supply_argument(p)
     p.add_argument("--record", type=Path, default=None, metavar="OUT_DIR",
                    help="also write the run as a rosbag2 (MCAP) bag directory: the topics and run "
                         "description of `pneumatic run --record` (docs/BAGS.md)")

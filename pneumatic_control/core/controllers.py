@@ -262,7 +262,7 @@ class BSMC:
         if est is None:
             raise ValueError("bsmc needs the ESO estimate")
         _check_finite("reference", ref)
-        _check_finite("measurement", meas)
+        _check_finite("measurement", meas[:4])  # (the supply may be NaN)
         _check_finite("estimate", est[:4])
         us, u, e1, e2, e3, s = bsmc_law(self.model.array, self._g, meas.position, meas.pressure_1,
                                         meas.pressure_2, est.velocity, est.acceleration, est.disturbance,
@@ -304,7 +304,7 @@ class PID:
     def step(self, ref: Reference, meas: Measurement, est: Estimate | None, dt: float) -> ControlOutput:
         _check_dt(dt)
         _check_finite("reference", ref)
-        _check_finite("measurement", meas)
+        _check_finite("measurement", meas[:4])  # (the supply may be NaN)
         e = ref.position - meas.position
         us, u, p, i, d = pid_law(self._state, self._g, e, dt, self.u_max)
         return ControlOutput(us, u, (e, p, i, d, u, float(us != u)))

@@ -186,7 +186,7 @@ class ESO:
 
 
 def _check(meas: Measurement) -> None:
-    if not all(math.isfinite(v) for v in meas):
+    if not all(math.isfinite(v) for v in meas[:4]):  # (the supply may be NaN: not measured)
         raise ValueError(f"measurement must be finite, got {meas}")
 
 

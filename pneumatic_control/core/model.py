@@ -129,7 +129,12 @@ def r1_lower_bound(params: PlantParams, *, stroke_fraction: float = 1.0) -> floa
 
 @dataclass(frozen=True)
 class DesignModel:
-    """The controller's model of the plant (nominal parameters)."""
+    """The controller's model of the plant (nominal parameters).
+
+    :attr:`array` is the packed vector the compiled kernels read. Its supply-pressure entry is
+    the one value that may change after construction: a node's
+    :class:`~pneumatic_control.core.supply.MeasuredSupply` writes the measured supply into it
+    (``params`` keeps the design value)."""
 
     params: PlantParams
 

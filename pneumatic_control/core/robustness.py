@@ -256,6 +256,7 @@ class StudyResult:
     wall_time_s: float = 0.0
     load_average: float = math.nan  #: the machine's 1-minute load average when the study started
     model_file: str | None = None  #: the model file of ``model`` (set by the CLI), if any
+    measured_supply: bool = True  #: the design model's supply is each true plant's (a supply sensor)
 
     @property
     def n_rows(self) -> int:
@@ -284,7 +285,7 @@ def _models(model: Any, sc: Scenario, plants: Sequence[PlantParams]) -> Any:
 def run_study(cases: Sequence[str], controllers: Sequence[str], envelope: Envelope, *,
               n_monte_carlo: int = 0, seed: int = 0, presets: Mapping[str, str] | None = None,
               model: ModelChoice | ModelRule = NOMINAL, latency: float = 0.0,
-              duration: float | None = None,
+              duration: float | None = None, measured_supply: bool = True,
               progress: Callable[[str], None] | None = None) -> StudyResult:
     """Run the study: per case and controller one batch of the nominal, one-at-a-time and Monte
     Carlo plants (the same draws for every case), noise seed ``seed``.
@@ -295,13 +296,15 @@ def run_study(cases: Sequence[str], controllers: Sequence[str], envelope: Envelo
             ``DesignModel`` used for every case, or a :data:`ModelRule`).
         latency: command latency, s (0 .. one sample; see ``simulate``).
         duration: run length override, s.
+        measured_supply: the design model's supply pressure is each true plant's, as the nodes take
+            it from the measurement (default; ``simulate_batch``); False: the model's own.
     """
     if n_monte_carlo < 0:
         raise UsageError(f"Monte Carlo size must be >= 0, got {n_monte_carlo}")
     draws = draw_factors(envelope, n_monte_carlo, seed) if n_monte_carlo and envelope.monte_carlo else {}
     label = model if isinstance(model, str) else ("rule" if callable(model) else "model file")
     res = StudyResult(tuple(cases), tuple(controllers), envelope, draws, dict(presets or {}), seed,
-                      latency, duration, label)
+                      latency, duration, label, measured_supply=bool(measured_supply))
     res.load_average = os.getloadavg()[0]
     t0 = time.perf_counter()
     jobs = [(c, k) for c in cases for k in controllers]
@@ -312,7 +315,7 @@ def run_study(cases: Sequence[str], controllers: Sequence[str], envelope: Envelo
         models = _models(model, sc, plants)
         t1 = time.perf_counter()
         m = simulate_batch(sc, ctl, plants=plants, models=models, preset=res.presets.get(ctl),
-                           seed=seed, latency=latency)
+                           seed=seed, latency=latency, measured_supply=measured_supply)
         m.update(flags(m))
         res.runs.setdefault(sc.name, {})[ctl] = m
         if progress:

@@ -20,7 +20,10 @@ told otherwise both functions keep the design model **nominal**: built from the 
 whatever plant is simulated, so passing a changed plant is a mismatch run (the situation of a real
 cylinder). ``model=MATCHED`` (``models=MATCHED``) builds it from each simulated plant instead (a
 controller that knows the plant exactly); a :class:`DesignModel` (or a sequence of them) sets it
-explicitly, e.g. an identified model.
+explicitly, e.g. an identified model. One exception, by default as on the ROS graph: the design
+model's *supply pressure* is the simulated plant's, which a supply sensor in the ``measurement``
+gives the nodes (``measured_supply=True``; :mod:`pneumatic_control.core.supply`); pass
+``measured_supply=False`` for a model that keeps its own supply.
 """
 from __future__ import annotations
 
@@ -39,6 +42,7 @@ from pneumatic_control.errors import UsageError
 from pneumatic_control.core.metrics import tracking_metrics
 from pneumatic_control.core.model import DesignModel, lumped_force, r_terms
 from pneumatic_control.core.scenarios import Scenario
+from pneumatic_control.core.supply import with_measured_supply
 from pneumatic_control.core.trajectories import evaluate
 from pneumatic_sim import dynamics as dyn
 from pneumatic_sim.params import IDX, PlantParams
@@ -338,9 +342,18 @@ def _check_common(scenario: Scenario, eso_bandwidth: float, substeps: int,
         raise UsageError(f"duration must be > 0 s, got {scenario.duration}")
 
 
-def design_model(choice: ModelChoice, scenario: Scenario, plant: PlantParams) -> DesignModel:
+def design_model(choice: ModelChoice, scenario: Scenario, plant: PlantParams, *,
+                 measured_supply: bool = False) -> DesignModel:
     """The design model that ``choice`` names for a run of ``scenario`` on ``plant``: nominal
-    (``scenario.plant``), matched (``plant``) or the given :class:`DesignModel`."""
+    (``scenario.plant``), matched (``plant``) or the given :class:`DesignModel`; with
+    ``measured_supply`` its supply pressure is ``plant``'s, as the nodes take it from the
+    measurement (:func:`pneumatic_control.core.supply.with_measured_supply`: a supply outside the
+    plausible range, or within the deadband of the model's, is not taken)."""
+    model = _chosen_model(choice, scenario, plant)
+    return with_measured_supply(model, plant.supply_pressure) if measured_supply else model
+
+
+def _chosen_model(choice: ModelChoice, scenario: Scenario, plant: PlantParams) -> DesignModel:
     if isinstance(choice, DesignModel):
         return choice
     if choice == NOMINAL:
@@ -355,7 +368,7 @@ def simulate(scenario: Scenario, controller: str = "bsmc", *, preset: str | None
              gains: Mapping[str, float] | None = None, eso_bandwidth: float | None = None,
              seed: int = 0, duration: float | None = None, model: ModelChoice = NOMINAL,
              substeps: int = DEFAULT_SUBSTEPS, plant: PlantParams | None = None,
-             latency: float = 0.0) -> SimResult:
+             latency: float = 0.0, measured_supply: bool = True) -> SimResult:
     """Run one scenario in closed loop.
 
     Args:
@@ -376,6 +389,10 @@ def simulate(scenario: Scenario, controller: str = "bsmc", *, preset: str | None
         latency: s from a sample instant to the valve receiving the command computed from it
             (``0 <= latency <= dt``; 0 = the paper's instantaneous controller, ``dt`` = every
             command one sample late). See :func:`closed_loop`.
+        measured_supply: the design model's supply pressure is the simulated plant's (default: a
+            supply sensor in the measurement, as ``eso_node`` and ``controller_node`` use it with
+            ``measured_supply:=true``; every other parameter of the model stays as ``model``
+            says); False: the model's own. ``SimResult.model`` is the model used.
     """
     if duration is not None:
         scenario = scenario.with_duration(duration)
@@ -385,7 +402,7 @@ def simulate(scenario: Scenario, controller: str = "bsmc", *, preset: str | None
     _check_common(scenario, eso_bandwidth, substeps, latency)
     spec = ControllerSpec.resolve(controller, preset, gains)
     plant_p = plant or scenario.plant
-    model = design_model(model, scenario, plant_p)
+    model = design_model(model, scenario, plant_p, measured_supply=measured_supply)
     n = scenario.n_samples
     out = np.empty((n, N_COLS))
     L = eso_mod.discrete_gains(eso_bandwidth, scenario.dt)
@@ -407,7 +424,7 @@ def simulate_batch(scenario: Scenario, controller: str, *, plants: Sequence[Plan
                    eso_bandwidths: Sequence[float] | None = None,
                    models: Sequence[DesignModel] | Literal["nominal", "matched"] = NOMINAL,
                    preset: str | None = None, seed: int = 0, substeps: int = DEFAULT_SUBSTEPS,
-                   latency: float = 0.0) -> dict[str, np.ndarray]:
+                   latency: float = 0.0, measured_supply: bool = True) -> dict[str, np.ndarray]:
     """Run many parameter sets of one scenario in parallel (numba threads), metrics only.
 
     Each of ``plants``, ``gains`` (overrides on ``preset``) and ``eso_bandwidths`` is either None
@@ -415,7 +432,8 @@ def simulate_batch(scenario: Scenario, controller: str, *, plants: Sequence[Plan
     is the design model of every row: :data:`NOMINAL` (default: ``scenario.plant`` for every row,
     whatever the row's plant, so changed ``plants`` are mismatch runs), :data:`MATCHED` (each
     row's own plant) or a sequence of ``N`` :class:`DesignModel`. All rows share the noise of
-    ``seed`` and the command ``latency`` (s, see :func:`simulate`).
+    ``seed`` and the command ``latency`` (s, see :func:`simulate`). ``measured_supply`` (default)
+    gives each row's design model the supply pressure of the row's plant (see :func:`simulate`).
 
     Returns:
         ``{metric name: array (N,)}`` for :data:`BATCH_METRICS`.
@@ -427,7 +445,7 @@ def simulate_batch(scenario: Scenario, controller: str, *, plants: Sequence[Plan
     count = lengths.pop() if lengths else 1
     plants = list(plants) if plants is not None else [scenario.plant] * count
     if explicit is None:
-        explicit = [design_model(models, scenario, p) for p in plants]
+        explicit = [_chosen_model(models, scenario, p) for p in plants]
     gsets = list(gains) if gains is not None else [{}] * count
     preset = preset or scenario.controller_preset
     default_bw = ESO_BANDWIDTH_PRESETS.get(preset, eso_mod.DEFAULT_BANDWIDTH)
@@ -435,7 +453,8 @@ def simulate_batch(scenario: Scenario, controller: str, *, plants: Sequence[Plan
     for bw in bws:
         _check_common(scenario, bw, substeps, latency)
     P = np.stack([p.to_array() for p in plants])
-    PM = np.stack([design_model(m, scenario, p).array for m, p in zip(explicit, plants)])
+    PM = np.stack([design_model(m, scenario, p, measured_supply=measured_supply).array
+                   for m, p in zip(explicit, plants)])
     G = np.stack([ControllerSpec.resolve(controller, preset, g).array() for g in gsets])
     L = np.stack([eso_mod.discrete_gains(bw, scenario.dt) for bw in bws])
     n = scenario.n_samples

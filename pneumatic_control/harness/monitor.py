@@ -139,7 +139,8 @@ def decode_raw(topic: tp.Topic, raw: Sequence[tuple[int, bytes]]) -> tuple[list[
     for t_rx, data in raw:
         msg = deserialize_message(data, topic.msg_type)
         st = msg.header.stamp
-        if check_message(fields, st.sec, st.nanosec, msg.name, msg.position, allow_non_finite=nan_ok):
+        if check_message(fields, st.sec, st.nanosec, msg.name, msg.position, allow_non_finite=nan_ok,
+                         optional=topic.optional, legacy=topic.legacy):
             continue
         rows.append(tp.decode(topic, msg))
         rx.append(t_rx)

@@ -28,7 +28,8 @@ valve. The same re-entry follows a *hold*: when ``hold_after`` measurements in a
 applied (the valve's safe state: its watchdog, an emergency stop, or this controller's commands
 refused, as a restarted one's are until the plant takes it as the commander) the controller holds
 the piston where it is (the blend anchored at the measured position every sample) and re-enters
-from there once the valve applies a voltage again. Health on ``/diagnostics`` (``inputs``, ``control``).
+from there once the valve applies a voltage again. The BSMC's design model takes the measured supply pressure
+(``measured_supply``, :mod:`pneumatic_control.core.supply`). Health on ``/diagnostics`` (``inputs``, ``control``).
 """
 from __future__ import annotations
 
@@ -47,6 +48,7 @@ from pneumatic_control.nodes.matching import Ready, SampleMatcher
 from pneumatic_control.nodes.hotloop import HotGroup
 from pneumatic_control.nodes.params import ParameterTable, ParamSpec, exit_process, run_node
 from pneumatic_control.core.scenarios import SCENARIO_NAMES, get_scenario
+from pneumatic_control.core.supply import MEASURED_SUPPLY_HELP, MeasuredSupply
 from pneumatic_msgs_py import cdr
 from pneumatic_msgs_py import topics as tp
 from pneumatic_msgs_py.samples import Estimate, Measurement, Reference
@@ -81,11 +83,13 @@ class ControllerNode(Node):
             ParamSpec("hold_after", 5, "measurements in a row with 0 V applied (the valve's safe "
                       "state) while the newest command was not 0 V, after which the controller "
                       "holds the piston where it is until the valve applies a voltage again", 1, 1000),
+            ParamSpec("measured_supply", True, MEASURED_SUPPLY_HELP),
             ParamSpec("stale_after", 20, "samples of a backlog more than this many periods older "
                       "than its newest are not answered (20 = 0.1 s, the plant's command_timeout)",
                       0, 100000)])
         self.name_, sc = p["controller"], get_scenario(p["case"])
         self.model = design_model(sc, p["model_file"])
+        self.supply = MeasuredSupply(self.model, enabled=p["measured_supply"] and self.name_ == "bsmc")
         defaults = resolve_gains(self.name_, p["preset"] or sc.controller_preset)
         self.gain_params = {f"{self.name_}.{g}": g for g in defaults}
         values = self.params.declare([
@@ -193,6 +197,10 @@ class ControllerNode(Node):
             self.resumes += outage and gap is not None
             self.blend.start(r.stamp_ns * 1e-9, r.measurement.position, r.reference, count=not held)
         dt = self.dt if outage else gap / 1e9  # (as the offline loop: lockstep runs equal it)
+        reason = self.supply.update(r.measurement.supply_pressure)
+        if reason:
+            self.drops.drop_value(tp.MEASUREMENT.name, "supply_pressure", reason,
+                                  f"{r.measurement.supply_pressure} Pa; the model keeps {self.supply.value:.6g} Pa")
         try:
             out = self.ctl.step(self.blend.apply(r.stamp_ns * 1e-9, r.reference), r.measurement,
                                 r.estimate, dt)
@@ -232,6 +240,7 @@ class ControllerNode(Node):
         st.add("reference extrapolated", self.matcher.extrapolated)
         st.add("waiting for inputs", self.matcher.waiting)
         st.add("failed", self.failed)
+        st.add("model supply pressure (Pa)", self.supply.value)
 
     def summary(self) -> str:
         m = self.matcher

@@ -5,7 +5,8 @@ malformed, non-finite, off-grid or out-of-window stamps are dropped, counted and
 once a second per reason) the observer steps by the rules of
 :class:`pneumatic_control.nodes.observing.ObserverStream`: the first sample, and the one that
 confirms a gap or a restart of the stamps, reset the observer from the measurement; the others
-are updates with the sample period (the measurement's ``applied_voltage`` is what the plant held
+are updates with the sample period (the measured supply pressure, when finite and plausible, is
+the design model's supply: :mod:`pneumatic_control.core.supply`, parameter ``measured_supply``) (the measurement's ``applied_voltage`` is what the plant held
 over the interval, so no ``valve_command`` subscription is needed); the divergence guard resets it
 when ``|y - z1_hat|`` stays above ``divergence_threshold`` for ``divergence_samples`` samples. The
 ``estimate`` goes out with the measurement's stamp. Health on ``/diagnostics`` (tasks ``inputs``
@@ -21,6 +22,7 @@ from pneumatic_control.core.controllers import ESO_BANDWIDTH_PRESETS
 from pneumatic_control.core.eso import DIVERGENCE_SAMPLES, DIVERGENCE_THRESHOLD, ESO, DivergenceGuard
 from pneumatic_control.core.model_file import MODEL_FILE_HELP, design_model
 from pneumatic_control.core.scenarios import SCENARIO_NAMES, get_scenario
+from pneumatic_control.core.supply import MEASURED_SUPPLY_HELP, MeasuredSupply
 from pneumatic_control.nodes import diagnostics as dg
 from pneumatic_control.nodes.guard import DropLog, GuardedInput, StampGate
 from pneumatic_control.nodes.hotloop import HotGroup
@@ -51,14 +53,17 @@ class EsoNode(Node):
                       "measurement when the position error (measured - estimated) stays above this, m",
                       1e-5, 1.0),
             ParamSpec("divergence_samples", DIVERGENCE_SAMPLES, "samples the position error must "
-                      "stay above divergence_threshold before the observer is reset", 1, 10000)]))
+                      "stay above divergence_threshold before the observer is reset", 1, 10000),
+            ParamSpec("measured_supply", True, MEASURED_SUPPLY_HELP)]))
         dt = 1.0 / p["rate_hz"]
-        eso = ESO(design_model(sc, p["model_file"]), bandwidth=p["bandwidth"], dt=dt)
+        model = design_model(sc, p["model_file"])
+        eso = ESO(model, bandwidth=p["bandwidth"], dt=dt)
         warm = Measurement(0.0, 3e5, 3e5, 0.0)  # compile the kernels now, not on the first sample
         eso.reset(warm), eso.update(warm, dt), eso.reset()
         self.eso = eso
+        self.supply = MeasuredSupply(model, enabled=p["measured_supply"])
         self.stream = ObserverStream(eso, divergence=DivergenceGuard(
-            threshold=p["divergence_threshold"], samples=p["divergence_samples"]))
+            threshold=p["divergence_threshold"], samples=p["divergence_samples"]), supply=self.supply)
         self.drops = DropLog(self.get_logger().warning)
         self.gate = StampGate(int(round(1e9 / p["rate_hz"])))
         self.meas_in = GuardedInput(tp.MEASUREMENT, self.drops, gate=self.gate)
@@ -83,6 +88,9 @@ class EsoNode(Node):
             return
         self.health.tick()
         est, diverged = self.stream.step(got.row, got.event)
+        if self.stream.supply_reason:
+            self.drops.drop_value(tp.MEASUREMENT.name, "supply_pressure", self.stream.supply_reason,
+                                  f"{got.row.supply_pressure} Pa; the model keeps {self.supply.value:.6g} Pa")
         if diverged:
             self.drops.note("divergence", f"observer diverged (|y - z1_hat| > "
                             f"{self.stream.divergence.threshold:g} m for {self.stream.divergence.samples} "
@@ -103,6 +111,7 @@ class EsoNode(Node):
         st.add("resets", s.resets)
         st.add("divergence resets", s.divergence_resets)
         st.add("bandwidth (rad/s)", s.eso.bandwidth)
+        st.add("model supply pressure (Pa)", self.supply.value)
 
     def summary(self) -> str:
         s, d = self.stream, self.drops

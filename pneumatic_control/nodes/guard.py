@@ -79,7 +79,8 @@ FIRST, NEXT, GAP, RESTART = "first", "next", "gap", "restart"
 
 
 def check_message(fields: Sequence[str] | None, sec: int, nanosec: int, names: Sequence[str],
-                  values: Sequence[float], *, allow_non_finite: bool = False) -> str | None:
+                  values: Sequence[float], *, allow_non_finite: bool = False,
+                  optional: Sequence[str] = (), legacy: Sequence[Sequence[str]] = ()) -> str | None:
     """Reason to drop a ``JointState``-style sample, or None if it is well formed.
 
     Args:
@@ -87,18 +88,19 @@ def check_message(fields: Sequence[str] | None, sec: int, nanosec: int, names: S
         sec, nanosec: ``header.stamp``.
         names, values: ``name`` and ``position`` of the message.
         allow_non_finite: accept NaN / inf values (topics that use NaN for "none").
+        optional: labels whose value may be NaN / inf (``Topic.optional``: "not measured").
+        legacy: older label sets also accepted (``Topic.legacy``: the missing fields are NaN).
     """
     if len(names) != len(values):
         return LENGTH
-    if fields is not None:
-        if len(names) != len(fields):
-            return LENGTH
-        if tuple(names) != tuple(fields):
-            return LABELS
+    if fields is not None and tuple(names) != tuple(fields):
+        if tuple(names) not in {tuple(old) for old in legacy}:
+            return LENGTH if len(names) != len(fields) else LABELS
     if not (0 <= sec and 0 <= nanosec < 1_000_000_000):
         return BAD_STAMP
     if not allow_non_finite and not all(map(math.isfinite, values)):
-        return NON_FINITE
+        if not optional or not all(math.isfinite(v) for n, v in zip(names, values) if n not in optional):
+            return NON_FINITE
     return None
 
 
@@ -159,6 +161,13 @@ class DropLog:
         """Count one dropped message; returns (and logs) the line if one is due."""
         self.counts[reason] = self.counts.get(reason, 0) + 1
         return self.note(reason, f"{topic}: message dropped ({reason})" + (f": {detail}" if detail else ""))
+
+    def drop_value(self, topic: str, label: str, reason: str, detail: str = "") -> str | None:
+        """Count one value dropped from a message that is kept (an optional field such as the
+        measured supply pressure); returns (and logs) the line if one is due."""
+        self.counts[reason] = self.counts.get(reason, 0) + 1
+        return self.note(reason, f"{topic}: {label} dropped ({reason}), the message kept"
+                         + (f": {detail}" if detail else ""))
 
     def note(self, key: str, line: str) -> str | None:
         """Log ``line`` unless a line of ``key`` went out less than ``interval`` s ago (those are
@@ -282,6 +291,8 @@ class GuardedInput:
         self.gate = gate
         self.allow_non_finite = bool(allow_non_finite)
         self.fields = tuple(topic.fields) if getattr(topic, "row", None) is not None else None
+        self.optional = tuple(getattr(topic, "optional", ()))
+        self.legacy = tuple(getattr(topic, "legacy", ()))
 
     def take(self, msg: Any) -> Taken | None:
         """The sample of ``msg``, or None if it was dropped: a ``sensor_msgs/JointState``, or its
@@ -299,7 +310,8 @@ class GuardedInput:
                 sec, nanosec = int(msg.header.stamp.sec), int(msg.header.stamp.nanosec)
                 names, values = msg.name, msg.position
             reason = check_message(self.fields, sec, nanosec, names, values,
-                                   allow_non_finite=self.allow_non_finite)
+                                   allow_non_finite=self.allow_non_finite, optional=self.optional,
+                                   legacy=self.legacy)
         except (AttributeError, TypeError, ValueError) as exc:  # not a JointState at all
             self.drops.drop(self.topic.name, LENGTH, f"unreadable: {exc}")
             return None
@@ -317,7 +329,10 @@ class GuardedInput:
             if event in (GAP, RESTART):
                 self.drops.note(event, f"{self.topic.name}: stream {event} at stamp {stamp} ns "
                                 f"(confirmed by {self.gate.run} samples)")
-        row = self.topic.row(*values) if self.fields is not None else dict(zip(names, values))
+        if self.fields is None:
+            row: Any = dict(zip(names, values))
+        else:  # (a legacy label set: the fields it lacks are NaN)
+            row = self.topic.row(*values, *[math.nan] * (len(self.fields) - len(values)))
         return Taken(stamp, row, event)
 
 

@@ -7,6 +7,8 @@
   the measured position), as after any outage (bumpless restart: never an estimate carried over a
   hole in the data);
 * ``next``: one update over the nominal sample period (Eq. 12, :class:`~pneumatic_control.core.eso.ESO`);
+* before either, the measured supply pressure goes into the observer's design model when it is
+  usable (:class:`~pneumatic_control.core.supply.MeasuredSupply`; ``eso_node`` counts the drops);
 * then the divergence guard (:class:`~pneumatic_control.core.eso.DivergenceGuard`): if the
   position estimate has stayed more than ``threshold`` from the measurement for ``samples``
   samples, or the estimate is not finite, the observer is reset from the measurement and the reset
@@ -20,6 +22,7 @@ import math
 from typing import Iterable, Iterator
 
 from pneumatic_control.core.eso import ESO, DivergenceGuard
+from pneumatic_control.core.supply import MeasuredSupply
 from pneumatic_control.nodes.guard import NEXT, StampGate
 from pneumatic_msgs_py.samples import Estimate, Measurement
 
@@ -32,9 +35,12 @@ class ObserverStream:
         divergence: the divergence guard (None: no guard).
     """
 
-    def __init__(self, eso: ESO, *, divergence: DivergenceGuard | None = None) -> None:
+    def __init__(self, eso: ESO, *, divergence: DivergenceGuard | None = None,
+                 supply: MeasuredSupply | None = None) -> None:
         self.eso = eso
         self.divergence = divergence
+        self.supply = supply  #: feeds the measured supply into the observer's model (None: off)
+        self.supply_reason: str | None = None  #: why the newest sample's supply was dropped, or None
         self.updates = 0  #: samples updated over one period
         self.resets = 0  #: starts from a measurement (first sample, gaps, restarts)
         self.divergence_resets = 0  #: resets asked for by the divergence guard
@@ -43,7 +49,10 @@ class ObserverStream:
 
     def step(self, meas: Measurement, event: str) -> tuple[Estimate, bool]:
         """The estimate for ``meas`` (finite; the guard has checked it) and whether the divergence
-        guard reset the observer on this sample."""
+        guard reset the observer on this sample. The measured supply (if usable, see
+        :class:`~pneumatic_control.core.supply.MeasuredSupply`) goes into the model first;
+        :attr:`supply_reason` says why it was not."""
+        self.supply_reason = None if self.supply is None else self.supply.update(meas.supply_pressure)
         if event == NEXT:
             est = self.eso.update(meas, self.eso.dt)
             self.updates += 1
@@ -78,7 +87,7 @@ def rerun(stream: ObserverStream, gate: StampGate,
     """``(stamp_ns, estimate)`` for each of ``samples`` that the gate and ``eso_node`` accept
     (non-finite measurements are dropped, as the node's input guard does)."""
     for stamp, meas in samples:
-        if not all(map(math.isfinite, meas)):
+        if not all(map(math.isfinite, meas.core())):  # (the supply may be NaN)
             continue
         event, _ = gate.admit(stamp)
         if event is None:

@@ -17,7 +17,7 @@ from pneumatic_msgs_py import topics as tp
 @pytest.mark.parametrize("stamp_ns", [0, 1, 999_999_999, 1_000_000_000, 1_797_052_673_312_836_041])
 def test_stamp_parsed_from_cdr_bytes_matches_header(stamp_ns):
     from rclpy.serialization import serialize_message
-    data = serialize_message(tp.encode(tp.MEASUREMENT, (0.1, 2e5, 3e5, 1.0), stamp_ns))
+    data = serialize_message(tp.encode(tp.MEASUREMENT, (0.1, 2e5, 3e5, 1.0, 4.1e6), stamp_ns))
     assert data[:2] == b"\x00\x01"  # CDR little endian encapsulation
     assert fmt.stamp_from_cdr(data, -1) == stamp_ns
     be = data[:1] + b"\x00" + data[2:4] + struct.pack(">iI", *divmod(stamp_ns, 10**9)) + data[12:]
@@ -93,7 +93,7 @@ def test_crc_catches_a_flip_zstd_does_not_notice(tmp_path):
     spec = fmt.TopicSpec(name="/rt/measurement", type_name=tp.MEASUREMENT.type_name)
     with BagWriter(tmp_path / "raw", [spec], threaded=False, compression="none") as w:
         for k in range(20):
-            w.write(0, k + 1, k + 1, serialize_message(tp.encode(tp.MEASUREMENT, (k, 1, 2, 3), k)))
+            w.write(0, k + 1, k + 1, serialize_message(tp.encode(tp.MEASUREMENT, (k, 1, 2, 3, 4.1e6), k)))
     f = tmp_path / "raw" / "raw_0.mcap"
     data = bytearray(f.read_bytes())
     off = _chunk_offsets(bytes(data))[0]

@@ -19,6 +19,8 @@ from pneumatic_control.core.model import DesignModel
 from pneumatic_control.core.scenarios import get_scenario
 from pneumatic_control.core.simulate import simulate
 from pneumatic_control.errors import UsageError
+from pneumatic_msgs_py import topics as tp
+from rclpy.serialization import deserialize_message
 
 from bagtest_helpers import BAGS, read_with_mcap, read_with_rosbags
 
@@ -78,7 +80,8 @@ def test_independent_readers_read_a_simulated_bag(tmp_path):
     b = read_with_mcap(bag.mcap_path)
     assert {k: len(v) for k, v in a.items()} == {k: len(v) for k, v in b.items()} == bag.counts
     t, _, msg = b["/measurement"][5]
-    assert list(msg.name) == ["position", "pressure_1", "pressure_2", "applied_voltage"]
+    assert list(msg.name) == ["position", "pressure_1", "pressure_2", "applied_voltage", "supply_pressure"]
+    assert msg.position[4] == get_scenario("1").plant.supply_pressure  # (the supply sensor)
     assert t == 1_800_000_000 * 10**9 + 5 * 5_000_000
 
 
@@ -152,4 +155,18 @@ def test_cdr_bytes_equal_what_dds_delivered_in_a_live_recording():
         s = bag.samples(name)
         raw = [m.data for m in bag.messages if m.topic == "/" + name]
         for k in (0, 1, 777, len(s) - 1):
-            assert cdr(s.fields, s.values[k], int(s.stamp_ns[k])) == raw[k]
+            # (the labels as recorded: the reference bags predate the measurement's supply_pressure,
+            # which decodes as NaN: test_reference_bags_decode_with_the_supply_unknown)
+            names = tuple(deserialize_message(raw[k], tp.MEASUREMENT.msg_type).name)
+            assert cdr(names, s.values[k][:len(names)], int(s.stamp_ns[k])) == raw[k]
+
+
+def test_reference_bags_decode_with_the_supply_unknown():
+    """bags/ was recorded before the measurement had supply_pressure (4 labels): it still decodes,
+    the supply NaN (not measured), every other value as recorded."""
+    bag = open_bag(LIVE)
+    raw = next(m.data for m in bag.messages if m.topic == "/measurement")
+    assert len(deserialize_message(raw, tp.MEASUREMENT.msg_type).name) == 4
+    s = bag.samples("measurement")
+    assert s.fields == tp.MEASUREMENT.fields and np.isnan(s.column("supply_pressure")).all()
+    assert np.isfinite(s.values[:, :4]).all()

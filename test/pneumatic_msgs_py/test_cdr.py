@@ -47,18 +47,53 @@ def test_decode_equals_topics_decode_on_both_paths(topic, fields, monkeypatch):
 
 
 def test_other_layouts_go_through_rclpy_with_the_same_result_and_errors():
-    m = tp.encode(tp.MEASUREMENT, (0.01, 3e5, 2.9e5, 1.0), 7)
+    m = tp.encode(tp.MEASUREMENT, (0.01, 3e5, 2.9e5, 1.0, 4.1e6), 7)
     m.header.frame_id = "cylinder"  # a different layout, still the contract's message
     assert cdr.decode(tp.MEASUREMENT, serialize_message(m)) == tp.decode(tp.MEASUREMENT, m)
     wrong = tp.encode(tp.REFERENCE, (0.0, 0.0, 0.0, 0.0), 7)  # other labels
     with pytest.raises(tp.ContractError, match="labels"):
         cdr.decode(tp.MEASUREMENT, serialize_message(wrong))
     with pytest.raises(ValueError, match="not a serialized sensor_msgs/msg/JointState"):
-        cdr.decode(tp.MEASUREMENT, cdr.encode(tp.MEASUREMENT, (0.0,) * 4, 7)[:20])
-    with pytest.raises(tp.ContractError, match="3 values for 4 fields"):
-        cdr.encode(tp.MEASUREMENT, (0.0,) * 3, 7)
+        cdr.decode(tp.MEASUREMENT, cdr.encode(tp.MEASUREMENT, (0.0,) * 5, 7)[:20])
+    with pytest.raises(tp.ContractError, match="4 values for 5 fields"):
+        cdr.encode(tp.MEASUREMENT, (0.0,) * 4, 7)  # (a writer sends every field)
 
 
 def test_nan_survives():
     (_, row) = cdr.decode(tp.TIMING, cdr.encode(tp.TIMING, (math.nan, 1.0, 0.0, 0.005), 0))
     assert math.isnan(row.command_latency) and row.tick_period == 0.005
+
+
+def _legacy_measurement(values, stamp=7):
+    """A measurement as bags recorded before the supply pressure was in the contract have it."""
+    m = tp.encode(tp.MEASUREMENT, (*values, 0.0), stamp)
+    m.name, m.position = list(m.name[:4]), list(m.position[:4])
+    return m
+
+
+def test_the_measurement_carries_the_supply_pressure():
+    assert tp.MEASUREMENT.fields[-1] == "supply_pressure" and tp.MEASUREMENT.units[-1] == "Pa"
+    (stamp, row) = cdr.decode(tp.MEASUREMENT, cdr.encode(tp.MEASUREMENT, (0.01, 3e5, 2.9e5, 1.0, 4.1e6), 7))
+    assert stamp == 7 and row.supply_pressure == 4.1e6 and row.core() == (0.01, 3e5, 2.9e5, 1.0)
+    (_, row) = cdr.decode(tp.MEASUREMENT, cdr.encode(tp.MEASUREMENT, (0.01, 3e5, 2.9e5, 1.0, math.nan), 7))
+    assert math.isnan(row.supply_pressure)  # not measured
+
+
+def test_a_legacy_four_label_measurement_still_decodes_with_the_supply_unknown():
+    m = _legacy_measurement((0.01, 3e5, 2.9e5, 1.0))
+    for stamp, row in (tp.decode(tp.MEASUREMENT, m), cdr.decode(tp.MEASUREMENT, serialize_message(m))):
+        assert stamp == 7 and row.core() == (0.01, 3e5, 2.9e5, 1.0) and math.isnan(row.supply_pressure)
+
+
+@pytest.mark.parametrize("names, match", [
+    (["position", "pressure_1", "pressure_2"], r"labels \['position', 'pressure_1', 'pressure_2'\]"),
+    (["position", "pressure_1", "pressure_2", "applied_voltage", "supply"], r"labels .*'supply'\]"),
+    (["position", "velocity", "acceleration", "jerk"], r"labels \['position', 'velocity'"),
+])
+def test_other_label_sets_are_refused(names, match):
+    m = tp.encode(tp.MEASUREMENT, (0.0,) * 5, 7)
+    m.name, m.position = names, [0.0] * len(names)
+    with pytest.raises(tp.ContractError, match=match):
+        tp.decode(tp.MEASUREMENT, m)
+    with pytest.raises(tp.ContractError, match=match):
+        cdr.decode(tp.MEASUREMENT, serialize_message(m))

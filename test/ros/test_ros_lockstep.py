@@ -33,29 +33,39 @@ def _offline_estimates(off) -> np.ndarray:
     """The observer over the offline loop's measurements, as eso_node runs it (the offline PID loop
     does not run the ESO; the graph's eso_node does, whatever the controller)."""
     sc = get_scenario(off.scenario)
-    eso = ESO(DesignModel.from_plant(sc.plant), bandwidth=ESO_BANDWIDTH_PRESETS[off.preset], dt=sc.dt)
+    eso = ESO(DesignModel(off.model.params), bandwidth=ESO_BANDWIDTH_PRESETS[off.preset], dt=sc.dt)
     applied = np.concatenate([[0.0], off["voltage"][:-1]])
     rows = []
     for k in range(len(off.data)):
-        m = Measurement(off["position"][k], off["pressure_1"][k], off["pressure_2"][k], applied[k])
+        m = Measurement(off["position"][k], off["pressure_1"][k], off["pressure_2"][k], applied[k],
+                        off.plant.supply_pressure)
         rows.append(tuple(eso.reset(m) if k == 0 else eso.update(m, sc.dt))[:4])
     return np.asarray(rows)
 
 
-@pytest.mark.parametrize("case, controller, duration, composed", [
-    ("1", "bsmc", 20.0, False),  # the issue's run: 20 s of case 1, four processes
-    ("1", "bsmc", 20.0, True),  # ... and composed (graph_node: one process, one hot loop)
-    ("1", "pid", 5.0, False),
-    ("3", "bsmc", 5.0, False),
-    ("3", "pid", 5.0, True),
+SUPPLY_3MPA = 3.0e6 + 101_325.0  #: Pa absolute
+
+
+@pytest.mark.parametrize("case, controller, duration, composed, supply", [
+    ("1", "bsmc", 20.0, False, None),  # the issue's run: 20 s of case 1, four processes
+    ("1", "bsmc", 20.0, True, None),  # ... and composed (graph_node: one process, one hot loop)
+    ("1", "pid", 5.0, False, None),
+    ("3", "bsmc", 5.0, False, None),
+    ("3", "pid", 5.0, True, None),
+    ("1", "bsmc", 5.0, False, SUPPLY_3MPA),  # the plant's supply off the design model's: measured
 ])
-def test_lockstep_bag_equals_offline(domain_id, tmp_path, case, controller, duration, composed):
+def test_lockstep_bag_equals_offline(domain_id, tmp_path, case, controller, duration, composed, supply):
+    params = {"plant_node": {"supply_pressure": supply}} if supply else None
     res = run_graph(case, controller, duration=duration, seed=7, lockstep=True, composed=composed,
-                    env=child_env(domain_id), record_dir=tmp_path / "bag", log_dir=tmp_path / "logs")
+                    params=params, env=child_env(domain_id), record_dir=tmp_path / "bag",
+                    log_dir=tmp_path / "logs")
     print(f"case {case} {controller}{' composed' if composed else ''}: {duration:g} s of plant time in "
           f"{res.loop_s:.2f} s of loop time ({duration / res.loop_s:.1f}x real time), {res.wall_s:.1f} s wall")
     assert res.lockstep and not any(node.traceback for node in res.nodes), res.nodes
-    off = simulate(get_scenario(case), controller, seed=7, duration=duration)
+    sc = get_scenario(case)
+    plant = sc.plant.replace(supply_pressure=supply) if supply else None
+    off = simulate(sc, controller, seed=7, duration=duration, plant=plant)  # (supply measured: the default)
+    assert off.model.params.supply_pressure == (supply or sc.plant.supply_pressure)
     n = len(off.data)
     bag = open_bag(tmp_path / "bag")
     meas, cmd, est, ref = (bag.samples(t) for t in ("measurement", "valve_command", "estimate", "reference"))
@@ -70,6 +80,7 @@ def test_lockstep_bag_equals_offline(domain_id, tmp_path, case, controller, dura
         np.testing.assert_allclose(meas.column(label), off[col], rtol=0, atol=TOL, err_msg=label)
     applied = np.concatenate([[0.0], off["voltage"][:-1]])  # held over [t_k-1, t_k]: command k-1
     np.testing.assert_allclose(meas.column("applied_voltage"), applied, rtol=0, atol=TOL)
+    assert (meas.column("supply_pressure") == off.plant.supply_pressure).all()
     np.testing.assert_allclose(cmd.column("voltage"), off["voltage"], rtol=0, atol=TOL)
     np.testing.assert_allclose(cmd.column("unsaturated_voltage"), off["unsaturated_voltage"], rtol=0, atol=TOL)
     z = _offline_estimates(off) if controller == "pid" else np.column_stack(

@@ -117,3 +117,24 @@ def test_tune_robust_bad_input_one_line_exit_2(args, message):
     r = run("tune", "pid", "--cases", "1", "--samples", "1", "--refine", "0", "--latencies", "0", *args)
     assert r.returncode == 2
     assert message in r.stderr and "Traceback" not in r.stderr
+
+
+def test_the_supply_is_measured_unless_told_otherwise(tmp_path):
+    """Default: each true plant's supply is the design model's (a supply sensor); a 3 MPa row then
+    tracks as the nominal plant does, --no-measured-supply gives the assumed 4 MPa model's error;
+    the row equals `pneumatic simulate` with the same flag."""
+    env = tmp_path / "env.yaml"
+    env.write_text("one_at_a_time:\n  supply_pressure: [3]\n")
+    rows = {}
+    for flag in ((), ("--no-measured-supply",)):
+        r = run("robustness", "--cases", "1", "--controllers", "bsmc", "--duration", "4", "--monte-carlo", "0",
+                "--envelope", str(env), "--json", "--quiet", *flag)
+        assert r.returncode == 0, r.stderr
+        out = json.loads(r.stdout)
+        assert out["measured_supply"] is (not flag)
+        rows[flag] = out["one_at_a_time"][1]["bsmc"]["rmse_m"]
+        s = run("simulate", "--case", "1", "--duration", "4", "--plant-set", "supply_pressure=3.101325e6",
+                "--json", *flag)
+        assert s.returncode == 0, s.stderr
+        assert rows[flag] == pytest.approx(json.loads(s.stdout)["metrics"]["rmse_m"], rel=1e-12)
+    assert rows[("--no-measured-supply",)] > 3.0 * rows[()]

@@ -80,9 +80,9 @@ def test_changed_plant_keeps_the_nominal_design_model():
     """A changed plant is a mismatch run unless a matched model is asked for (issue 8, point 2)."""
     sc = get_scenario("1").with_duration(6.0)
     changed = sc.plant.replace(**SUPPLY_5MPA)
-    default = simulate(sc, "bsmc", plant=changed)
+    default = simulate(sc, "bsmc", plant=changed, measured_supply=False)
     assert default.plant == changed and default.model.params == sc.plant
-    explicit = simulate(sc, "bsmc", plant=changed, model=DesignModel.from_plant(sc.plant))
+    explicit = simulate(sc, "bsmc", plant=changed, model=DesignModel.from_plant(sc.plant), measured_supply=False)
     np.testing.assert_array_equal(default.data, explicit.data)
     matched = simulate(sc, "bsmc", plant=changed, model=MATCHED)
     assert matched.model.params == changed
@@ -93,13 +93,49 @@ def test_changed_plant_keeps_the_nominal_design_model():
 def test_batch_changed_plants_keep_the_nominal_design_model():
     sc = get_scenario("1").with_duration(6.0)
     plants = [sc.plant.replace(**SUPPLY_5MPA)] * 2
-    nominal = simulate_batch(sc, "bsmc", plants=plants)
+    nominal = simulate_batch(sc, "bsmc", plants=plants, measured_supply=False)
     given = simulate_batch(sc, "bsmc", plants=plants, models=[DesignModel.from_plant(sc.plant),
-                                                               DesignModel.from_plant(plants[0])])
-    matched = simulate_batch(sc, "bsmc", plants=plants, models=MATCHED)
+                                                               DesignModel.from_plant(plants[0])],
+                           measured_supply=False)
+    matched = simulate_batch(sc, "bsmc", plants=plants, models=MATCHED, measured_supply=False)
     np.testing.assert_array_equal(nominal["rmse_m"], given["rmse_m"][[0, 0]])
     np.testing.assert_array_equal(matched["rmse_m"], given["rmse_m"][[1, 1]])
     assert nominal["rmse_m"][0] > 2.0 * matched["rmse_m"][0]
+
+
+SUPPLY_3MPA = {"supply_pressure": 3.0e6 + 101_325.0}
+
+
+@pytest.mark.parametrize("measured, want", [(True, 3.0e6 + 101_325.0), (False, 4.0e6 + 101_325.0)])
+def test_the_design_model_takes_the_measured_supply(measured, want):
+    """Offline as on the graph: the design model's supply is the plant's (a supply sensor) unless
+    turned off; every other model parameter stays nominal (no trap: the mass is not the plant's)."""
+    sc = get_scenario("1").with_duration(4.0)
+    changed = sc.plant.replace(mass=2.0 * sc.plant.mass, **SUPPLY_3MPA)
+    res = simulate(sc, "bsmc", plant=changed, measured_supply=measured)
+    assert res.model.params.supply_pressure == want
+    assert res.model.params == sc.plant.replace(supply_pressure=want)  # the mass stays nominal
+    given = simulate(sc, "bsmc", plant=changed, model=DesignModel(sc.plant.replace(supply_pressure=want)),
+                     measured_supply=False)
+    np.testing.assert_array_equal(res.data, given.data)
+    batch = simulate_batch(sc, "bsmc", plants=[changed], measured_supply=measured)
+    np.testing.assert_allclose(batch["rmse_m"][0], res.metrics["rmse_m"], rtol=1e-12)
+
+
+def test_the_measured_supply_removes_the_supply_mismatch():
+    sc = get_scenario("1").with_duration(6.0)
+    changed = sc.plant.replace(**SUPPLY_3MPA)
+    measured = simulate(sc, "bsmc", plant=changed).metrics["rmse_m"]
+    assumed = simulate(sc, "bsmc", plant=changed, measured_supply=False).metrics["rmse_m"]
+    matched = simulate(sc, "bsmc", plant=changed, model=MATCHED).metrics["rmse_m"]
+    assert measured == matched and assumed > 2.0 * measured
+
+
+def test_a_nominal_plant_is_unchanged_by_the_measured_supply():
+    sc = get_scenario("4").with_duration(2.0)  # (case 4: a 3 MPa supply in plant and model)
+    a, b = simulate(sc, "bsmc"), simulate(sc, "bsmc", measured_supply=False)
+    assert a.model is not None and a.model.params == sc.plant
+    np.testing.assert_array_equal(a.data, b.data)
 
 
 @pytest.mark.parametrize("model, match", [

@@ -18,18 +18,37 @@ FIELDS = tp.MEASUREMENT.fields
 
 
 @pytest.mark.parametrize("names, values, sec, nsec, want", [
-    (FIELDS, (0.0, 3e5, 3e5, 0.0), 1, 0, None),
-    (("position", "p1", "pressure_2", "applied_voltage"), (0.0, 3e5, 3e5, 0.0), 1, 0, g.LABELS),
-    (FIELDS, (0.0, 3e5, 3e5), 1, 0, g.LENGTH),
+    (FIELDS, (0.0, 3e5, 3e5, 0.0, 4.1e6), 1, 0, None),
+    (("position", "p1", "pressure_2", "applied_voltage", "supply_pressure"), (0.0, 3e5, 3e5, 0.0, 4.1e6), 1, 0,
+     g.LABELS),
+    (FIELDS, (0.0, 3e5, 3e5, 0.0), 1, 0, g.LENGTH),
     (FIELDS[:3], (0.0, 3e5, 3e5), 1, 0, g.LENGTH),
-    (FIELDS + ("extra",), (0.0, 3e5, 3e5, 0.0, 1.0), 1, 0, g.LENGTH),
-    (FIELDS, (math.nan, 3e5, 3e5, 0.0), 1, 0, g.NON_FINITE),
-    (FIELDS, (0.0, math.inf, 3e5, 0.0), 1, 0, g.NON_FINITE),
-    (FIELDS, (0.0, 3e5, 3e5, 0.0), -1, 0, g.BAD_STAMP),
-    (FIELDS, (0.0, 3e5, 3e5, 0.0), 1, 1_000_000_000, g.BAD_STAMP),
+    (FIELDS[:4], (0.0, 3e5, 3e5, 0.0), 1, 0, g.LENGTH),  # (the legacy set, unless the topic names it)
+    (FIELDS + ("extra",), (0.0, 3e5, 3e5, 0.0, 4.1e6, 1.0), 1, 0, g.LENGTH),
+    (FIELDS, (math.nan, 3e5, 3e5, 0.0, 4.1e6), 1, 0, g.NON_FINITE),
+    (FIELDS, (0.0, math.inf, 3e5, 0.0, 4.1e6), 1, 0, g.NON_FINITE),
+    (FIELDS, (0.0, 3e5, 3e5, 0.0, math.nan), 1, 0, g.NON_FINITE),  # (unless the topic makes it optional)
+    (FIELDS, (0.0, 3e5, 3e5, 0.0, 4.1e6), -1, 0, g.BAD_STAMP),
+    (FIELDS, (0.0, 3e5, 3e5, 0.0, 4.1e6), 1, 1_000_000_000, g.BAD_STAMP),
 ])
 def test_check_message(names, values, sec, nsec, want):
     assert check_message(FIELDS, sec, nsec, names, values) == want
+
+
+@pytest.mark.parametrize("names, values, want", [
+    (FIELDS, (0.0, 3e5, 3e5, 0.0, math.nan), None),  # supply not measured: the message is kept
+    (FIELDS, (0.0, 3e5, 3e5, 0.0, -math.inf), None),
+    (FIELDS, (math.nan, 3e5, 3e5, 0.0, math.nan), g.NON_FINITE),  # the other values stay required
+    (FIELDS, (0.0, 3e5, 3e5, math.inf, 4.1e6), g.NON_FINITE),
+    (FIELDS[:4], (0.0, 3e5, 3e5, 0.0), None),  # a bag recorded before the supply was in the contract
+    (FIELDS[:4], (0.0, math.nan, 3e5, 0.0), g.NON_FINITE),
+    (FIELDS[:3], (0.0, 3e5, 3e5), g.LENGTH),
+    (FIELDS[:3] + ("supply_pressure",), (0.0, 3e5, 3e5, 4.1e6), g.LENGTH),
+])
+def test_check_message_with_the_measurements_optional_and_legacy_labels(names, values, want):
+    got = check_message(FIELDS, 1, 0, names, values, optional=tp.MEASUREMENT.optional,
+                        legacy=tp.MEASUREMENT.legacy)
+    assert got == want
 
 
 def test_check_message_allows_nan_where_asked_and_free_labels():
@@ -162,14 +181,14 @@ def test_guarded_input_takes_real_messages_and_counts_drops():
     lines = []
     drops = DropLog(lines.append, clock=lambda: 0.0)
     inp = GuardedInput(tp.MEASUREMENT, drops, gate=StampGate(P))
-    ok = tp.encode(tp.MEASUREMENT, Measurement(0.01, 3e5, 2e5, 1.0), T0)
-    assert inp.take(ok) == (T0, Measurement(0.01, 3e5, 2e5, 1.0), "first")
-    assert inp.take(_Msg(T0 + P, FIELDS, (math.nan, 3e5, 2e5, 1.0))) is None
-    assert inp.take(_Msg(T0 + P, FIELDS[::-1], (0.0, 3e5, 2e5, 1.0))) is None
+    ok = tp.encode(tp.MEASUREMENT, Measurement(0.01, 3e5, 2e5, 1.0, 4.1e6), T0)
+    assert inp.take(ok) == (T0, Measurement(0.01, 3e5, 2e5, 1.0, 4.1e6), "first")
+    assert inp.take(_Msg(T0 + P, FIELDS, (math.nan, 3e5, 2e5, 1.0, 4.1e6))) is None
+    assert inp.take(_Msg(T0 + P, FIELDS[::-1], (0.0, 3e5, 2e5, 1.0, 4.1e6))) is None
     assert inp.take(_Msg(T0 + P, FIELDS, (0.0, 3e5))) is None
     assert inp.take(object()) is None
-    assert inp.take(_Msg(T0 + HOUR, FIELDS, (0.0, 3e5, 2e5, 1.0))) is None
-    assert inp.take(tp.encode(tp.MEASUREMENT, Measurement(0.02, 3e5, 2e5, 1.0), T0 + P)).event == "next"
+    assert inp.take(_Msg(T0 + HOUR, FIELDS, (0.0, 3e5, 2e5, 1.0, 4.1e6))) is None
+    assert inp.take(tp.encode(tp.MEASUREMENT, Measurement(0.02, 3e5, 2e5, 1.0, 4.1e6), T0 + P)).event == "next"
     assert drops.counts == {g.NON_FINITE: 1, g.LABELS: 1, g.LENGTH: 2, g.FUTURE: 1}
     assert drops.total == 5
     assert len(lines) == 4 and all(ln.startswith("measurement: message dropped (") for ln in lines)
@@ -195,18 +214,48 @@ def test_guarded_input_takes_serialized_bytes_like_messages():
 
     from pneumatic_msgs_py import cdr
 
-    values = (0.01, 3.1e5, 2.9e5, 1.5)
+    values = (0.01, 3.1e5, 2.9e5, 1.5, 4.1e6)
     msg = tp.encode(tp.MEASUREMENT, values, T0)
     want = GuardedInput(tp.MEASUREMENT, DropLog()).take(msg)
     for data in (cdr.encode(tp.MEASUREMENT, values, T0), serialize_message(msg)):
         assert GuardedInput(tp.MEASUREMENT, DropLog()).take(data) == want
-    other = tp.encode(tp.REFERENCE, (0.0, 0.0, 0.0, 0.0), T0)
-    bad = {g.LABELS: serialize_message(other), g.NON_FINITE: cdr.encode(tp.MEASUREMENT, (math.nan, 0, 0, 0), T0),
+    other = tp.encode(tp.MEASUREMENT, values, T0)
+    other.name = ["position", "velocity", "acceleration", "jerk", "supply_pressure"]  # other labels
+    bad = {g.LABELS: serialize_message(other), g.NON_FINITE: cdr.encode(tp.MEASUREMENT, (math.nan, 0, 0, 0, 0), T0),
            g.LENGTH: cdr.encode(tp.MEASUREMENT, values, T0)[:30]}  # cut: not a JointState
     for reason, data in bad.items():
         drops = DropLog()
         assert GuardedInput(tp.MEASUREMENT, drops).take(data) is None
         assert drops.counts == {reason: 1}, (reason, drops.counts)
+
+
+def test_guarded_input_keeps_a_measurement_without_a_supply_and_decodes_legacy_ones():
+    """A NaN supply ("not measured") is the subscriber's to judge: the message is kept; a legacy
+    4-label measurement (a bag recorded before the field, replayed) decodes with the supply NaN."""
+    from rclpy.serialization import serialize_message
+
+    from pneumatic_msgs_py import cdr
+
+    drops = DropLog()
+    inp = GuardedInput(tp.MEASUREMENT, drops, gate=StampGate(P))
+    got = inp.take(cdr.encode(tp.MEASUREMENT, (0.01, 3e5, 2e5, 1.0, math.nan), T0))
+    assert got.row.core() == (0.01, 3e5, 2e5, 1.0) and math.isnan(got.row.supply_pressure)
+    legacy = tp.encode(tp.MEASUREMENT, (0.02, 3e5, 2e5, 1.0, 0.0), T0 + P)
+    legacy.name, legacy.position = list(legacy.name[:4]), list(legacy.position[:4])
+    for m in (legacy, serialize_message(legacy)):
+        inp.gate.reset()
+        got = inp.take(m)
+        assert got.row.core() == (0.02, 3e5, 2e5, 1.0) and math.isnan(got.row.supply_pressure)
+    assert drops.total == 0
+
+
+def test_drop_log_counts_a_dropped_value_of_a_kept_message():
+    lines = []
+    drops = DropLog(lines.append, clock=lambda: 0.0)
+    drops.drop_value("measurement", "supply_pressure", "supply_missing", "nan Pa")
+    drops.drop_value("measurement", "supply_pressure", "supply_missing", "nan Pa")
+    assert drops.counts == {"supply_missing": 2} and drops.describe() == "2 dropped (supply_missing 2)"
+    assert lines == ["measurement: supply_pressure dropped (supply_missing), the message kept: nan Pa"]
 
 
 def test_drop_log_describes_the_total_and_each_reason():

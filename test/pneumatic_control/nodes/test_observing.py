@@ -143,3 +143,29 @@ def test_a_non_finite_estimate_is_reset_at_once():
 def test_divergence_guard_refuses_bad_settings(kwargs, match):
     with pytest.raises(ValueError, match=match):
         DivergenceGuard(**kwargs)
+
+
+def test_the_stream_feeds_the_measured_supply_and_drops_an_unusable_one():
+    """eso_node's rule: a finite, plausible supply goes into the observer's model; NaN or an
+    absurd value is dropped (``supply_reason``, counted by the node) and the model is unchanged;
+    the estimates equal an observer built with that supply."""
+    from pneumatic_control.core.supply import IMPLAUSIBLE, MISSING, MeasuredSupply
+
+    sc = get_scenario("1")
+    low = 3.0e6 + 101_325.0
+    res = simulate(sc, "bsmc", plant=sc.plant.replace(supply_pressure=low), duration=2.0)
+    meas = [(s, m._replace(supply_pressure=low)) for s, m in _measurements(res)]
+    model = DesignModel.from_plant(sc.plant)
+    supply = MeasuredSupply(model)
+    stream = ObserverStream(ESO(model, bandwidth=40.0, dt=sc.dt), supply=supply)
+    want = ObserverStream(ESO(DesignModel.from_plant(sc.plant.replace(supply_pressure=low)), bandwidth=40.0,
+                              dt=sc.dt))
+    bad = {50: math.nan, 51: 5e7, 52: -1.0}
+    reasons = []
+    for k, (_, m) in enumerate(meas):
+        event = "first" if k == 0 else "next"
+        got, _ = stream.step(m._replace(supply_pressure=bad.get(k, m.supply_pressure)), event)
+        reasons.append(stream.supply_reason)
+        assert got == want.step(m, event)[0]
+    assert supply.value == low and supply.changes == 1 and supply.dropped == 3
+    assert [r for r in reasons if r] == [MISSING, IMPLAUSIBLE, IMPLAUSIBLE]
