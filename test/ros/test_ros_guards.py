@@ -148,7 +148,7 @@ def test_a_bogus_first_measurement_does_not_capture_the_graph(ros_context, domai
         assert rogue.spin_until(lambda: pub.get_subscription_count() >= 5 or "res" in out, 120)
         assert not rogue.stamps, "the plant started before the bogus message"
         bogus = time.time_ns() + HOUR
-        pub.publish(_msg(bogus, tp.MEASUREMENT.fields, [0.05, 3e5, 3e5, 0.0]))
+        pub.publish(_msg(bogus, tp.MEASUREMENT.fields, [0.05, 3e5, 3e5, 0.0, 4.1e6]))
         rogue.spin_until(lambda: "res" in out, 120)
     finally:
         thread.join(timeout=120)

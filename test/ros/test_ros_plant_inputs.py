@@ -199,10 +199,14 @@ def test_supply_pressure_step_changes_the_plant(ros_context):
         Parameter("faults", value="supply_pressure@0.05:3e6;clear@0.1")])
     try:
         nominal = node.plant.params.supply_pressure
-        seen = []
-        for k in range(25):
+        seen, measured = [], []
+        for k in range(25):  # (as _publish_sample: measurement k, then the faults due at k)
+            meas = node.plant.reset() if k == 0 else node.plant.step(0.0, 0.005)
+            measured.append(node.faults.sense(k, meas).supply_pressure)
             node._inject(k)
             seen.append(node.plant.params.supply_pressure)
         assert seen[:10] == [nominal] * 10 and seen[10:20] == [3e6] * 10 and seen[20:] == [nominal] * 5
+        # the measurement reports the supply the plant integrated the interval ending at it with
+        assert measured == [nominal] + seen[:-1]
     finally:
         node.destroy_node()
