@@ -16,6 +16,7 @@ orders of magnitude more than their tolerance (1e-9 in SI units).
 from __future__ import annotations
 
 import bisect
+import copy
 import math
 
 import numpy as np
@@ -23,6 +24,7 @@ import numpy as np
 from pneumatic_control.core.controllers import ESO_BANDWIDTH_PRESETS, ControllerSpec, make_controller, pid_law
 from pneumatic_control.core.eso import ESO
 from pneumatic_control.core.model import DesignModel
+from pneumatic_control.core.resume import ResumeBlend, ValveHold
 from pneumatic_control.core.scenarios import get_scenario
 from pneumatic_control.nodes.matching import extrapolate
 
@@ -33,6 +35,9 @@ COMMAND_TOL = 1e-9
 #: controller_node's ``resume_after`` default: a sample more than this many periods after the
 #: previous answered one resumes the controller (PID derivative restarted, nominal dt).
 RESUME_AFTER = 3
+#: controller_node's ``resume_blend`` (s) and ``hold_after`` (samples) defaults.
+RESUME_BLEND_S = 0.7
+HOLD_AFTER = 5
 
 
 def _by_stamp(rows):
@@ -96,8 +101,11 @@ def _candidates(refs: dict, stamps: list[int], s: int, depth: int = 64):
 
 def command_error(res) -> float:
     """max over the answered stamps of |published command - the law on its inputs|, V, for the
-    best of the references the controller could have held (see :func:`_candidates`). The PID's
-    state follows the matching candidate."""
+    best of the references the controller could have held (see :func:`_candidates`), with the
+    node's re-entry rules: a resume after a gap (PID derivative restarted, nominal dt) and the
+    valve hold (5 measurements at 0 V applied while the newest command was not 0 V) anchor the
+    resume blend at the measured position (core/resume.py, as controller_node). The PID's state
+    and the blend follow the matching candidate."""
     sc = get_scenario(res.case)
     model = DesignModel.from_plant(sc.plant)
     ctl = make_controller(res.controller, model=model, preset=res.preset)
@@ -106,30 +114,36 @@ def command_error(res) -> float:
     stamps = sorted(refs)
     g = ControllerSpec(res.controller, ctl.gains).array()
     state = np.zeros(4)
-    worst, prev = 0.0, None
+    blend, hold = ResumeBlend(duration=RESUME_BLEND_S), ValveHold(samples=HOLD_AFTER)
+    worst, prev, last_voltage = 0.0, None, math.nan
     for s, cmd in sorted(res.samples["valve_command"], key=lambda x: x[0]):
         s = int(s)
+        m = meas[s]
         period = 1e9 / res.rate_hz
         gap = None if prev is None else s - prev
         prev = s
-        if gap is None or gap > RESUME_AFTER * period or gap <= 0:  # as the node: start or outage
+        outage = gap is None or gap > RESUME_AFTER * period or gap <= 0  # as the node: start or outage
+        held = hold.update(m.applied_voltage, last_voltage)
+        if outage or held:
             state = state.copy()
             state[1:] = 0.0  # PID.resume: the integral kept, the derivative restarted
-            dt = 1.0 / res.rate_hz
-        else:
-            dt = gap / 1e9  # as the node: from the stamps
-        best, best_state = math.inf, state
+        dt = 1.0 / res.rate_hz if outage else gap / 1e9  # as the node: from the stamps
+        best, best_state, best_blend = math.inf, state, blend
         for ref in _candidates(refs, stamps, s):
+            b = copy.deepcopy(blend)
+            if outage or held:
+                b.start(s * 1e-9, m.position, ref, count=not held)
+            r = b.apply(s * 1e-9, ref)
             if res.controller == "bsmc":
-                u = ctl.step(ref, meas[s], ests[s], 1.0 / res.rate_hz).voltage
+                u = ctl.step(r, m, ests[s], 1.0 / res.rate_hz).voltage
                 st = state
             else:
                 st = state.copy()
-                u = pid_law(st, g, ref.position - meas[s].position, dt, model.u_max)[0]
+                u = pid_law(st, g, r.position - m.position, dt, model.u_max)[0]
             if abs(u - cmd.voltage) < best:
-                best, best_state = abs(u - cmd.voltage), st
+                best, best_state, best_blend = abs(u - cmd.voltage), st, b
             if best == 0.0:
                 break
-        state = best_state
+        state, blend, last_voltage = best_state, best_blend, cmd.voltage
         worst = max(worst, best)
     return worst

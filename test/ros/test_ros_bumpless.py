@@ -18,6 +18,7 @@ import pytest
 from pneumatic_control.core.scenarios import get_scenario
 from pneumatic_control.harness import run_graph
 from pneumatic_control.harness.outage import Outage, resume_of
+from graph_checks import command_error
 from rostest_helpers import child_env
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
@@ -49,3 +50,11 @@ def test_resume_after_an_outage_is_bumpless(domain_id, controller, kind, tmp_pat
     # samples (offline, same seed)
     assert r.samples_checked > 50, r
     assert r.error < r.nominal_error + 0.001, r
+    # and every command was the law on its inputs, re-entry included (graph_checks models the
+    # resume, the valve hold and the blend as controller_node does; a missing blend or hold is
+    # volts off). Not for a restarted PID: its new process starts with a zero integrator, which
+    # the checker cannot see. 1e-6 V, not graph_checks' 1e-9: where two references the PID could
+    # have held give the same command, the checker follows one of them, and its state drifts
+    # from the node's by up to 4.5e-9 V over the run (measured)
+    if not (kind == "kill" and controller == "pid"):
+        assert command_error(res) <= 1e-6

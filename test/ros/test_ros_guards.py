@@ -114,9 +114,14 @@ def test_rogue_messages_mid_run_are_dropped_and_counted(ros_context, domain_id, 
     thread = _run_in_thread(domain_id, controller, out, tmp_path)
     try:
         assert rogue.spin_until(lambda: len(rogue.stamps) >= 200 or "res" in out, 120), out
-        attacks = _attacks(rogue.stamps[-1])
-        for topic, msg in attacks:
-            rogue.pubs[topic.name].publish(msg)
+        # three rounds 0.2 s apart: the nodes' subscriptions are best effort in real time, so a
+        # message reaches a node only once *its* reader has matched our writer (matching is
+        # asymmetric; on a loaded machine that can lag behind our writer's side)
+        for _ in range(3):
+            for topic, msg in _attacks(rogue.stamps[-1]):
+                rogue.pubs[topic.name].publish(msg)
+            n = len(rogue.stamps)
+            rogue.spin_until(lambda: len(rogue.stamps) >= n + 40 or "res" in out, 10)
         rogue.spin_until(lambda: "res" in out, 120)
     finally:
         thread.join(timeout=120)
