@@ -40,7 +40,7 @@ compare: $(STAMP)
 test: $(STAMP)
 	@rc=0; \
 	$(ISOLATE) $(PY) -m pytest -q -n 2 -m "not realtime" || rc=$$?; \
-	$(ISOLATE) $(PY) -m pytest -q -m realtime --reruns 2 --reruns-delay 1 || rc=$$(( rc ? rc : $$? )); \
+	$(ISOLATE) $(PY) -m pytest -q -rfER -m realtime --reruns 2 --reruns-delay 1 || rc=$$(( rc ? rc : $$? )); \
 	exit $$rc
 
 test-core: $(STAMP)
