@@ -80,11 +80,11 @@ class Rogue:
         self.node.destroy_node()
 
 
-def _run_in_thread(domain_id, controller, out, log_dir):
+def _run_in_thread(domain_id, controller, out, log_dir, *, lockstep: bool = False, start_delay: float = 0.5):
     def run():
         try:
             out["res"] = run_graph("1", controller, duration=DURATION, seed=3, env=child_env(domain_id),
-                                   log_dir=log_dir)
+                                   log_dir=log_dir, lockstep=lockstep, start_delay=start_delay)
         except BaseException as exc:  # reported by the test
             out["res"] = exc
     t = threading.Thread(target=run)
@@ -142,10 +142,14 @@ def test_rogue_messages_mid_run_are_dropped_and_counted(ros_context, domain_id, 
 def test_a_bogus_first_measurement_does_not_capture_the_graph(ros_context, domain_id, tmp_path):
     """A finite measurement stamped +1 h reaches every node before the plant's first sample (the
     harness holds the plant until every reader is matched): the nodes follow the real stream
-    after two of its samples, and the loop tracks."""
+    after two of its samples, and the loop tracks. On lockstep, whose subscriptions are reliable:
+    with the best-effort ones of real time a node gets the message only if its own reader has
+    matched our writer before we send (matching is asymmetric), which the plant's start does not
+    wait for (the clean-clone CI of dc45160 failed 3 of 3 so: eso_node never saw it)."""
     rogue = Rogue(ros_context)
     out: dict = {}
-    thread = _run_in_thread(domain_id, "bsmc", out, tmp_path)
+    # (the plant waits 2 s once its readers are there: our writer must see the nodes first)
+    thread = _run_in_thread(domain_id, "bsmc", out, tmp_path, lockstep=True, start_delay=2.0)
     try:
         # the nodes' measurement subscriptions are matched once the plant can start: publish as
         # soon as all three (and the harness monitor) see our publisher
@@ -153,7 +157,13 @@ def test_a_bogus_first_measurement_does_not_capture_the_graph(ros_context, domai
         assert rogue.spin_until(lambda: pub.get_subscription_count() >= 5 or "res" in out, 120)
         assert not rogue.stamps, "the plant started before the bogus message"
         bogus = time.time_ns() + HOUR
-        pub.publish(_msg(bogus, tp.MEASUREMENT.fields, [0.05, 3e5, 3e5, 0.0, 4.1e6]))
+        msg = _msg(bogus, tp.MEASUREMENT.fields, [0.05, 3e5, 3e5, 0.0, 4.1e6])
+        # sent again every 10 ms until the plant's first sample (a node drops the copies after the
+        # first as duplicates)
+        deadline = time.monotonic() + 5.0
+        while not rogue.stamps and "res" not in out and time.monotonic() < deadline:
+            pub.publish(msg)
+            rogue.spin_until(lambda: bool(rogue.stamps), 0.01)
         rogue.spin_until(lambda: "res" in out, 120)
     finally:
         thread.join(timeout=120)
