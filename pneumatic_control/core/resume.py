@@ -25,6 +25,13 @@ import math
 from pneumatic_control.core.trajectories import smoothstep
 from pneumatic_msgs_py.samples import Reference
 
+#: Defaults of controller_node's ``resume_after`` (a sample more than this many periods after the
+#: previous answered one is a resume), ``resume_blend`` (s, :class:`ResumeBlend`) and
+#: ``hold_after`` (samples, :class:`ValveHold`); test/ros/graph_checks.py models the same.
+RESUME_AFTER = 3
+RESUME_BLEND_S = 0.7
+HOLD_AFTER = 5
+
 
 class ResumeBlend:
     """Blends from the measured position into the reference after a resume (module docstring).
@@ -34,7 +41,7 @@ class ResumeBlend:
         min_offset: |measured - reference| at the resume below which no blend starts, m.
     """
 
-    def __init__(self, *, duration: float = 0.7, min_offset: float = 0.001) -> None:
+    def __init__(self, *, duration: float = RESUME_BLEND_S, min_offset: float = 0.001) -> None:
         if not (math.isfinite(duration) and duration >= 0.0):
             raise ValueError(f"blend duration must be finite and >= 0 s, got {duration}")
         if not (math.isfinite(min_offset) and min_offset >= 0.0):
@@ -102,7 +109,7 @@ class ValveHold:
         samples: measurements in a row at 0 V that make a hold (>= 1).
     """
 
-    def __init__(self, *, samples: int = 5) -> None:
+    def __init__(self, *, samples: int = HOLD_AFTER) -> None:
         if isinstance(samples, bool) or not isinstance(samples, int) or samples < 1:
             raise ValueError(f"hold samples must be an integer >= 1, got {samples!r}")
         self.samples = samples

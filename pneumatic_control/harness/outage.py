@@ -32,9 +32,13 @@ class Outage:
     def __init__(self, kind: str, *, at_s: float = 2.0, length_s: float = 1.0) -> None:
         if kind not in OUTAGE_KINDS:
             raise ValueError(f"outage kind must be one of {', '.join(OUTAGE_KINDS)}, got {kind!r}")
-        if not (np.isfinite(at_s) and at_s > 0 and np.isfinite(length_s) and length_s > 0):
-            raise ValueError(f"outage at_s and length_s must be finite and > 0 s, got {at_s}, {length_s}")
-        self.kind, self.at_s, self.length_s = kind, float(at_s), float(length_s)
+        times = []
+        for name, value in (("at_s", at_s), ("length_s", length_s)):
+            ok = isinstance(value, (int, float, np.floating, np.integer)) and not isinstance(value, bool)
+            if not (ok and np.isfinite(value) and value > 0):
+                raise ValueError(f"outage {name} must be a finite number of s > 0, got {value!r}")
+            times.append(float(value))
+        self.kind, (self.at_s, self.length_s) = kind, times
         self.at: int | None = None  #: measurements received when the controller went down
         self.cont: int | None = None  #: measurements received at SIGCONT (or the reset)
         self.answers: list[tuple[bool, str]] = []  #: the services' answers (estop)

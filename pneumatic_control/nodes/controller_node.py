@@ -41,7 +41,7 @@ from pneumatic_control.core.controllers import (
     CONTROLLER_NAMES, GAIN_UNITS, PRESETS, make_controller, resolve_gains)
 from pneumatic_control.errors import UsageError
 from pneumatic_control.core.model_file import MODEL_FILE_HELP, design_model
-from pneumatic_control.core.resume import ResumeBlend, ValveHold
+from pneumatic_control.core.resume import HOLD_AFTER, RESUME_AFTER, RESUME_BLEND_S, ResumeBlend, ValveHold
 from pneumatic_control.nodes import diagnostics as dg
 from pneumatic_control.nodes.guard import RESTART, DropLog, GuardedInput, StampGate
 from pneumatic_control.nodes.matching import Ready, SampleMatcher
@@ -75,12 +75,12 @@ class ControllerNode(Node):
             ParamSpec("exact_reference", False, "answer each sample with the reference stamped at "
                       "it, waiting for it (lockstep runs); false: carry the newest earlier one "
                       "forward rather than wait"),
-            ParamSpec("resume_after", 3, "a sample more than this many periods after the previous "
+            ParamSpec("resume_after", RESUME_AFTER, "a sample more than this many periods after the previous "
                       "answered one resumes the controller (no integration over the gap)", 1, 1000),
-            ParamSpec("resume_blend", 0.7, "s over which the reference is blended from the measured "
+            ParamSpec("resume_blend", RESUME_BLEND_S, "s over which the reference is blended from the measured "
                       "position into the live one after a resume more than 1 mm off it (0 = off)",
                       0.0, 10.0),
-            ParamSpec("hold_after", 5, "measurements in a row with 0 V applied (the valve's safe "
+            ParamSpec("hold_after", HOLD_AFTER, "measurements in a row with 0 V applied (the valve's safe "
                       "state) while the newest command was not 0 V, after which the controller "
                       "holds the piston where it is until the valve applies a voltage again", 1, 1000),
             ParamSpec("measured_supply", True, MEASURED_SUPPLY_HELP),

@@ -24,7 +24,7 @@ import numpy as np
 from pneumatic_control.core.controllers import ESO_BANDWIDTH_PRESETS, ControllerSpec, make_controller, pid_law
 from pneumatic_control.core.eso import ESO
 from pneumatic_control.core.model import DesignModel
-from pneumatic_control.core.resume import ResumeBlend, ValveHold
+from pneumatic_control.core.resume import HOLD_AFTER, RESUME_AFTER, RESUME_BLEND_S, ResumeBlend, ValveHold
 from pneumatic_control.core.scenarios import get_scenario
 from pneumatic_control.nodes.matching import extrapolate
 
@@ -32,12 +32,10 @@ from pneumatic_control.nodes.matching import extrapolate
 #: command. The nodes run the same float64 kernels on the same inputs: the differences are 0.
 TOL = 1e-9
 COMMAND_TOL = 1e-9
-#: controller_node's ``resume_after`` default: a sample more than this many periods after the
-#: previous answered one resumes the controller (PID derivative restarted, nominal dt).
-RESUME_AFTER = 3
-#: controller_node's ``resume_blend`` (s) and ``hold_after`` (samples) defaults.
-RESUME_BLEND_S = 0.7
-HOLD_AFTER = 5
+# controller_node's ``resume_after`` (a sample more than this many periods after the previous
+# answered one resumes the controller: PID derivative restarted, nominal dt), ``resume_blend`` (s)
+# and ``hold_after`` (samples) defaults: the node's own constants (core/resume.py), so a changed
+# default cannot leave this checker modelling the old one.
 
 
 def _by_stamp(rows):
