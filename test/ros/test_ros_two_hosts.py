@@ -3,10 +3,11 @@
 Host A (namespace ``pnc<pid>a``, 10.201.0.1/30) runs the plant and the recorder; host B
 (``pnc<pid>b``, 10.201.0.2/30) the observer, the reference and the controller. Each namespace has
 only its loopback and its end of the veth pair, so nothing can leave through a real interface.
-Discovery: ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` (no multicast; peers on the same host over
-loopback) plus ``ROS_STATIC_PEERS`` = the other host's address (unicast over the link), what
-docs/ROS.md recommends for two machines on a dedicated link. The test creates its namespaces and
-always deletes them (which also deletes the veth pair). Root only.
+Discovery: the default multicast (``ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET``) over the link, what
+docs/ROS.md recommends for two machines on a dedicated link, and UDP only (two hosts share no
+memory). With ``LOCALHOST`` plus ``ROS_STATIC_PEERS`` one participant of one host stayed
+undiscovered by the other in 11 of 35 runs (docs/ROS.md "Across machines"). The test creates its
+namespaces and always deletes them (which also deletes the veth pair). Root only.
 
 Tracking as on one host: in lockstep the recorded bag equals the offline loop sample for sample;
 in real time the loop tracks as on one host (the one-host bounds of test_ros_graph.py). The veth
@@ -76,6 +77,7 @@ def hosts():
             _ip("addr", "add", f"{ADDRESS[side]}/30", "dev", dev[side], ns=ns[side])
             _ip("link", "set", dev[side], "up", ns=ns[side])
             _ip("link", "set", "lo", "up", ns=ns[side])
+            _ip("route", "add", "224.0.0.0/4", "dev", dev[side], ns=ns[side])  # DDS discovery multicast
         yield {**ns, "dev_a": dev["a"], "dev_b": dev["b"]}
     finally:
         for name in made:
@@ -84,8 +86,11 @@ def hosts():
 
 def _env(side: str, domain_id: int) -> dict[str, str]:
     env = child_env(domain_id)
-    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-    env["ROS_STATIC_PEERS"] = ADDRESS["b" if side == "a" else "a"]
+    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "SUBNET"  # multicast over the link: no real interface here
+    env.pop("ROS_STATIC_PEERS", None)
+    # two hosts share no memory: UDP only (Fast DDS's shared-memory transport would join the two
+    # namespaces through /dev/shm)
+    env["FASTDDS_BUILTIN_TRANSPORTS"] = "UDPv4"
     return env
 
 
