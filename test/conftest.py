@@ -9,6 +9,10 @@ import pytest
 
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"  # before any rclpy context starts
 
+from pneumatic_msgs_py import dds  # noqa: E402
+
+dds.use_profile()  # the nodes' Fast DDS profile for this process's own contexts too (dds.py)
+
 from pneumatic_control.nodes.env import DOMAIN_RANGE, RANGE_VARIABLE, pick_domain_id  # noqa: E402
 
 #: Test modules that assert timing or real-time tracking (latency, late fraction, rates, the

@@ -41,11 +41,22 @@ def test_the_package_profile_is_the_default_unless_the_user_has_one():
     assert dds.PROFILES_FILE.is_file()
     text = dds.PROFILES_FILE.read_text()
     assert f"<nanosec>{int(round(dds.HEARTBEAT_PERIOD_S * 1e9))}</nanosec>" in text
-    assert 'is_default_profile="true"' in text
+    assert text.count('is_default_profile="true"') == 2  # the participant's and the data writer's
+    assert f"<count>{dds.INITIAL_ANNOUNCEMENTS}</count>" in text
     mine = {dds.PROFILES_ENV: "/etc/my_profiles.xml"}
     assert dds.use_profile(mine) == "/etc/my_profiles.xml" == mine[dds.PROFILES_ENV]
     other = {"RMW_IMPLEMENTATION": "rmw_cyclonedds_cpp"}
     assert dds.use_profile(other) is None and dds.PROFILES_ENV not in other
+
+
+def test_fast_dds_loads_the_package_profile_without_an_error(domain_id):
+    env = child_env(domain_id)
+    env[dds.PROFILES_ENV] = str(dds.PROFILES_FILE)
+    r = subprocess.run([sys.executable, "-c", "import rclpy; rclpy.init(); rclpy.create_node('p'); print('up')"],
+                       env=env, capture_output=True, text=True, timeout=60)
+    out = r.stdout + r.stderr
+    assert r.returncode == 0 and "up" in r.stdout, out
+    assert "XMLPARSER" not in out and "Error" not in out, out  # (a bad element: "[XMLPARSER Error] ...")
 
 
 def test_a_stopped_reliable_reader_has_new_samples_soon_after_it_continues(domain_id):
