@@ -24,7 +24,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from bench_loop import machine  # noqa: E402
 from pneumatic_control.harness import run_graph  # noqa: E402
-from pneumatic_control.harness.outage import OUTAGE_KINDS, Outage, resume_of  # noqa: E402
+from pneumatic_control.harness.outage import OUTAGE_KINDS, Outage, error_margin, resume_of  # noqa: E402
 
 DURATION = {"stop": 8.0, "kill": 16.0, "estop": 8.0}
 
@@ -50,6 +50,8 @@ def main(argv: list[str] | None = None) -> int:
     print(f"machine: {machine()}")
     print(f"command: {' '.join([Path(sys.executable).name, *sys.argv])}")
     print(f"case 1, {a.controller}, {a.kind} at 2 s of plant time (1 s long), {DURATION[a.kind]:g} s runs")
+    margin = error_margin(a.kind, a.controller)
+    print(f"(the test's bound: at most {1e3 * margin:g} mm above nominal, harness/outage.py error_margin)")
     print("run  resume (s)  max step (V)  error 1-1.5 s (mm)  nominal (mm)  above nominal (mm)  valve holds")
     for i in range(a.runs):
         with tempfile.TemporaryDirectory(prefix="bumpless-") as tmp:

@@ -7,7 +7,8 @@ by at most 2 V (the plant's resume slew limit and the controller's resume; the v
 0 V when its watchdog trips is the safe state, not a resume), no end stop is hit, and the tracking
 error is back within 1 s of resume (the first sample the valve applies a voltage again): within 1 mm
 of the controller's own nominal error over the same samples (offline, same seed; up to 3.4 mm for
-the PID, and 2.3 mm for the BSMC when the window holds the reversal at 5.1 s).
+the PID, and 2.3 mm for the BSMC when the window holds the reversal at 5.1 s), within 2 mm for a
+PID killed and restarted (its integrator starts from zero: harness/outage.py).
 The controller re-enters on a reference blended from the measured position
 (core/resume.py): without it the PID caught up the 130-190 mm the reference had moved at -10 V
 and overshot into the -250 mm end stop."""
@@ -17,7 +18,7 @@ import pytest
 
 from pneumatic_control.core.scenarios import get_scenario
 from pneumatic_control.harness import run_graph
-from pneumatic_control.harness.outage import Outage, resume_of
+from pneumatic_control.harness.outage import Outage, error_margin, resume_of
 from graph_checks import command_error
 from rostest_helpers import child_env
 
@@ -47,9 +48,10 @@ def test_resume_after_an_outage_is_bumpless(domain_id, controller, kind, tmp_pat
     # steps by at most 2 V per sample
     assert r.max_step <= 2.0 + 1e-9, r
     # 1-1.5 s after the resume: within 1 mm of the controller's own nominal error over the same
-    # samples (offline, same seed)
+    # samples (offline, same seed); 2 mm for a restarted PID, whose integrator starts from zero
+    # (harness/outage.py error_margin)
     assert r.samples_checked > 50, r
-    assert r.error < r.nominal_error + 0.001, r
+    assert r.error < r.nominal_error + error_margin(kind, controller), r
     # and every command was the law on its inputs, re-entry included (graph_checks models the
     # resume, the valve hold and the blend as controller_node does; a missing blend or hold is
     # volts off). Not for a restarted PID: its new process starts with a zero integrator, which

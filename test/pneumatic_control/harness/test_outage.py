@@ -61,3 +61,12 @@ def test_each_kind_acts_once_at_its_samples(kind, expected):
     assert h.calls == expected
     assert outage.at == 400 and outage.cont == (None if kind == "kill" else 600)
     assert outage.answers == ([(True, "ok")] * 2 if kind == "estop" else [])
+
+
+@pytest.mark.parametrize("kind, controller, margin", [
+    ("stop", "bsmc", 0.001), ("stop", "pid", 0.001), ("kill", "bsmc", 0.001), ("kill", "pid", 0.002),
+    ("estop", "bsmc", 0.001), ("estop", "pid", 0.001),
+])
+def test_error_margin_is_1_mm_but_2_mm_for_a_restarted_pid(kind, controller, margin):
+    from pneumatic_control.harness.outage import error_margin
+    assert error_margin(kind, controller) == margin
