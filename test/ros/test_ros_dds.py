@@ -59,6 +59,26 @@ def test_fast_dds_loads_the_package_profile_without_an_error(domain_id):
     assert "XMLPARSER" not in out and "Error" not in out, out  # (a bad element: "[XMLPARSER Error] ...")
 
 
+@pytest.mark.parametrize("text", ["<profiles><participant profile_name='p' is_default_profile='true'>"
+                                  "<rtps><builtin><bogus/></builtin></rtps></participant></profiles>",
+                                  "not xml at all \x00"])
+def test_a_broken_profile_of_the_users_is_reported_and_the_node_still_runs(domain_id, tmp_path, text):
+    bad = tmp_path / "profiles.xml"
+    bad.write_text(text)
+    env = child_env(domain_id)
+    env[dds.PROFILES_ENV] = str(bad)  # the user's: it rules, whatever it holds
+    proc = subprocess.Popen([sys.executable, "-m", "pneumatic_control.nodes.reference_node"], env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        time.sleep(3.0)  # (up and spinning by then: a node starts in about 1 s here)
+        assert proc.poll() is None, proc.communicate()[0]  # still running, on Fast DDS's defaults
+    finally:
+        proc.send_signal(signal.SIGINT)
+        out = proc.communicate(timeout=20)[0]
+    assert proc.returncode == 0 and "Traceback" not in out, out
+    assert "XMLPARSER" in out or "Error" in out, out  # Fast DDS says what it could not read
+
+
 def test_a_stopped_reliable_reader_has_new_samples_soon_after_it_continues(domain_id):
     env = child_env(domain_id)
     env.pop(dds.PROFILES_ENV, None)  # what the nodes do: the package's profile
