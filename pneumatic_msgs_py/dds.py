@@ -4,7 +4,7 @@ starts, and the reliable writers' heartbeat period.
 A participant announces itself (SPDP) :data:`INITIAL_ANNOUNCEMENTS` times, every 0.1 s, when it
 starts (Fast DDS: 5 times, then every 3 s). Processes started together, a graph and its monitor,
 missed each other's first five announcements and met at the 3 s one: the harness waited 3.7-3.9 s
-for a graph to connect, 1.8-2.1 s with 30 (``run_graph`` of 1 s of case 1, measured here; the
+for a graph to connect, 1.8-2.7 s with 30 (``run_graph`` of 1 s of case 1, measured here; the
 nodes' own start-up is about 1 s of CPU each).
 
 A reliable reader delivers its samples in order. When one sample does not reach it at the
@@ -19,8 +19,7 @@ heartbeat every :data:`HEARTBEAT_PERIOD_S` the same reader had new samples at on
 Fast DDS takes that period from an XML profile only (not from ROS QoS): :func:`use_profile` points
 ``FASTRTPS_DEFAULT_PROFILES_FILE`` at the package's profile (``fastdds_profiles.xml``: the default
 participant and data-writer profiles with nothing else changed) before ``rclpy.init``, unless the environment names
-a profiles file of the user's already (then that file rules; set ``heartbeatPeriod`` in it: see
-docs/ROS.md) or another RMW implementation is chosen.
+a profiles file of the user's already (then that file rules; set both in it: see docs/ROS.md) or another RMW implementation is chosen.
 """
 from __future__ import annotations
 
