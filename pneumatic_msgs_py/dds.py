@@ -1,11 +1,4 @@
-"""The DDS settings the topics' QoS cannot carry: how a participant announces itself when it
-starts, and the reliable writers' heartbeat period.
-
-A participant announces itself (SPDP) :data:`INITIAL_ANNOUNCEMENTS` times, every 0.1 s, when it
-starts (Fast DDS: 5 times, then every 3 s). Processes started together, a graph and its monitor,
-missed each other's first five announcements and met at the 3 s one: the harness waited 3.7-3.9 s
-for a graph to connect, 1.8-2.7 s with 30 (``run_graph`` of 1 s of case 1, measured here; the
-nodes' own start-up is about 1 s of CPU each).
+"""The DDS setting the topics' QoS cannot carry: the reliable writers' heartbeat period.
 
 A reliable reader delivers its samples in order. When one sample does not reach it at the
 transport (its process was stopped or starved of CPU while the writer went on: a shared-memory
@@ -18,8 +11,8 @@ heartbeat every :data:`HEARTBEAT_PERIOD_S` the same reader had new samples at on
 
 Fast DDS takes that period from an XML profile only (not from ROS QoS): :func:`use_profile` points
 ``FASTRTPS_DEFAULT_PROFILES_FILE`` at the package's profile (``fastdds_profiles.xml``: the default
-participant and data-writer profiles with nothing else changed) before ``rclpy.init``, unless the environment names
-a profiles file of the user's already (then that file rules; set both in it: see docs/ROS.md) or another RMW implementation is chosen.
+data-writer profile, nothing else changed) before ``rclpy.init``, unless the environment names
+a profiles file of the user's already (then that file rules; set ``heartbeatPeriod`` in it: see docs/ROS.md) or another RMW implementation is chosen.
 """
 from __future__ import annotations
 
@@ -27,8 +20,6 @@ import os
 from pathlib import Path
 from typing import MutableMapping
 
-#: SPDP announcements of a starting participant, 0.1 s apart (Fast DDS default: 5).
-INITIAL_ANNOUNCEMENTS = 30
 #: s between two heartbeats of every reliable writer of the package's processes.
 HEARTBEAT_PERIOD_S = 0.05
 #: The environment variable Fast DDS 2.x reads its XML profiles from.

@@ -37,9 +37,9 @@ class Monitor:
                                                 "RMW_IMPLEMENTATION", dds.PROFILES_ENV)}
         try:  # discovery settings are read from the environment when the context starts, and the
             for k in saved:  # Fast DDS profile when the process's first participant does (the
-                if k in env:  # nodes' own, pneumatic_msgs_py/dds.py: a monitor that announces
-                    os.environ[k] = env[k]  # itself 5 times only met nodes started after it at
-                else:  # its 3 s announcement)
+                if k in env:  # nodes' own, pneumatic_msgs_py/dds.py)
+                    os.environ[k] = env[k]
+                else:
                     os.environ.pop(k, None)
             dds.use_profile()
             rclpy.init(context=self.context, domain_id=domain_id,

@@ -41,8 +41,7 @@ def test_the_package_profile_is_the_default_unless_the_user_has_one():
     assert dds.PROFILES_FILE.is_file()
     text = dds.PROFILES_FILE.read_text()
     assert f"<nanosec>{int(round(dds.HEARTBEAT_PERIOD_S * 1e9))}</nanosec>" in text
-    assert text.count('is_default_profile="true"') == 2  # the participant's and the data writer's
-    assert f"<count>{dds.INITIAL_ANNOUNCEMENTS}</count>" in text
+    assert text.count('is_default_profile="true"') == 1 and "<participant" not in text  # writers only
     mine = {dds.PROFILES_ENV: "/etc/my_profiles.xml"}
     assert dds.use_profile(mine) == "/etc/my_profiles.xml" == mine[dds.PROFILES_ENV]
     other = {"RMW_IMPLEMENTATION": "rmw_cyclonedds_cpp"}
