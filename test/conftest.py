@@ -9,10 +9,6 @@ import pytest
 
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"  # before any rclpy context starts
 
-from pneumatic_msgs_py import dds  # noqa: E402
-
-dds.use_profile()  # the nodes' Fast DDS profile for this process's own contexts too (dds.py)
-
 from pneumatic_control.nodes.env import DOMAIN_RANGE, RANGE_VARIABLE, pick_domain_id  # noqa: E402
 
 #: Test modules that assert timing or real-time tracking (latency, late fraction, rates, the
@@ -23,7 +19,7 @@ from pneumatic_control.nodes.env import DOMAIN_RANGE, RANGE_VARIABLE, pick_domai
 REALTIME_MODULES = frozenset({
     "test_ros_bumpless.py", "test_ros_composed.py", "test_ros_diagnostics.py", "test_ros_graph.py",
     "test_ros_guards.py", "test_ros_plant.py", "test_ros_plant_inputs.py", "test_ros_pure.py",
-    "test_ros_two_hosts.py", "test_ros_dds.py", "test_ros_run_install.py", "test_ros_node_cli.py", "test_ros_model_file.py",
+    "test_ros_two_hosts.py", "test_ros_run_install.py", "test_ros_node_cli.py", "test_ros_model_file.py",
     "test_bag_analyze.py", "test_bag_ident_live.py", "test_bag_replay.py",
 })
 

@@ -52,7 +52,6 @@ from rclpy.signals import SignalHandlerOptions
 from pneumatic_control.bag import format as fmt
 from pneumatic_control.bag.writer import BagWriter
 from pneumatic_control.errors import PneumaticError, UsageError, report
-from pneumatic_msgs_py import dds
 from pneumatic_msgs_py import topics as tp
 
 #: Drain at stop: keep spinning until this long passes without a message (s), at most _DRAIN_MAX.
@@ -248,7 +247,6 @@ def record(args: argparse.Namespace) -> int:
         stop.set()
 
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
-    dds.use_profile()  # the nodes' Fast DDS profile (pneumatic_msgs_py/dds.py)
     rclpy.init(args=getattr(args, "ros_args", None), signal_handler_options=SignalHandlerOptions.NO)
     node = None
     try:

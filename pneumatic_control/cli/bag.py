@@ -16,7 +16,6 @@ from pathlib import Path
 from typing import Any
 
 from pneumatic_control.errors import UsageError
-from pneumatic_msgs_py import dds
 
 
 def add_record_arguments(p: argparse.ArgumentParser) -> None:
@@ -126,7 +125,6 @@ def _replay(args: argparse.Namespace) -> int:
                        start_offset=args.start_offset, clock_hz=args.clock)
     stop = threading.Event()
     old = {s: signal.signal(s, lambda *_: stop.set()) for s in (signal.SIGINT, signal.SIGTERM)}
-    dds.use_profile()  # the replayer's reliable writers: the nodes' heartbeat period
     rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
     node = None
     try:

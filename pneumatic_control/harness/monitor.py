@@ -6,7 +6,6 @@ import threading
 import time
 from typing import Any, Mapping, Sequence
 
-from pneumatic_msgs_py import dds
 from pneumatic_msgs_py import topics as tp
 
 #: Topics the monitor collects.
@@ -33,15 +32,13 @@ class Monitor:
         from rclpy.signals import SignalHandlerOptions
 
         self.context = Context()
-        saved = {k: os.environ.get(k) for k in ("ROS_AUTOMATIC_DISCOVERY_RANGE", "ROS_STATIC_PEERS",
-                                                "RMW_IMPLEMENTATION", dds.PROFILES_ENV)}
-        try:  # discovery settings are read from the environment when the context starts, and the
-            for k in saved:  # Fast DDS profile when the process's first participant does (the
-                if k in env:  # nodes' own, pneumatic_msgs_py/dds.py)
+        saved = {k: os.environ.get(k) for k in ("ROS_AUTOMATIC_DISCOVERY_RANGE", "ROS_STATIC_PEERS")}
+        try:  # discovery settings are read from the environment when the context starts
+            for k in saved:
+                if k in env:
                     os.environ[k] = env[k]
                 else:
                     os.environ.pop(k, None)
-            dds.use_profile()
             rclpy.init(context=self.context, domain_id=domain_id,
                        signal_handler_options=SignalHandlerOptions.NO)
             self.node = Node("pneumatic_monitor", namespace=namespace, context=self.context,

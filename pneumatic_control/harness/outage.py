@@ -22,7 +22,7 @@ ERROR_MARGIN_M = 0.001
 #: integrator (a stopped one keeps its own), so the load it carried is taken up again from
 #: nothing. Measured (bench_bumpless.py --kind kill --controller pid, 2026-12-13 16:15 UTC): 0.84,
 #: 1.05, 1.39 mm above its nominal for resumes at 4.6-4.9 s (the window after the reversal at
-#: 5 s; 1.38 mm at 4.83 s with the heartbeat profile alone), -0.25 to 0.54 mm for resumes
+#: 5 s; 1.38 mm at 4.83 s in another run), -0.25 to 0.54 mm for resumes
 #: elsewhere; the test's rerun in CI at 16:08: 1.25 mm.
 RESTARTED_PID_MARGIN_M = 0.002
 

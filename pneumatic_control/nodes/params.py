@@ -31,7 +31,6 @@ from dataclasses import dataclass
 from typing import Any, Callable, Mapping, Sequence
 
 from pneumatic_control.errors import PneumaticError, UsageError
-from pneumatic_msgs_py import dds
 
 #: Python type of a parameter value -> rclpy ParameterType constant name.
 _TYPE_NAMES = {bool: "PARAMETER_BOOL", int: "PARAMETER_INTEGER", float: "PARAMETER_DOUBLE",
@@ -417,7 +416,6 @@ def run_node(factory: Callable[..., Any], prog: str, args: Sequence[str] | None 
         print(f"{prog}: error: {exc}", file=sys.stderr, flush=True)
         return EXIT_USAGE
     _realtime(prog)
-    dds.use_profile()  # the reliable writers' 50 ms heartbeat (pneumatic_msgs_py/dds.py)
     try:
         rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
     except Exception as exc:  # rcl refused the arguments (RCLError has no public class)

@@ -30,6 +30,10 @@ NODES = {
     "controller_node": ("pneumatic_control.nodes.controller_node",),
 }
 WAYS = ("SIGINT", "SIGINT to the group", "SIGTERM")
+#: s a node may take to exit after the signal before the test kills it and fails (a hung stop
+#: fails the test instead of hanging the suite: seen once, a node spinning 8 min in
+#: rmw_destroy_node with a Fast DDS profile since withdrawn, docs/ROS.md)
+STOP_TIMEOUT_S = 30.0
 BAD = ("Traceback", "RCLError", "Segmentation")
 
 
@@ -62,6 +66,15 @@ def _signal(way: str, pids: list[int], group: int) -> None:
     else:
         for pid in pids:
             os.kill(pid, getattr(signal, way))
+
+
+def _running(pid: int) -> bool:
+    """The process exists and has not exited (a zombie waiting for its parent has)."""
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except (OSError, IndexError):
+        return False
+    return state != "Z"
 
 
 class ForkServer:
@@ -104,6 +117,13 @@ def test_every_node_stops_cleanly_many_times(ros_context, node_env, tmp_path):
             n = _wait_publishing(ros_context, lambda: all(os.path.exists(f"/proc/{p}") for p in pids))
             time.sleep(0.0013 * (i % 4))  # (a different phase of the 5 ms period each time)
             _signal(way, pids, pids[0])
+            deadline = time.monotonic() + STOP_TIMEOUT_S
+            while any(_running(p) for p in pids) and time.monotonic() < deadline:
+                time.sleep(0.05)
+            for pid in [p for p in pids if _running(p)]:
+                os.kill(pid, signal.SIGKILL)
+                failures.append((i, way, Path(logs[pid]).name, n, f"still running {STOP_TIMEOUT_S:g} s "
+                                 "after the signal: killed", Path(logs[pid]).read_text(errors="replace")[-1500:]))
             codes = server.wait(len(pids))
             for pid, log in logs.items():
                 text = Path(log).read_text(errors="replace")

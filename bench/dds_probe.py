@@ -1,13 +1,13 @@
-"""Two probe processes for the DDS tests (test_ros_dds.py), with the 200 Hz topics' QoS.
+"""Two probe processes for bench_stopped_reader.py, with the 200 Hz topics' QoS.
 
-``python arrival_reader.py read --ros-args ...``: subscribes to ``dds_probe`` as a lockstep node
+``python dds_probe.py read --ros-args ...``: subscribes to ``dds_probe`` as a lockstep node
 subscribes to its inputs (reliable: :func:`pneumatic_msgs_py.topics.subscription_qos` with
 ``real_time=False``) and prints ``ARRIVAL <monotonic s> <value>`` for every sample it takes.
 
-``python arrival_reader.py write N PERIOD --ros-args ...``: once the reader is matched, publishes
+``python dds_probe.py write N PERIOD --ros-args ...``: once the reader is matched, publishes
 the integers 0..N-1 on ``dds_probe``, one every PERIOD s, with the publishers' QoS
-(:func:`pneumatic_msgs_py.topics.publisher_qos`), after :func:`pneumatic_msgs_py.dds.use_profile`
-as every node does before ``rclpy.init``; then waits to be stopped.
+(:func:`pneumatic_msgs_py.topics.publisher_qos`); then waits to be stopped. Fast DDS settings
+come from the environment (``FASTRTPS_DEFAULT_PROFILES_FILE``), as for any node.
 """
 from __future__ import annotations
 
@@ -19,7 +19,6 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from std_msgs.msg import Int64
 
-from pneumatic_msgs_py import dds
 from pneumatic_msgs_py import topics as tp
 
 TOPIC = "dds_probe"
@@ -27,7 +26,6 @@ TOPIC = "dds_probe"
 
 def main() -> int:
     argv = rclpy.utilities.remove_ros_args(sys.argv)
-    dds.use_profile()
     rclpy.init(args=sys.argv)
     node = Node(f"dds_probe_{argv[1]}")
     try:
