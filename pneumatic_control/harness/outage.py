@@ -20,7 +20,8 @@ OUTAGE_KINDS = ("stop", "kill", "estop")
 ERROR_MARGIN_M = 0.001
 #: ... and 2 mm for a PID killed and started again: its new process starts from a zero
 #: integrator (a stopped one keeps its own), so the load it carried is taken up again from
-#: nothing. Measured (bench_bumpless.py --kind kill --controller pid, 2026-12-13 16:15 UTC): 0.84,
+#: nothing. Measured (bench_bumpless.py --kind kill --controller pid --runs 4, the 2-core x86_64 VM,
+#: 2026-12-13 16:15 UTC): 0.84,
 #: 1.05, 1.39 mm above its nominal for resumes at 4.6-4.9 s (the window after the reversal at
 #: 5 s; 1.38 mm at 4.83 s in another run), -0.25 to 0.54 mm for resumes
 #: elsewhere; the test's rerun in CI at 16:08: 1.25 mm.
