@@ -1,5 +1,11 @@
 """Fixtures shared by the ROS tests (test/ros, test/bag): a ROS domain of the test's own and a
-real rclpy context on it. Every rclpy context here discovers on localhost only."""
+real rclpy context on it. Every rclpy context here discovers on localhost only.
+
+Node, recorder and tool processes started as ``python -m MODULE`` (or ``python SCRIPT.py``) are
+forked from one warm parent per pytest process (:mod:`pneumatic_control.harness.forkserver`):
+the real ``main`` of each, in a process of its own, without the interpreter start and the
+imports (about 1 s of CPU each). ``PNEUMATIC_TEST_FORK=0`` starts them as fresh interpreters
+instead; tests of how an executable starts (``ros2 run``, ``--help``, exit statuses) always do."""
 from __future__ import annotations
 
 import os
@@ -12,16 +18,34 @@ os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"  # before any rclpy co
 from pneumatic_control.nodes.env import DOMAIN_RANGE, RANGE_VARIABLE, pick_domain_id  # noqa: E402
 
 #: Test modules that assert timing or real-time tracking (latency, late fraction, rates, the
-#: watchdog's deadline, RMSE of a real-time run): ``make test`` runs them one at a time after the
-#: rest, which runs on two pytest-xdist workers (``-m "not realtime"``). Deterministic graph tests
-#: (lockstep), stop and parameter tests, the recorder's completeness and the pure tests may share
-#: the machine.
+#: watchdog's deadline, RMSE of a real-time run): ``make test`` runs them after the rest (which
+#: runs on two pytest-xdist workers, ``-m "not realtime"``: deterministic graph tests (lockstep),
+#: stop and parameter tests, the recorder's completeness, the pure tests; also a test of these
+#: modules marked ``load_tolerant``, a lockstep case), two at a time with a core each
+#: (``PNEUMATIC_PIN_WORKERS=1``: the test and every process it starts on that core).
 REALTIME_MODULES = frozenset({
-    "test_ros_bumpless.py", "test_ros_composed.py", "test_ros_diagnostics.py", "test_ros_graph.py",
-    "test_ros_guards.py", "test_ros_plant.py", "test_ros_plant_inputs.py", "test_ros_pure.py",
-    "test_ros_two_hosts.py", "test_ros_run_install.py", "test_ros_node_cli.py", "test_ros_model_file.py",
-    "test_bag_analyze.py", "test_bag_ident_live.py", "test_bag_replay.py",
+    "test_ros_bumpless.py", "test_ros_diagnostics.py", "test_ros_guards.py", "test_ros_plant.py",
+    "test_ros_plant_inputs.py", "test_ros_pure.py", "test_bag_analyze.py", "test_bag_ident_live.py",
+    "test_bag_replay.py",
 })
+#: Real-time modules whose figures are the graph's own on this machine (a topic's rate within 2 %,
+#: latency, a graph across two network namespaces, the installed executables): run last, one at
+#: a time, with the whole machine (marker ``exclusive``; a graph on one core had its rate 2.5 %
+#: off, docs/TESTING.md).
+EXCLUSIVE_MODULES = frozenset({
+    "test_ros_graph.py", "test_ros_composed.py", "test_ros_two_hosts.py", "test_ros_run_install.py",
+})
+
+
+def _pin_worker() -> None:
+    """With ``PNEUMATIC_PIN_WORKERS=1`` under pytest-xdist, worker k runs on CPU k only (and so
+    does every process it starts: affinity is inherited), so two real-time tests side by side
+    each have a core of their own."""
+    worker = os.environ.get("PYTEST_XDIST_WORKER", "")
+    if os.environ.get("PNEUMATIC_PIN_WORKERS") != "1" or not worker.startswith("gw"):
+        return
+    cpus = sorted(os.sched_getaffinity(0))
+    os.sched_setaffinity(0, {cpus[int(worker[2:]) % len(cpus)]})
 
 
 def _worker_domain_range() -> None:
@@ -37,12 +61,27 @@ def _worker_domain_range() -> None:
 
 
 _worker_domain_range()
+_pin_worker()
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
     for item in items:
-        if item.path.name in REALTIME_MODULES:
+        name = item.path.name
+        if name in REALTIME_MODULES | EXCLUSIVE_MODULES and item.get_closest_marker("load_tolerant") is None:
             item.add_marker(pytest.mark.realtime)
+            if name in EXCLUSIVE_MODULES:
+                item.add_marker(pytest.mark.exclusive)
+
+
+@pytest.fixture(scope="session", autouse=True)
+def _fork_server() -> Iterator[object]:
+    if os.environ.get("PNEUMATIC_TEST_FORK", "1") == "0":
+        yield None
+        return
+    from pneumatic_control.harness import forkserver
+
+    with forkserver.ForkServer() as server, forkserver.use(server):
+        yield server
 
 
 @pytest.fixture

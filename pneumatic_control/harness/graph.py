@@ -40,6 +40,7 @@ from pathlib import Path
 from typing import IO, Any, Callable, Mapping
 
 from pneumatic_control.errors import PneumaticError, UsageError
+from pneumatic_control.harness import forkserver
 from pneumatic_control.harness.monitor import MONITORED, Monitor, decode_raw
 from pneumatic_control.harness.processes import cpu_seconds, last_line, pdeathsig, ros_args, stop_processes
 from pneumatic_control.harness.run_metrics import arrays_from_samples, metrics_from_arrays
@@ -323,7 +324,7 @@ def _reader_depth(plan: _Plan) -> int:
 def _spawn(cmd: list[str], env: Mapping[str, str], log: Path, files: list[IO[bytes]]) -> subprocess.Popen:
     f = open(log, "wb")
     files.append(f)
-    return subprocess.Popen(cmd, env=dict(env), stdout=f, stderr=subprocess.STDOUT,
+    return forkserver.popen(cmd, env=dict(env), stdout=f, stderr=subprocess.STDOUT,
                             stdin=subprocess.DEVNULL, preexec_fn=pdeathsig)
 
 
@@ -404,7 +405,9 @@ def _wait_finished(monitor: Monitor, plan: _Plan, procs: Mapping[str, subprocess
                    during: Callable[[], None] | None = None, expected: set[str] | None = None) -> None:
     """Every sample of the plant (its ``plant/truth``, published also while an injected encoder
     dropout withholds the measurement; plant time, with a generous allowance for a loaded
-    machine), then the answers to the last samples; what has not come after 2 s quiet never will."""
+    machine), then the answers to the last samples: a topic is complete with ``n`` messages or
+    when its newest one answers the plant's last sample (each writer's messages come in order;
+    a run with an outage has fewer); what has not come after 2 s quiet never will."""
     n = plan.n_samples
     deadline = time.monotonic() + 2.0 * plan.duration + 30.0
     while max(monitor.count(tp.MEASUREMENT.name), monitor.count(tp.TRUTH.name)) < n:
@@ -416,9 +419,13 @@ def _wait_finished(monitor: Monitor, plan: _Plan, procs: Mapping[str, subprocess
                              f"measurements (logs: {logs})")
         time.sleep(0.05)
     last, quiet_since = None, time.monotonic()
+    final = max(s for s in (monitor.last_stamp(tp.MEASUREMENT.name), monitor.last_stamp(tp.TRUTH.name), -1)
+                if s is not None)
     while True:
         counts = tuple(monitor.count(t.name) for t in MONITORED)
-        if min(counts) >= n or time.monotonic() - quiet_since > 2.0:
+        if all(c >= n or (monitor.last_stamp(t.name) or -1) >= final >= 0 for t, c in zip(MONITORED, counts)):
+            return
+        if time.monotonic() - quiet_since > 2.0:
             return
         if counts != last:
             last, quiet_since = counts, time.monotonic()

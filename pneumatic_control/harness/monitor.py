@@ -103,6 +103,20 @@ class Monitor:
     def count(self, topic: str) -> int:
         return len(self.received[topic])
 
+    def last_stamp(self, topic: str) -> int | None:
+        """Header stamp (ns) of the newest message of ``topic`` received, None if there is none
+        or it does not decode."""
+        from rclpy.serialization import deserialize_message
+
+        box = self.received[topic]
+        if not box:
+            return None
+        try:
+            st = deserialize_message(box[-1][1], tp.TOPICS_BY_NAME[topic].msg_type).header.stamp
+        except Exception:  # (a rogue message: the caller falls back to waiting)
+            return None
+        return st.sec * 1_000_000_000 + st.nanosec
+
     def topic_info(self) -> dict[str, tuple[str, list[str], list[str]]]:
         out = {}
         for t in MONITORED:

@@ -23,6 +23,7 @@ from bagtest_helpers import BAGS, REPO  # noqa: E402,F401
 
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
 
+from pneumatic_control.harness import forkserver  # noqa: E402
 from pneumatic_control.nodes.env import isolated_env  # noqa: E402  (domain_id, ros_context: test/conftest.py)
 
 
@@ -38,7 +39,7 @@ class Proc:
 
     def __init__(self, argv: Sequence[str], env: dict[str, str]) -> None:
         self.argv = list(argv)
-        self.p = subprocess.Popen(self.argv, env=env, stdout=subprocess.PIPE,
+        self.p = forkserver.popen(self.argv, env=env, stdout=subprocess.PIPE,
                                   stderr=subprocess.PIPE, text=True, start_new_session=True)
         self.lines: queue.Queue[str] = queue.Queue()
         self.stdout: list[str] = []

@@ -12,6 +12,7 @@ from pathlib import Path
 from typing import Any, Callable
 
 from rostest_helpers import node_cmd
+from pneumatic_control.harness import forkserver
 from pneumatic_msgs_py import topics as tp
 
 PERIOD_NS = 5_000_000
@@ -41,7 +42,7 @@ class PlantRig:
         self.ctx, self.env = ctx, env
         args = [a for k, v in {"case": "1", "wait_for_subscribers": "1", **params}.items()
                 for a in ("-p", f"{k}:={v}")]
-        self.plant = subprocess.Popen(node_cmd("pneumatic_sim.nodes.plant_node", *args), env=env,
+        self.plant = forkserver.popen(node_cmd("pneumatic_sim.nodes.plant_node", *args), env=env,
                                       stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
         self.children: list[subprocess.Popen] = []
         self._lines: list[str] = []  # the plant's output so far
@@ -170,7 +171,7 @@ class PlantRig:
 
     def controller_process(self, volts: float, name: str = "controller_node") -> subprocess.Popen:
         """A scripted controller as a process of its own (can be SIGKILLed, SIGSTOPped)."""
-        p = subprocess.Popen([sys.executable, str(HERE / "scripted_controller.py"), str(volts), name],
+        p = forkserver.popen([sys.executable, str(HERE / "scripted_controller.py"), str(volts), name],
                              env=self.env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
         self.children.append(p)
         return p

@@ -24,10 +24,12 @@ from rostest_helpers import child_env
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
-#: s of plant time per run: a controller restarted at once after a SIGKILL got its first input
-#: 1.8-7 s after the kill here (Fast DDS: the same delay after a 3 s wait before the restart, so it
-#: is the killed participant's, not the start-up's), then it needs 1.5 s of checked tracking
-DURATION = {"stop": 8.0, "kill": 16.0, "estop": 8.0}
+#: s of plant time per run. A controller killed at 2 s and started again 1 s later applied a
+#: voltage again 2.55-3.25 s after the kill here (4 runs forked from the warm parent, 2026-12-13;
+#: 1.8-7 s as a fresh interpreter: its start, then Fast DDS's up to 3 s until the graph's older
+#: participants announce themselves to the new one, docs/ROS.md "Start-up"); then it needs 1.5 s
+#: of checked tracking, so 12 s leaves more than 5 s for a late restart
+DURATION = {"stop": 6.0, "kill": 12.0, "estop": 6.0}
 
 
 @pytest.mark.parametrize("controller", ["bsmc", "pid"])

@@ -11,6 +11,7 @@ import pytest
 
 from pneumatic_control.core.eso import DIVERGENCE_THRESHOLD
 
+from pneumatic_control.harness import forkserver
 from rostest_helpers import node_cmd
 from pneumatic_msgs_py import topics as tp
 
@@ -60,9 +61,9 @@ def _stop(procs) -> list[str]:
 
 
 def test_a_controller_without_estimates_says_so(ros_context, node_env):
-    plant = subprocess.Popen(node_cmd("pneumatic_sim.nodes.plant_node"), env=node_env,
+    plant = forkserver.popen(node_cmd("pneumatic_sim.nodes.plant_node"), env=node_env,
                              stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-    ctl = subprocess.Popen(node_cmd("pneumatic_control.nodes.controller_node"), env=node_env,
+    ctl = forkserver.popen(node_cmd("pneumatic_control.nodes.controller_node"), env=node_env,
                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     name = "/controller_node: inputs"
 
@@ -88,7 +89,7 @@ def test_a_controller_without_estimates_says_so(ros_context, node_env):
 def test_a_complete_loop_reports_ok(ros_context, node_env):
     mods = ["pneumatic_sim.nodes.plant_node", "pneumatic_control.nodes.eso_node",
             "pneumatic_control.nodes.reference_node", "pneumatic_control.nodes.controller_node"]
-    procs = [subprocess.Popen(node_cmd(m), env=node_env, stdout=subprocess.DEVNULL,
+    procs = [forkserver.popen(node_cmd(m), env=node_env, stdout=subprocess.DEVNULL,
                               stderr=subprocess.PIPE, text=True) for m in mods]
     want = {"/eso_node: inputs", "/eso_node: observer", "/reference_node: inputs",
             "/controller_node: inputs", "/controller_node: control"}

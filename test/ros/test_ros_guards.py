@@ -109,9 +109,9 @@ def _check(res, controller):
 
 @pytest.mark.parametrize("controller", ["bsmc", "pid"])
 def test_rogue_messages_mid_run_are_dropped_and_counted(ros_context, domain_id, controller, tmp_path):
-    rogue = Rogue(ros_context)
     out: dict = {}
     thread = _run_in_thread(domain_id, controller, out, tmp_path)
+    rogue = Rogue(ros_context)  # (with the graph's processes: Fast DDS connects them at once)
     try:
         assert rogue.spin_until(lambda: len(rogue.stamps) >= 200 or "res" in out, 120), out
         # three rounds 0.2 s apart: the nodes' subscriptions are best effort in real time, so a
@@ -146,10 +146,10 @@ def test_a_bogus_first_measurement_does_not_capture_the_graph(ros_context, domai
     with the best-effort ones of real time a node gets the message only if its own reader has
     matched our writer before we send (matching is asymmetric), which the plant's start does not
     wait for (the clean-clone CI of dc45160 failed 3 of 3 so: eso_node never saw it)."""
-    rogue = Rogue(ros_context)
     out: dict = {}
     # (the plant waits 2 s once its readers are there: our writer must see the nodes first)
     thread = _run_in_thread(domain_id, "bsmc", out, tmp_path, lockstep=True, start_delay=2.0)
+    rogue = Rogue(ros_context)  # (with the graph's processes: Fast DDS connects them at once)
     try:
         # the nodes' measurement subscriptions are matched once the plant can start: publish as
         # soon as all three (and the harness monitor) see our publisher

@@ -2,9 +2,10 @@
 a bad file is refused at startup with one line (exit status 2 from the executable)."""
 from __future__ import annotations
 
-import subprocess
 
 import pytest
+
+from pneumatic_control.harness import forkserver
 from rclpy.parameter import Parameter
 
 from pneumatic_control.core.model_file import write_model_file
@@ -52,7 +53,7 @@ def test_bad_model_file_is_refused(ros_context, tmp_path, cls):
 
 @pytest.mark.parametrize("module", ["pneumatic_control.nodes.eso_node", "pneumatic_control.nodes.controller_node"])
 def test_executable_with_a_missing_model_file_exits_with_one_line(node_env, tmp_path, module):
-    r = subprocess.run(node_cmd(module, "-p", f"model_file:={tmp_path / 'none.yaml'}"), env=node_env,
+    r = forkserver.run(node_cmd(module, "-p", f"model_file:={tmp_path / 'none.yaml'}"), env=node_env,
                        capture_output=True, text=True, timeout=60)
     lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
     assert r.returncode == 2, r.stderr

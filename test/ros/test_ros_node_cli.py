@@ -6,6 +6,8 @@ import subprocess
 from pathlib import Path
 
 import pytest
+
+from pneumatic_control.harness import forkserver
 import yaml
 
 from rostest_helpers import REPO, node_cmd
@@ -19,7 +21,7 @@ ESO = "pneumatic_control.nodes.eso_node"
 
 
 def _run(cmd: list[str], env: dict[str, str]) -> subprocess.CompletedProcess:
-    return subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=60)
+    return forkserver.run(cmd, env=env, capture_output=True, text=True, timeout=60)
 
 
 def _bad_yaml(tmp: Path) -> str:

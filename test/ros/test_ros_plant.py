@@ -8,10 +8,11 @@ import math
 import os
 import re
 import signal
-import subprocess
 import time
 
 import pytest
+
+from pneumatic_control.harness import forkserver
 
 from plant_rig import PlantRig
 from rostest_helpers import node_cmd
@@ -97,7 +98,7 @@ def test_watchdog_runs_when_the_plants_own_loop_stops(ros_context, node_env, fau
 
 
 def test_use_sim_time_is_refused_at_startup(node_env):
-    p = subprocess.run(node_cmd("pneumatic_sim.nodes.plant_node", "-p", "use_sim_time:=true"),
+    p = forkserver.run(node_cmd("pneumatic_sim.nodes.plant_node", "-p", "use_sim_time:=true"),
                        env=node_env, capture_output=True, text=True, timeout=60)
     assert p.returncode == 2, p.stderr
     lines = [ln for ln in p.stderr.splitlines() if ln.strip()]

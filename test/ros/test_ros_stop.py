@@ -4,20 +4,21 @@ traceback while it publishes at 200 Hz.
 
 The four nodes run as one graph (the plant free-running, so every node is in its 200 Hz path)
 and are stopped together, the way rotating over the three and the stop instant moving over the
-sample period: ``REPEATS`` times with processes forked from a warm parent (node_forkserver.py:
-the real ``main`` of each node, without paying the interpreter start 200 times), and once per way
-with processes started as ``ros2 run`` starts them."""
+sample period: ``REPEATS`` times with processes forked from the warm parent of the test session
+(:mod:`pneumatic_control.harness.forkserver`: the real ``main`` of each node, without paying the
+interpreter start 200 times), and once per way with processes started as ``ros2 run`` starts
+them."""
 from __future__ import annotations
 
 import os
 import signal
 import subprocess
-import sys
 import time
 from pathlib import Path
 
 import pytest
 
+from pneumatic_control.harness import forkserver
 from rostest_helpers import node_cmd
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
@@ -68,69 +69,37 @@ def _signal(way: str, pids: list[int], group: int) -> None:
             os.kill(pid, getattr(signal, way))
 
 
-def _running(pid: int) -> bool:
-    """The process exists and has not exited (a zombie waiting for its parent has)."""
-    try:
-        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
-    except (OSError, IndexError):
-        return False
-    return state != "Z"
-
-
-class ForkServer:
-    def __init__(self, env, logdir: Path) -> None:
-        self.p = subprocess.Popen([sys.executable, str(Path(__file__).with_name("node_forkserver.py")),
-                                   str(logdir)], env=env, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
-                                  text=True)
-        assert self.p.stdout.readline().strip() == "ready"
-
-    def start(self) -> dict[int, str]:
-        line = " ; ".join(" ".join([n, "--ros-args", *a]) for n, (_, *a) in NODES.items())
-        self.p.stdin.write(f"start {line}\n")
-        self.p.stdin.flush()
-        words = self.p.stdout.readline().split()
-        assert words[0] == "pids", words
-        return dict((int(w.split("=", 1)[0]), w.split("=", 1)[1]) for w in words[1:])
-
-    def wait(self, n: int) -> dict[int, int]:
-        self.p.stdin.write("wait\n")
-        self.p.stdin.flush()
-        out = {}
-        for _ in range(n):
-            _, pid, code = self.p.stdout.readline().split()
-            out[int(pid)] = int(code)
-        return out
-
-    def close(self) -> None:
-        self.p.stdin.close()
-        self.p.wait(timeout=10)
+def _fork_graph(env, logdir: Path, i: int) -> dict[int, tuple[object, Path]]:
+    """The four nodes forked from the warm parent, in one process group (as under ``ros2 launch``)."""
+    out, group = {}, 0
+    for name, (module, *args) in NODES.items():
+        log = logdir / f"{i:02d}_{name}.log"
+        with open(log, "wb") as f:
+            p = forkserver.popen(node_cmd(module, *args), env=env, stdout=f, stderr=subprocess.STDOUT,
+                                 stdin=subprocess.DEVNULL, process_group=group)
+        group = group or p.pid
+        out[p.pid] = (p, log)
+    return out
 
 
 def test_every_node_stops_cleanly_many_times(ros_context, node_env, tmp_path):
     failures = []
-    server = ForkServer(node_env, tmp_path)
-    try:
-        for i in range(REPEATS):
-            way = WAYS[i % len(WAYS)]
-            logs = server.start()
-            pids = list(logs)
-            n = _wait_publishing(ros_context, lambda: all(os.path.exists(f"/proc/{p}") for p in pids))
-            time.sleep(0.0013 * (i % 4))  # (a different phase of the 5 ms period each time)
-            _signal(way, pids, pids[0])
-            deadline = time.monotonic() + STOP_TIMEOUT_S
-            while any(_running(p) for p in pids) and time.monotonic() < deadline:
-                time.sleep(0.05)
-            for pid in [p for p in pids if _running(p)]:
-                os.kill(pid, signal.SIGKILL)
-                failures.append((i, way, Path(logs[pid]).name, n, f"still running {STOP_TIMEOUT_S:g} s "
-                                 "after the signal: killed", Path(logs[pid]).read_text(errors="replace")[-1500:]))
-            codes = server.wait(len(pids))
-            for pid, log in logs.items():
-                text = Path(log).read_text(errors="replace")
-                if n < 40 or codes[pid] != 0 or any(b in text for b in BAD):
-                    failures.append((i, way, Path(log).name, n, codes[pid], text[-1500:]))
-    finally:
-        server.close()
+    for i in range(REPEATS):
+        way = WAYS[i % len(WAYS)]
+        graph = _fork_graph(node_env, tmp_path, i)
+        pids = list(graph)
+        n = _wait_publishing(ros_context, lambda: all(p.poll() is None for p, _ in graph.values()))
+        time.sleep(0.0013 * (i % 4))  # (a different phase of the 5 ms period each time)
+        _signal(way, pids, pids[0])
+        for pid, (p, log) in graph.items():
+            try:
+                code = p.wait(timeout=STOP_TIMEOUT_S)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                code = f"still running {STOP_TIMEOUT_S:g} s after the signal: killed ({p.wait(10)})"
+            text = log.read_text(errors="replace")
+            if n < 40 or code != 0 or any(b in text for b in BAD):
+                failures.append((i, way, log.name, n, code, text[-1500:]))
     assert not failures, failures[:3]
 
 

@@ -10,6 +10,7 @@ from pathlib import Path
 
 import pytest
 
+from pneumatic_control.harness import forkserver
 from rostest_helpers import REPO, node_cmd
 
 pytestmark = pytest.mark.ros
@@ -38,7 +39,7 @@ CASES = [
 
 @pytest.mark.parametrize("module, args, line", CASES)
 def test_strict_parameters_refuse_a_typo(node_env, tmp_path, module, args, line):
-    r = subprocess.run(node_cmd(module, *args(tmp_path), "-p", "strict_parameters:=true"), env=node_env,
+    r = forkserver.run(node_cmd(module, *args(tmp_path), "-p", "strict_parameters:=true"), env=node_env,
                        capture_output=True, text=True, timeout=120)
     lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
     assert r.returncode == 2, r.stderr
@@ -48,7 +49,7 @@ def test_strict_parameters_refuse_a_typo(node_env, tmp_path, module, args, line)
 
 @pytest.mark.parametrize("module, args, line", CASES[:1] + CASES[2:3])
 def test_without_strict_a_typo_is_one_warning_and_the_node_runs(node_env, tmp_path, module, args, line):
-    p = subprocess.Popen(node_cmd(module, *args(tmp_path)), env=node_env, stderr=subprocess.PIPE,
+    p = forkserver.popen(node_cmd(module, *args(tmp_path)), env=node_env, stderr=subprocess.PIPE,
                          stdout=subprocess.DEVNULL, text=True)
     try:
         first = p.stderr.readline()
@@ -88,7 +89,7 @@ def _wait_diagnostics(ctx, name: str, proc, timeout: float = 60.0) -> list:
 def test_the_other_controllers_gains_and_the_shipped_files_are_not_typos(ros_context, node_env):
     """pid.* gains given to a BSMC controller are known (inactive), and the shipped case files
     have a section for every node: with strict_parameters it starts and reports on /diagnostics."""
-    p = subprocess.Popen(node_cmd(CONTROLLER, "-p", "pid.kp:=100.0", "-p", "strict_parameters:=true",
+    p = forkserver.popen(node_cmd(CONTROLLER, "-p", "pid.kp:=100.0", "-p", "strict_parameters:=true",
                                   "--params-file", str(REPO / "config" / "case_1.yaml")),
                          env=node_env, stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, text=True)
     try:

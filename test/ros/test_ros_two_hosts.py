@@ -153,7 +153,8 @@ def _run(hosts: dict, domain_id: int, tmp_path: Path, lockstep: bool) -> Path:
     return bag
 
 
-@pytest.mark.parametrize("lockstep", [True, False], ids=["lockstep", "realtime"])
+@pytest.mark.parametrize("lockstep", [pytest.param(True, marks=pytest.mark.load_tolerant), False],
+                         ids=["lockstep", "realtime"])
 def test_graph_split_over_two_hosts_tracks_as_on_one(hosts, domain_id, tmp_path, lockstep):
     for side in "ab":  # each host: its loopback and its end of the link, nothing else
         links = sorted(line.split(":")[1].strip().split("@")[0] for line in _ip("-o", "link", "show", ns=hosts[side]).splitlines())

@@ -8,12 +8,14 @@ import sys
 
 import pytest
 
+from pneumatic_control.harness import forkserver
+
 from pneumatic_control.cli.main import main
 from pneumatic_control.core.model_file import load_model_file
 
 
 def run(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "pneumatic_control.cli", *args],
+    return forkserver.run([sys.executable, "-m", "pneumatic_control.cli", *args],
                           capture_output=True, text=True, timeout=300)
 
 

@@ -7,9 +7,11 @@ import sys
 
 import pytest
 
+from pneumatic_control.harness import forkserver
+
 
 def run(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "pneumatic_control.cli", *args],
+    return forkserver.run([sys.executable, "-m", "pneumatic_control.cli", *args],
                           capture_output=True, text=True, timeout=300)
 
 
