@@ -433,6 +433,7 @@ def run_node(factory: Callable[..., Any], prog: str, args: Sequence[str] | None 
         rclpy.try_shutdown()
         return 1
     nodes = list(built) if isinstance(built, (list, tuple)) else [built]
+    _warm_logging()
     try:
         refused = _startup_typos(nodes, prog, argv)
     except UsageError as exc:  # (strict_parameters itself malformed)
@@ -465,6 +466,16 @@ def run_node(factory: Callable[..., Any], prog: str, args: Sequence[str] | None 
             n.destroy_node()
         context.destroy()  # the DDS participant goes now, while a stop signal is still ours
     return 0
+
+
+def _warm_logging() -> None:
+    """rclpy's logger finds its caller's source line (``inspect.getframeinfo``): its first call
+    in a process scans every loaded module (``inspect.getmodule``), 40-56 ms here with numba and
+    numpy loaded. Done now, not in the first log call of a running loop (the plant's "starting"
+    line sat between the stamp of sample 0 and its publish: sample 0 went out 40 ms late)."""
+    import inspect
+
+    inspect.getframeinfo(inspect.currentframe())
 
 
 def _startup_typos(nodes: Sequence[Any], prog: str, argv: Sequence[str]) -> bool:
