@@ -71,7 +71,8 @@ TARGETS = (
                      "test/pneumatic_sim/test_plant.py::test_encoder_quantisation_and_noise_stream")),
     Target("matching", "pneumatic_control/nodes/matching.py", ("test/ros/test_ros_pure.py",), False),
     Target("sampling", "pneumatic_sim/nodes/sampling.py", ("test/ros/test_ros_pure.py",), False),
-    Target("bag_writer", "pneumatic_control/bag/writer.py", ("test/bag/test_bag_reader.py",), False),
+    Target("bag_writer", "pneumatic_control/bag/writer.py",
+           ("test/bag/test_bag_writer.py", "test/bag/test_bag_reader.py"), False),
     Target("bag_reader", "pneumatic_control/bag/reader.py", ("test/bag/test_bag_reader.py",), False),
 )
 

@@ -211,3 +211,214 @@ def test_rk4_sample_is_fourth_order_accurate_while_sliding(plant, u, v0, p1, p2)
     assert x[1] * v0 > 0  # still sliding the same way
     assert errs[0].max() < 1e-4, errs[0]
     assert errs[1].max() < errs[0].max() / 8 or errs[1].max() < 1e-11
+
+
+
+# --- each branch of the helpers, the stops and the friction events (mutation testing of
+# dynamics.py found them unpinned by the tests above) ---
+K_FLOW = RHO_ANR * math.sqrt(T_ANR / P.temperature)  # kg/(s Pa) per m^3/(s Pa) of conductance
+
+
+def test_iso6358_laminar_end_is_linear_to_zero():
+    b, rl = P.critical_pressure_ratio, P.laminar_pressure_ratio
+    phi_rl = math.sqrt(1 - ((rl - b) / (1 - b)) ** 2)
+    pu, c = 1e6, 1e-8
+    r = 0.5 * (1 + rl)
+    np.testing.assert_allclose(dyn.iso6358_flow(pu, r * pu, c, PA), c * K_FLOW * pu * phi_rl * 0.5,
+                               rtol=1e-9)
+
+
+@pytest.mark.parametrize("pu, pd, c", [(1e6, 0.0, 0.0), (1e6, 5e5, -1e-8), (0.0, 0.0, 1e-8),
+                                       (-1.0, -2.0, 1e-8)])
+def test_iso6358_no_flow_without_conductance_or_pressure(pu, pd, c):
+    assert dyn.iso6358_flow(pu, pd, c, PA) == 0.0
+
+
+@pytest.mark.parametrize("dp, want", [(-5.0, 0.0), (0.0, 0.0), (0.25, 0.25 / 2.0), (4.0, 2.0),
+                                      (9.0, 3.0)])
+def test_sqrt_reg_branches(dp, want):
+    assert dyn.sqrt_reg(dp, 4.0) == pytest.approx(want, rel=1e-15)
+
+
+@pytest.mark.parametrize("xv, want", [(0.0, 0.0), (0.5, 0.0), (-0.5, 0.0), (0.75, 0.25 / 9.5),
+                                      (-0.75, -0.25 / 9.5), (10.0, 1.0), (12.0, 1.0), (-12.0, -1.0)])
+def test_valve_opening_dead_zone_and_travel(xv, want):
+    a = PlantParams(dead_zone=0.5).to_array()
+    assert dyn.valve_opening(xv, a) == pytest.approx(want, rel=1e-12)
+
+
+@pytest.mark.parametrize("y, y_c", [(0.1, 0.1), (-0.1, -0.1), (0.3, 0.25), (-0.3, -0.25)])
+def test_chamber_volumes_clamped_to_the_stroke(y, y_c):
+    v1, v2 = dyn.chamber_volumes(y, PA)
+    np.testing.assert_allclose(v1, P.dead_volume_1 + P.area_1 * (0.25 + y_c), rtol=1e-12)
+    np.testing.assert_allclose(v2, P.dead_volume_2 + P.area_2 * (0.25 - y_c), rtol=1e-12)
+
+
+@pytest.mark.parametrize("xv", [4.0, -4.0, 0.0])
+def test_gas_mass_flows_edges(xv):
+    """xv > 0 opens supply -> 1 and 2 -> exhaust, xv < 0 the other two; each edge leaks too."""
+    p1, p2, c, leak = 1.5e6, 2.5e6, P.sonic_conductance, P.leakage_fraction
+    o = xv / P.u_max
+    pos, neg = max(o, 0.0), max(-o, 0.0)
+    f = dyn.iso6358_flow
+    qm1 = f(P.supply_pressure, p1, c * (leak + pos), PA) - f(p1, P.exhaust_pressure, c * (leak + neg), PA)
+    qm2 = f(P.supply_pressure, p2, c * (leak + neg), PA) - f(p2, P.exhaust_pressure, c * (leak + pos), PA)
+    got = dyn.gas_mass_flows(p1, p2, xv, PA)
+    np.testing.assert_allclose(got, (qm1, qm2), rtol=1e-12)
+    if xv > 0:
+        assert got[0] > 0 > got[1]
+    elif xv < 0:
+        assert got[0] < 0 < got[1]
+
+
+def test_paper_flows_linear_near_the_supply():
+    """Within 0.1 % of ps of the supply the square root is linearised (finite slope)."""
+    pp = PlantParams(model="paper")
+    a = pp.to_array()
+    ps, g = pp.supply_pressure, pp.paper_flow_gain
+    delta = 1e-3 * ps
+    q1, _ = dyn.paper_volume_flows(ps - 0.5 * delta, 2.5e6, 2.0, a)
+    np.testing.assert_allclose(q1, g * 0.5 * delta / math.sqrt(delta) * 2.0, rtol=1e-12)
+    assert dyn.paper_volume_flows(1.5e6, 2.5e6, 0.0, a) == (0.0, 0.0)
+
+
+@pytest.mark.parametrize("model, ambient", [("gas", True), ("paper", False)])
+def test_pressure_force_ambient_on_the_rod_in_the_gas_model_only(model, ambient):
+    pp = PlantParams(model=model)
+    f = 2e6 * pp.area_1 - 1e6 * pp.area_2
+    if ambient:
+        f -= pp.ambient_pressure * (pp.area_1 - pp.area_2)
+    np.testing.assert_allclose(dyn.pressure_force(2e6, 1e6, pp.to_array()), f, rtol=1e-12)
+
+
+def test_paper_modulus_kappa_p():
+    """``modulus="kappa_p"``: beta_i = kappa p_i (Eq. 4 with the polytropic modulus)."""
+    pp = PlantParams(model="paper", modulus="kappa_p")
+    a = pp.to_array()
+    x = np.array([0.0, 0.2, 1.5e6, 2.5e6, 3.0, 0.0])
+    dx = np.zeros(6)
+    dyn.dynamics(0.0, x, 3.0, a, dx)
+    q1, q2 = dyn.paper_volume_flows(1.5e6, 2.5e6, 3.0, a)
+    np.testing.assert_allclose(dx[2], pp.kappa * 1.5e6 / pp.v01 * (-pp.area_1 * 0.2 + q1), rtol=1e-12)
+    np.testing.assert_allclose(dx[3], pp.kappa * 2.5e6 / pp.v02 * (pp.area_2 * 0.2 - q2), rtol=1e-12)
+    assert dx[0] == 0.2 and dx[4] == 0.0
+
+
+@pytest.mark.parametrize("v", [0.05, -0.05, 0.3, -0.3])
+def test_sliding_friction_opposes_motion(v):
+    level = P.coulomb_friction + (P.static_friction - P.coulomb_friction) * math.exp(-(v / P.stribeck_velocity) ** 2)
+    ff, a = dyn.friction_and_accel(v, 10.0, PA)
+    np.testing.assert_allclose(ff, math.copysign(level, v) + P.viscous_friction * v, rtol=1e-12)
+    np.testing.assert_allclose(a, (10.0 - ff) / P.mass, rtol=1e-12)
+
+
+def test_coulomb_only_friction_when_static_equals_coulomb():
+    a = PlantParams(static_friction=40.0).to_array()
+    ff, _ = dyn.friction_and_accel(0.01, 0.0, a)
+    np.testing.assert_allclose(ff, 40.0 + P.viscous_friction * 0.01, rtol=1e-12)
+
+
+@pytest.mark.parametrize("v, f_ext", [(0.5e-4, 20.0), (-0.5e-4, -48.0), (0.0, 48.0)])
+def test_stick_band_decays_a_residual_velocity(v, f_ext):
+    ff, a = dyn.friction_and_accel(v, f_ext, PA)
+    assert a == pytest.approx(-v / dyn.STICK_TIME_CONSTANT, abs=1e-15)
+    assert ff == pytest.approx(f_ext - P.mass * a, rel=1e-12)
+
+
+@pytest.mark.parametrize("v", [1e-4, -1e-4])
+def test_stick_band_edge_slides(v):
+    """At |v| = stick_velocity the piston slides (the band is open)."""
+    ff, _ = dyn.friction_and_accel(v, 0.0, PA)
+    assert abs(ff) > P.coulomb_friction
+
+
+def _p1_for(f_ext: float, p2: float = 1.0e6) -> float:
+    """Chamber-1 pressure that makes the pneumatic force minus the load equal ``f_ext`` N."""
+    return (p2 * P.area_2 + P.ambient_pressure * (P.area_1 - P.area_2) + f_ext) / P.area_1
+
+
+@pytest.mark.parametrize("v, f_ext, stuck", [(0.5e-4, 30.0, True), (-0.5e-4, -47.0, True),
+                                             (0.5e-4, 49.0, False), (2e-4, 0.0, False)])
+def test_stick_check(v, f_ext, stuck):
+    x = np.array([0.0, v, _p1_for(f_ext), 1.0e6, 0.0, 0.0])
+    dyn.stick_check(0.0, x, PA)
+    assert x[1] == (0.0 if stuck else v)
+
+
+@pytest.mark.parametrize("x, want", [
+    ([0.26, 0.3, 1e6, 1e6, 0.0, 0.0], [0.25, 0.0]),      # outward velocity removed
+    ([0.25, -0.3, 1e6, 1e6, 0.0, 0.0], [0.25, -0.3]),    # inward velocity kept
+    ([-0.26, -0.3, 1e6, 1e6, 0.0, 0.0], [-0.25, 0.0]),
+    ([-0.25, 0.3, 1e6, 1e6, 0.0, 0.0], [-0.25, 0.3]),
+    ([0.1, 0.3, 1e6, 1e6, 0.0, 0.0], [0.1, 0.3]),
+])
+def test_end_stops_both_sides(x, want):
+    x = np.array(x)
+    dyn.project(x, PA)
+    assert list(x[:2]) == want
+
+
+@pytest.mark.parametrize("xv, dxv, want", [(11.0, 1.0, (10.0, 0.0)), (10.0, -1.0, (10.0, -1.0)),
+                                           (-11.0, -1.0, (-10.0, 0.0)), (-10.0, 1.0, (-10.0, 1.0)),
+                                           (3.0, 1.0, (3.0, 1.0))])
+def test_spool_travel_limits_both_sides(xv, dxv, want):
+    x = np.array([0.0, 0.0, 1e6, 1e6, xv, dxv])
+    dyn.project(x, PA)
+    assert (x[4], x[5]) == want
+
+
+def test_pressures_projected_onto_exhaust_supply():
+    x = np.array([0.0, 0.0, 1e3, 5e6, 0.0, 0.0])
+    dyn.project(x, PA)
+    assert (x[2], x[3]) == (P.exhaust_pressure, P.supply_pressure)
+
+
+def _one_sample(v0: float, f_ext: float, substeps: int) -> np.ndarray:
+    x = np.array([0.0, v0, _p1_for(f_ext), 1.0e6, 0.0, 0.0])
+    dyn.rk4_sample(0.0, x, 0.0, 0.005, substeps, PA, np.zeros((6, 6)))
+    return x
+
+
+@pytest.mark.parametrize("v0, f_ext, substeps, stops", [
+    (0.0125, 0.0, 8, True),     # reversal predicted by the Euler step: stops, sticks
+    (-0.0125, 0.0, 8, True),
+    (0.0135, 0.0, 8, True),     # reversal found only after the RK4 step (friction rises as v falls)
+    (0.002, 0.0, 1, True),
+    (0.01, -200.0, 8, False),   # reverses and slides back (200 N > static friction)
+    (-0.01, 200.0, 8, False),
+    (0.01, -200.0, 1, False),
+])
+def test_velocity_reversal_located_within_the_sample(v0, f_ext, substeps, stops):
+    """A sliding piston that stops or reverses within a 5 ms sample: the reversal is an event
+    (the friction jumps there), so the end state agrees with 2000 sub-steps to a few per cent
+    of the motion whatever the sub-step (2000 sub-steps
+    are within 0.03 % of 20000); a stuck piston ends at exactly v = 0."""
+    got, ref = _one_sample(v0, f_ext, substeps), _one_sample(v0, f_ext, 2000)
+    np.testing.assert_allclose(got[0], ref[0], rtol=0.05)
+    if stops:
+        assert got[1] == 0.0 == ref[1]
+    else:
+        np.testing.assert_allclose(got[1], ref[1], rtol=0.01)
+        assert got[1] * v0 < 0
+
+
+@pytest.mark.parametrize("model, model_code", [("gas", 0.0), ("paper", 1.0)])
+def test_equilibrium_chamber_2_at_the_valves_centre(model, model_code):
+    p = PlantParams(model=model)
+    a = p.to_array()
+    assert a[dyn._MODEL] == model_code
+    _, p2 = dyn.equilibrium_pressures(a, 0.0)
+    if p.model == "paper":
+        assert p2 == 0.5 * (p.supply_pressure + p.exhaust_pressure)
+    else:  # leakage in from supply = leakage out to exhaust
+        c = p.sonic_conductance * p.leakage_fraction
+        q_in = dyn.iso6358_flow(p.supply_pressure, p2, c, a)
+        assert abs(q_in - dyn.iso6358_flow(p2, p.exhaust_pressure, c, a)) < 1e-9 * q_in
+        assert p.exhaust_pressure < p2 < p.supply_pressure
+
+
+@pytest.mark.parametrize("load, p1", [(1e5, "supply"), (-1e5, "exhaust")])
+def test_equilibrium_chamber_1_clamped(load, p1):
+    p = PlantParams(load_force=load)
+    got, _ = dyn.equilibrium_pressures(p.to_array(), 0.0)
+    assert got == (p.supply_pressure if p1 == "supply" else p.exhaust_pressure)
