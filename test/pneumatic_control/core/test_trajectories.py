@@ -20,6 +20,10 @@ TRAJS = {
     "sine-fade-0.4": tr.sine(0.1, 0.5, 0.4),
     "ramps-blend-0.3": tr.ramps((0.5, 4.0), (0.05, -0.03), 0.3),
     "steps-1hz": tr.steps(0.05, 0.15, 1.0, 0.2, 0.333),  # (grid points off the edges)
+    # a chirp with a fade of 0.4 s (a fade of 1 s hides a wrong power of it), wholly inside the
+    # window of the finite-difference test, fade-out included
+    "ident-chirp-fade-0.4": tr.ident(times=(0.5,), levels=(-0.05,), edge=0.3, chirp_start=1.0,
+                                     chirp_duration=9.0, amplitude=0.02, f0=0.5, f1=2.5, fade=0.4),
 }
 
 
@@ -185,3 +189,51 @@ def test_steps_between_two_nonzero_levels():
     np.testing.assert_allclose(st.sample(0.333 + 0.1).position, 0.1, rtol=1e-12)
     np.testing.assert_allclose(st.sample(0.333 + 0.4).position, 0.15, rtol=1e-12)
     np.testing.assert_allclose(st.sample(0.333 + 0.9).position, 0.05, rtol=1e-12)
+
+
+# --- the identification excitation (case ``ident``), pinned after mutation testing -------------
+IDENT_DEFAULT = ((0.5, 2.0, 3.5, 5.0, 6.5, 8.0, 9.5), (0.08, -0.08, 0.2, -0.12, 0.12, -0.2, 0.0),
+                 0.5, 11.5, 15.0, 0.03, 0.3, 4.0, 1.0)
+
+
+def test_ident_defaults_are_the_documented_excitation():
+    """Seven moves (0.5 s edges) to +-80, +-120, +-200 and 0 mm, then a 30 mm chirp 0.3-4 Hz over
+    15 s from 11.5 s, faded over 1 s (docs/ROBUSTNESS.md, identification)."""
+    times, levels, edge, start, dur, amp, f0, f1, fade = IDENT_DEFAULT
+    assert tr.ident() == tr.ident(times, levels, edge, start, dur, amp, f0, f1, fade)
+    assert tr.ident().params == (edge, 7.0, *times, *levels, start, dur, amp, f0, f1, fade)
+    assert tr.ident().description == ("7 moves to 80, -80, 200, -120, 120, -200, 0 mm (0.5 s each), "
+                                      "then a 30 mm chirp 0.3-4 Hz over 15 s")
+
+
+def test_ident_chirp_fades_in_and_out_over_fade():
+    """Half-way through the fade-in and the fade-out the envelope is S(1/2) = 1/2 of the chirp."""
+    s = TRAJS["ident-chirp-fade-0.4"]
+    for tau in (0.2, 9.0 - 0.2):
+        ph = 2 * math.pi * (0.5 * tau + 0.5 * 2.0 * tau ** 2 / 9.0)
+        np.testing.assert_allclose(s.sample(1.0 + tau).position, -0.05 + 0.5 * 0.02 * math.sin(ph),
+                                   rtol=1e-12)
+    assert s.sample(1.0).position == -0.05 == s.sample(10.0).position
+
+
+@pytest.mark.parametrize("kwargs", [
+    {"times": (0.5, 1.0), "levels": (0.1, 0.2)},               # moves that just touch (edge 0.5 s)
+    {"times": (0.5,), "levels": (0.1,), "chirp_start": 1.0},  # the chirp right after the last move
+    {"chirp_duration": 2.0 + 1e-9},
+])
+def test_ident_accepts_its_boundaries(kwargs):
+    tr.ident(**kwargs)
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    ({"edge": 0.0}, "edge must be > 0"),
+    ({"chirp_duration": 2.0}, "chirp_duration > 2 fade"),
+    ({"fade": -1.0, "chirp_duration": 1.0}, "2 fade > 0"),
+    ({"f0": 0.0}, "0 < f0 < f1"),
+    ({"f0": 4.0}, "0 < f0 < f1"),
+    ({"times": (0.5,), "levels": (0.1,), "chirp_start": 1.0 - 1e-9}, "after the last move"),
+    ({"times": (), "levels": ()}, "non-empty"),
+])
+def test_ident_refuses_each_boundary(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        tr.ident(**kwargs)
