@@ -120,15 +120,19 @@ def test_piston_stays_in_cylinder_under_full_command():
     assert x[0] == -0.25
 
 
-def test_load_force_sinusoid():
-    p = PlantParams(load_force=40.0, disturbance_amplitude=500.0, disturbance_frequency=2.0).to_array()
-    np.testing.assert_allclose(dyn.load_force(0.125, p), 40.0 + 500.0)  # sin(4 pi * 0.125) = 1
+@pytest.mark.parametrize("amplitude", [500.0, -500.0])
+@pytest.mark.parametrize("t", [0.125, 0.03, 0.4])
+def test_load_force_sinusoid(amplitude, t):
+    p = PlantParams(load_force=40.0, disturbance_amplitude=amplitude, disturbance_frequency=2.0).to_array()
+    np.testing.assert_allclose(dyn.load_force(t, p), 40.0 + amplitude * math.sin(4 * math.pi * t),
+                               rtol=1e-12)
 
 
-@pytest.mark.parametrize("t, force", [(0.0, 40.0), (2.0, 40.0), (2.0 + 1e-9, 240.0), (5.0, 240.0)])
-def test_load_step_acts_after_its_time(t, force):
-    p = PlantParams(load_force=40.0, load_step_force=200.0, load_step_time=2.0).to_array()
-    assert dyn.load_force(t, p) == force
+@pytest.mark.parametrize("step", [200.0, -200.0])
+@pytest.mark.parametrize("t, after", [(0.0, False), (2.0, False), (2.0 + 1e-9, True), (5.0, True)])
+def test_load_step_acts_after_its_time(t, after, step):
+    p = PlantParams(load_force=40.0, load_step_force=step, load_step_time=2.0).to_array()
+    assert dyn.load_force(t, p) == 40.0 + (step if after else 0.0)
 
 
 def test_equilibrium_balances_forces():
@@ -183,30 +187,33 @@ def test_substep_convergence_10s(case):
 
 
 # --- the integrator itself (mutation testing found RK4's coefficients unpinned by fast tests) ---
-def _ivp(x0, u, dt, p):
+def _ivp(x0, u, dt, p, t0=0.0):
     from scipy.integrate import solve_ivp
 
     def f(t, x):
         dx = np.zeros(dyn.N_STATES)
         dyn.dynamics(t, x, u, p, dx)
         return dx
-    return solve_ivp(f, (0.0, dt), x0, method="DOP853", rtol=1e-12, atol=1e-12).y[:, -1]
+    return solve_ivp(f, (t0, t0 + dt), x0, method="DOP853", rtol=1e-12, atol=1e-12).y[:, -1]
 
 
 @pytest.mark.parametrize("u, v0, p1, p2", [(6.0, 0.12, 0.55, 0.45), (-4.0, -0.15, 0.2, 0.9)])
 @pytest.mark.parametrize("plant", ["paper-experiment", "paper-sim"])
 def test_rk4_sample_is_fourth_order_accurate_while_sliding(plant, u, v0, p1, p2):
-    """One 5 ms sample with the piston sliding (no reversal, no stop): RK4 with 8 sub-steps
+    """One 5 ms sample with the piston sliding (no reversal, no stop) under a 30 Hz load
+    disturbance: RK4 with 8 sub-steps
     agrees with a tight DOP853 solution to < 1e-4 of each state's change (a wrong RK4
     coefficient is ~1e-1); halving the sub-step makes it over 8x closer (RK4: O(h^4))."""
-    p = plant_preset(plant).replace(load_force=40.0).to_array()
+    p = plant_preset(plant).replace(load_force=40.0, disturbance_amplitude=400.0,
+                                    disturbance_frequency=30.0).to_array()
     ps = p[dyn._PS]
     x0 = np.array([0.01, v0, p1 * ps, p2 * ps, u, 0.0])
-    want = _ivp(x0, u, 0.005, p)
+    t0 = 0.0123  # the load varies within the sample: each stage's time counts
+    want = _ivp(x0, u, 0.005, p, t0)
     errs = []
     for n in (8, 16):
         x = x0.copy()
-        dyn.rk4_sample(0.0, x, u, 0.005, n, p, np.zeros((6, 6)))
+        dyn.rk4_sample(t0, x, u, 0.005, n, p, np.zeros((6, 6)))
         errs.append(np.abs(x - want) / np.maximum(np.abs(want - x0), 1e-12))
     assert x[1] * v0 > 0  # still sliding the same way
     assert errs[0].max() < 1e-4, errs[0]
@@ -312,10 +319,12 @@ def test_sliding_friction_opposes_motion(v):
     np.testing.assert_allclose(a, (10.0 - ff) / P.mass, rtol=1e-12)
 
 
-def test_coulomb_only_friction_when_static_equals_coulomb():
-    a = PlantParams(static_friction=40.0).to_array()
+@pytest.mark.parametrize("fs", [40.0, 30.0])
+def test_stribeck_level_with_static_at_or_below_coulomb(fs):
+    a = PlantParams(static_friction=fs).to_array()
     ff, _ = dyn.friction_and_accel(0.01, 0.0, a)
-    np.testing.assert_allclose(ff, 40.0 + P.viscous_friction * 0.01, rtol=1e-12)
+    level = 40.0 + (fs - 40.0) * math.exp(-(0.01 / P.stribeck_velocity) ** 2)
+    np.testing.assert_allclose(ff, level + P.viscous_friction * 0.01, rtol=1e-12)
 
 
 @pytest.mark.parametrize("v, f_ext", [(0.5e-4, 20.0), (-0.5e-4, -48.0), (0.0, 48.0)])
@@ -422,3 +431,13 @@ def test_equilibrium_chamber_1_clamped(load, p1):
     p = PlantParams(load_force=load)
     got, _ = dyn.equilibrium_pressures(p.to_array(), 0.0)
     assert got == (p.supply_pressure if p1 == "supply" else p.exhaust_pressure)
+
+
+def test_stick_check_at_the_end_of_the_sub_step():
+    """A load step of 49 N (just over the 48 N of static friction) 1 us before the sample's end:
+    at the end of the last sub-step the force exceeds static friction, so the small velocity it
+    gave the piston (inside the stick band) is kept; the load before the step would stick it."""
+    p = PlantParams(load_step_force=49.0, load_step_time=0.005 - 1e-6)
+    x = np.array([0.0, 0.0, _p1_for(0.0), 1.0e6, 0.0, 0.0])
+    dyn.rk4_sample(0.0, x, 0.0, 0.005, 8, p.to_array(), np.zeros((6, 6)))
+    assert -p.stick_velocity < x[1] < 0.0
