@@ -28,7 +28,7 @@ def _cdr(topic, k: int, stamp: int) -> bytes:
 
 
 #: (topic index, log time ns, publish time ns): log times deliberately out of order
-ROWS = [(0, 1_000, 900), (1, 1_005, 1_001), (0, 995, 990), (1, 2_000, 1_999), (0, 3_000, 2_999)]
+ROWS = [(0, 1_000, 900), (1, 1_005, 1_001), (0, 995, 990), (1, 3_000, 2_999), (0, 2_000, 1_999)]
 
 
 def _write(w: BagWriter) -> list[bytes]:
@@ -67,7 +67,7 @@ def test_metadata_yaml_counts_times_and_topics(tmp_path):
     info = _metadata(tmp_path / "b")
     assert info["message_count"] == 5 and info["relative_file_paths"] == ["b_0.mcap"]
     assert info["starting_time"]["nanoseconds_since_epoch"] == 995
-    assert info["duration"]["nanoseconds"] == 3_000 - 995
+    assert info["duration"]["nanoseconds"] == 3_000 - 995  # first and last log time, not written
     assert [(e["topic_metadata"]["name"], e["message_count"]) for e in info["topics_with_message_count"]] \
         == [("/rt/measurement", 3), ("/rt/estimate", 2)]
     assert info["topics_with_message_count"][1]["topic_metadata"]["offered_qos_profiles"][0]["depth"] == 7
@@ -107,6 +107,48 @@ def test_no_run_info_no_record(tmp_path):
         names = [m.name for m in make_reader(f).iter_metadata()]
     assert names == [fmt.ROSBAG2_METADATA_NAME]
     assert _metadata(tmp_path / "b")["custom_data"] is None
+
+
+@pytest.mark.parametrize("logs, start, duration", [((0, 0), 0, 0), ((0, 5), 0, 5)])
+def test_log_time_zero(tmp_path, logs, start, duration):
+    """Log time 0 ns is a time like any other (simulated time starts there)."""
+    with BagWriter(tmp_path / "b", [MEAS], threaded=False) as w:
+        for k, log in enumerate(logs):
+            w.write(0, log, log, _cdr(tp.MEASUREMENT, k, log))
+    info = _metadata(tmp_path / "b")
+    assert info["starting_time"]["nanoseconds_since_epoch"] == start
+    assert info["duration"]["nanoseconds"] == duration
+
+
+def test_documented_defaults():
+    """chunk_interval 0.5 s, chunk_size 512 KiB, zstd, threaded (docs/BAGS.md)."""
+    import inspect
+    params = inspect.signature(BagWriter).parameters
+    assert {k: params[k].default for k in ("chunk_interval", "chunk_size", "compression", "threaded")} \
+        == {"chunk_interval": 0.5, "chunk_size": 512 * 1024, "compression": "zstd", "threaded": True}
+
+
+def test_close_waits_for_every_queued_message(tmp_path):
+    with BagWriter(tmp_path / "b", [MEAS]) as w:
+        data = _cdr(tp.MEASUREMENT, 0, 1)
+        for k in range(20_000):
+            w.write(0, k + 1, k + 1, data)
+    assert w.message_count == 20_000
+    assert _metadata(tmp_path / "b")["message_count"] == 20_000
+    assert len(_records(tmp_path / "b" / "b_0.mcap")) == 20_000
+
+
+def test_a_program_that_forgets_close_still_exits(tmp_path):
+    """The writer thread is a daemon: a tool that dies without close() does not hang at exit."""
+    import subprocess
+    import sys
+    code = ("import sys; from pneumatic_control.bag import format as fmt; "
+            "from pneumatic_control.bag.writer import BagWriter; "
+            "w = BagWriter(sys.argv[1], [fmt.TopicSpec(name='/m', type_name='std_msgs/msg/String')]); "
+            "w.write(0, 1, 1, b'x')")
+    r = subprocess.run([sys.executable, "-c", code, str(tmp_path / "b")], timeout=30,
+                       capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
 
 
 def test_empty_bag(tmp_path):
