@@ -22,7 +22,7 @@ TRAJS = {
     "steps-1hz": tr.steps(0.05, 0.15, 1.0, 0.2, 0.333),  # (grid points off the edges)
     # a chirp with a fade of 0.4 s (a fade of 1 s hides a wrong power of it), wholly inside the
     # window of the finite-difference test, fade-out included
-    "ident-chirp-fade-0.4": tr.ident(times=(0.5,), levels=(-0.05,), edge=0.3, chirp_start=1.0,
+    "ident-chirp-fade-0.4": tr.ident(times=(0.2, 0.5), levels=(0.03, -0.05), edge=0.3, chirp_start=1.0,
                                      chirp_duration=9.0, amplitude=0.02, f0=0.5, f1=2.5, fade=0.4),
 }
 
@@ -132,6 +132,7 @@ def test_factory_defaults_are_the_papers_cases():
     (tr.sine(), "200 mm sin(2 pi 0.25 t), 1 s fade-in"),
     (tr.ramps(), "ramps +20 mm/s from 0.5 s, -20 mm/s from 10.5 s, +0 mm/s from 20.5 s"),
     (tr.steps(), "steps 0 <-> 200 mm at 0.25 Hz, 0.4 s edges"),
+    (tr.steps(0.05, 0.15, 1.0, 0.2, 0.333), "steps 50 <-> 150 mm at 1 Hz, 0.2 s edges"),
 ])
 def test_titles_say_the_trajectory_in_mm(traj, title):
     assert title in traj.description
@@ -230,6 +231,7 @@ def test_ident_accepts_its_boundaries(kwargs):
     ({"chirp_duration": 2.0}, "chirp_duration > 2 fade"),
     ({"fade": -1.0, "chirp_duration": 1.0}, "2 fade > 0"),
     ({"f0": 0.0}, "0 < f0 < f1"),
+    ({"f0": -1.0}, "0 < f0 < f1"),
     ({"f0": 4.0}, "0 < f0 < f1"),
     ({"times": (0.5,), "levels": (0.1,), "chirp_start": 1.0 - 1e-9}, "after the last move"),
     ({"times": (), "levels": ()}, "non-empty"),
@@ -237,3 +239,35 @@ def test_ident_accepts_its_boundaries(kwargs):
 def test_ident_refuses_each_boundary(kwargs, match):
     with pytest.raises(ValueError, match=match):
         tr.ident(**kwargs)
+
+
+@pytest.mark.parametrize("t, position", [(0.2, 0.0), (0.5, 0.0), (5.0, 0.02 * (5.0 - 0.5 - 0.5)),
+                                         (10.0, 0.02 * 9.0)])
+def test_ramps_position(t, position):
+    """Before the first ramp the position is 0; after a blended corner it trails the sharp ramp
+    by half the blend time (integral of the smoothstep: x - 1/2 past the corner)."""
+    np.testing.assert_allclose(TRAJS["ramps"].sample(t).position, position, atol=1e-15)
+
+
+def test_sine_fade_in_position():
+    """Half-way through a 0.4 s fade-in the envelope is S(1/2) = 1/2; a fade-in <= 0 is none."""
+    w = 2 * math.pi * 0.5
+    np.testing.assert_allclose(TRAJS["sine-fade-0.4"].sample(0.2).position, 0.5 * 0.1 * math.sin(w * 0.2),
+                               rtol=1e-12)
+    np.testing.assert_allclose(tr.sine(0.1, 0.5, -1.0).sample(0.2).position, 0.1 * math.sin(w * 0.2),
+                               rtol=1e-12)
+
+
+def test_steps_before_a_late_first_edge():
+    """First edge at 3 s of a 4 s period: the level is low until then."""
+    st = tr.steps(0.05, 0.15, 0.25, 0.4, 3.0)
+    for t in (0.1, 1.5, 2.9):
+        assert st.sample(t).position == 0.05 and st.sample(t).velocity == 0.0
+
+
+def test_ident_moves_take_edge_seconds():
+    """Half-way through a 0.5 s move the level is half-way (the default excitation)."""
+    s = tr.ident()
+    np.testing.assert_allclose(s.sample(0.75).position, 0.04, rtol=1e-12)
+    np.testing.assert_allclose(s.sample(2.25).position, 0.0, atol=1e-15)
+    np.testing.assert_allclose(s.sample(1.0).position, 0.08, rtol=1e-12)
