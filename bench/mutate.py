@@ -165,8 +165,9 @@ def main(argv: list[str] | None = None) -> int:
                     help="scratch copy and sessions (default out/mutate/work; replaced each run)")
     ap.add_argument("--report", default=str(REPO / "out" / "mutate" / "report.txt"))
     ap.add_argument("--recheck", action="store_true",
-                    help="rerun only the survivors of the previous run in --work-dir against the "
-                         "checkout's current tests (after adding tests for them)")
+                    help="rerun only the survivors of the previous run in --work-dir (after a "
+                         "recheck: those still surviving it) against the checkout's current tests "
+                         "(after adding tests for them)")
     a = ap.parse_args(argv)
     targets = [t for t in TARGETS if not a.only or t.key in a.only.split(",")]
     if a.list:
@@ -268,7 +269,12 @@ def recheck(targets, work: Path, timeout: float, lines: list[str], report: str) 
                 lines.append(f"{t.key}: {t.module} changed since that run: run it again, not --recheck")
                 continue
             pristine = (new_root / t.module).read_bytes()
-            surv = _survivors(db, old_root)
+            prev = work / f"still_{t.key}.json"  # a later recheck starts from what still survived
+            if prev.exists():
+                surv, source = json.loads(prev.read_text()), f"still surviving after the last recheck ({prev.name})"
+            else:
+                surv, source = _survivors(db, old_root), "survivors of the last run"
+            keep = []
             cmd = _config(t, timeout, sock).split('test-command = "', 1)[1].split('"\n', 1)[0]
             cmd = cmd.replace(str(sock.parent / SERVER.name), str(work / SERVER.name))
             killed = 0
@@ -285,9 +291,11 @@ def recheck(targets, work: Path, timeout: float, lines: list[str], report: str) 
                     (new_root / t.module).write_bytes(pristine)
                 killed += dead
                 if not dead:
+                    keep.append(m)
                     still.append({"module": m["module_path"], "line": m["start_pos"][0],
                                   "operator": m["operator_name"].split("/")[-1], "diff": m["diff"]})
-            line = f"{t.key:<13} {len(surv):4d} survivors of the last run, {killed:4d} killed now, {len(surv) - killed:4d} still survive"
+            prev.write_text(json.dumps(keep))
+            line = f"{t.key:<13} {len(surv):4d} {source}, {killed:4d} killed now, {len(surv) - killed:4d} still survive"
             lines.append(line)
             print(line, flush=True)
     finally:
