@@ -197,3 +197,44 @@ def test_reference_buffer_of_one():
     assert len(buf) == 1 and buf.at(2 * TS) == (Reference(2.0, 0.0, 0.0, 0.0), True)
     with pytest.raises(ValueError, match="capacity must be >= 1"):
         ReferenceBuffer(0)
+
+
+# --- matcher survivors of the mutation run (bench/mutate.py --only matching) --------------------
+@pytest.mark.parametrize("max_extrapolation, after_ns, answered", [
+    (0.05, 50_000_000, True), (0.05, 50_000_001, False), (0.05, 60_000_000, False),
+    (1.0, 1_000_000_000, True), (1.0, 1_000_000_001, False), (0.0, 1, False)])
+def test_reference_extrapolated_up_to_max_extrapolation(max_extrapolation, after_ns, answered):
+    """The nearest earlier reference is extrapolated up to ``max_extrapolation`` s, not beyond
+    (default 50 ms); 0 means exact stamps only."""
+    buf = ReferenceBuffer(4, max_extrapolation=max_extrapolation)
+    buf.add(TS, Reference(1.0, 2.0, 0.0, 0.0))
+    got = buf.at(TS + after_ns)
+    if answered:
+        ref, exact = got
+        assert not exact and ref.position == pytest.approx(1.0 + 2.0 * after_ns * 1e-9, rel=1e-12)
+    else:
+        assert got is None
+    assert buf.at(TS) == (Reference(1.0, 2.0, 0.0, 0.0), True)
+
+
+def test_reference_buffer_defaults_and_refusals():
+    assert ReferenceBuffer().max_extrapolation_ns == 50_000_000
+    assert SampleMatcher(needs_estimate=False).capacity == 64
+    for bad in (-1e-9, float("nan")):
+        with pytest.raises(ValueError, match="max_extrapolation must be >= 0 s"):
+            ReferenceBuffer(4, max_extrapolation=bad)
+    with pytest.raises(TypeError):
+        ReferenceBuffer(4, 0.05)  # max_extrapolation is keyword-only
+
+
+@pytest.mark.parametrize("needs_estimate", [True, False])
+def test_exact_reference_matcher_answers_consecutive_samples(needs_estimate):
+    """Lockstep, sample after sample: each answered when its own reference comes."""
+    m = SampleMatcher(needs_estimate=needs_estimate, exact_reference=True)
+    for k in (1, 2, 3):
+        m.measurement(k * TS, Measurement(0.0, 3e5, 3e5, 0.0))
+        m.estimate(k * TS, Estimate(0.0, 0, 0, 0, 0))
+        (r,) = m.reference(k * TS, Reference(0.1 * k, 0.0, 0.0, 0.0))
+        assert r.stamp_ns == k * TS and r.reference.position == pytest.approx(0.1 * k)
+    assert m.reference(2 * TS, Reference(0.0, 0.0, 0.0, 0.0)) == []  # an old one: nothing
+    assert m.answered == 3 and m.extrapolated == 0
