@@ -238,3 +238,26 @@ def test_exact_reference_matcher_answers_consecutive_samples(needs_estimate):
         assert r.stamp_ns == k * TS and r.reference.position == pytest.approx(0.1 * k)
     assert m.reference(2 * TS, Reference(0.0, 0.0, 0.0, 0.0)) == []  # an old one: nothing
     assert m.answered == 3 and m.extrapolated == 0
+
+
+# --- command tracker survivors of the mutation run (bench/mutate.py --only sampling) ------------
+def test_tracker_latency_is_received_minus_published_and_duplicates_are_unmatched():
+    t = CommandTracker()
+    assert t.unmatched == 0 and t.max_wait == 200  # 1 s at 200 Hz before a command is lost
+    t.published(0, 7_000_000, lateness=0.0, period=0.005)
+    ((k, row),) = t.received(0, 8_500_000)
+    assert k == 0 and row.command_latency == pytest.approx(0.0015, rel=1e-12)
+    assert t.received(0, 9_000_000) == [] and t.unmatched == 1  # a duplicate
+    assert t.received(5, 9_000_000) == [] and t.unmatched == 2  # never published
+    with pytest.raises(TypeError):
+        CommandTracker(10)
+    with pytest.raises(TypeError):
+        t.published(1, 0, 0.0, 0.005)
+
+
+def test_tracker_p99_of_two():
+    t = CommandTracker()
+    for k, lat_ms in enumerate((1, 3)):
+        t.published(k, 0, lateness=0.0, period=0.005)
+        t.received(k, lat_ms * 1_000_000)
+    assert t.latency_percentiles() == (0.001, 0.003, 0.003)
