@@ -30,6 +30,7 @@ def test_stamp_gate_of_one_sample_and_its_memory():
     grid = SampleGrid(0, 200.0)
     gate = PublishedSamples(grid, window=1)
     assert gate.newest == -1 and gate.check(grid.stamp(0)) == "future"
+    assert gate.check(grid.stamp(-1)) == "future" == gate.check(grid.stamp(-3))  # nothing published yet
     gate.published(0, 5)
     assert gate.check(grid.stamp(0)) == (0, 5) and gate.check(grid.stamp(1)) == "future"
     for k in range(1, 50):
