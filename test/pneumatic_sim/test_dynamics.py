@@ -120,7 +120,7 @@ def test_piston_stays_in_cylinder_under_full_command():
     assert x[0] == -0.25
 
 
-@pytest.mark.parametrize("amplitude", [500.0, -500.0])
+@pytest.mark.parametrize("amplitude", [500.0, -500.0, 1.0, -1.0])
 @pytest.mark.parametrize("t", [0.125, 0.03, 0.4])
 def test_load_force_sinusoid(amplitude, t):
     p = PlantParams(load_force=40.0, disturbance_amplitude=amplitude, disturbance_frequency=2.0).to_array()
@@ -128,7 +128,7 @@ def test_load_force_sinusoid(amplitude, t):
                                rtol=1e-12)
 
 
-@pytest.mark.parametrize("step", [200.0, -200.0])
+@pytest.mark.parametrize("step", [200.0, -200.0, 1.0, -1.0])
 @pytest.mark.parametrize("t, after", [(0.0, False), (2.0, False), (2.0 + 1e-9, True), (5.0, True)])
 def test_load_step_acts_after_its_time(t, after, step):
     p = PlantParams(load_force=40.0, load_step_force=step, load_step_time=2.0).to_array()
@@ -236,12 +236,16 @@ def test_iso6358_laminar_end_is_linear_to_zero():
 
 
 @pytest.mark.parametrize("pu, pd, c", [(1e6, 0.0, 0.0), (1e6, 5e5, -1e-8), (0.0, 0.0, 1e-8),
-                                       (-1.0, -2.0, 1e-8)])
+                                       (-1.0, -2.0, 1e-8), (-0.5, -2.0, 1e-8)])
 def test_iso6358_no_flow_without_conductance_or_pressure(pu, pd, c):
     assert dyn.iso6358_flow(pu, pd, c, PA) == 0.0
 
 
-@pytest.mark.parametrize("dp, want", [(-5.0, 0.0), (0.0, 0.0), (0.25, 0.25 / 2.0), (4.0, 2.0),
+def test_iso6358_at_one_pascal():
+    np.testing.assert_allclose(dyn.iso6358_flow(1.0, 0.0, 1e-8, PA), 1e-8 * K_FLOW, rtol=1e-12)
+
+
+@pytest.mark.parametrize("dp, want", [(-5.0, 0.0), (-0.5, 0.0), (0.0, 0.0), (0.25, 0.25 / 2.0), (4.0, 2.0),
                                       (9.0, 3.0)])
 def test_sqrt_reg_branches(dp, want):
     assert dyn.sqrt_reg(dp, 4.0) == pytest.approx(want, rel=1e-15)
@@ -289,6 +293,17 @@ def test_paper_flows_linear_near_the_supply():
     assert dyn.paper_volume_flows(1.5e6, 2.5e6, 0.0, a) == (0.0, 0.0)
 
 
+@pytest.mark.parametrize("xv", [0.5, -0.5])
+def test_paper_flows_small_openings_use_their_side(xv):
+    """Below 1 V either way the metering edges are still those of the opening's sign."""
+    pp = PlantParams(model="paper")
+    a = pp.to_array()
+    ps, pr, g = pp.supply_pressure, pp.exhaust_pressure, pp.paper_flow_gain
+    q1, q2 = dyn.paper_volume_flows(1.5e6, 2.5e6, xv, a)
+    r11, r22 = (ps - 1.5e6, 2.5e6 - pr) if xv > 0 else (1.5e6 - pr, ps - 2.5e6)
+    np.testing.assert_allclose((q1, q2), (g * math.sqrt(r11) * xv, g * math.sqrt(r22) * xv), rtol=1e-12)
+
+
 @pytest.mark.parametrize("model, ambient", [("gas", True), ("paper", False)])
 def test_pressure_force_ambient_on_the_rod_in_the_gas_model_only(model, ambient):
     pp = PlantParams(model=model)
@@ -334,6 +349,24 @@ def test_stick_band_decays_a_residual_velocity(v, f_ext):
     assert ff == pytest.approx(f_ext - P.mass * a, rel=1e-12)
 
 
+def test_stick_band_with_a_small_static_friction():
+    """0.5 N of static friction: a 0.8 N force breaks the piston loose in its own direction."""
+    a = PlantParams(static_friction=0.5, coulomb_friction=0.4).to_array()
+    for f in (0.8, -0.8):
+        ff, acc = dyn.friction_and_accel(0.0, f, a)
+        assert ff == math.copysign(0.5, f) and acc == pytest.approx((f - ff) / P.mass)
+
+
+def test_residual_velocity_decays_with_the_stick_time_constant():
+    """Inside the stick band the velocity decays as exp(-t / 2 ms) (the documented numerical
+    assumption) until the sub-step's stick check sets it to 0: the piston moves v0 tau (1 - exp(-h/tau))."""
+    v0, h, tau = 0.5e-4, 0.005 / 8, 2.0e-3
+    x = np.array([0.0, v0, _p1_for(0.0), 1.0e6, 0.0, 0.0])
+    dyn.rk4_sample(0.0, x, 0.0, 0.005, 8, PA, np.zeros((6, 6)))
+    assert x[1] == 0.0
+    np.testing.assert_allclose(x[0], v0 * tau * (1 - math.exp(-h / tau)), rtol=1e-3)
+
+
 @pytest.mark.parametrize("v", [1e-4, -1e-4])
 def test_stick_band_edge_slides(v):
     """At |v| = stick_velocity the piston slides (the band is open)."""
@@ -346,11 +379,14 @@ def _p1_for(f_ext: float, p2: float = 1.0e6) -> float:
     return (p2 * P.area_2 + P.ambient_pressure * (P.area_1 - P.area_2) + f_ext) / P.area_1
 
 
+@pytest.mark.parametrize("load", [0.0, 30.0])
 @pytest.mark.parametrize("v, f_ext, stuck", [(0.5e-4, 30.0, True), (-0.5e-4, -47.0, True),
-                                             (0.5e-4, 49.0, False), (2e-4, 0.0, False)])
-def test_stick_check(v, f_ext, stuck):
-    x = np.array([0.0, v, _p1_for(f_ext), 1.0e6, 0.0, 0.0])
-    dyn.stick_check(0.0, x, PA)
+                                             (0.5e-4, 49.0, False), (2e-4, 0.0, False),
+                                             (1e-4, 0.0, False)])
+def test_stick_check(v, f_ext, stuck, load):
+    """``f_ext``: pneumatic force minus the load; at |v| = stick_velocity the band is open."""
+    x = np.array([0.0, v, _p1_for(f_ext + load), 1.0e6, 0.0, 0.0])
+    dyn.stick_check(0.0, x, PlantParams(load_force=load).to_array())
     assert x[1] == (0.0 if stuck else v)
 
 
@@ -371,6 +407,7 @@ def test_end_stops_both_sides(x, want):
 
 @pytest.mark.parametrize("xv, dxv, want", [(11.0, 1.0, (10.0, 0.0)), (10.0, -1.0, (10.0, -1.0)),
                                            (-11.0, -1.0, (-10.0, 0.0)), (-10.0, 1.0, (-10.0, 1.0)),
+                                           (11.0, -1.0, (10.0, -1.0)), (-11.0, 1.0, (-10.0, 1.0)),
                                            (3.0, 1.0, (3.0, 1.0))])
 def test_spool_travel_limits_both_sides(xv, dxv, want):
     x = np.array([0.0, 0.0, 1e6, 1e6, xv, dxv])
@@ -428,6 +465,19 @@ def test_equilibrium_chamber_2_at_the_valves_centre(model, model_code):
         assert p.exhaust_pressure < p2 < p.supply_pressure
 
 
+def test_equilibrium_force_balance_of_the_paper_model_has_no_ambient_term():
+    p = PlantParams(model="paper", load_force=40.0)
+    p1, p2 = dyn.equilibrium_pressures(p.to_array(), 0.0)
+    np.testing.assert_allclose(p1 * p.area_1, p2 * p.area_2 + 40.0, rtol=1e-12)
+
+
+@pytest.mark.parametrize("kw", [{"load_step_force": 500.0, "load_step_time": 0.5},
+                                {"disturbance_amplitude": 300.0, "disturbance_frequency": 0.3}])
+def test_equilibrium_uses_the_load_at_t_0(kw):
+    a = PlantParams(load_force=40.0, **kw).to_array()
+    assert dyn.equilibrium_pressures(a, 0.0) == dyn.equilibrium_pressures(PlantParams(load_force=40.0).to_array(), 0.0)
+
+
 @pytest.mark.parametrize("load, p1", [(1e5, "supply"), (-1e5, "exhaust")])
 def test_equilibrium_chamber_1_clamped(load, p1):
     p = PlantParams(load_force=load)
@@ -443,3 +493,19 @@ def test_stick_check_at_the_end_of_the_sub_step():
     x = np.array([0.0, 0.0, _p1_for(0.0), 1.0e6, 0.0, 0.0])
     dyn.rk4_sample(0.0, x, 0.0, 0.005, 8, p.to_array(), np.zeros((6, 6)))
     assert -p.stick_velocity < x[1] < 0.0
+
+
+@pytest.mark.parametrize("v0, amplitude", [(0.03, 1500.0), (-0.03, -1500.0)])
+def test_reversal_found_after_the_rk4_step(v0, amplitude):
+    """A reversal the Euler prediction misses (the load rises within the sub-step: 1500 N at
+    100 Hz from t = 0) and RK4 finds: the step is redone to the interpolated reversal instant and
+    from rest after it. The end state agrees with 2000 sub-steps to 1 % (0.94 % and 0.46 % here,
+    2026-12-18); a wrong instant, a start state not restored or a wrong time after the event
+    is 1.3-90 % off."""
+    p = PlantParams(disturbance_amplitude=amplitude, disturbance_frequency=100.0).to_array()
+    got, ref = [np.array([0.0, v0, _p1_for(0.0), 1.0e6, 0.0, 0.0]) for _ in range(2)]
+    dyn.rk4_sample(0.0, got, 0.0, 0.005, 8, p, np.zeros((6, 6)))
+    dyn.rk4_sample(0.0, ref, 0.0, 0.005, 2000, p, np.zeros((6, 6)))
+    assert got[1] * v0 < 0  # slides back
+    np.testing.assert_allclose(got[0], ref[0], rtol=0.011)
+    np.testing.assert_allclose(got[1], ref[1], rtol=0.01)
