@@ -269,3 +269,29 @@ def test_refusals_touch_nothing(tmp_path, kw, match):
 def test_keyword_only_options(tmp_path):
     with pytest.raises(TypeError):
         BagWriter(tmp_path / "b", [MEAS], True)  # type: ignore[misc]
+
+
+def test_abort_stops_the_writer_thread(tmp_path):
+    w = BagWriter(tmp_path / "b", [MEAS])
+    w.write(0, 1, 1, _cdr(tp.MEASUREMENT, 0, 1))
+    w.abort()
+    assert not w._thread.is_alive()
+
+
+def test_idle_writer_thread_sleeps_and_flushes_on_time(tmp_path):
+    """Idle, the writer thread waits on its queue (it does not spin) and writes the open chunk out
+    when the interval has passed: within 0.7 s for an interval of 0.05 s (a generous bound; a
+    thread that waited 1 s at least would miss it). CPU time of that thread alone."""
+    data = _cdr(tp.MEASUREMENT, 0, 1)
+    w = BagWriter(tmp_path / "b", [MEAS], chunk_interval=0.05)
+    w.write(0, 1, 1, data)  # at once: the chunk is written out by the idle thread, not at this write
+    clock = time.pthread_getcpuclockid(w._thread.ident)
+    cpu0, t0 = time.clock_gettime(clock), time.monotonic()
+    while _flushed_chunks(w.mcap_path) == 0 and time.monotonic() - t0 < 10.0:
+        time.sleep(0.005)
+    flushed_after = time.monotonic() - t0
+    time.sleep(0.5)
+    cpu = time.clock_gettime(clock) - cpu0
+    w.close()
+    assert flushed_after < 0.7, flushed_after
+    assert cpu < 0.2, f"writer thread used {cpu:.3f} s of CPU in {time.monotonic() - t0:.2f} s idle"
