@@ -519,3 +519,17 @@ def test_every_preset_is_pinned_by_the_golden_table_or_here():
     assert set(ESO_PINNED_HERE) == {p for c, p in PINNED_HERE if c == "bsmc"}
     for (controller, _), alias in PINNED_HERE.items():
         assert not isinstance(alias, str) or (controller, alias) in golden_rows
+
+
+@pytest.mark.parametrize("name", ["bsmc", "pid"])
+@pytest.mark.parametrize("field", range(4))
+def test_measurement_fields_must_be_finite_the_supply_may_be_nan(name, field):
+    """Position, both pressures and the applied voltage are checked; the supply (NaN = not
+    measured) is not."""
+    ctl = make_controller(name, model=MODEL)
+    ref, est = Reference(0.01, 0, 0, 0), Estimate(0.0, 0.0, 0.0, 0.0, 0.0)
+    ctl.step(ref, Measurement(0.0, 2e6, 2e6, 0.0, float("nan")), est, 0.005)
+    bad = [0.0, 2e6, 2e6, 0.0]
+    bad[field] = float("nan")
+    with pytest.raises(ValueError, match="measurement must be finite"):
+        ctl.step(ref, Measurement(*bad), est, 0.005)
