@@ -273,3 +273,133 @@ def test_truncated_record_says_how_many_bytes_are_left(synthetic_bag):
     assert m, problem
     offset, need, left = map(int, m.groups())
     assert left == len(data) // 2 - offset - 9 and need > left
+
+
+# --- reader survivors of the mutation run (bench/mutate.py --only bag_reader) -------------------
+def test_times_and_the_readable_summary(synthetic_bag):
+    """400 samples at 200 Hz: first and last log time, 1.995 s; the summary says so."""
+    bag = open_bag(synthetic_bag(ticks=400))
+    t0 = 1_700_000_000_000_000_000
+    assert (bag.start_ns, bag.end_ns) == (t0, t0 + 399 * 5_000_000) and bag.duration == 1.995
+    assert f"{(bag.end_ns - bag.start_ns) / 1e9:.2f} s of recording" in bag.scan.readable()
+    assert bag.scan.complete and bag.scan.problem is None and bag.scan.chunks >= 1
+    assert bag.scan.chunks_without_crc == 0
+
+
+def test_readable_summary_of_a_cut_file_names_its_seconds(synthetic_bag):
+    bag_dir = synthetic_bag(ticks=2000)  # 10 s
+    f = bag_dir / fmt.mcap_file_name(bag_dir)
+    _cut(f, lambda n: n // 2)
+    scan = scan_mcap(f)
+    t = [m.log_time for m in scan.messages]
+    assert scan.readable().endswith(f"({(max(t) - min(t)) / 1e9:.2f} s of recording)")
+    assert 1.0 < (max(t) - min(t)) / 1e9 < 9.0 and not scan.complete
+
+
+def test_scan_of_an_empty_file_and_of_the_magic_only(tmp_path):
+    f = tmp_path / "e.mcap"
+    f.write_bytes(b"")
+    s = scan_mcap(f)
+    assert (s.chunks, s.good_until, s.complete) == (0, 0, False)
+    f.write_bytes(b"\x89MCAP0\r\n")
+    s = scan_mcap(f)
+    assert (s.chunks, s.good_until, s.complete) == (0, 8, False)
+    assert s.problem == "file ends at byte 8 without a footer (truncated)"
+
+
+def test_scan_without_messages_keeps_channels(synthetic_bag):
+    bag_dir = synthetic_bag(ticks=5)
+    s = scan_mcap(bag_dir / fmt.mcap_file_name(bag_dir), with_messages=False)
+    assert s.messages == [] and len(s.channels) == len(tp.TOPICS) and s.complete
+
+
+def test_chunks_without_crc_are_counted(tmp_path):
+    from mcap.writer import Writer
+    f = tmp_path / "nocrc.mcap"
+    with open(f, "wb") as fh:
+        w = Writer(fh, chunk_size=256, enable_crcs=False)
+        w.start(profile="ros2", library="test")
+        sid = w.register_schema("std_msgs/msg/String", "ros2msg", b"string data")
+        cid = w.register_channel("/chatter", "cdr", sid)
+        for k in range(20):
+            w.add_message(cid, k + 1, b"\0\1\0\0" + bytes(40), k + 1)
+        w.finish()
+    s = scan_mcap(f)
+    assert s.complete and s.chunks >= 2 and s.chunks_without_crc == s.chunks and len(s.messages) == 20
+
+
+def test_a_record_with_an_unknown_private_opcode_is_skipped_a_reserved_one_is_corrupt(synthetic_bag):
+    """Opcodes >= 0x80 are user extensions (skipped), unknown ones below 0x80 are corruption."""
+    bag_dir = synthetic_bag(ticks=5)
+    f = bag_dir / fmt.mcap_file_name(bag_dir)
+    data = f.read_bytes()
+    for op, ok in ((0x80, True), (0x81, True), (0x7F, False), (0x00, False)):
+        rec = struct.pack("<BQ", op, 3) + b"abc"
+        f.write_bytes(data[:8] + rec + data[8:])
+        s = scan_mcap(f)
+        if ok:
+            assert s.complete and s.problem is None and len(s.messages) == 5 * len(tp.TOPICS)
+        else:
+            assert s.problem == f"corrupt record at byte 8 (invalid opcode 0x{op:02x})"
+
+
+def test_record_that_ends_exactly_at_the_end_of_the_file(tmp_path):
+    """A record whose body fills the file exactly is read (the file then lacks its footer)."""
+    f = tmp_path / "t.mcap"
+    f.write_bytes(b"\x89MCAP0\r\n" + struct.pack("<BQ", 0x80, 4) + b"abcd")
+    s = scan_mcap(f)
+    assert s.good_until == 8 + 9 + 4 and s.problem == f"file ends at byte {8 + 13} without a footer (truncated)"
+    f.write_bytes(b"\x89MCAP0\r\n" + struct.pack("<BQ", 0x80, 5) + b"abcd")
+    assert scan_mcap(f).problem == "truncated: record at byte 8 needs 5 bytes, the file ends 4 bytes later"
+
+
+def test_footer_without_the_closing_magic_names_the_footers_byte(synthetic_bag):
+    bag_dir = synthetic_bag(ticks=5)
+    f = bag_dir / fmt.mcap_file_name(bag_dir)
+    data = f.read_bytes()
+    f.write_bytes(data[:-8] + b"XXXXXXXX")
+    s = scan_mcap(f)
+    footer_at = len(data) - 8 - (9 + 20)  # footer record: 9 bytes of header, 20 of body
+    assert s.problem == f"footer at byte {footer_at} is not followed by the closing magic"
+    assert not s.complete
+
+
+def test_two_mcap_files_and_no_metadata(synthetic_bag):
+    bag_dir = synthetic_bag(ticks=3)
+    (bag_dir / "metadata.yaml").unlink()
+    shutil.copy(bag_dir / fmt.mcap_file_name(bag_dir), bag_dir / "other.mcap")
+    with pytest.raises(BagError, match=r"no metadata.yaml and 2 .mcap files; cannot tell which is the bag"):
+        open_bag(bag_dir)
+
+
+def test_not_a_bag_lists_four_entries(tmp_path):
+    d = tmp_path / "d"
+    d.mkdir()
+    for name in "abcdef":
+        (d / f"{name}.txt").write_text("x")
+    with pytest.raises(BagError, match=r"holds a.txt, b.txt, c.txt, d.txt\)$"):
+        open_bag(d)
+
+
+def test_open_bag_options_are_keyword_only(synthetic_bag):
+    with pytest.raises(TypeError):
+        open_bag(synthetic_bag(ticks=2), False)  # type: ignore[misc]
+
+
+def test_metadata_listing_a_topic_the_file_lacks(synthetic_bag):
+    """A topic listed with 0 messages and absent from the file agrees; listed with 1 it does not."""
+    bag_dir = synthetic_bag(ticks=3)
+    meta = bag_dir / "metadata.yaml"
+    doc = yaml.safe_load(meta.read_text())
+    entry = {"topic_metadata": {"name": "/rt/ghost", "type": "std_msgs/msg/String"}, "message_count": 0}
+    doc["rosbag2_bagfile_information"]["topics_with_message_count"].append(entry)
+    meta.write_text(yaml.safe_dump(doc))
+    open_bag(bag_dir)
+    entry["message_count"] = 1
+    meta.write_text(yaml.safe_dump(doc))
+    with pytest.raises(BagError, match=r"lists 1 messages on /rt/ghost, the MCAP file holds 0"):
+        open_bag(bag_dir)
+    entry["message_count"] = "many"
+    meta.write_text(yaml.safe_dump(doc))
+    with pytest.raises(BagError, match=r"malformed topics_with_message_count entry"):
+        open_bag(bag_dir)
