@@ -403,3 +403,92 @@ def test_metadata_listing_a_topic_the_file_lacks(synthetic_bag):
     meta.write_text(yaml.safe_dump(doc))
     with pytest.raises(BagError, match=r"malformed topics_with_message_count entry"):
         open_bag(bag_dir)
+
+
+MAGIC = b"\x89MCAP0\r\n"
+
+
+def test_cut_inside_a_record_header(tmp_path):
+    f = tmp_path / "h.mcap"
+    f.write_bytes(MAGIC + b"\x01\x02\x03\x04\x05")
+    s = scan_mcap(f)
+    assert s.problem == "truncated inside a record header at byte 8" and s.good_until == 8
+
+
+def test_a_record_that_does_not_parse_stops_the_scan(synthetic_bag):
+    """A schema record (opcode 0x03) with a 3-byte body: corrupt, and nothing after it is read."""
+    bag_dir = synthetic_bag(ticks=5)
+    f = bag_dir / fmt.mcap_file_name(bag_dir)
+    data = f.read_bytes()
+    f.write_bytes(data[:8] + struct.pack("<BQ", 0x03, 3) + b"abc" + data[8:])
+    s = scan_mcap(f)
+    assert s.problem.startswith("corrupt record at byte 8 (opcode 0x03): ")
+    assert not s.complete and s.messages == [] and s.good_until == 8
+
+
+def test_unchunked_file_messages_are_read(tmp_path):
+    from mcap.writer import Writer
+    f = tmp_path / "flat.mcap"
+    with open(f, "wb") as fh:
+        w = Writer(fh, use_chunking=False)
+        w.start(profile="ros2", library="test")
+        sid = w.register_schema("std_msgs/msg/String", "ros2msg", b"string data")
+        cid = w.register_channel("/chatter", "cdr", sid)
+        for k in range(6):
+            w.add_message(cid, k + 1, b"\0\1\0\0" + bytes(8), k + 1)
+        w.finish()
+    s = scan_mcap(f)
+    assert s.complete and s.chunks == 0 and [m.log_time for m in s.messages] == [1, 2, 3, 4, 5, 6]
+
+
+@pytest.mark.parametrize("start", [b"\xffMCAP0\r\n", b"\x00MCAP0\r\n"])
+def test_magic_must_be_exact_at_both_ends(synthetic_bag, start):
+    bag_dir = synthetic_bag(ticks=5)
+    f = bag_dir / fmt.mcap_file_name(bag_dir)
+    data = f.read_bytes()
+    f.write_bytes(data[:-8] + start)
+    assert not scan_mcap(f).complete
+    f.write_bytes(start + data[8:])
+    assert scan_mcap(f).problem == "not an MCAP file (no MCAP magic at byte 0)"
+
+
+def test_metadata_listing_fewer_messages_than_the_file(synthetic_bag):
+    bag_dir = synthetic_bag(ticks=10)
+    meta = bag_dir / "metadata.yaml"
+    doc = yaml.safe_load(meta.read_text())
+    doc["rosbag2_bagfile_information"]["topics_with_message_count"][0]["message_count"] = 9
+    meta.write_text(yaml.safe_dump(doc))
+    with pytest.raises(BagError, match=r"lists 9 messages on /rt/measurement, the MCAP file holds 10"):
+        open_bag(bag_dir)
+
+
+def test_other_suffixes_and_storages_refused(tmp_path, synthetic_bag):
+    (tmp_path / "x.db3").write_text("x")
+    with pytest.raises(BagError, match=r"not a bag \(expected a bag directory or an .mcap file\)"):
+        open_bag(tmp_path / "x.db3")
+    d = tmp_path / "b"
+    d.mkdir()
+    (d / "metadata.yaml").write_text("rosbag2_bagfile_information: {storage_identifier: bag, "
+                                     "relative_file_paths: [x.bag]}\n")
+    with pytest.raises(BagError, match=r"storage 'bag' is not supported"):
+        open_bag(d)
+
+
+def test_bag_carries_metadata_qos_and_its_last_log_time(synthetic_bag, tmp_path):
+    bag = open_bag(synthetic_bag(ticks=3))
+    assert bag.info["storage_identifier"] == "mcap" and bag.info["message_count"] == 3 * len(tp.TOPICS)
+    assert bag.topics["/rt/measurement"].qos[0]["depth"] == 10
+    from rclpy.serialization import serialize_message
+    from std_msgs.msg import String
+    spec = fmt.TopicSpec(name="/chatter", type_name="std_msgs/msg/String")
+    with BagWriter(tmp_path / "c", [spec], threaded=False) as w:
+        for t in (5, 7, 9):
+            w.write(0, t, t, serialize_message(String(data="x")))
+    b = open_bag(tmp_path / "c", require_project_topics=False)
+    assert (b.start_ns, b.end_ns) == (5, 9)
+
+
+def test_a_topic_not_in_the_bag_names_what_was_recorded(synthetic_bag):
+    bag = open_bag(synthetic_bag(ticks=3, topics=["measurement", "valve_command"]))
+    with pytest.raises(BagError, match=r"topic reference is not in the bag \(recorded: measurement, valve_command\)"):
+        bag.samples("reference")
