@@ -115,6 +115,9 @@ def test_class_matches_compiled_loop():
 
 @pytest.mark.parametrize("meas, dt, match", [
     (Measurement(float("nan"), 1e6, 1e6, 0.0), 0.005, "finite"),
+    (Measurement(0.0, float("inf"), 1e6, 0.0), 0.005, "finite"),
+    (Measurement(0.0, 1e6, float("nan"), 0.0), 0.005, "finite"),
+    (Measurement(0.0, 1e6, 1e6, float("nan")), 0.005, "finite"),  # the voltage is the input u
     (Measurement(0.0, 1e6, 1e6, 0.0), 0.0, "dt must be"),
     (Measurement(0.0, 1e6, 1e6, 0.0), -0.005, "dt must be"),
     (Measurement(0.0, 1e6, 1e6, 0.0), 0.01, "differs from the observer"),
@@ -330,3 +333,10 @@ def test_divergence_guard_refuses_bad_settings(kwargs, match):
 
     with pytest.raises(ValueError, match=match):
         DivergenceGuard(**kwargs)
+
+
+def test_update_takes_an_unmeasured_supply():
+    """The supply pressure may be NaN (not measured): the update goes on."""
+    eso = ESO(DesignModel.from_plant(get_scenario("1").plant))
+    eso.reset(Measurement(0.0, 1e6, 1e6, 0.0, float("nan")))
+    assert np.isfinite(eso.update(Measurement(1e-4, 1e6, 1e6, 0.5, float("nan")), 0.005).velocity)
