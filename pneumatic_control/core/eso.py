@@ -68,12 +68,43 @@ def discrete_gains(bandwidth: float, dt: float) -> np.ndarray:
         raise ValueError(f"observer bandwidth must be finite and > 0 rad/s, got {bandwidth}")
     if not (math.isfinite(dt) and dt > 0.0):
         raise ValueError(f"dt must be finite and > 0 s, got {dt}")
-    phi = chain_transition(dt)
-    h = phi[0:1, :]  # C Phi
-    obs = np.vstack([h @ np.linalg.matrix_power(phi, i) for i in range(4)])
-    coeffs = np.poly([math.exp(-bandwidth * dt)] * 4)
-    a_phi = sum(c * np.linalg.matrix_power(phi, 4 - i) for i, c in enumerate(coeffs))
-    return a_phi @ np.linalg.solve(obs, np.array([0.0, 0.0, 0.0, 1.0]))
+    # In plain Python floats, not numpy's BLAS/LAPACK: their kernels differ per CPU in the last
+    # bits (OpenBLAS Haswell / Sandybridge / Prescott kernels gave three different L here), and the
+    # closed loop with friction carries last-bit differences into figures (case 2 BSMC RMSE
+    # 0.2857-0.2869 mm). This way the gains, and the golden table, are the same on every machine.
+    phi = chain_transition(dt).tolist()
+    powers = [[[float(i == j) for j in range(4)] for i in range(4)]]  # Phi^0 .. Phi^4
+    for _ in range(4):
+        powers.append(_mat_mul(powers[-1], phi))
+    obs = [_mat_mul([phi[0]], powers[i])[0] for i in range(4)]  # rows C Phi^(i+1)
+    p = math.exp(-bandwidth * dt)
+    coeffs = (1.0, -4.0 * p, 6.0 * p * p, -4.0 * p ** 3, p ** 4)  # (z - p)^4
+    a_phi = [[sum(c * powers[4 - k][i][j] for k, c in enumerate(coeffs)) for j in range(4)]
+             for i in range(4)]
+    x = _solve(obs, [0.0, 0.0, 0.0, 1.0])
+    return np.array([sum(a_phi[i][k] * x[k] for k in range(4)) for i in range(4)])
+
+
+def _mat_mul(a: list, b: list) -> list:
+    return [[sum(a[i][k] * b[k][j] for k in range(len(b))) for j in range(len(b[0]))]
+            for i in range(len(a))]
+
+
+def _solve(a: list, b: list) -> list:
+    """x with a x = b (Gaussian elimination with partial pivoting, plain floats)."""
+    n = len(b)
+    m = [list(map(float, row)) + [float(v)] for row, v in zip(a, b)]
+    for c in range(n):
+        piv = max(range(c, n), key=lambda r: abs(m[r][c]))
+        m[c], m[piv] = m[piv], m[c]
+        for r in range(c + 1, n):
+            f = m[r][c] / m[c][c]
+            for k in range(c, n + 1):
+                m[r][k] -= f * m[c][k]
+    x = [0.0] * n
+    for r in range(n - 1, -1, -1):
+        x[r] = (m[r][n] - sum(m[r][k] * x[k] for k in range(r + 1, n))) / m[r][r]
+    return x
 
 
 def error_matrix(bandwidth: float, dt: float, r1: float, r2: float) -> np.ndarray:

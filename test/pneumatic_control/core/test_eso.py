@@ -1,6 +1,8 @@
 """ESO (Eq. 12): gains, Hurwitz condition (Eq. 14), discrete stability, convergence."""
 from __future__ import annotations
 
+import os
+
 import numpy as np
 import pytest
 
@@ -340,3 +342,18 @@ def test_update_takes_an_unmeasured_supply():
     eso = ESO(DesignModel.from_plant(get_scenario("1").plant))
     eso.reset(Measurement(0.0, 1e6, 1e6, 0.0, float("nan")))
     assert np.isfinite(eso.update(Measurement(1e-4, 1e6, 1e6, 0.5, float("nan")), 0.005).velocity)
+
+
+@pytest.mark.parametrize("coretype", ["Sandybridge", "Prescott"])
+def test_discrete_gains_do_not_depend_on_the_blas_kernel(coretype):
+    """The gains are computed in plain floats: an OpenBLAS kernel of another CPU gives the same
+    bits (with numpy.linalg these two kernels gave last bits of their own, and the saturating
+    closed loops of the golden table other figures)."""
+    import subprocess
+    import sys
+    code = ("from pneumatic_control.core.eso import discrete_gains; "
+            "print([float(x).hex() for x in discrete_gains(100.0, 0.005)])")
+    env = dict(os.environ, OPENBLAS_CORETYPE=coretype)
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
+                         timeout=120, check=True).stdout.strip()
+    assert out == str([float(x).hex() for x in discrete_gains(100.0, 0.005)])
