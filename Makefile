@@ -84,7 +84,7 @@ docs: $(STAMP)
 	$(ISOLATE) $(PY) -m test.docs_check
 
 # Mutation testing of the pure core, plant dynamics, matcher, command hold and bag writer/reader
-# (bench/mutate.py, cosmic-ray; ~1 h on 2 cores): score and surviving mutants.
+# (bench/mutate.py, cosmic-ray; 2026-12-18: ten runs took 10400 s in all, two to four side by side on 2 cores): score and surviving mutants.
 mutate: $(STAMP)
 	$(PY) -m pip install -q -r requirements-mutate.txt
 	nice -n 15 $(PY) bench/mutate.py

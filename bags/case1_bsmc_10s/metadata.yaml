@@ -4,9 +4,9 @@ rosbag2_bagfile_information:
   relative_file_paths:
   - case1_bsmc_10s_0.mcap
   duration:
-    nanoseconds: 9997625022
+    nanoseconds: 9995646422
   starting_time:
-    nanoseconds_since_epoch: 1797153933516221285
+    nanoseconds_since_epoch: 1797641593908605216
   message_count: 14000
   topics_with_message_count:
   - topic_metadata:
@@ -168,9 +168,9 @@ rosbag2_bagfile_information:
   files:
   - path: case1_bsmc_10s_0.mcap
     starting_time:
-      nanoseconds_since_epoch: 1797153933516221285
+      nanoseconds_since_epoch: 1797641593908605216
     duration:
-      nanoseconds: 9997625022
+      nanoseconds: 9995646422
     message_count: 14000
   custom_data:
     pneumatic_control.namespace: /

@@ -4,9 +4,9 @@ rosbag2_bagfile_information:
   relative_file_paths:
   - case1_pid_10s_0.mcap
   duration:
-    nanoseconds: 9995146891
+    nanoseconds: 9994970056
   starting_time:
-    nanoseconds_since_epoch: 1797153950351274889
+    nanoseconds_since_epoch: 1797641611056141766
   message_count: 14000
   topics_with_message_count:
   - topic_metadata:
@@ -168,9 +168,9 @@ rosbag2_bagfile_information:
   files:
   - path: case1_pid_10s_0.mcap
     starting_time:
-      nanoseconds_since_epoch: 1797153950351274889
+      nanoseconds_since_epoch: 1797641611056141766
     duration:
-      nanoseconds: 9995146891
+      nanoseconds: 9994970056
     message_count: 14000
   custom_data:
     pneumatic_control.namespace: /

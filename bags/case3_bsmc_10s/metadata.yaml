@@ -4,9 +4,9 @@ rosbag2_bagfile_information:
   relative_file_paths:
   - case3_bsmc_10s_0.mcap
   duration:
-    nanoseconds: 9996233054
+    nanoseconds: 9995871072
   starting_time:
-    nanoseconds_since_epoch: 1797153965631304479
+    nanoseconds_since_epoch: 1797641627640309761
   message_count: 14000
   topics_with_message_count:
   - topic_metadata:
@@ -168,9 +168,9 @@ rosbag2_bagfile_information:
   files:
   - path: case3_bsmc_10s_0.mcap
     starting_time:
-      nanoseconds_since_epoch: 1797153965631304479
+      nanoseconds_since_epoch: 1797641627640309761
     duration:
-      nanoseconds: 9996233054
+      nanoseconds: 9995871072
     message_count: 14000
   custom_data:
     pneumatic_control.namespace: /

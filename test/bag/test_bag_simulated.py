@@ -161,12 +161,29 @@ def test_cdr_bytes_equal_what_dds_delivered_in_a_live_recording():
             assert cdr(names, s.values[k][:len(names)], int(s.stamp_ns[k])) == raw[k]
 
 
-def test_reference_bags_decode_with_the_supply_unknown():
-    """bags/ was recorded before the measurement had supply_pressure (4 labels): it still decodes,
-    the supply NaN (not measured), every other value as recorded."""
-    bag = open_bag(LIVE)
+def test_bag_of_the_old_measurement_decodes_with_the_supply_unknown(tmp_path):
+    """A bag recorded before the measurement had supply_pressure (4 labels, as bags/ held until
+    2026-12-18): it still decodes, the supply NaN (not measured), every other value as recorded."""
+    from rclpy.serialization import serialize_message
+    from sensor_msgs.msg import JointState
+
+    from pneumatic_control.bag import format as fmt
+
+    spec = fmt.TopicSpec(name="/measurement", type_name=tp.MEASUREMENT.type_name)
+    with BagWriter(tmp_path / "old", [spec], threaded=False) as w:
+        for k in range(5):
+            msg = JointState(name=list(tp.MEASUREMENT.legacy[0]), position=[0.001 * k, 1.5e6, 2.5e6, 0.5])
+            msg.header.stamp.sec, msg.header.stamp.nanosec = 1, 5_000_000 * k
+            w.write(0, 10 + k, 10 + k, serialize_message(msg))
+    bag = open_bag(tmp_path / "old")
     raw = next(m.data for m in bag.messages if m.topic == "/measurement")
     assert len(deserialize_message(raw, tp.MEASUREMENT.msg_type).name) == 4
     s = bag.samples("measurement")
     assert s.fields == tp.MEASUREMENT.fields and np.isnan(s.column("supply_pressure")).all()
+    np.testing.assert_array_equal(s.column("position"), [0.001 * k for k in range(5)])
     assert np.isfinite(s.values[:, :4]).all()
+
+
+def test_reference_bags_carry_the_measured_supply():
+    s = open_bag(LIVE).samples("measurement")
+    assert s.fields == tp.MEASUREMENT.fields and np.isfinite(s.values).all()
