@@ -164,13 +164,14 @@ def test_metadata_missing_but_file_complete(synthetic_bag):
         open_bag(bag_dir)
 
 
-def test_metadata_that_disagrees_with_the_file(synthetic_bag):
+@pytest.mark.parametrize("listed", [11, 9])
+def test_metadata_that_disagrees_with_the_file(synthetic_bag, listed):
     bag_dir = synthetic_bag(ticks=10)
     meta = bag_dir / "metadata.yaml"
     doc = yaml.safe_load(meta.read_text())
-    doc["rosbag2_bagfile_information"]["topics_with_message_count"][0]["message_count"] = 11
+    doc["rosbag2_bagfile_information"]["topics_with_message_count"][0]["message_count"] = listed
     meta.write_text(yaml.safe_dump(doc))
-    with pytest.raises(BagError, match=r"metadata.yaml lists 11 messages on /rt/measurement, "
+    with pytest.raises(BagError, match=rf"metadata.yaml lists {listed} messages on /rt/measurement, "
                                        r"the MCAP file holds 10"):
         open_bag(bag_dir)
 
@@ -313,17 +314,22 @@ def test_scan_without_messages_keeps_channels(synthetic_bag):
     assert s.messages == [] and len(s.channels) == len(tp.TOPICS) and s.complete
 
 
-def test_chunks_without_crc_are_counted(tmp_path):
+def _string_mcap(path, n: int, size: int, **writer_options):
+    """An MCAP file written by the ``mcap`` library itself: ``n`` messages of ``size`` bytes."""
     from mcap.writer import Writer
-    f = tmp_path / "nocrc.mcap"
-    with open(f, "wb") as fh:
-        w = Writer(fh, chunk_size=256, enable_crcs=False)
+    with open(path, "wb") as fh:
+        w = Writer(fh, **writer_options)
         w.start(profile="ros2", library="test")
         sid = w.register_schema("std_msgs/msg/String", "ros2msg", b"string data")
         cid = w.register_channel("/chatter", "cdr", sid)
-        for k in range(20):
-            w.add_message(cid, k + 1, b"\0\1\0\0" + bytes(40), k + 1)
+        for k in range(n):
+            w.add_message(cid, k + 1, b"\0\1\0\0" + bytes(size), k + 1)
         w.finish()
+    return path
+
+
+def test_chunks_without_crc_are_counted(tmp_path):
+    f = _string_mcap(tmp_path / "nocrc.mcap", 20, 40, chunk_size=256, enable_crcs=False)
     s = scan_mcap(f)
     assert s.complete and s.chunks >= 2 and s.chunks_without_crc == s.chunks and len(s.messages) == 20
 
@@ -427,17 +433,7 @@ def test_a_record_that_does_not_parse_stops_the_scan(synthetic_bag):
 
 
 def test_unchunked_file_messages_are_read(tmp_path):
-    from mcap.writer import Writer
-    f = tmp_path / "flat.mcap"
-    with open(f, "wb") as fh:
-        w = Writer(fh, use_chunking=False)
-        w.start(profile="ros2", library="test")
-        sid = w.register_schema("std_msgs/msg/String", "ros2msg", b"string data")
-        cid = w.register_channel("/chatter", "cdr", sid)
-        for k in range(6):
-            w.add_message(cid, k + 1, b"\0\1\0\0" + bytes(8), k + 1)
-        w.finish()
-    s = scan_mcap(f)
+    s = scan_mcap(_string_mcap(tmp_path / "flat.mcap", 6, 8, use_chunking=False))
     assert s.complete and s.chunks == 0 and [m.log_time for m in s.messages] == [1, 2, 3, 4, 5, 6]
 
 
@@ -450,16 +446,6 @@ def test_magic_must_be_exact_at_both_ends(synthetic_bag, start):
     assert not scan_mcap(f).complete
     f.write_bytes(start + data[8:])
     assert scan_mcap(f).problem == "not an MCAP file (no MCAP magic at byte 0)"
-
-
-def test_metadata_listing_fewer_messages_than_the_file(synthetic_bag):
-    bag_dir = synthetic_bag(ticks=10)
-    meta = bag_dir / "metadata.yaml"
-    doc = yaml.safe_load(meta.read_text())
-    doc["rosbag2_bagfile_information"]["topics_with_message_count"][0]["message_count"] = 9
-    meta.write_text(yaml.safe_dump(doc))
-    with pytest.raises(BagError, match=r"lists 9 messages on /rt/measurement, the MCAP file holds 10"):
-        open_bag(bag_dir)
 
 
 def test_other_suffixes_and_storages_refused(tmp_path, synthetic_bag):
