@@ -71,7 +71,8 @@ def discrete_gains(bandwidth: float, dt: float) -> np.ndarray:
     # In plain Python floats, not numpy's BLAS/LAPACK: their kernels differ per CPU in the last
     # bits (OpenBLAS Haswell / Sandybridge / Prescott kernels gave three different L here), and the
     # closed loop with friction carries last-bit differences into figures (case 2 BSMC RMSE
-    # 0.2857-0.2869 mm). This way the gains, and the golden table, are the same on every machine.
+    # 0.2857-0.2869 mm). This way the gains are the same whichever BLAS kernel runs (glibc's FMA
+    # variants of exp/sin still move the golden table's last bits: docs/TESTING.md).
     phi = chain_transition(dt).tolist()
     powers = [[[float(i == j) for j in range(4)] for i in range(4)]]  # Phi^0 .. Phi^4
     for _ in range(4):
