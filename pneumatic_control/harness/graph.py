@@ -382,6 +382,8 @@ def _wait_connected(monitor: Monitor, plan: _Plan, procs: Mapping[str, subproces
     need = {tp.VALVE_COMMAND.name: 1, tp.REFERENCE.name: 1}
     if plan.controller == "bsmc":
         need[tp.ESTIMATE.name] = 1
+    if plan.composed:  # (its nodes take these from each other inside the process: no DDS reader)
+        need = {}
     while True:
         _check_alive(procs, logs, "while the graph connects")
         missing = monitor.unmatched(need)

@@ -46,6 +46,7 @@ from pneumatic_control.nodes import diagnostics as dg
 from pneumatic_control.nodes.guard import RESTART, DropLog, GuardedInput, StampGate
 from pneumatic_control.nodes.matching import Ready, SampleMatcher
 from pneumatic_control.nodes.hotloop import HotGroup
+from pneumatic_control.nodes.intra import hot_publisher, hot_subscription
 from pneumatic_control.nodes.params import ParameterTable, ParamSpec, exit_process, run_node
 from pneumatic_control.core.scenarios import SCENARIO_NAMES, get_scenario
 from pneumatic_control.core.supply import MEASURED_SUPPLY_HELP, MeasuredSupply
@@ -113,11 +114,8 @@ class ControllerNode(Node):
         self.drops = DropLog(self.get_logger().warning)
         real_time = not self.get_parameter("use_sim_time").value  # best effort on a real-time clock
         qos, hot = tp.subscription_qos(real_time=real_time), HotGroup(on_drained=self._drained)  # the 200 Hz path: HotLoop
-        self.pub_cmd = self.create_publisher(tp.VALVE_COMMAND.msg_type, tp.VALVE_COMMAND.name, tp.PUBLISHER_QOS,
-                                             callback_group=hot)
-        self.pub_diag = self.create_publisher(tp.CONTROLLER_DIAGNOSTICS.msg_type,
-                                              tp.CONTROLLER_DIAGNOSTICS.name, tp.PUBLISHER_QOS,
-                                              callback_group=hot)
+        self.pub_cmd = hot_publisher(self, tp.VALVE_COMMAND, tp.PUBLISHER_QOS, hot)
+        self.pub_diag = hot_publisher(self, tp.CONTROLLER_DIAGNOSTICS, tp.PUBLISHER_QOS, hot)
         m = self.matcher
         inputs = [(tp.REFERENCE, m.reference), (tp.MEASUREMENT, m.measurement)]  # (the order served)
         inputs += [(tp.ESTIMATE, m.estimate)] if self.ctl.needs_estimate else []
@@ -126,9 +124,8 @@ class ControllerNode(Node):
             inp = GuardedInput(topic, self.drops, gate=StampGate(self.period_ns))
             mon = dg.InputMonitor(topic.name, rate_hz=p["rate_hz"])
             self.inputs[topic.name], self.health[topic.name] = inp, mon
-            self.create_subscription(
-                topic.msg_type, topic.name, lambda msg, inp=inp, mon=mon, add=add: self._take(inp, mon, add, msg),
-                qos, callback_group=hot, raw=True, event_callbacks=mon.event_callbacks())
+            hot_subscription(self, topic, lambda msg, inp=inp, mon=mon, add=add: self._take(inp, mon, add, msg),
+                             qos, hot, event_callbacks=mon.event_callbacks())
         self.pending: list[Ready] = []
         self.prev_stamp: int | None = None
         self.failed = self.backlog = self.resumes = 0
@@ -212,8 +209,9 @@ class ControllerNode(Node):
         self.window["saturated"] += out.voltage != out.unsaturated_voltage
         self.last_voltage = out.voltage
         self.pub_cmd.publish(cdr.encode(tp.VALVE_COMMAND, (out.voltage, out.unsaturated_voltage), r.stamp_ns))
-        self.pub_diag.publish(cdr.encode(tp.CONTROLLER_DIAGNOSTICS, out.diagnostics, r.stamp_ns,
-                                        fields=self.ctl.diagnostic_fields))
+        if self.pub_diag.wanted():
+            self.pub_diag.publish(cdr.encode(tp.CONTROLLER_DIAGNOSTICS, out.diagnostics, r.stamp_ns,
+                                            fields=self.ctl.diagnostic_fields))
 
     def _control_status(self, st: dg.Status) -> None:
         n, sat = self.window["answered"], self.window["saturated"]

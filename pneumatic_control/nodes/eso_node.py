@@ -26,6 +26,7 @@ from pneumatic_control.core.supply import MEASURED_SUPPLY_HELP, MeasuredSupply
 from pneumatic_control.nodes import diagnostics as dg
 from pneumatic_control.nodes.guard import DropLog, GuardedInput, StampGate
 from pneumatic_control.nodes.hotloop import HotGroup
+from pneumatic_control.nodes.intra import hot_publisher, hot_subscription
 from pneumatic_control.nodes.observing import ObserverStream
 from pneumatic_control.nodes.params import ParameterTable, ParamSpec, exit_process, run_node
 from pneumatic_msgs_py import cdr
@@ -69,11 +70,9 @@ class EsoNode(Node):
         self.meas_in = GuardedInput(tp.MEASUREMENT, self.drops, gate=self.gate)
         self.health = dg.InputMonitor(tp.MEASUREMENT.name, rate_hz=p["rate_hz"])
         hot = HotGroup()  # the 200 Hz path (and its QoS events): served by HotLoop
-        self.pub = self.create_publisher(tp.ESTIMATE.msg_type, tp.ESTIMATE.name, tp.PUBLISHER_QOS,
-                                         callback_group=hot)
-        self.create_subscription(tp.MEASUREMENT.msg_type, tp.MEASUREMENT.name, self.on_measurement,
-                                 tp.subscription_qos(real_time=self._real_time()), callback_group=hot, raw=True,
-                                 event_callbacks=self.health.event_callbacks())
+        self.pub = hot_publisher(self, tp.ESTIMATE, tp.PUBLISHER_QOS, hot)
+        hot_subscription(self, tp.MEASUREMENT, self.on_measurement, tp.subscription_qos(real_time=self._real_time()),
+                         hot, event_callbacks=self.health.event_callbacks())
         self.diag = dg.Updater(self, hardware_id=f"pneumatic cylinder {self.get_namespace()}")
         self.diag.add("inputs", dg.InputsTask([self.health], self.drops, {"measurement": self.gate},
                                               real_time=self._real_time))

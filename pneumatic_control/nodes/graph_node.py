@@ -20,12 +20,15 @@ from __future__ import annotations
 
 from typing import Any
 
+from pneumatic_control.nodes import intra
 from pneumatic_control.nodes.controller_node import ControllerNode
 from pneumatic_control.nodes.eso_node import EsoNode
 from pneumatic_control.nodes.params import exit_process, run_node
 from pneumatic_control.nodes.reference_node import ReferenceNode
 from pneumatic_sim.nodes.plant_node import PlantNode
 
+#: s between two looks for publishers of the graph's topics outside the process.
+OUTSIDE_CHECK_PERIOD = 1.0
 #: The composed nodes, in the order they are built (the plant waits for its subscribers).
 NODE_CLASSES = (PlantNode, EsoNode, ReferenceNode, ControllerNode)
 
@@ -36,8 +39,12 @@ def make_graph(**kwargs: Any) -> list[Any]:
     Raises:
         UsageError / ValueError: a node refused its parameters (the ones built are destroyed).
     """
+    import rclpy
+    from rclpy.clock import Clock
+    from rclpy.clock_type import ClockType
     from rclpy.parameter import Parameter
 
+    bus = intra.enable(kwargs.get("context") or rclpy.get_default_context())
     nodes: list[Any] = []
     try:
         for cls in NODE_CLASSES:
@@ -50,6 +57,13 @@ def make_graph(**kwargs: Any) -> list[Any]:
         for n in nodes:
             n.destroy_node()
         raise
+    plant = nodes[0]
+
+    def outside() -> None:  # (the composed graph is closed: say so when someone else publishes)
+        for line in bus.outside_publishers(plant):
+            plant.get_logger().warning(line)
+
+    plant.create_timer(OUTSIDE_CHECK_PERIOD, outside, clock=Clock(clock_type=ClockType.STEADY_TIME))
     return nodes
 
 

@@ -40,6 +40,7 @@ from rclpy.guard_condition import GuardCondition
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.signals import SignalHandlerGuardCondition
 
+from pneumatic_control.nodes.intra import bus_of
 from pneumatic_msgs_py.topics import CLOCK_TOPIC
 
 
@@ -102,6 +103,7 @@ class HotLoop:
         self._stop = threading.Event()
         self.event_period_ns = int(event_period * 1e9)
         self._events_ws: tuple[int, Any] | None = None
+        self.bus = bus_of(self.context)  # the composed graph's in-process hand-over (or None)
         self._entities()  # /clock out of the executor's group now (before it starts, in run_node)
 
     def wake(self) -> None:
@@ -183,7 +185,7 @@ class HotLoop:
                 continue
             ws.add_guard_condition(self._wake.handle)
             ws.add_guard_condition(self._sigint.handle)
-            ws.wait(self.timeout_ns)
+            ws.wait(0 if self.bus is not None and self.bus.pending else self.timeout_ns)
             if self._stop.is_set() or not self.context.ok():
                 break
             ready_s = ws.get_ready_entities("subscription")
@@ -220,6 +222,9 @@ class HotLoop:
                         except (InvalidHandle, RuntimeError):  # cancelled or destroyed meanwhile
                             continue
                         t.callback()
+            if self.bus is not None and self.bus.pending:  # what the callbacks published, in
+                self.bus.drain(until_ns=time.monotonic_ns() + self.timeout_ns // 20)  # order (then the
+                # timers and events get their turn again: a lockstep run never waits otherwise)
             if events and now - last_events >= self.event_period_ns:
                 last_events = now
                 self._poll_events(events)

@@ -20,6 +20,7 @@ from pneumatic_control.core.scenarios import SCENARIO_NAMES, get_scenario
 from pneumatic_control.nodes import diagnostics as dg
 from pneumatic_control.nodes.guard import RESTART, DropLog, GuardedInput, StampGate
 from pneumatic_control.nodes.hotloop import HotGroup
+from pneumatic_control.nodes.intra import hot_publisher, hot_subscription
 from pneumatic_control.nodes.params import ParameterTable, ParamSpec, exit_process, run_node
 from pneumatic_msgs_py import cdr
 from pneumatic_msgs_py import topics as tp
@@ -48,11 +49,9 @@ class ReferenceNode(Node):
         self.meas_in = GuardedInput(tp.MEASUREMENT, self.drops, gate=self.gate)
         self.health = dg.InputMonitor(tp.MEASUREMENT.name, rate_hz=p["rate_hz"])
         hot = HotGroup()  # the 200 Hz path (and its QoS events): served by HotLoop
-        self.pub = self.create_publisher(tp.REFERENCE.msg_type, tp.REFERENCE.name, tp.PUBLISHER_QOS,
-                                         callback_group=hot)
-        self.create_subscription(tp.MEASUREMENT.msg_type, tp.MEASUREMENT.name, self.on_measurement,
-                                 tp.subscription_qos(real_time=self._real_time()), callback_group=hot, raw=True,
-                                 event_callbacks=self.health.event_callbacks())
+        self.pub = hot_publisher(self, tp.REFERENCE, tp.PUBLISHER_QOS, hot)
+        hot_subscription(self, tp.MEASUREMENT, self.on_measurement, tp.subscription_qos(real_time=self._real_time()),
+                         hot, event_callbacks=self.health.event_callbacks())
         self.diag = dg.Updater(self, hardware_id=f"pneumatic cylinder {self.get_namespace()}")
         self.diag.add("inputs", dg.InputsTask([self.health], self.drops, {"measurement": self.gate},
                                               real_time=self._real_time))

@@ -51,6 +51,7 @@ from pneumatic_control.errors import UsageError
 from pneumatic_control.nodes import diagnostics as dg
 from pneumatic_control.nodes.guard import DropLog, GuardedInput
 from pneumatic_control.nodes.hotloop import HotGroup
+from pneumatic_control.nodes.intra import LocalSubscription, hot_publisher, hot_subscription
 from pneumatic_control.nodes.params import ParameterTable, ParamSpec, exit_process, run_node
 from pneumatic_control.core.scenarios import SCENARIO_NAMES, get_scenario
 from pneumatic_msgs_py import cdr
@@ -148,24 +149,23 @@ class PlantNode(Node):
         self.catch_up_published = 0
         self.hot = HotGroup()  # the 200 Hz path: served by HotLoop
         qos = tp.subscription_qos(real_time=p["clock"] == "realtime")  # best effort in real time
-        self.pub_clock = (self.create_publisher(ClockMsg, tp.CLOCK_TOPIC, tp.CLOCK_QOS, callback_group=self.hot)
+        self.pub_clock = (hot_publisher(self, tp.CLOCK_TOPIC, tp.CLOCK_QOS, self.hot, ClockMsg)
                           if self.sim_clock is not None else None)
-        self.pub_meas = self.create_publisher(tp.MEASUREMENT.msg_type, tp.MEASUREMENT.name, tp.PUBLISHER_QOS,
-                                              callback_group=self.hot)
-        self.pub_truth = self.create_publisher(tp.TRUTH.msg_type, tp.TRUTH.name, tp.PUBLISHER_QOS,
-                                               callback_group=self.hot)
-        self.pub_timing = self.create_publisher(tp.TIMING.msg_type, tp.TIMING.name, tp.PUBLISHER_QOS,
-                                                callback_group=self.hot)
-        self.sub_cmd = self.create_subscription(tp.VALVE_COMMAND.msg_type, tp.VALVE_COMMAND.name,
-                                                self.on_command, qos, callback_group=self.hot, raw=True,
-                                                event_callbacks=self.cmd_health.event_callbacks())
-        try:  # the publisher's GID with each command (one commander)
-            self.taker: SourceTaker | None = SourceTaker(self.sub_cmd)
-            self.sub_cmd.hot_take = self.taker.take
-        except (OSError, AttributeError) as exc:
-            self.taker = None
-            self.get_logger().warning(f"no publisher GID per command ({exc}): a second commander is "
-                                      f"detected from the graph only")
+        self.pub_meas = hot_publisher(self, tp.MEASUREMENT, tp.PUBLISHER_QOS, self.hot)
+        self.pub_truth = hot_publisher(self, tp.TRUTH, tp.PUBLISHER_QOS, self.hot)
+        self.pub_timing = hot_publisher(self, tp.TIMING, tp.PUBLISHER_QOS, self.hot)
+        self.sub_cmd = hot_subscription(self, tp.VALVE_COMMAND, self.on_command, qos, self.hot,
+                                        event_callbacks=self.cmd_health.event_callbacks(), with_source=True)
+        self.taker: SourceTaker | None = None
+        self.attributed = isinstance(self.sub_cmd, LocalSubscription)  # (the bus names each source)
+        if not self.attributed:
+            try:  # the publisher's GID with each command (one commander)
+                self.taker = SourceTaker(self.sub_cmd)
+                self.sub_cmd.hot_take = self.taker.take
+                self.attributed = True
+            except (OSError, AttributeError) as exc:
+                self.get_logger().warning(f"no publisher GID per command ({exc}): a second commander is "
+                                          f"detected from the graph only")
         self.create_service(Trigger, "~/emergency_stop", self._on_estop)
         self.create_service(Trigger, "~/reset", self._on_reset)
         steady = Clock(clock_type=ClockType.STEADY_TIME)
@@ -234,7 +234,7 @@ class PlantNode(Node):
         self.diag.add("valve", lambda st: valve_status(st, self.valve))
         self.diag.add("loop", LoopStatus(self, clock=time.monotonic))
         self.diag.add("commander", lambda st: commander_status(
-            st, self.commander, self._cmd_publishers, self._duplicates, attributed=self.taker is not None))
+            st, self.commander, self._cmd_publishers, self._duplicates, attributed=self.attributed))
         self.diag.add("faults", lambda st: faults_status(st, self.faults))
 
     def _on_params(self, changed: Mapping[str, Any]) -> None:
@@ -337,8 +337,7 @@ class PlantNode(Node):
 
     def _publish_sample(self, k: int, *, lateness: float, period: float) -> None:
         self._release_delayed()
-        for j, row in self.tracker.tick(k):
-            self.pub_timing.publish(cdr.encode(tp.TIMING, row, self.grid.stamp(j)))
+        self._publish_timing(self.tracker.tick(k))
         meas = self.plant.reset() if k == 0 else self.plant.step(self.valve.interval(k - 1), self.grid.period)
         stamp = self.grid.stamp(k)
         if self.faults.publishes(k):  # (an encoder dropout publishes no measurement)
@@ -346,7 +345,13 @@ class PlantNode(Node):
             self.tracker.published(k, mono, lateness=lateness, period=period)
             self.gate.published(k, mono)
             self.pub_meas.publish(cdr.encode(tp.MEASUREMENT, self.faults.sense(k, meas), stamp))
-        self.pub_truth.publish(cdr.encode(tp.TRUTH, self.plant.truth, stamp))
+        if self.pub_truth.wanted():  # (evaluation topics: built only while someone listens)
+            self.pub_truth.publish(cdr.encode(tp.TRUTH, self.plant.truth, stamp))
+
+    def _publish_timing(self, rows: list) -> None:
+        if rows and self.pub_timing.wanted():
+            for j, row in rows:
+                self.pub_timing.publish(cdr.encode(tp.TIMING, row, self.grid.stamp(j)))
 
     # --- valve commands --------------------------------------------------------------------
 
@@ -384,8 +389,7 @@ class PlantNode(Node):
             self.drops.drop(tp.VALVE_COMMAND.name, refused, f"{voltage!r} V for sample {k}")
         else:
             self.commander.commander_applied()
-        for j, row in self.tracker.received(k, received):
-            self.pub_timing.publish(cdr.encode(tp.TIMING, row, self.grid.stamp(j)))
+        self._publish_timing(self.tracker.received(k, received))
         if self.sim_clock is not None:
             was_answering = self.sim_clock.answering
             go = self.timer is not None and self.sim_clock.answered(k)

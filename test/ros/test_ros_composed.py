@@ -78,3 +78,85 @@ def test_use_sim_time_for_the_process_leaves_the_plant_on_its_own_clock(ros_cont
     finally:
         for n in nodes:
             n.destroy_node()
+
+
+def test_the_composed_graph_is_closed_an_outside_publisher_is_named_and_never_heard(ros_context, domain_id,
+                                                                                    tmp_path):
+    """Commands that the plant would apply if it heard them (+10 V, stamped with the newest
+    sample) and measurements from a publisher outside the process: the composed graph takes its
+    topics from its own nodes only, names the outsider once per topic, and tracks."""
+    import threading
+    import time
+
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.node import Node
+    from sensor_msgs.msg import JointState
+
+    out: dict = {}
+
+    def run() -> None:
+        try:
+            out["res"] = run_graph("1", "bsmc", duration=4.0, seed=3, composed=True,
+                                   env=child_env(domain_id), log_dir=tmp_path, start_delay=0.5)
+        except BaseException as exc:  # reported below
+            out["res"] = exc
+
+    thread = threading.Thread(target=run)
+    thread.start()
+    node = Node("rogue", context=ros_context)
+    ex = SingleThreadedExecutor(context=ros_context)
+    ex.add_node(node)
+    try:
+        stamps: list = []
+        node.create_subscription(JointState, tp.MEASUREMENT.name, lambda m: stamps.append(m.header.stamp),
+                                 tp.listener_qos(depth=1000))
+        cmd = node.create_publisher(tp.VALVE_COMMAND.msg_type, tp.VALVE_COMMAND.name, tp.PUBLISHER_QOS)
+        est = node.create_publisher(tp.ESTIMATE.msg_type, tp.ESTIMATE.name, tp.PUBLISHER_QOS)
+        deadline = time.monotonic() + 120
+        while "res" not in out and time.monotonic() < deadline:
+            ex.spin_once(timeout_sec=0.005)
+            if stamps:
+                m = JointState(name=list(tp.VALVE_COMMAND.fields), position=[10.0, 10.0])
+                m.header.stamp = stamps[-1]
+                cmd.publish(m)
+                b = JointState(name=list(tp.ESTIMATE.fields), position=[0.05, 5.0, 50.0, 1e4, 1e3])
+                b.header.stamp = stamps[-1]
+                est.publish(b)
+    finally:
+        thread.join(timeout=120)
+        ex.shutdown()
+        node.destroy_node()
+    res = out["res"]
+    assert not isinstance(res, BaseException), res
+    log = open(res.nodes[0].log).read()
+    assert res.clean_stop, log[-2000:]
+    assert len(stamps) > 400  # the rogue published all along the run
+    for name in (tp.VALVE_COMMAND.name, tp.ESTIMATE.name):
+        line = f"/{name}: a publisher outside this process (/rogue) is ignored"
+        assert log.count(line) == 1, log[-3000:]
+    # the truth (only the plant publishes it) against the reference: +10 V would have thrown the
+    # piston at its stop ((the harness's own arrays mix in the rogue's messages: it cannot tell)
+    ref = dict(res.samples["reference"])
+    err = [abs(row.position - ref[s].position) for s, row in res.samples["plant/truth"] if s in ref]
+    assert len(err) > 700 and max(err) < 0.01, max(err)
+    assert sorted(res.topics["valve_command"].publishers) == ["controller_node", "rogue"]
+
+
+def test_publisher_gid_is_the_graphs_endpoint_gid(ros_context):
+    import time
+
+    from rclpy.node import Node
+
+    from pneumatic_control.nodes.intra import publisher_gid
+
+    node = Node("gid_probe", context=ros_context)
+    try:
+        pub = node.create_publisher(tp.VALVE_COMMAND.msg_type, "gid_probe_topic", 10)
+        gid = publisher_gid(pub)
+        assert gid is not None and len(gid) == 16
+        deadline = time.monotonic() + 10
+        while not node.get_publishers_info_by_topic("/gid_probe_topic") and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert [bytes(i.endpoint_gid) for i in node.get_publishers_info_by_topic("/gid_probe_topic")] == [gid]
+    finally:
+        node.destroy_node()
