@@ -27,7 +27,7 @@ import os
 import signal
 import sys
 import threading
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any, Callable, Mapping, Sequence
 
 from pneumatic_control.errors import PneumaticError, UsageError
@@ -56,6 +56,7 @@ class ParamSpec:
         high: largest allowed value (numbers; inclusive).
         choices: allowed values (strings).
         read_only: cannot be changed after the node started (changes are refused).
+        validate: extra check of a value (strings: a format), returning a reason to refuse or None.
     """
 
     name: str
@@ -65,6 +66,7 @@ class ParamSpec:
     high: float | None = None
     choices: tuple[str, ...] | None = None
     read_only: bool = True
+    validate: Callable[[Any], str | None] | None = field(default=None, compare=False)
 
     @property
     def kind(self) -> type:
@@ -84,6 +86,8 @@ class ParamSpec:
                 return f"{self.name} = {value} is above its range [{self.low:g}, {self.high:g}]"
         if self.choices is not None and value not in self.choices:
             return f"{self.name} = {value!r} is not one of: {', '.join(self.choices)}"
+        if self.validate is not None and isinstance(value, self.kind):
+            return self.validate(value)
         return None
 
     def descriptor(self) -> Any:
@@ -199,6 +203,26 @@ def unknown_overrides(node: Any, known: Sequence[str]) -> list[str]:
 STRICT_PARAMETERS = ParamSpec(
     "strict_parameters", False, "refuse to start (exit status 2) on a -p override or params-file "
     "key that the node does not declare, or a params file without a section for the node")
+
+
+def _check_cpu_affinity(value: str) -> str | None:
+    from pneumatic_control.nodes.realtime import check_cpu_affinity
+
+    return check_cpu_affinity(value)
+
+
+#: Parameter of every node (declared by :func:`run_node`): SCHED_FIFO for the whole process.
+RT_PRIORITY = ParamSpec(
+    "rt_priority", 0, "SCHED_FIFO priority of every thread of the process, with mlockall (0 = the "
+    "normal scheduler; needs root or CAP_SYS_NICE, else one warning and the normal scheduler; the "
+    "valve watchdog keeps its higher watchdog_rt_priority; graph_node: the largest of its nodes')",
+    low=0, high=99)
+#: Parameter of every node (declared by :func:`run_node`): the CPUs of the whole process.
+CPU_AFFINITY = ParamSpec(
+    "cpu_affinity", "", "CPUs every thread of the process runs on, e.g. '0', '0,1', '0-1' ('' = all; "
+    "a CPU not present is refused; graph_node: the union of its nodes')", validate=_check_cpu_affinity)
+#: The parameters :func:`run_node` declares on every node (not the node classes themselves).
+PROCESS_PARAMETERS = (STRICT_PARAMETERS, RT_PRIORITY, CPU_AFFINITY)
 
 
 def nearest(name: str, candidates: Sequence[str]) -> str | None:
@@ -415,7 +439,7 @@ def run_node(factory: Callable[..., Any], prog: str, args: Sequence[str] | None 
     except UsageError as exc:
         print(f"{prog}: error: {exc}", file=sys.stderr, flush=True)
         return EXIT_USAGE
-    _realtime(prog)
+    _retired_env(prog)
     try:
         rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
     except Exception as exc:  # rcl refused the arguments (RCLError has no public class)
@@ -435,10 +459,13 @@ def run_node(factory: Callable[..., Any], prog: str, args: Sequence[str] | None 
     nodes = list(built) if isinstance(built, (list, tuple)) else [built]
     _warm_logging()
     try:
-        refused = _startup_typos(nodes, prog, argv)
-    except UsageError as exc:  # (strict_parameters itself malformed)
+        values = _declare_process_parameters(nodes)
+        refused = _startup_typos(nodes, prog, argv, strict=any(v["strict_parameters"] for v in values))
+    except UsageError as exc:  # (strict_parameters, rt_priority or cpu_affinity malformed)
         print(f"{prog}: error: {exc}", file=sys.stderr, flush=True)
         refused = True
+    if not refused:
+        _realtime(nodes, prog, values)
     if refused:
         nodes[0].context.try_shutdown()
         for n in nodes:
@@ -478,14 +505,23 @@ def _warm_logging() -> None:
     inspect.getframeinfo(inspect.currentframe())
 
 
-def _startup_typos(nodes: Sequence[Any], prog: str, argv: Sequence[str]) -> bool:
-    """Print one line per :func:`parameter_problems`; True if ``strict_parameters`` (declared here
-    on every node) makes them an error."""
-    strict = False
+def _declare_process_parameters(nodes: Sequence[Any]) -> list[dict[str, Any]]:
+    """Declare :data:`PROCESS_PARAMETERS` on every node; their values, one dict per node.
+
+    Raises:
+        UsageError: a value is out of range or malformed.
+    """
+    out = []
     for n in nodes:
         table = getattr(n, "params", None)
         table = table if isinstance(table, ParameterTable) else ParameterTable(n)
-        strict = table.declare([STRICT_PARAMETERS])["strict_parameters"] or strict
+        out.append(table.declare(PROCESS_PARAMETERS))
+    return out
+
+
+def _startup_typos(nodes: Sequence[Any], prog: str, argv: Sequence[str], *, strict: bool) -> bool:
+    """Print one line per :func:`parameter_problems`; True if ``strict`` (``strict_parameters``)
+    makes them an error."""
     problems = parameter_problems(nodes, argv)
     for line in problems:
         print(f"{prog}: {'error' if strict else 'warning'}: {line}", file=sys.stderr, flush=True)
@@ -561,22 +597,62 @@ def exit_process(code: int) -> None:
         os._exit(int(code))
 
 
-#: Environment variable: SCHED_FIFO priority (1-99) for the node process, set before rclpy starts
-#: its threads (so the DDS threads inherit it). Unset: the normal scheduler.
-RT_PRIORITY_ENV = "PNEUMATIC_RT_PRIORITY"
+#: The environment variable that set a SCHED_FIFO priority before the ``rt_priority`` parameter;
+#: no longer read (a node given it says so).
+RETIRED_RT_PRIORITY_ENV = "PNEUMATIC_RT_PRIORITY"
 
 
-def _realtime(prog: str) -> None:
-    text = os.environ.get(RT_PRIORITY_ENV, "").strip()
-    if not text:
+def _retired_env(prog: str) -> None:
+    if os.environ.get(RETIRED_RT_PRIORITY_ENV, "").strip():
+        print(f"{prog}: warning: {RETIRED_RT_PRIORITY_ENV} is no longer read; use "
+              f"--ros-args -p rt_priority:=N", file=sys.stderr, flush=True)
+
+
+def process_realtime(values: Sequence[Mapping[str, Any]]) -> tuple[int, frozenset[int] | None, str | None]:
+    """The one ``rt_priority`` and CPU set of a process from its nodes' values: the largest
+    priority and the union of the CPU lists (a node with '' = all CPUs: all); plus a note when the
+    nodes disagree, or None."""
+    from pneumatic_control.nodes.realtime import format_cpus, parse_cpu_list
+
+    prios = [int(v["rt_priority"]) for v in values]
+    lists = [str(v["cpu_affinity"]).strip() for v in values]
+    cpus = None if not all(lists) else frozenset().union(*(parse_cpu_list(t) for t in lists))
+    notes = []
+    if len(set(prios)) > 1:
+        notes.append(f"rt_priority differs between the nodes ({', '.join(map(str, prios))}): the "
+                     f"process takes the largest, {max(prios)}")
+    if len(set(lists)) > 1:
+        notes.append(f"cpu_affinity differs between the nodes: the process takes their union, "
+                     f"{'all CPUs' if cpus is None else format_cpus(cpus)}")
+    return max(prios, default=0), cpus, "; ".join(notes) or None
+
+
+def _realtime(nodes: Sequence[Any], prog: str, values: Sequence[Mapping[str, Any]]) -> None:
+    """Apply the process's ``rt_priority`` / ``cpu_affinity`` to every thread (after the nodes are
+    built, before they spin); one warning line for what the OS refused, one for a valve watchdog
+    whose priority is not above the loop's."""
+    from pneumatic_control.nodes.realtime import apply_realtime, format_cpus, thread_ids
+
+    priority, cpus, note = process_realtime(values)
+    if note:
+        print(f"{prog}: {note}", file=sys.stderr, flush=True)
+    if priority == 0 and cpus is None:
         return
-    try:
-        prio = int(text)
-        if not 1 <= prio <= 99:
-            raise ValueError(f"must be 1..99, got {prio}")
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(prio))
-    except (ValueError, OSError) as exc:  # not permitted here: run with the normal scheduler
-        print(f"{prog}: warning: {RT_PRIORITY_ENV}={text!r} not applied ({exc}); normal scheduling",
+    res = apply_realtime(priority=priority, cpus=cpus)
+    warning = res.warning()
+    if warning:
+        print(f"{prog}: warning: {warning}", file=sys.stderr, flush=True)
+    watchdog = [n.get_parameter("watchdog_rt_priority").value for n in nodes
+                if n.has_parameter("watchdog_rt_priority")]
+    if res.fifo and any(w <= priority for w in watchdog):
+        print(f"{prog}: warning: rt_priority {priority} >= watchdog_rt_priority {min(watchdog)}: the "
+              f"valve's watchdog does not preempt the loop it guards; give watchdog_rt_priority a "
+              f"larger value", file=sys.stderr, flush=True)
+    if res.fifo or res.cpus is not None:
+        what = [f"SCHED_FIFO {priority}" + (" with mlockall" if res.locked else "")] if res.fifo else []
+        what += [f"CPUs {format_cpus(res.cpus)}"] if res.cpus is not None else []
+        kept = f" (kept higher: {', '.join(f'TID {t} at {p}' for t, p in res.kept.items())})" if res.kept else ""
+        print(f"[{prog}] real-time: {', '.join(what)} on {len(thread_ids())} threads{kept}",
               file=sys.stderr, flush=True)
 
 
