@@ -85,8 +85,21 @@ def _describe(node_name: str, overrides: dict[str, Any]) -> dict[str, tuple[Any,
         rclpy.try_shutdown(context=ctx)
 
 
+#: The "node" column of the parameters every executable declares in ``run_node`` (graph_node too).
+EVERY_NODE = "every node"
+
+
+def _process_rows() -> list[ParamRow]:
+    """The parameters ``run_node`` declares on every node (not the node classes): from their specs."""
+    from pneumatic_control.nodes.params import PROCESS_PARAMETERS
+
+    return [ParamRow(EVERY_NODE, s.name, _TYPES[s.descriptor().type], _fmt(s.default), False,
+                     _range(s.descriptor()), not s.read_only, s.description) for s in PROCESS_PARAMETERS]
+
+
 def parameter_rows() -> list[ParamRow]:
-    """Every parameter of the four nodes, in declaration order (controller: BSMC then PID gains)."""
+    """Every parameter of the four nodes, in declaration order (controller: BSMC then PID gains),
+    then the ones ``run_node`` declares on every node (:func:`_process_rows`)."""
     from pneumatic_control.core.scenarios import SCENARIO_NAMES
 
     rows: list[ParamRow] = []
@@ -101,7 +114,7 @@ def parameter_rows() -> list[ParamRow]:
                 varies = name != "case" and any(per_case[c].get(name, (value,))[0] != value for c in per_case)
                 rows.append(ParamRow(node_name, name, _TYPES.get(d.type, str(d.type)), _fmt(value),
                                      varies, _range(d), not d.read_only, d.description))
-    return rows
+    return rows + _process_rows()
 
 
 def markdown_table(rows: list[ParamRow] | None = None) -> str:

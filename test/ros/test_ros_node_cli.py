@@ -53,6 +53,10 @@ def _empty_value(tmp: Path) -> str:
     (CONTROLLER, ["--params-file", _bad_layout], "a value outside ros__parameters"),
     (CONTROLLER, ["--params-file", _empty_value], "controller: no value"),
     (PLANT, ["--params-file", lambda tmp: str(tmp / "missing.yaml")], "no such file"),
+    (ESO, ["-p", "rt_priority:=100"], "rt_priority out of range"),
+    (ESO, ["-p", "rt_priority:=high"], "parameter rt_priority must be an integer, got 'high'"),
+    (CONTROLLER, ["-p", "cpu_affinity:=0;1"], "cpu_affinity '0;1' is not a CPU list like '0', '0,1' or '0-3'"),
+    (PLANT, ["-p", "cpu_affinity:=0,4096"], "cpu_affinity '0,4096': CPU 4096 not present"),
 ])
 def test_bad_input_exits_with_one_line(node_env, tmp_path, module, args, match):
     args = [a(tmp_path) if callable(a) else a for a in args]
