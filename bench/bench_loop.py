@@ -34,6 +34,7 @@ from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
+from pneumatic_control.cli.run import add_realtime_arguments  # noqa: E402
 from pneumatic_control.core.scenarios import get_scenario  # noqa: E402
 from pneumatic_control.core.simulate import simulate  # noqa: E402
 from pneumatic_control.harness import run_graph  # noqa: E402
@@ -99,7 +100,7 @@ def run_side_by_side(graphs: int, a: argparse.Namespace, composed: bool, lockste
         try:
             out[i] = run_graph(a.case, a.controller, duration=a.duration, seed=a.seed, composed=composed,
                                lockstep=lockstep, namespace=f"/cyl_{i + 1}" if graphs > 1 else "/",
-                               domain_id=domain, rt_priority=a.rt_priority,
+                               domain_id=domain, rt_priority=a.rt_priority, cpu_affinity=a.cpu_affinity,
                                params={"plant_node": {"catch_up": a.catch_up}})
         except BaseException as exc:  # printed by the caller
             out[i] = exc
@@ -197,8 +198,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--graphs", type=int, default=3, help="graphs side by side (default 3; 1 = skip)")
     p.add_argument("--layouts", default="separate,composed", help="comma-separated: separate, composed")
     p.add_argument("--no-lockstep", action="store_true", help="skip the lockstep runs")
-    p.add_argument("--rt-priority", type=int, default=None, metavar="N",
-                   help="run the nodes with SCHED_FIFO priority N (default: normal scheduler)")
+    add_realtime_arguments(p)  # (the nodes' rt_priority / cpu_affinity parameters, as `pneumatic run`)
     p.add_argument("--catch-up", choices=("lockstep", "hold"), default="lockstep",
                    help="plant_node's catch-up after its own late tick in real time (default lockstep)")
     p.add_argument("--baseline", type=float, default=10.0, metavar="S",
@@ -221,7 +221,8 @@ def main(argv: list[str] | None = None) -> int:
               f"{base['late_max_ms']:.3f} ms; {base['over_2_5_ms']} of {base['wakeups']} "
               f"({100 * base['late_fraction']:.3f} %) > 2.5 ms, {base['over_10_ms']} > 10 ms", flush=True)
     print(f"case {a.case}, {a.controller}, seed {a.seed}; plant catch-up in real time: {a.catch_up}; scheduling: "
-          f"{'SCHED_FIFO priority %d' % a.rt_priority if a.rt_priority else 'normal (SCHED_OTHER)'}")
+          f"{'SCHED_FIFO priority %d' % a.rt_priority if a.rt_priority else 'normal (SCHED_OTHER)'}"
+          f"{', CPUs ' + a.cpu_affinity if a.cpu_affinity else ''}")
     offline = simulate(get_scenario(a.case), a.controller, seed=a.seed, duration=a.duration).metrics
     print(f"offline: RMSE {offline['rmse_m'] * 1e3:.4f} mm")
     rt = real_time(a, offline["rmse_m"])

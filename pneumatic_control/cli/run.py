@@ -63,7 +63,8 @@ def cmd_run(args: argparse.Namespace) -> int:
     res = run_graph(sc.name, args.controller or sc.controller, duration=args.duration, seed=args.seed,
                     preset=args.preset, rate_hz=args.rate, namespace=args.namespace,
                     domain_id=args.domain_id, record_dir=args.record, record_force=args.force,
-                    lockstep=args.lockstep, composed=args.composed, params=params)
+                    lockstep=args.lockstep, composed=args.composed, params=params,
+                    rt_priority=args.rt_priority, cpu_affinity=args.cpu_affinity)
     if args.json:
         print(json.dumps(res.to_dict(), indent=2, default=str))
         return 0 if res.clean_stop else 1
@@ -117,6 +118,42 @@ def _fault(text: str):
         raise argparse.ArgumentTypeError(str(exc)) from None
 
 
+def rt_priority_arg(text: str) -> int:
+    """argparse type of ``--rt-priority``: an integer in 0..99 (the nodes' ``rt_priority``)."""
+    from pneumatic_control.nodes.params import RT_PRIORITY
+
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    reason = RT_PRIORITY.check(v)
+    if reason:
+        raise argparse.ArgumentTypeError(f"must be in 0..99 (0 = normal scheduler), got {v}")
+    return v
+
+
+def cpu_affinity_arg(text: str) -> str:
+    """argparse type of ``--cpu-affinity``: a CPU list of this machine (the nodes' ``cpu_affinity``)."""
+    from pneumatic_control.nodes.realtime import check_cpu_affinity
+
+    reason = check_cpu_affinity(text)
+    if reason:
+        raise argparse.ArgumentTypeError(reason.removeprefix("cpu_affinity "))
+    return text.strip()
+
+
+def add_realtime_arguments(p: argparse.ArgumentParser) -> None:
+    """``--rt-priority N`` and ``--cpu-affinity LIST`` (``pneumatic run``, bench/bench_loop.py)."""
+    p.add_argument("--rt-priority", type=rt_priority_arg, default=0, metavar="N",
+                   help="SCHED_FIFO priority 1-99 of every thread of the node processes, with "
+                        "mlockall (their rt_priority parameter; 0 = the normal scheduler, default). "
+                        "Needs root or CAP_SYS_NICE: without, each node warns once and runs normally. "
+                        "The valve watchdog keeps its own priority (20) above it")
+    p.add_argument("--cpu-affinity", type=cpu_affinity_arg, default="", metavar="LIST",
+                   help="CPUs the node processes run on, e.g. 0, 0,1 or 0-1 (their cpu_affinity "
+                        "parameter; default: all CPUs)")
+
+
 def register(sub: argparse._SubParsersAction) -> None:
     """Add ``pneumatic run``."""
     import textwrap
@@ -166,5 +203,6 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--fault", type=_fault, action="append", default=[], metavar="KIND@TIME[:ARGS]",
                    help="inject a fault into the plant (repeatable), e.g. supply_pressure@5:3e6, "
                         "load@5:200, encoder_dropout@5:200 (kinds below)")
+    add_realtime_arguments(p)
     p.add_argument("--json", action="store_true", help="print exact figures as JSON")
     p.set_defaults(func=cmd_run)

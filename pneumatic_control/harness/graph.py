@@ -165,8 +165,8 @@ def run_graph(case: str, controller: str, *, duration: float, seed: int = 0, pre
               record_force: bool = False, env: Mapping[str, str] | None = None, domain_id: int | None = None,
               start_delay: float = 0.5, start_timeout: float = 60.0, grace: float = 2.0,
               log_dir: str | Path | None = None, python: str = sys.executable,
-              rt_priority: int | None = None, lockstep: bool = False, composed: bool = False,
-              during: Callable[["RunHandle"], None] | None = None) -> RunResult:
+              rt_priority: int | None = None, cpu_affinity: str = "", lockstep: bool = False,
+              composed: bool = False, during: Callable[["RunHandle"], None] | None = None) -> RunResult:
     """Start the graph, run one case for ``duration`` s of plant time, stop it, measure it.
 
     Args:
@@ -190,8 +190,11 @@ def run_graph(case: str, controller: str, *, duration: float, seed: int = 0, pre
         log_dir: where the processes' logs go (default: a temporary directory, removed unless
             a process failed).
         python: interpreter of the node processes.
-        rt_priority: run the four nodes with SCHED_FIFO at this priority (1-99; needs
-            CAP_SYS_NICE, else they warn and run normally). None: the normal scheduler.
+        rt_priority: the nodes' ``rt_priority`` parameter: every thread under SCHED_FIFO at this
+            priority, with mlockall (1-99; needs root or CAP_SYS_NICE, else they warn and run
+            normally). None or 0: the normal scheduler.
+        cpu_affinity: the nodes' ``cpu_affinity`` parameter: the CPUs they run on (``0``,
+            ``0,1``, ``0-1``; '' = all).
         lockstep: run on simulated time, as fast as the loop allows (module docstring).
         composed: the four nodes in one ``graph_node`` process instead of four processes.
         during: called about every 50 ms while the samples come, with a :class:`RunHandle`
@@ -205,7 +208,7 @@ def run_graph(case: str, controller: str, *, duration: float, seed: int = 0, pre
     plan = _plan(case, controller, duration=duration, seed=seed, preset=preset, rate_hz=rate_hz,
                  namespace=namespace, params=params, params_file=params_file, recording=record_dir is not None,
                  env=env, domain_id=domain_id, start_delay=start_delay, python=python, rt_priority=rt_priority,
-                 lockstep=lockstep, composed=composed)
+                 cpu_affinity=cpu_affinity, lockstep=lockstep, composed=composed)
     own_logs = log_dir is None
     logs = Path(tempfile.mkdtemp(prefix="pneumatic_run_")) if own_logs else Path(log_dir)
     logs.mkdir(parents=True, exist_ok=True)
@@ -249,10 +252,29 @@ def run_graph(case: str, controller: str, *, duration: float, seed: int = 0, pre
     return res
 
 
+def _realtime_params(rt_priority: int | None, cpu_affinity: str) -> dict[str, Any]:
+    """The ``rt_priority`` / ``cpu_affinity`` parameters of every node ({} for the defaults).
+
+    Raises:
+        UsageError: a priority outside 0..99, a malformed CPU list or a CPU not present.
+    """
+    from pneumatic_control.nodes.params import CPU_AFFINITY, RT_PRIORITY
+
+    out: dict[str, Any] = {}
+    for spec, value in ((RT_PRIORITY, rt_priority or 0), (CPU_AFFINITY, cpu_affinity or "")):
+        reason = spec.check(value)
+        if reason:
+            raise UsageError(reason)
+        if value != spec.default:
+            out[spec.name] = value
+    return out
+
+
 def _plan(case: str, controller: str, *, duration: float, seed: int, preset: str | None, rate_hz: float,
           namespace: str, params: Mapping[str, Mapping[str, Any]] | None, params_file: str | Path | None,
           recording: bool, env: Mapping[str, str] | None, domain_id: int | None, start_delay: float,
-          python: str, rt_priority: int | None, lockstep: bool = False, composed: bool = False) -> _Plan:
+          python: str, rt_priority: int | None, cpu_affinity: str = "", lockstep: bool = False,
+          composed: bool = False) -> _Plan:
     """Validate the arguments of :func:`run_graph` and work out every node's parameters."""
     from pneumatic_control.core.controllers import CONTROLLER_NAMES
     from pneumatic_control.core.scenarios import get_scenario
@@ -271,12 +293,7 @@ def _plan(case: str, controller: str, *, duration: float, seed: int, preset: str
     env.setdefault("PYTHONUNBUFFERED", "1")
     env["PYTHONPATH"] = os.pathsep.join([PACKAGE_ROOT] + [p for p in env.get("PYTHONPATH", "").split(os.pathsep) if p])
     node_env = dict(env)
-    if rt_priority is not None:
-        if not 1 <= int(rt_priority) <= 99:
-            raise UsageError(f"rt_priority must be in 1..99, got {rt_priority}")
-        from pneumatic_control.nodes.params import RT_PRIORITY_ENV
-        node_env[RT_PRIORITY_ENV] = str(int(rt_priority))
-    common = {"case": sc.name}
+    common: dict[str, Any] = {"case": sc.name, **_realtime_params(rt_priority, cpu_affinity)}
     node_params: dict[str, dict[str, Any]] = {
         "eso_node": {**common, "preset": preset, "rate_hz": float(rate_hz)},
         "reference_node": {**common, "rate_hz": float(rate_hz)},
