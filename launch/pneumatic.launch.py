@@ -3,7 +3,10 @@
 Arguments: ``case`` (sim, 1-4, ident), ``controller`` (bsmc, pid), ``namespace`` (of the whole graph),
 ``lockstep`` (simulated time: the plant publishes /clock and waits for each command; the other
 nodes on use_sim_time), ``composed`` (the four nodes in one graph_node process), ``params_file``
-(default: the case's file in share/pneumatic_control/config). Needs launch and launch_ros (a ROS 2
+(default: the case's file in share/pneumatic_control/config), ``rt_priority`` (SCHED_FIFO priority 1-99
+of every node process, with mlockall; 0 = the normal scheduler; needs root or CAP_SYS_NICE, else
+each node warns once and runs normally) and ``cpu_affinity`` (CPUs of every node process: 0, 0,1,
+0-1; '' = all). Needs launch and launch_ros (a ROS 2
 Jazzy install); without them, ``pneumatic run`` starts the same graph.
 """
 from launch import LaunchDescription
@@ -22,7 +25,9 @@ NODES = ("plant_node", "eso_node", "reference_node", "controller_node")
 def generate_launch_description() -> LaunchDescription:
     case, lockstep = LaunchConfiguration("case"), LaunchConfiguration("lockstep")
     sim_time = ParameterValue(lockstep, value_type=bool)
-    shared = {"case": ParameterValue(case, value_type=str)}
+    shared = {"case": ParameterValue(case, value_type=str),  # (rt_priority, cpu_affinity: declared by run_node)
+              "rt_priority": ParameterValue(LaunchConfiguration("rt_priority"), value_type=int),
+              "cpu_affinity": ParameterValue(LaunchConfiguration("cpu_affinity"), value_type=str)}
     extra = {
         "plant_node": {"clock": IfElseSubstitution(lockstep, "lockstep", "realtime")},
         "eso_node": {"use_sim_time": sim_time},
@@ -43,6 +48,12 @@ def generate_launch_description() -> LaunchDescription:
                               description="run on simulated time (plant clock:=lockstep, /clock)"),
         DeclareLaunchArgument("composed", default_value="false", choices=["true", "false"],
                               description="the four nodes in one graph_node process"),
+        DeclareLaunchArgument("rt_priority", default_value="0",
+                              description="SCHED_FIFO priority 1-99 of every node process, with mlockall "
+                                          "(0 = the normal scheduler; needs root or CAP_SYS_NICE, else a "
+                                          "warning and the normal scheduler)"),
+        DeclareLaunchArgument("cpu_affinity", default_value="",
+                              description="CPUs every node process runs on, e.g. 0, 0,1 or 0-1 ('' = all)"),
         DeclareLaunchArgument("params_file", description="parameters of every node (/**/<node> keys)",
                               default_value=[PathJoinSubstitution([FindPackageShare(PACKAGE), "config", "case_"]),
                                              case, ".yaml"]),

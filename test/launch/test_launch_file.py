@@ -15,7 +15,8 @@ import pytest
 
 REPO = Path(__file__).resolve().parents[2]
 LAUNCH = REPO / "launch" / "pneumatic.launch.py"
-ARGUMENTS = {"case", "controller", "namespace", "lockstep", "composed", "params_file"}
+ARGUMENTS = {"case", "controller", "namespace", "lockstep", "composed", "params_file", "rt_priority",
+             "cpu_affinity"}
 
 
 def _tree() -> ast.Module:
@@ -48,8 +49,30 @@ def test_declares_the_arguments_with_the_packages_choices():
     assert sorted(ast.literal_eval(_kw(args["controller"], "choices"))) == sorted(CONTROLLER_NAMES)
     for name in ("lockstep", "composed"):
         assert ast.literal_eval(_kw(args[name], "default_value")) == "false"
+    assert ast.literal_eval(_kw(args["rt_priority"], "default_value")) == "0"
+    assert ast.literal_eval(_kw(args["cpu_affinity"], "default_value")) == ""
     for c in args.values():
         assert _kw(c, "description") is not None
+
+
+def _shared_launch_configuration(name: str) -> str | None:
+    """The launch argument a ``shared`` parameter takes (``ParameterValue(LaunchConfiguration(X))``)."""
+    d = _assigned("shared")
+    value = next(v for k, v in zip(d.keys, d.values) if k.value == name)
+    inner = value.args[0] if isinstance(value, ast.Call) and value.args else None
+    if isinstance(inner, ast.Call) and getattr(inner.func, "id", None) == "LaunchConfiguration":
+        return ast.literal_eval(inner.args[0])
+    return None
+
+
+def test_every_node_gets_rt_priority_and_cpu_affinity_from_their_arguments():
+    """In ``shared``: every separate node and the composed graph_node (``composed_params``) get them."""
+    for name in ("rt_priority", "cpu_affinity"):
+        assert _shared_launch_configuration(name) == name
+    composed = _assigned("composed_params")
+    assert "shared" in {n.id for n in ast.walk(composed) if isinstance(n, ast.Name)}
+    separate = _assigned("separate")
+    assert "shared" in {n.id for n in ast.walk(separate) if isinstance(n, ast.Name)}
 
 
 def test_starts_installed_executables():
@@ -67,6 +90,9 @@ def test_every_parameter_it_sets_is_declared_by_its_node(ros_context):
     from rclpy.parameter import Parameter
 
     from pneumatic_control.nodes.graph_node import NODE_CLASSES
+    from pneumatic_control.nodes.params import PROCESS_PARAMETERS
+
+    by_run_node = {s.name for s in PROCESS_PARAMETERS}  # (every executable declares these in run_node)
 
     shared = {k.value for k in _assigned("shared").keys}
     extra = {k.value: {kk.value for kk in v.keys} for k, v in zip(_assigned("extra").keys, _assigned("extra").values)}
@@ -77,8 +103,9 @@ def test_every_parameter_it_sets_is_declared_by_its_node(ros_context):
     for node_name, cls_name in by_node.items():
         node = classes[cls_name](context=ros_context, parameter_overrides=[Parameter("case", value="1")])
         try:
-            for name in shared | extra[node_name]:
+            for name in (shared | extra[node_name]) - by_run_node:
                 assert node.has_parameter(name), f"{node_name} has no parameter {name}"
+            assert {"rt_priority", "cpu_affinity"} <= shared & by_run_node
         finally:
             node.destroy_node()
 
