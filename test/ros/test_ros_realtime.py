@@ -129,3 +129,29 @@ def test_a_refused_priority_is_one_warning_and_the_normal_scheduler(node_env, tm
         "CAP_SYS_NICE and RLIMIT_RTPRIO below the priority (root or CAP_SYS_NICE needed)); running "
         "with the normal scheduler"], out
     assert threads and all(pol == os.SCHED_OTHER for pol, _, _ in threads.values()), threads
+
+
+def test_graph_node_takes_the_largest_priority_of_its_nodes(node_env, tmp_path):
+    """The composed process: one priority for every thread (the largest its nodes were given),
+    said in one line; the watchdog thread keeps its higher one."""
+    if not _rt_allowed():
+        pytest.skip("SCHED_FIFO not permitted here (no CAP_SYS_NICE)")
+    params = tmp_path / "rt.yaml"
+    params.write_text("/**/plant_node:\n  ros__parameters:\n    rt_priority: 5\n"
+                      "/**/controller_node:\n  ros__parameters:\n    rt_priority: 10\n    cpu_affinity: '0'\n"
+                      "/**/eso_node:\n  ros__parameters:\n    cpu_affinity: '0'\n"
+                      "/**/reference_node:\n  ros__parameters:\n    cpu_affinity: '0'\n")
+    log = tmp_path / "graph.log"
+    p = _start("pneumatic_control.nodes.graph_node", ["--params-file", str(params)], node_env, log)
+    try:
+        line = _wait_line(p, log, "real-time:")
+        threads = _threads(p.pid)
+    finally:
+        out = _stop(p, log)
+    notes = [ln for ln in out.splitlines() if "differs between the nodes" in ln]
+    assert notes == ["graph_node: rt_priority differs between the nodes (5, 0, 0, 10): the process takes "
+                     "the largest, 10; cpu_affinity differs between the nodes: the process takes their "
+                     "union, all CPUs"], out
+    assert "SCHED_FIFO 10 with mlockall" in line and "CPUs" not in line, line
+    prios = sorted(pr for pol, pr, _ in threads.values() if pol == os.SCHED_FIFO)
+    assert len(prios) == len(threads) and prios.count(20) == 1 and set(prios) == {10, 20}, threads
