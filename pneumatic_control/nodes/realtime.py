@@ -71,17 +71,13 @@ def check_cpu_affinity(text: str) -> str | None:
 
 def format_cpus(cpus: frozenset[int] | list[int] | set[int]) -> str:
     """``{0, 1, 3}`` -> ``'0-1,3'``."""
-    out, run = [], []
+    runs: list[list[int]] = []
     for c in sorted(cpus):
-        if run and c == run[-1] + 1:
-            run.append(c)
-            continue
-        if run:
-            out.append(str(run[0]) if len(run) == 1 else f"{run[0]}-{run[-1]}")
-        run = [c]
-    if run:
-        out.append(str(run[0]) if len(run) == 1 else f"{run[0]}-{run[-1]}")
-    return ",".join(out)
+        if runs and c == runs[-1][-1] + 1:
+            runs[-1].append(c)
+        else:
+            runs.append([c])
+    return ",".join(str(r[0]) if len(r) == 1 else f"{r[0]}-{r[-1]}" for r in runs)
 
 
 def thread_ids() -> list[int]:
@@ -98,7 +94,7 @@ class RealtimeResult:
         locked: ``mlockall`` succeeded.
         cpus: the CPU set the threads run on (None: not changed).
         kept: TID -> priority of the threads that kept a higher SCHED_FIFO priority of their own.
-        refused: what the OS refused and why, one item each ('' when nothing).
+        refused: what the OS refused and why, one item each (empty when nothing was).
     """
 
     fifo: bool = False
