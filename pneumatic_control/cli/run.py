@@ -84,6 +84,8 @@ def cmd_run(args: argparse.Namespace) -> int:
     if res.cpu:
         per = ", ".join(f"{k} {v:.1f} %" for k, v in res.cpu.items() if k != "recorder")
         print(f"  CPU (% of one core, during the run)  {res.cpu_percent:.1f} % ({per})")
+    for line in res.overload:  # (the plant's ERROR on /diagnostics, and when it ended)
+        print(f"plant: {line}")
     stops = ", ".join(f"{n.name} {n.stop_s:.2f} s ({n.signal}, status {n.returncode}"
                       f"{', TRACEBACK' if n.traceback else ''})" for n in res.nodes)
     print(f"stopped: {stops}")

@@ -110,6 +110,8 @@ class RunResult:
     #: last command; empty where /proc cannot be read
     cpu: dict[str, float] = field(default_factory=dict)
     bag: str | None = None
+    #: the plant's overload lines (``overloaded: ...`` and ``no longer overloaded ...``), in order
+    overload: list[str] = field(default_factory=list)
     arrays: dict[str, Any] = field(default_factory=dict, repr=False)
     samples: dict[str, list] = field(default_factory=dict, repr=False)  #: topic -> [(stamp, row)]
 
@@ -582,5 +584,25 @@ def _result(plan: _Plan, monitor: Monitor, info: Mapping[str, tuple[str, list[st
     return RunResult(case=plan.case, controller=plan.controller, preset=plan.preset, seed=plan.seed,
                      duration=plan.duration, rate_hz=plan.rate_hz, namespace=plan.namespace,
                      domain_id=plan.domain_id, metrics=metrics, timing=timing, topics=topics, nodes=nodes,
-                     wall_s=wall, loop_s=loop, lockstep=plan.lockstep, composed=plan.composed, bag=str(record_dir) if record_dir is not None else None, arrays=arrays,
-                     samples=samples)
+                     wall_s=wall, loop_s=loop, lockstep=plan.lockstep, composed=plan.composed,
+                     bag=str(record_dir) if record_dir is not None else None,
+                     overload=overload_lines(nodes), arrays=arrays, samples=samples)
+
+
+def overload_lines(nodes: list[NodeExit]) -> list[str]:
+    """The plant's ``overloaded: ...`` / ``no longer overloaded`` log lines (its log, or the
+    composed process's), from the text after the logger's prefix."""
+    out = []
+    for n in nodes:
+        if n.name not in ("plant_node", "graph_node") or not n.log:
+            continue
+        try:
+            text = Path(n.log).read_text(errors="replace")
+        except OSError:
+            continue
+        for line in text.splitlines():
+            for marker in ("]: overloaded: ", "]: no longer overloaded"):
+                at = line.find(marker)
+                if at >= 0:
+                    out.append(line[at + 3:])
+    return out

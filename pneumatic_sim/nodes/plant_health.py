@@ -8,7 +8,9 @@ Tasks (one ``DiagnosticStatus`` each, named ``"<node>: <task>"``):
   OK while commanded, idle or finished; WARN while tripped (it releases on a fresh command);
   ERROR while latched (e-stop or latched trip: only ``~/reset`` releases it).
 * ``loop``: samples published and their rate, commands answered / late / lost, command latency,
-  catch-up samples, lockstep timeouts. WARN when late or lost commands went up since the last report.
+  catch-up samples, lockstep timeouts. WARN when late or lost commands went up since the last report;
+  ERROR ``overloaded: ...`` (with the cause: the host's load) while commands are persistently late
+  (:class:`Overload`; logged when it starts and ends).
 * ``commander``: who commands the valve, the publishers of ``valve_command``, refused sources,
   duplicate node names. WARN on more than one publisher; ERROR once a source was refused or two
   nodes share a name (someone else is trying to command this valve).
@@ -18,6 +20,7 @@ Tasks (one ``DiagnosticStatus`` each, named ``"<node>: <task>"``):
 from __future__ import annotations
 
 import math
+import os
 from typing import Any, Mapping, Sequence
 
 from pneumatic_control.nodes.diagnostics import ERROR, OK, WARN, Status
@@ -50,6 +53,71 @@ def valve_status(st: Status, valve: Any) -> None:
     st.add("resumes after a gap", valve.gaps)
     st.add("samples slew-limited", valve.slewed_samples)
     st.add("latch faults", valve.latch_faults)
+
+
+class Overload:
+    """Commands persistently late: the host cannot run the loop at its rate (too much else on the
+    CPU), said with its cause.
+
+    Fed once per report period (1 s) with the samples published and the commands that missed
+    their tick (late or never came) in it: overloaded once ``periods`` periods in a row had at
+    least ``enter_fraction`` of their commands late, no longer once ``periods`` periods in a row
+    had at most ``leave_fraction``. Meanwhile the valve's watchdog keeps the valve safe (0 V
+    once the newest command is ``command_timeout`` old) and the graph comes back by its bumpless
+    path when the load goes; this only says why.
+
+    Args:
+        enter_fraction, leave_fraction: late fractions (0-1) that enter and leave the state.
+        periods: report periods in a row needed to enter or leave.
+        loadavg: () -> the 1-minute load average (os.getloadavg()[0]); cpus: cores.
+    """
+
+    def __init__(self, *, enter_fraction: float = 0.2, leave_fraction: float = 0.02, periods: int = 2,
+                 loadavg: Any = None, cpus: int | None = None) -> None:
+        if not 0.0 <= leave_fraction < enter_fraction <= 1.0 or periods < 1:
+            raise ValueError("need 0 <= leave_fraction < enter_fraction <= 1 and periods >= 1, got "
+                             f"{leave_fraction}, {enter_fraction}, {periods}")
+        self.enter_fraction, self.leave_fraction, self.periods = enter_fraction, leave_fraction, int(periods)
+        self.loadavg = loadavg or (lambda: os.getloadavg()[0])
+        self.cpus = cpus or os.cpu_count() or 1
+        self.active = False  #: overloaded now
+        self.episodes = 0  #: times it became overloaded
+        self.periods_overloaded = 0  #: report periods spent overloaded
+        self.text = ""  #: why, while active (the ERROR line of the loop task and the log)
+        self._run = 0  # periods in a row that point the other way
+        self._late: list[float] = []
+
+    def update(self, samples: int, late: int) -> str | None:
+        """One report period: ``samples`` published, ``late`` commands that missed their tick.
+
+        Returns:
+            "enter" or "leave" when the state changes (log it), else None.
+        """
+        if samples <= 0:  # (not publishing: nothing to judge)
+            return None
+        frac = min(1.0, max(0, late) / samples)
+        self._late = (self._late + [frac])[-self.periods:]
+        self.periods_overloaded += self.active
+        if self.active:
+            self._run = self._run + 1 if frac <= self.leave_fraction else 0
+            if self._run >= self.periods:
+                self.active, self._run, self.text = False, 0, ""
+                return "leave"
+            return None
+        self._run = self._run + 1 if frac >= self.enter_fraction else 0
+        if self._run < self.periods:
+            return None
+        self.active, self._run, self.episodes = True, 0, self.episodes + 1
+        load = self.loadavg()
+        cause = (f"the host's CPU is overloaded: load average {load:.1f} on {self.cpus} cores"
+                 if load >= 0.9 * self.cpus else
+                 f"the loop's processes do not get the CPU in time (load average {load:.1f} on "
+                 f"{self.cpus} cores: other work at a higher priority, or a slow host)")
+        pct = 100.0 * sum(self._late) / len(self._late)
+        self.text = (f"overloaded: {pct:.0f} % of the valve commands of the last {self.periods} s missed "
+                     f"their sample's tick; {cause}; the valve's watchdog holds it safe (0 V) whenever "
+                     f"the newest command is too old, and the loop resumes bumplessly when the load goes")
+        return "enter"
 
 
 class LoopStatus:
@@ -86,6 +154,19 @@ class LoopStatus:
         risen = [w for w, a, b in (("late", t.late, late0), ("lost", t.lost, lost0)) if a > b]
         if risen:
             st.merge(WARN, f"commands {' and '.join(risen)} since the last report")
+        ov = getattr(n, "overload", None)
+        if ov is None or n.sim_clock is not None:  # (lockstep: the world waits, nothing is late)
+            return
+        change = ov.update(n.k - k0, t.late - late0)
+        if change == "enter":
+            n.get_logger().error(ov.text)
+        elif change == "leave":
+            n.get_logger().info(f"no longer overloaded: valve commands on time again for "
+                                f"{ov.periods} s")
+        st.add("overloaded", ov.active)
+        st.add("overload episodes", ov.episodes)
+        if ov.active:
+            st.merge(ERROR, ov.text)
 
 
 def commander_status(st: Status, gate: Any, publishers: Mapping[bytes, str], duplicates: Sequence[str],

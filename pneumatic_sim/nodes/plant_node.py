@@ -60,7 +60,7 @@ from pneumatic_sim.nodes.clock import (
     CLOCK_MODES, DEFAULT_LOCKSTEP_TIMEOUT, LockstepGate, sim_time_refusal)
 from pneumatic_sim.nodes.commander import UNKNOWN, CommanderGate, SourceTaker, duplicate_names
 from pneumatic_sim.nodes.faults import FaultError, FaultInjector, parse_faults
-from pneumatic_sim.nodes.plant_health import LoopStatus, commander_status, faults_status, valve_status
+from pneumatic_sim.nodes.plant_health import LoopStatus, Overload, commander_status, faults_status, valve_status
 from pneumatic_sim.nodes.sampling import CommandTracker, PublishedSamples, SampleGrid
 from pneumatic_sim.nodes.valve import ValveDriver, ValveEvent, Watchdog
 from pneumatic_sim.nodes.valve_watchdog import WatchdogProcess
@@ -232,6 +232,7 @@ class PlantNode(Node):
 
         self.diag.add("inputs", inputs_status)
         self.diag.add("valve", lambda st: valve_status(st, self.valve))
+        self.overload = Overload()
         self.diag.add("loop", LoopStatus(self, clock=time.monotonic))
         self.diag.add("commander", lambda st: commander_status(
             st, self.commander, self._cmd_publishers, self._duplicates, attributed=self.attributed))
@@ -491,7 +492,8 @@ class PlantNode(Node):
                 f"{self.drops.describe('inputs dropped')}; watchdog tripped {v.trips} times (at most "
                 f"{late:.1f} ms after its deadline), {v.safe_samples} samples at 0 V, {v.estops} e-stops, "
                 f"{v.resets} resets, {v.slewed_samples} samples slew-limited; "
-                f"{self.catch_up_published} samples caught up ({'lockstep' if self.lockstep else 'hold'})"
+                f"{self.catch_up_published} samples caught up ({'lockstep' if self.lockstep else 'hold'}); "
+                f"overloaded {self.overload.episodes} times ({self.overload.periods_overloaded} s)"
                 + self._clock_summary())
 
     def _clock_summary(self) -> str:

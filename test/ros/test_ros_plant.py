@@ -15,7 +15,8 @@ import pytest
 from pneumatic_control.harness import forkserver
 
 from plant_rig import PlantRig
-from rostest_helpers import node_cmd
+from pneumatic_control.harness import run_graph
+from rostest_helpers import child_env, node_cmd
 
 pytestmark = pytest.mark.ros
 
@@ -273,3 +274,16 @@ def test_lockstep_timeout_takes_the_safe_path(ros_context, node_env):
     assert f"lockstep: no valve command for sample {ANSWERED} within 0.5 s: valve to 0 V" in out
     assert f"{200 - ANSWERED - 1} samples advanced on the 0.5 s wall-clock timeout" in out
     assert trips(out) == 1 and "(lockstep timeout)" in out, out
+
+
+def test_persistently_late_commands_are_reported_as_overload_and_its_end_too(domain_id, tmp_path):
+    """Every command applied 8 ms after it came (a fault standing in for a starved loop) for
+    3.5 s: the plant says it is overloaded (ERROR, logged with the cause; `pneumatic run` prints
+    the lines) and, once the commands are on time again, that it no longer is."""
+    res = run_graph("1", "bsmc", duration=9.0, seed=3, composed=True, env=child_env(domain_id),
+                    log_dir=tmp_path, params={"plant_node": {"faults": "command_delay@1:8;command_delay@4.5:0"}})
+    assert res.clean_stop
+    assert len(res.overload) == 2, res.overload
+    assert res.overload[0].startswith("overloaded: ") and "load average" in res.overload[0]
+    assert res.overload[1].startswith("no longer overloaded: valve commands on time again")
+    assert "overloaded 1 times" in open(res.nodes[0].log).read()

@@ -4,10 +4,12 @@ from __future__ import annotations
 
 from types import SimpleNamespace
 
+import pytest
+
 from pneumatic_control.nodes.diagnostics import ERROR, OK, WARN, Status
 from pneumatic_sim.nodes.commander import CommanderGate
 from pneumatic_sim.nodes.faults import FaultInjector, parse_faults
-from pneumatic_sim.nodes.plant_health import LoopStatus, commander_status, faults_status, valve_status
+from pneumatic_sim.nodes.plant_health import LoopStatus, Overload, commander_status, faults_status, valve_status
 from pneumatic_sim.nodes.sampling import CommandTracker
 from pneumatic_sim.nodes.valve import ValveDriver
 
@@ -70,3 +72,63 @@ def test_faults_task():
     f.due(20)
     st = status(faults_status, f)
     assert st.level == WARN and st.get("plant load_force") == "240" and st.get("applied at sample 20") == "load@0.1:200"
+
+
+@pytest.mark.parametrize("late_per_period, changes, active_after", [
+    ([0, 0, 0, 0], [None] * 4, False),                       # on time
+    ([100, 0, 100, 0, 100], [None] * 5, False),              # never two periods in a row
+    ([40, 40], [None, "enter"], True),                       # 20 % twice: overloaded
+    ([39, 200], [None, None], False),                        # 19.5 % then all: not two in a row yet
+    ([200, 200, 4, 5], [None, "enter", None, None], True),   # 2.5 % is not enough to leave
+    ([200, 200, 4, 4], [None, "enter", None, "leave"], False),
+    ([200, 200, 0, 200, 0, 0], [None, "enter", None, None, None, "leave"], False),
+])
+def test_overload_enters_and_leaves_after_two_periods_in_a_row(late_per_period, changes, active_after):
+    ov = Overload(loadavg=lambda: 7.5, cpus=2)
+    got = [ov.update(200, late) for late in late_per_period]
+    assert got == changes and ov.active is active_after
+    assert ov.episodes == changes.count("enter")
+
+
+@pytest.mark.parametrize("load, cause", [
+    (7.5, "the host's CPU is overloaded: load average 7.5 on 2 cores"),
+    (0.4, "the loop's processes do not get the CPU in time (load average 0.4 on 2 cores"),
+])
+def test_overload_names_its_cause(load, cause):
+    ov = Overload(loadavg=lambda: load, cpus=2)
+    ov.update(200, 180), ov.update(200, 200)
+    assert ov.active and ov.text.startswith("overloaded: 95 % of the valve commands of the last 2 s")
+    assert cause in ov.text and "watchdog" in ov.text
+
+
+def test_overload_ignores_periods_without_samples_and_counts_its_periods():
+    ov = Overload(loadavg=lambda: 3.0, cpus=2, periods=1)
+    assert ov.update(0, 0) is None and ov.update(-5, 3) is None and not ov.active
+    assert ov.update(10, 50) == "enter"  # (more late than published: a backlog settled; capped at 100 %)
+    assert "100 %" in ov.text and ov.update(200, 0) == "leave" and ov.periods_overloaded == 1 and ov.text == ""
+
+
+@pytest.mark.parametrize("kw", [dict(enter_fraction=0.01, leave_fraction=0.02), dict(periods=0),
+                                dict(enter_fraction=1.5), dict(leave_fraction=-0.1)])
+def test_overload_refuses_bad_settings(kw):
+    with pytest.raises(ValueError, match="leave_fraction < enter_fraction"):
+        Overload(**kw)
+
+
+def test_loop_task_reports_overload_as_an_error_and_logs_its_start_and_end():
+    t, lines = [0.0], []
+    logger = SimpleNamespace(error=lambda m: lines.append(("error", m)), info=lambda m: lines.append(("info", m)))
+    node = SimpleNamespace(k=0, tracker=CommandTracker(), catch_up_published=0, sim_clock=None, grid=object(),
+                           overload=Overload(loadavg=lambda: 9.0, cpus=2), get_logger=lambda: logger)
+    loop = LoopStatus(node, clock=lambda: t[0])
+    levels = []
+    for second, late in enumerate([150, 150, 150, 0, 0, 0], start=1):
+        node.k += 200
+        node.tracker.late += late
+        t[0] = float(second)
+        levels.append(status(loop).level)
+    assert levels == [WARN, ERROR, ERROR, ERROR, OK, OK]
+    assert [w for w, _ in lines] == ["error", "info"] and "load average 9.0 on 2 cores" in lines[0][1]
+    node.sim_clock, node.tracker.late = SimpleNamespace(timeouts=0), node.tracker.late + 200  # lockstep: not judged
+    node.k, t[0] = node.k + 200, 7.0
+    assert status(loop).get("overloaded") is None
