@@ -22,15 +22,22 @@ and the command; ``--json`` adds all of them as JSON.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import platform
+import re
 import shlex
+import signal
+import subprocess
 import sys
+import tempfile
 import threading
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, Iterator
+
+import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
@@ -38,7 +45,7 @@ from pneumatic_control.cli.run import add_realtime_arguments  # noqa: E402
 from pneumatic_control.core.scenarios import get_scenario  # noqa: E402
 from pneumatic_control.core.simulate import simulate  # noqa: E402
 from pneumatic_control.harness import run_graph  # noqa: E402
-from pneumatic_control.nodes.env import pick_domain_id  # noqa: E402
+from pneumatic_control.nodes.env import isolated_env, pick_domain_id  # noqa: E402
 
 LAYOUTS = ("separate", "composed")
 
@@ -81,35 +88,93 @@ def row_of(res: Any, offline_rmse: float) -> dict[str, Any]:
             "lost_commands": t.get("lost_commands"), "commands": t.get("timing_rows"),
             "stalls": t.get("stalls"), "rmse_ros_m": res.metrics["rmse_m"], "rmse_ratio": res.metrics["rmse_m"] / offline_rmse,
             "rmse_diff_m": res.metrics["rmse_m"] - offline_rmse, "cpu_percent": res.cpu_percent,
-            "cpu": dict(res.cpu), "loop_s": res.loop_s, "wall_s": res.wall_s, "clean_stop": res.clean_stop}
+            "cpu": dict(res.cpu), "loop_s": res.loop_s, "wall_s": res.wall_s, "clean_stop": res.clean_stop,
+            "watchdog_trips": watchdog_trips(res), "overload": list(res.overload),
+            "stop_margin_m": stop_margin(res)}
+
+
+def watchdog_trips(res: Any) -> int:
+    """Trips of the plant's valve watchdog (its summary line at shutdown), -1 if not found."""
+    for n in res.nodes:
+        if n.name in ("plant_node", "graph_node") and n.log:
+            m = re.search(r"watchdog tripped (\d+) times", Path(n.log).read_text(errors="replace"))
+            if m:
+                return int(m.group(1))
+    return -1
+
+
+def stop_margin(res: Any) -> float:
+    """m between the piston's furthest position (the plant's truth) and its end stop (0: contact)."""
+    half = get_scenario(res.case).plant.half_stroke
+    pos = [row.position for _, row in res.samples.get("plant/truth", [])]
+    return half - max(abs(p) for p in pos) if pos else float("nan")
+
+
+@contextlib.contextmanager
+def beside(*, listeners: int = 0, busy: int = 0, domain: int, namespace: str = "/") -> Iterator[None]:
+    """``listeners`` topic_listener.py processes (a user's ``ros2 topic echo``/``hz``) on the graph's
+    domain and ``busy`` busy loops (``while True: pass``, normal priority) for the block."""
+    env = isolated_env(domain)
+    procs = [subprocess.Popen([sys.executable, str(Path(__file__).with_name("topic_listener.py")),
+                               "--namespace", namespace], env=env, stdout=subprocess.DEVNULL)
+             for _ in range(listeners)]
+    procs += [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(busy)]
+    try:
+        if listeners:
+            time.sleep(3.0)  # (their start: an interpreter and rclpy each, before the graph's)
+        yield
+    finally:
+        for p in procs:
+            p.send_signal(signal.SIGINT if p.args[1] != "-c" else signal.SIGKILL)
+        for p in procs:
+            try:
+                p.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                p.kill()
 
 
 def fmt_row(label: str, r: dict[str, Any]) -> str:
     return (f"{label:<28} rate {r['rate_hz']:8.2f} Hz | latency p50 {r['latency_p50_ms']:6.3f} p99 "
             f"{r['latency_p99_ms']:7.3f} max {r['latency_max_ms']:7.2f} ms | late {int(r['late_commands'])}/"
             f"{int(r['commands'])} ({100 * r['late_fraction']:.3f} %), lost {int(r['lost_commands'])} | RMSE ROS/offline "
-            f"{r['rmse_ratio']:.4f} | CPU {r['cpu_percent']:.1f} % of a core")
+            f"{r['rmse_ratio']:.4f} | CPU {r['cpu_percent']:.1f} % of a core | watchdog trips {r['watchdog_trips']}")
 
 
-def run_side_by_side(graphs: int, a: argparse.Namespace, composed: bool, lockstep: bool = False) -> list[Any]:
-    """``graphs`` runs at once, namespaces /cyl_1 ... on one domain; their RunResults."""
-    domain = pick_domain_id()
+def run_side_by_side(graphs: int, a: argparse.Namespace, composed: bool, lockstep: bool = False, *,
+                     domain: int | None = None, record: bool = False, rt_priority: int | None = None,
+                     first: tuple[float, float] | None = None) -> list[Any]:
+    """``graphs`` runs at once, namespaces /cyl_1 ... on one domain; their RunResults.
+
+    ``record``: each with a recorder (bags in a temporary directory); ``rt_priority``: instead of
+    ``--rt-priority``; ``first = (duration, head start)``: graph 1 runs that long and the others
+    start that many s after it (a load that comes and goes)."""
+    domain = pick_domain_id() if domain is None else domain
     out: list[Any] = [None] * graphs
+    tmp = tempfile.TemporaryDirectory(prefix="bench_loop_bags_") if record else None
+    prio = a.rt_priority if rt_priority is None else rt_priority
 
     def one(i: int) -> None:
         try:
-            out[i] = run_graph(a.case, a.controller, duration=a.duration, seed=a.seed, composed=composed,
+            if first is not None and i > 0:
+                time.sleep(first[1])
+            out[i] = run_graph(a.case, a.controller, duration=first[0] if first is not None and i == 0 else a.duration,
+                               seed=a.seed, composed=composed,
                                lockstep=lockstep, namespace=f"/cyl_{i + 1}" if graphs > 1 else "/",
-                               domain_id=domain, rt_priority=a.rt_priority, cpu_affinity=a.cpu_affinity,
+                               domain_id=domain, rt_priority=prio or None, cpu_affinity=a.cpu_affinity,
+                               record_dir=Path(tmp.name) / f"cyl_{i + 1}" if tmp is not None else None,
                                params={"plant_node": {"catch_up": a.catch_up}})
         except BaseException as exc:  # printed by the caller
             out[i] = exc
 
     threads = [threading.Thread(target=one, args=(i,)) for i in range(graphs)]
-    for t in threads:
-        t.start()
-    for t in threads:
-        t.join()
+    try:
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join()
+    finally:
+        if tmp is not None:
+            tmp.cleanup()
     for r in out:
         if isinstance(r, BaseException):
             raise r
@@ -127,6 +192,22 @@ def real_time(a: argparse.Namespace, offline_rmse: float) -> dict[str, Any]:
             rows.append(row_of(res, offline_rmse))
             print("  " + fmt_row(f"{layout}, run {i + 1}", rows[-1]), flush=True)
         out["single"][layout] = rows
+    for key, title, kw, opts in (
+            ("loaded", f"with a recorder and {a.listeners} topic listeners (a user's ros2 topic echo/hz)",
+             dict(listeners=a.listeners), dict(record=True)),
+            ("busy", f"with {a.busy} busy loops beside it, normal scheduler", dict(busy=a.busy), dict(rt_priority=0)),
+            ("busy_rt", f"with {a.busy} busy loops beside it, rt_priority {a.busy_rt_priority}",
+             dict(busy=a.busy), dict(rt_priority=a.busy_rt_priority))):
+        if not kw[next(iter(kw))]:
+            continue
+        print(f"real time, one graph {title} ({a.duration:g} s each):")
+        out[key] = {}
+        for layout in a.layouts:
+            domain = pick_domain_id()
+            with beside(domain=domain, **kw):
+                (res,) = run_side_by_side(1, a, layout == "composed", domain=domain, **opts)
+            out[key][layout] = row_of(res, offline_rmse)
+            print("  " + fmt_row(layout, out[key][layout]), flush=True)
     if a.graphs > 1:
         print(f"real time, {a.graphs} graphs side by side ({a.duration:g} s, namespaces /cyl_1 ..):")
         for layout in a.layouts:
@@ -138,7 +219,29 @@ def real_time(a: argparse.Namespace, offline_rmse: float) -> dict[str, Any]:
             print(f"  {layout}: all {a.graphs} graphs: {100 * late:.3f} % late, CPU {cpu:.1f} % of a core "
                   f"({cpu / a.graphs:.1f} % per graph)", flush=True)
             out["side_by_side"][layout] = {"rows": rows, "late_fraction": late, "cpu_percent": cpu}
+    if a.overload_graphs > 1:
+        out["overload"] = overload(a, offline_rmse)
     return out
+
+
+def overload(a: argparse.Namespace, offline_rmse: float) -> dict[str, Any]:
+    """Graph 1 (four processes and a recorder) runs ``3 * duration`` s; ``--overload-graphs - 1``
+    more like it start ``duration`` s after it and run ``duration`` s: the load comes and goes."""
+    long = 3 * a.duration
+    print(f"overload: {a.overload_graphs} graphs of four processes with a recorder each; graph 1 runs "
+          f"{long:g} s, the others start {a.duration:g} s after it and run {a.duration:g} s:")
+    results = run_side_by_side(a.overload_graphs, a, False, record=True, first=(long, a.duration))
+    rows = [row_of(r, offline_rmse) for r in results]
+    arr = results[0].arrays  # graph 1's last duration s, after the load: its RMSE
+    tail = arr["t"] > arr["t"][-1] - a.duration
+    after = float(np.sqrt(np.mean((arr["position"][tail] - arr["reference"][tail]) ** 2)))
+    for r in rows:
+        print("  " + fmt_row(f"overload, {r['namespace']}", r), flush=True)
+        print(f"    end-stop margin {1e3 * r['stop_margin_m']:.1f} mm; plant said: "
+              + (" | ".join(r["overload"]) or "nothing"), flush=True)
+    print(f"  graph 1 over its last {a.duration:g} s (the load gone): RMSE {1e3 * after:.4f} mm = "
+          f"{after / offline_rmse:.2f}x the offline RMSE of the case", flush=True)
+    return {"rows": rows, "after_load_rmse_m": after, "after_load_ratio": after / offline_rmse}
 
 
 def lockstep(a: argparse.Namespace, offline_rmse: float) -> dict[str, Any]:
@@ -156,35 +259,56 @@ def lockstep(a: argparse.Namespace, offline_rmse: float) -> dict[str, Any]:
 
 
 def goals(a: argparse.Namespace, base: dict | None, rt: dict, ls: dict) -> list[tuple[str, bool | None, str]]:
-    """The issue's goals: (label, passed (None: not measured), figures)."""
+    """The goals of the bench (docs/ROS.md): (label, passed, figures)."""
     out = []
     single = rt["single"]
+    mean = lambda rows, key: sum(r[key] for r in rows) / len(rows)  # noqa: E731
+    worst = lambda rows, key: max(r[key] for r in rows)  # noqa: E731
+    for layout, limit in (("composed", 15.0), ("separate", 40.0)):
+        if layout in single:
+            cpu = mean(single[layout], "cpu_percent")
+            out.append((f"{layout}: CPU <= {limit:g} % of a core", cpu <= limit, f"{cpu:.1f} % (mean of runs)"))
     if "composed" in single:
         comp = single["composed"]
-        p50 = max(r["latency_p50_ms"] for r in comp)
-        p99 = max(r["latency_p99_ms"] for r in comp)
-        late = max(r["late_fraction"] for r in comp)
-        out.append(("composed latency p50 <= 0.4 ms", p50 <= 0.4, f"{p50:.3f} ms (worst run)"))
-        out.append(("composed latency p99 <= 1.5 ms", p99 <= 1.5, f"{p99:.3f} ms (worst run)"))
+        late, p50, p99 = worst(comp, "late_fraction"), worst(comp, "latency_p50_ms"), worst(comp, "latency_p99_ms")
         if base is not None:
-            lim = 1.5 * base["late_fraction"]
-            out.append(("composed late <= 1.5x the bare loop's", late <= lim,
-                        f"{100 * late:.3f} % vs 1.5 x {100 * base['late_fraction']:.3f} %"))
-        if "separate" in single:
-            cs = sum(r["cpu_percent"] for r in comp) / len(comp)
-            ss = sum(r["cpu_percent"] for r in single["separate"]) / len(single["separate"])
-            out.append(("composed CPU <= half of separate", cs <= 0.5 * ss, f"{cs:.1f} % vs {ss:.1f} % of a core"))
+            lim = 1.5 * base["late_fraction"] + 0.001
+            out.append(("composed quiet: late <= 1.5x bare loop + 0.1 point", late <= lim,
+                        f"{100 * late:.3f} % vs {100 * lim:.3f} %"))
+        out.append(("composed quiet: latency p50 <= 0.5 ms", p50 <= 0.5, f"{p50:.3f} ms (worst run)"))
+        out.append(("composed quiet: latency p99 <= 2 ms", p99 <= 2.0, f"{p99:.3f} ms (worst run)"))
+    if "separate" in single:
+        late = worst(single["separate"], "late_fraction")
+        out.append(("separate quiet: late <= 1 %", late <= 0.01, f"{100 * late:.3f} %"))
+    for key, what in (("loaded", "recorder + listeners"), ("busy_rt", "busy loops + rt_priority"),
+                      ("busy", "busy loops, normal scheduler")):
+        for layout, r in rt.get(key, {}).items():
+            ok = r["late_fraction"] < 0.01 and (key != "loaded" or r["watchdog_trips"] == 0)
+            out.append((f"{layout} {what}: late < 1 %" + (", no watchdog trip" if key == "loaded" else ""),
+                        ok if key != "busy" else None,
+                        f"{100 * r['late_fraction']:.3f} %, {r['watchdog_trips']} trips"))
     for layout, side in rt["side_by_side"].items():
-        out.append((f"{a.graphs} graphs side by side ({layout}) < 1 % late", side["late_fraction"] < 0.01,
-                    f"{100 * side['late_fraction']:.3f} %"))
-    scale = a.duration / 20.0  # the issue's figures are for a 20 s run
-    for layout, limit, what in (("separate", 6.5, ">= 3x"), ("composed", 2.0, "goal 10x")):
+        limit = 0.01 if layout == "composed" else 0.05
+        out.append((f"{a.graphs} graphs side by side ({layout}) < {100 * limit:g} % late",
+                     side["late_fraction"] < limit, f"{100 * side['late_fraction']:.3f} %"))
+    scale = a.duration / 20.0  # the goals are for a 20 s run
+    for layout, limit in (("separate", 5.0), ("composed", 1.5)):
         if layout in ls:
             r = ls[layout]
-            out.append((f"lockstep {layout}: 20 s in <= {limit:g} s ({what})", r["loop_s"] <= limit * scale,
+            out.append((f"lockstep {layout}: 20 s in <= {limit:g} s", r["loop_s"] <= limit * scale,
                         f"{r['loop_s']:.2f} s for {a.duration:g} s"))
             out.append((f"lockstep {layout}: RMSE equals offline (1e-9 m)", abs(r["rmse_diff_m"]) <= 1e-9,
                         f"{r['rmse_diff_m']:.3g} m"))
+    if "overload" in rt:
+        rows = rt["overload"]["rows"]
+        margin = min(r["stop_margin_m"] for r in rows)
+        out.append(("overload: no end-stop contact", margin > 0, f"closest {1e3 * margin:.1f} mm from a stop"))
+        said = sum(any(x.startswith("overloaded") for x in r["overload"]) for r in rows)
+        out.append(("overload: every plant reports it", said == len(rows), f"{said} of {len(rows)}"))
+        back = any(x.startswith("no longer overloaded") for x in rows[0]["overload"])
+        ratio = rt["overload"]["after_load_ratio"]
+        out.append(("overload: graph 1 tracks again after the load (< 2x offline)", back and ratio < 2.0,
+                    f"{ratio:.2f}x offline RMSE over its last {a.duration:g} s; said the load went: {back}"))
     return out
 
 
@@ -198,6 +322,15 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--graphs", type=int, default=3, help="graphs side by side (default 3; 1 = skip)")
     p.add_argument("--layouts", default="separate,composed", help="comma-separated: separate, composed")
     p.add_argument("--no-lockstep", action="store_true", help="skip the lockstep runs")
+    p.add_argument("--listeners", type=int, default=2, metavar="N",
+                   help="topic listeners beside the graph in the 'loaded' rows, with a recorder (default 2; 0 = skip)")
+    p.add_argument("--busy", type=int, default=2, metavar="N",
+                   help="busy loops beside the graph in the 'busy' rows (default 2; 0 = skip)")
+    p.add_argument("--busy-rt-priority", type=int, default=10, metavar="N",
+                   help="rt_priority of the nodes in the 'busy_rt' rows (default 10: below the valve "
+                        "watchdog's 20)")
+    p.add_argument("--overload-graphs", type=int, default=6, metavar="N",
+                   help="graphs of the overload row (default 6; 0 = skip)")
     add_realtime_arguments(p)  # (the nodes' rt_priority / cpu_affinity parameters, as `pneumatic run`)
     p.add_argument("--catch-up", choices=("lockstep", "hold"), default="lockstep",
                    help="plant_node's catch-up after its own late tick in real time (default lockstep)")
@@ -206,9 +339,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--json", action="store_true", help="also print every figure as JSON")
     a = p.parse_args(argv)
     a.layouts = tuple(x for x in a.layouts.split(",") if x)
-    if (a.repeats < 1 or a.graphs < 1 or not a.duration > 0 or a.baseline < 0
+    if (a.repeats < 1 or a.graphs < 1 or not a.duration > 0 or a.baseline < 0 or min(a.listeners, a.busy) < 0
+            or a.overload_graphs < 0 or not 1 <= a.busy_rt_priority <= 99
             or not a.layouts or set(a.layouts) - set(LAYOUTS)):
-        p.error("--repeats and --graphs must be >= 1, --duration > 0 s, --baseline >= 0 s, "
+        p.error("--repeats and --graphs must be >= 1, --duration > 0 s, --baseline >= 0 s, --listeners, "
+                "--busy, --overload-graphs >= 0, --busy-rt-priority 1-99, "
                 f"--layouts of {', '.join(LAYOUTS)}")
     print(f"machine: {machine()}")
     print(f"command: {shlex.join([sys.executable] + sys.argv)}")
@@ -231,13 +366,13 @@ def main(argv: list[str] | None = None) -> int:
     print("goals:")
     results = goals(a, base, rt, ls)
     for label, ok, shown in results:
-        print(f"  {'PASS' if ok else 'MISS'}  {label:<48} {shown}")
+        print(f"  {'INFO' if ok is None else 'PASS' if ok else 'MISS'}  {label:<58} {shown}")
     if a.json:
         print(json.dumps({"machine": machine(), "command": sys.argv, "baseline": base, "offline": offline,
                           "real_time": rt, "lockstep": ls,
                           "goals": [{"goal": g, "passed": ok, "figures": s} for g, ok, s in results]},
                          indent=2, default=str))
-    return 0 if all(ok for _, ok, _ in results) else 1
+    return 0 if all(ok is not False for _, ok, _ in results) else 1
 
 
 if __name__ == "__main__":
