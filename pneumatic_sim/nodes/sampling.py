@@ -21,6 +21,7 @@ A row is final when its command arrives (or a newer one does), so it is emitted 
 from __future__ import annotations
 
 import math
+from array import array
 from dataclasses import dataclass
 
 from pneumatic_control.nodes.guard import FUTURE, OFF_GRID, PAST, grid_offset, window_reason
@@ -100,6 +101,90 @@ class PublishedSamples:
         return "unpublished" if at is None else (k, at)
 
 
+class LatencyHistogram:
+    """The distribution of a latency in bounded memory: counts in log-spaced bins, with the exact
+    count, minimum and maximum.
+
+    The bins span ``[low, high)`` s, ``bins_per_decade`` to a factor of ten, with one bin below
+    ``low`` and one at or above ``high``; memory is fixed at construction (8 bytes a bin: 1,402
+    bins, 11 kB, by default), whatever the number of samples. A quantile is the nearest-rank
+    sample's bin, read as the bin's geometric centre and bounded by the exact minimum and maximum:
+    within :attr:`resolution` (relative; 0.58 % by default) of the exact nearest-rank value for
+    values in ``[low, high)``, within ``low`` (absolute) below it, and the exact maximum above it.
+
+    Args:
+        low: lower edge of the first regular bin, s (> 0).
+        high: upper edge of the last regular bin, s (> ``low``).
+        bins_per_decade: bins to a factor of ten (>= 1).
+    """
+
+    def __init__(self, *, low: float = 1e-6, high: float = 10.0, bins_per_decade: int = 200) -> None:
+        if not (math.isfinite(low) and math.isfinite(high) and 0.0 < low < high):
+            raise ValueError(f"need finite 0 < low < high s, got low={low}, high={high}")
+        if int(bins_per_decade) != bins_per_decade or bins_per_decade < 1:
+            raise ValueError(f"bins_per_decade must be an integer >= 1, got {bins_per_decade}")
+        self.low, self.high, self.bins_per_decade = float(low), float(high), int(bins_per_decade)
+        self._log_low = math.log10(self.low)
+        self._bins = max(1, math.ceil(round(math.log10(self.high / self.low) * self.bins_per_decade, 9)))
+        self._counts = array("q", bytes(8 * (self._bins + 2)))  # [0]: < low, [-1]: >= high
+        self.count = 0  #: samples added
+        self.min = math.inf  #: smallest sample, s (inf while empty)
+        self.max = -math.inf  #: largest sample, s (-inf while empty)
+
+    @property
+    def resolution(self) -> float:
+        """Largest relative error of a quantile within ``[low, high)`` (half a bin in log)."""
+        return 10.0 ** (0.5 / self.bins_per_decade) - 1.0
+
+    @property
+    def nbytes(self) -> int:
+        """Bytes of the bin counts (fixed at construction)."""
+        return self._counts.itemsize * len(self._counts)
+
+    def add(self, x: float) -> None:
+        """Count one sample, s (finite; ValueError otherwise)."""
+        if not math.isfinite(x):
+            raise ValueError(f"a latency must be finite, got {x}")
+        if x < self.low:
+            i = 0
+        elif x >= self.high:
+            i = self._bins + 1
+        else:
+            i = min(self._bins, 1 + int((math.log10(x) - self._log_low) * self.bins_per_decade))
+        self._counts[i] += 1
+        self.count += 1
+        if x < self.min:
+            self.min = x
+        if x > self.max:
+            self.max = x
+
+    def quantile(self, q: float) -> float:
+        """The nearest-rank ``q`` quantile (``0 <= q <= 1``), s, within :attr:`resolution`
+        (see the class docstring); NaN while empty. ``q = 1`` is the exact maximum, ``q = 0`` the
+        exact minimum."""
+        if not 0.0 <= q <= 1.0:
+            raise ValueError(f"q must be in [0, 1], got {q}")
+        if self.count == 0:
+            return math.nan
+        if q >= 1.0:
+            return self.max
+        if q <= 0.0:
+            return self.min
+        rank = max(1, int(math.ceil(q * self.count)))
+        seen = 0
+        for i, n in enumerate(self._counts):
+            seen += n
+            if seen >= rank:
+                break
+        if i == 0:
+            centre = self.low
+        elif i > self._bins:
+            centre = self.max
+        else:
+            centre = 10.0 ** (self._log_low + (i - 0.5) / self.bins_per_decade)
+        return min(self.max, max(self.min, centre))
+
+
 @dataclass
 class _Pending:
     published_ns: int
@@ -119,7 +204,8 @@ class CommandTracker:
         self.late = 0  #: of those (and the lost ones), how many missed the next tick
         self.lost = 0  #: measurements whose command never came (a newer one came first)
         self.unmatched = 0  #: commands for no pending measurement (duplicates, other graphs)
-        self.latencies: list[float] = []  #: s, of every answered command
+        #: s, of every answered command (bounded: a histogram, not the samples)
+        self.latency = LatencyHistogram()
 
     def published(self, k: int, published_ns: int, *, lateness: float, period: float) -> None:
         """Measurement ``k`` went out at ``published_ns`` (monotonic ns)."""
@@ -159,17 +245,16 @@ class CommandTracker:
         self.answered += 1
         self.late += int(p.late)
         latency = (received_ns - p.published_ns) / 1e9
-        self.latencies.append(latency)
+        self.latency.add(latency)
         rows.append((k, Timing(latency, float(p.late), p.lateness, p.period)))
         return rows
 
     def latency_percentiles(self) -> tuple[float, float, float]:
-        """(p50, p99, max) of the command latency, s (NaN without commands)."""
-        if not self.latencies:
-            return math.nan, math.nan, math.nan
-        x = sorted(self.latencies)
-        pick = lambda q: x[min(len(x) - 1, int(math.ceil(q * len(x))) - 1)]  # noqa: E731
-        return pick(0.5), pick(0.99), x[-1]
+        """(p50, p99, max) of the command latency, s (NaN without commands): nearest rank, from
+        :attr:`latency`, a histogram (p50 and p99 within its ``resolution``, 0.58 % relative,
+        for latencies of 1 us to 10 s; the max exact), so memory does not grow with the run."""
+        h = self.latency
+        return h.quantile(0.5), h.quantile(0.99), h.quantile(1.0)
 
     def _lost_row(self, j: int) -> Timing:
         p = self._pending.pop(j)

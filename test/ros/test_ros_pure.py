@@ -162,7 +162,9 @@ def test_tracker_latency_percentiles_nearest_rank():
         t.published(k, 0, lateness=0.0, period=0.005)
         t.received(k, (k + 1) * 1_000_000)
     p50, p99, pmax = t.latency_percentiles()
-    assert (p50, p99, pmax) == (0.1, 0.198, 0.2)  # ranks ceil(0.5 n) and ceil(0.99 n), exact ns / 1e9
+    res = 1.001 * t.latency.resolution  # (a histogram: p50, p99 within it (0.1 s: a bin's edge, the bound), max exact)
+    assert p50 == pytest.approx(0.1, rel=res) and p99 == pytest.approx(0.198, rel=res) and pmax == 0.2
+    assert p50 != pytest.approx(0.099, rel=res) and p99 != pytest.approx(0.197, rel=res)  # ranks ceil(0.5 n), ceil(0.99 n)
 
 
 def test_tracker_marks_only_earlier_samples_late_and_gives_up_after_max_wait():
@@ -260,4 +262,4 @@ def test_tracker_p99_of_two():
     for k, lat_ms in enumerate((1, 3)):
         t.published(k, 0, lateness=0.0, period=0.005)
         t.received(k, lat_ms * 1_000_000)
-    assert t.latency_percentiles() == (0.001, 0.003, 0.003)
+    assert t.latency_percentiles() == pytest.approx((0.001, 0.003, 0.003), rel=t.latency.resolution)
