@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import math
 import re
+from collections import deque
 from dataclasses import dataclass
 from typing import Iterable
 
@@ -32,6 +33,10 @@ FAULT_KINDS: dict[str, tuple[str, str]] = {
     "clock_jump": ("S", "the plant's clock jumps by S s (negative: backwards)"),
     "clear": ("", "every fault ends: nominal supply, load, sensors, no delay"),
 }
+
+#: Applied faults kept one by one (``FaultInjector.applied``, the diagnostics' list); older ones
+#: count only in ``applied_count``.
+APPLIED_HISTORY = 10
 
 #: Range of each numeric argument (lo, hi).
 _RANGES = {"supply_pressure": (1.2e5, 2.0e7), "load": (-1e4, 1e4), "encoder_dropout": (0.0, 3.6e6),
@@ -119,7 +124,9 @@ class FaultInjector:
         self.nominal = (float(supply_pressure), float(load_force))
         self.rate_hz = float(rate_hz)
         self.pending: list[Fault] = []
-        self.applied: list[tuple[int, Fault]] = []  #: (sample, fault) in the order applied
+        #: (sample, fault) of the last APPLIED_HISTORY applied, in the order applied (bounded)
+        self.applied: deque[tuple[int, Fault]] = deque(maxlen=APPLIED_HISTORY)
+        self.applied_count = 0  #: faults applied in all
         self._clear()
 
     def _clear(self) -> None:
@@ -149,6 +156,7 @@ class FaultInjector:
         for f in now:
             self._apply(k, f)
             self.applied.append((k, f))
+            self.applied_count += 1
         return now
 
     def _samples(self, ms: float) -> int:

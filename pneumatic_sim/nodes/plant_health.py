@@ -43,7 +43,7 @@ def valve_status(st: Status, valve: Any) -> None:
         st.add(f"watchdog trips ({by})", n)
     late = valve.trip_late_ns
     st.add("safe after the deadline, latest (ms)", late[-1] / 1e6 if late else math.nan)
-    st.add("safe after the deadline, max (ms)", max(late) / 1e6 if late else math.nan)
+    st.add("safe after the deadline, max (ms)", valve.trip_late_max_ns / 1e6 if late else math.nan)
     st.add("samples at 0 V", valve.safe_samples)
     st.add("emergency stops", valve.estops)
     st.add("resets", valve.resets)
@@ -118,10 +118,10 @@ def commander_status(st: Status, gate: Any, publishers: Mapping[bytes, str], dup
 def faults_status(st: Status, faults: Any) -> None:
     """The ``faults`` task (``faults``: a :class:`~pneumatic_sim.nodes.faults.FaultInjector`)."""
     st.summary(WARN if faults.active else OK,
-               "fault injected: " + ", ".join(str(f) for _, f in faults.applied[-3:]) if faults.active
+               "fault injected: " + ", ".join(str(f) for _, f in list(faults.applied)[-3:]) if faults.active
                else "no fault in effect")
-    st.add("faults applied", len(faults.applied))
-    for k, f in faults.applied[-10:]:
+    st.add("faults applied", faults.applied_count)
+    for k, f in faults.applied:  # (the last APPLIED_HISTORY)
         st.add(f"applied at sample {k}", str(f))
     st.add("faults pending", ", ".join(str(f) for f in faults.pending) or "none")
     for name, v in faults.plant_changes.items():

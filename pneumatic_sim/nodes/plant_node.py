@@ -481,7 +481,7 @@ class PlantNode(Node):
     def summary(self) -> str:
         t, v = self.tracker, self.valve
         p50, p99, pmax = (1e3 * x for x in t.latency_percentiles())
-        late = max(v.trip_late_ns, default=0) / 1e6
+        late = v.trip_late_max_ns / 1e6
         return (f"{self.k} samples, {t.answered} commands ({t.late} late, {t.lost} lost, "
                 f"{t.unmatched} unmatched), latency p50 {p50:.3f} ms, p99 {p99:.3f} ms, max {pmax:.3f} ms; "
                 f"{self.drops.describe('inputs dropped')}; watchdog tripped {v.trips} times (at most "

@@ -17,7 +17,8 @@ Fail-safes, each one an *episode* (one :class:`ValveEvent`, one log line):
   and :class:`Watchdog`, a thread that logs the trip at the deadline (and trips by itself if there
   is no external watchdog). The sample loop checks the same age in samples (``timeout`` /
   ``period``) as it integrates, so a running loop never integrates a stale command.
-  The time the valve went safe and how long after the deadline are recorded (``trip_late_ns``).
+  The time the valve went safe and how long after the deadline are recorded (``trip_late_ns``:
+  the last :data:`TRIP_HISTORY` trips, and ``trip_late_max_ns``: the largest of all).
   A fresh command (one whose sample is at most half the timeout old, :data:`RELEASE_AGE`)
   releases it, unless ``latch_faults``: then it stays safe until :meth:`reset`.
 * **emergency stop** (:meth:`emergency_stop`): safe at once, latched until :meth:`reset`.
@@ -35,6 +36,7 @@ import math
 import os
 import threading
 import time
+from collections import deque
 from dataclasses import dataclass
 from typing import Any, Callable
 
@@ -60,6 +62,9 @@ RELEASE_WINDOW = 2
 #: consecutive samples (the controller's recovery after an outage can move faster than the limit
 #: after it first caught up: no step larger than the limit while it settles).
 SETTLE_SAMPLES = 40
+#: Watchdog trips whose lateness is kept one by one (``ValveDriver.trip_late_ns``); older ones
+#: count only in ``trips`` and ``trip_late_max_ns`` (memory must not grow with the run).
+TRIP_HISTORY = 16
 
 
 @dataclass(frozen=True)
@@ -131,7 +136,9 @@ class ValveDriver:
         self.safe_at_ns: int | None = None  #: monotonic ns the valve last went safe
         self.trips = 0  #: watchdog trips
         self.trips_by = {"wall clock": 0, "samples": 0}  #: which check saw it first
-        self.trip_late_ns: list[int] = []  #: per trip: ns from the deadline to safe (wall clock)
+        #: ns from the deadline to safe (wall clock), of the last TRIP_HISTORY trips (bounded)
+        self.trip_late_ns: deque[int] = deque(maxlen=TRIP_HISTORY)
+        self.trip_late_max_ns = 0  #: the largest of every trip, ns (0 before the first)
         self.releases = 0
         self.estops = 0
         self.resets = 0
@@ -284,6 +291,7 @@ class ValveDriver:
         self.trips += 1
         self.trips_by[by] = self.trips_by.get(by, 0) + 1
         self.trip_late_ns.append(late)
+        self.trip_late_max_ns = max(self.trip_late_max_ns, late)
         self.safe_at_ns = now
         self.deadline_ns = None
         latch = self.latch_faults

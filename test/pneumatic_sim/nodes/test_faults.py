@@ -6,7 +6,7 @@ import math
 import pytest
 
 from pneumatic_msgs_py.samples import Measurement
-from pneumatic_sim.nodes.faults import Fault, FaultError, FaultInjector, parse_fault, parse_faults
+from pneumatic_sim.nodes.faults import APPLIED_HISTORY, Fault, FaultError, FaultInjector, parse_fault, parse_faults
 
 M = Measurement(0.01, 3e5, 2e5, 1.0)
 
@@ -81,3 +81,12 @@ def test_schedule_replaces_only_the_pending_faults():
     f.schedule(parse_faults("command_delay@0.5:20"))
     assert f.plant_changes == {"load_force": 150.0}  # applied stays applied
     assert f.due(100)[0].kind == "command_delay" and f.command_delay_ns == 20_000_000 and f.due(200) == []
+
+
+@pytest.mark.parametrize("n", [1, APPLIED_HISTORY, APPLIED_HISTORY + 1, 300])
+def test_applied_faults_keep_a_count_and_the_last_few(n):
+    f = injector(*(f"load@{0.01 * i:g}:{i}" for i in range(n)))
+    for k in range(2 * n + 1):
+        f.due(k)
+    assert f.applied_count == n and not f.pending
+    assert [(k, x.value) for k, x in f.applied] == [(2 * i, float(i)) for i in range(n)][-APPLIED_HISTORY:]

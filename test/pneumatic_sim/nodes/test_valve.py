@@ -7,7 +7,7 @@ import time
 
 import pytest
 
-from pneumatic_sim.nodes.valve import SAFE_VOLTAGE, SETTLE_SAMPLES, ValveDriver, Watchdog
+from pneumatic_sim.nodes.valve import SAFE_VOLTAGE, SETTLE_SAMPLES, TRIP_HISTORY, ValveDriver, Watchdog
 
 TS = 0.005
 MS = 1_000_000
@@ -62,7 +62,7 @@ def test_wall_clock_watchdog_trips_at_its_deadline_and_records_the_lateness():
     assert not v.expire() and v.state == "on"
     clock.ns = 153 * MS
     assert v.expire() and v.state == "tripped" and v.safe_at_ns == 153 * MS
-    assert v.trip_late_ns == [3 * MS] and events[0].late_ns == 3 * MS and "3.0 ms after" in events[0].detail
+    assert list(v.trip_late_ns) == [3 * MS] == [v.trip_late_max_ns] and events[0].late_ns == 3 * MS and "3.0 ms after" in events[0].detail
     assert not v.expire()  # one episode, one event
     assert v.interval(8) == 0.0  # the plant integrates the safe output from now on
 
@@ -203,7 +203,7 @@ def test_the_external_watchdogs_trip_is_when_the_valve_went_safe():
     ext.at = 100 * MS + 200_000  # it saw the deadline pass 0.2 ms late; the plant notices later
     clock.ns = 400 * MS
     assert v.interval(6) == 0.0  # the next interval is safe, whatever the plant's threads did
-    assert v.trips_by["watchdog process"] == 1 and v.trip_late_ns == [200_000] and v.safe_at_ns == 100_200_000
+    assert v.trips_by["watchdog process"] == 1 and list(v.trip_late_ns) == [200_000] and v.safe_at_ns == 100_200_000
     assert events[0].interval == 6 and "0.2 ms after the deadline (watchdog process)" in events[0].detail
     assert ext.deadline == 0 and not v.expire()  # disarmed, one episode
 
@@ -239,3 +239,19 @@ def test_without_a_timeout_a_release_needs_one_of_the_newest_samples():
     v.trip("lockstep timeout")
     assert v.command(5, 1.0, published_ns=0, newest=8) == "too_old_to_resume"
     assert v.command(6, 1.0, published_ns=0, newest=8) is None and v.state == "on"
+
+
+@pytest.mark.parametrize("trips", [1, TRIP_HISTORY, TRIP_HISTORY + 1, 500])
+def test_trip_history_is_bounded_and_its_max_is_of_every_trip(trips):
+    """The lateness of the last TRIP_HISTORY trips is kept, the count and the max of all of them."""
+    v, clock, events = driver()
+    late = [(7 * i) % 23 * MS for i in range(trips)]
+    late[trips // 2] = 40 * MS  # the largest, long before the end of a 500-trip run
+    for i, d in enumerate(late):
+        published = clock.ns
+        assert v.command(i, 1.0, published_ns=published) is None
+        clock.ns = published + 100 * MS + d
+        assert v.expire()
+        clock.ns += MS
+    assert v.trips == trips and list(v.trip_late_ns) == late[-TRIP_HISTORY:]
+    assert v.trip_late_max_ns == 40 * MS and [e.kind for e in events].count("trip") == trips
