@@ -36,6 +36,11 @@ def gid_text(gid: bytes | None) -> str:
     return ".".join(f"{b:02x}" for b in gid) if gid else "?"
 
 
+#: Sources (publisher GIDs) a :class:`CommanderGate` remembers before it forgets those that left
+#: the graph (each restart of a controller is a new GID).
+MAX_SOURCES = 64
+
+
 @dataclass
 class Source:
     """One publisher of ``valve_command``."""
@@ -45,6 +50,7 @@ class Source:
     first_seen_ns: int  #: monotonic ns the plant first saw it (graph or command)
     refused: int = 0  #: its commands refused
     reported: bool = False  #: refused as a second commander (said once; stays refused until reset)
+    listed: bool = False  #: the graph has listed it as a publisher
 
 
 @dataclass
@@ -57,6 +63,10 @@ class CommanderGate:
     source has the commander's node name and appeared only after that (a restart). When the
     commander leaves the graph the seat is free for the next source not refused before.
 
+    Memory is bounded: beyond :data:`MAX_SOURCES` sources, the oldest that the graph listed and
+    no longer lists (a publisher that left: its GID does not come back) are forgotten, counted in
+    ``forgotten`` (their refused commands in ``refused_forgotten``).
+
     Args:
         allowed: fully qualified node names allowed to command (empty = any).
         clock: monotonic clock, ns.
@@ -68,6 +78,8 @@ class CommanderGate:
     sources: dict[bytes | None, Source] = field(default_factory=dict)
     silent_since_ns: int | None = None  #: the commander went silent (the valve's watchdog tripped)
     handovers: int = 0  #: times a successor took the seat
+    forgotten: int = 0  #: sources forgotten after they left the graph (beyond MAX_SOURCES)
+    refused_forgotten: int = 0  #: refused commands of the forgotten sources
     _lock: threading.Lock = field(default_factory=threading.Lock, repr=False)
 
     def _source(self, gid: bytes | None, name: str) -> Source:
@@ -139,13 +151,25 @@ class CommanderGate:
         lines = []
         with self._lock:
             for gid, name in publishers.items():
-                self._source(gid, name)
+                self._source(gid, name).listed = True
             h = self.holder
             if h is not None and h.gid is not None and h.gid not in publishers:
                 lines.append(f"valve_command: commander {h.name} (gid {gid_text(h.gid)}) left the "
                              f"graph; the next source to command (not refused before) takes over")
                 self.holder, self.silent_since_ns = None, None
+            self._forget_gone(publishers)
         return lines
+
+    def _forget_gone(self, publishers: Mapping[bytes, str]) -> None:
+        excess = len(self.sources) - MAX_SOURCES
+        if excess <= 0:
+            return
+        gone = sorted((s for g, s in self.sources.items() if s.listed and g not in publishers
+                       and s is not self.holder), key=lambda s: s.first_seen_ns)
+        for s in gone[:excess]:
+            del self.sources[s.gid]
+            self.forgotten += 1
+            self.refused_forgotten += s.refused
 
     def name_of(self, gid: bytes | None) -> str | None:
         src = self.sources.get(gid)

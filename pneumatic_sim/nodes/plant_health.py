@@ -106,6 +106,9 @@ def commander_status(st: Status, gate: Any, publishers: Mapping[bytes, str], dup
     refused = gate.refused
     for src, n in sorted(refused.items()):
         st.add(f"refused from {src}", n)
+    if gate.forgotten:
+        st.add("sources forgotten (left the graph)", gate.forgotten)
+        st.add("refused from forgotten sources", gate.refused_forgotten)
     if len(publishers) > 1:
         st.merge(WARN, f"{len(publishers)} publishers of valve_command")
     if refused:

@@ -2,7 +2,9 @@
 (until reset), a restart of the commander succeeds it once it went silent, the allow-list."""
 from __future__ import annotations
 
-from pneumatic_sim.nodes.commander import CommanderGate, duplicate_names, gid_text
+import pytest
+
+from pneumatic_sim.nodes.commander import MAX_SOURCES, CommanderGate, duplicate_names, gid_text
 
 A, B, C = b"\x01" * 16, b"\x02" * 16, b"\x03" * 16
 
@@ -95,3 +97,35 @@ def test_duplicate_names():
     names = [("controller_node", "/"), ("plant_node", "/"), ("controller_node", "/"),
              ("controller_node", "/cyl_a")]
     assert duplicate_names(names) == ["/controller_node"]
+
+
+@pytest.mark.parametrize("restarts", [MAX_SOURCES - 2, MAX_SOURCES + 5, 1_000])
+def test_sources_that_left_the_graph_are_forgotten_beyond_max_sources(restarts):
+    """A controller restarted ``restarts`` times (a new GID each), a rogue refused all along: the
+    gate remembers at most MAX_SOURCES sources, never the commander or one still in the graph."""
+    g = CommanderGate(clock=Clock())
+    rogue = b"\xff" * 16
+    for i in range(restarts):
+        gid = i.to_bytes(16, "big")
+        g.graph({gid: "/controller_node", rogue: "/rogue"})  # the old one left: the seat is free
+        assert g.offer(gid, "/controller_node")[0], i
+        g.commander_applied()
+        assert not g.offer(rogue, "/rogue")[0]
+    assert len(g.sources) == min(restarts + 1, MAX_SOURCES)
+    assert g.forgotten == max(0, restarts + 1 - MAX_SOURCES) and g.refused_forgotten == 0
+    assert g.holder.gid == (restarts - 1).to_bytes(16, "big")
+    assert g.refused == {f"/rogue {gid_text(rogue)}": restarts}  # still in the graph: remembered
+    assert (0 .to_bytes(16, "big") in g.sources) is (restarts + 1 <= MAX_SOURCES)  # the oldest goes first
+
+
+def test_a_forgotten_refused_source_keeps_its_count():
+    g = CommanderGate(clock=Clock())
+    g.offer(A, "/controller_node")
+    g.graph({A: "/controller_node", B: "/rogue"})
+    assert not g.offer(B, "/rogue")[0] and not g.offer(B, "/rogue")[0]
+    others = {i.to_bytes(16, "big"): f"/n{i}" for i in range(10, 10 + MAX_SOURCES - 2)}
+    g.graph({A: "/controller_node", **others})  # B left; MAX_SOURCES remembered: none forgotten yet
+    assert B in g.sources and g.forgotten == 0
+    g.graph({A: "/controller_node", **others, C: "/late"})  # one more: B, gone, goes
+    assert B not in g.sources and (g.forgotten, g.refused_forgotten) == (1, 2) and g.refused == {}
+    assert len(g.sources) == MAX_SOURCES and g.holder.gid == A
