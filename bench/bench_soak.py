@@ -2,28 +2,41 @@
 not drift.
 
     make soak                                   # 600 s (10 min), case 1, BSMC
-    .venv/bin/python bench/bench_soak.py --duration 60    # a 1-minute check
+    .venv/bin/python bench/bench_soak.py --duration 120   # a 2-minute check
 
-Prints the machine, the command, and for the run: each node's resident memory (VmRSS) after the
-start-up, once the publishers' bounded history is full (their last 10000 samples, 50 s at
-200 Hz: the first minute's growth) and at the end, and the growth from then on (goal < 10 MB
-per node: a leak keeps growing, a full history does not); the command latency p50 of each
-minute (or tenth of the run) and their drift: the trend of a line fit through the windows after the
-first (goal: a rise < 10 %; a soak looks for a loop that slows down, so a fall is printed, not
-failed; the last against the first window is printed too);
-lost commands and missing samples (goal 0); with the bare ``time.sleep`` loop's lateness over the
-same run beside them (bench_loop.sleep_baseline), since this VM stalls every process now and
-then. A bench, not a test: it prints figures and a verdict, exit status 0 either way (2 for bad
+Prints the machine, the command, and for the run:
+
+* each node's resident memory (VmRSS, sampled every ``--rss-period`` s) after the start-up, once
+  the publishers' bounded history is full (their last PUBLISHER_DEPTH = 10000 samples, 50 s at
+  200 Hz, plus 10 s: the warm-up) and at the end, and the RSS slope after the warm-up: a linear
+  least-squares fit of the node's VmRSS samples against time, in MB/h, with its standard error
+  and the number of points (goal < 1 MB/h per node: a leak keeps growing, a full history does
+  not; at least 3 points after the warm-up are needed, a shorter run fails the bar);
+* the command latency p50 of each minute (or tenth of the run) and their drift: the trend of a
+  line fit through the windows after the first (goal: a rise < 10 %; a soak looks for a loop
+  that slows down, so a fall is printed, not failed; the last against the first window is
+  printed too);
+* lost commands and missing samples (goal 0);
+* the late commands (% of commands that missed the next plant tick) beside the bare
+  ``time.sleep`` loop's late wake-ups (% more than 2.5 ms late, bench_loop.sleep_baseline, run
+  side by side over the same time, since this VM stalls every process now and then) and their
+  ratio (goal <= 1.5: the graph is not late more often than the machine makes a bare loop late;
+  the bare fraction is floored at one wake-up, 1 / wake-ups, so a bare loop never late does not
+  divide by zero).
+
+A bench, not a test: it prints figures and a verdict, exit status 0 either way (2 for bad
 arguments).
 """
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import sys
 import threading
 import time
 from pathlib import Path
+from typing import NamedTuple, Sequence
 
 import numpy as np
 
@@ -36,7 +49,11 @@ from pneumatic_msgs_py import topics as tp  # noqa: E402
 from pneumatic_msgs_py.topics import PUBLISHER_DEPTH  # noqa: E402
 from pneumatic_control.harness.graph import NODE_MODULES  # noqa: E402
 
-RSS_GOAL_MB, DRIFT_GOAL = 10.0, 0.10
+#: Goals: RSS slope after the warm-up (MB/h per node), rise of the latency p50 (fraction), late
+#: commands over the bare loop's late wake-ups (ratio).
+RSS_SLOPE_GOAL_MB_H, DRIFT_GOAL, LATE_RATIO_GOAL = 1.0, 0.10, 1.5
+#: Fewest VmRSS samples after the warm-up the slope is fitted to.
+MIN_FIT_POINTS = 3
 
 
 def _children() -> dict[str, int]:
@@ -108,15 +125,89 @@ def latency_drift(p50: list[float]) -> tuple[float, float]:
     return float(slope * (len(rest) - 1) / rest.mean()), float(last_first)
 
 
+class RssSlope(NamedTuple):
+    """The RSS fit of one node."""
+
+    slope_mb_h: float  #: MB/h (NaN with too few points)
+    stderr_mb_h: float  #: standard error of the slope, MB/h (NaN with fewer than 3 points)
+    points: int  #: VmRSS samples fitted
+    passed: bool  #: slope < RSS_SLOPE_GOAL_MB_H (False when NaN)
+
+
+class LateRatio(NamedTuple):
+    """The graph's late commands against the bare loop's late wake-ups."""
+
+    ratio: float  #: graph late fraction / bare_used
+    bare_used: float  #: max(bare late fraction, 1 / wake-ups)
+    passed: bool  #: ratio <= LATE_RATIO_GOAL
+
+
+def rss_slope(rows: Sequence[tuple[float, float]], *, after: float) -> RssSlope:
+    """RSS slope of one node from its VmRSS samples ``(s since the start, MB)``: the linear
+    least-squares fit of the finite samples at ``t >= after`` s.
+
+    Returns:
+        slope (MB/h), its standard error (MB/h), points fitted, and whether the slope is below
+        :data:`RSS_SLOPE_GOAL_MB_H`; slope and error are NaN with fewer than
+        :data:`MIN_FIT_POINTS` points or no spread in time (the bar then fails).
+    """
+    if not math.isfinite(after):
+        raise ValueError(f"after must be finite s, got {after}")
+    pts = np.array([(t, mb) for t, mb in rows if t >= after and math.isfinite(t) and math.isfinite(mb)],
+                   dtype=float).reshape(-1, 2)
+    n = len(pts)
+    if n < max(3, MIN_FIT_POINTS):
+        return RssSlope(math.nan, math.nan, n, False)
+    t_h, mb = pts[:, 0] / 3600.0, pts[:, 1]
+    dt = t_h - t_h.mean()
+    sxx = float(dt @ dt)
+    if sxx <= 0.0:
+        return RssSlope(math.nan, math.nan, n, False)
+    slope = float(dt @ (mb - mb.mean()) / sxx)
+    resid = mb - mb.mean() - slope * dt
+    err = math.sqrt(float(resid @ resid) / (n - 2) / sxx)
+    return RssSlope(slope, err, n, slope < RSS_SLOPE_GOAL_MB_H)
+
+
+def late_ratio(graph_late: float, bare_late: float, *, wakeups: int) -> LateRatio:
+    """The graph's late-command fraction over the bare loop's late-wake-up fraction.
+
+    Args:
+        graph_late: fraction of commands late (0..1).
+        bare_late: fraction of the bare loop's wake-ups more than 2.5 ms late (0..1).
+        wakeups: the bare loop's wake-ups (>= 1); its fraction is floored at ``1 / wakeups``
+            (one late wake-up), so a bare loop never late gives a finite ratio.
+
+    Returns:
+        the ratio, the bare fraction used (``max(bare_late, 1 / wakeups)``) and whether the ratio
+        is at most :data:`LATE_RATIO_GOAL`.
+    """
+    if int(wakeups) != wakeups or wakeups < 1:
+        raise ValueError(f"wakeups must be an integer >= 1, got {wakeups}")
+    for name, v in (("graph_late", graph_late), ("bare_late", bare_late)):
+        if not 0.0 <= v <= 1.0:
+            raise ValueError(f"{name} must be a fraction in [0, 1], got {v}")
+    floor = max(float(bare_late), 1.0 / wakeups)
+    ratio = float(graph_late) / floor
+    return LateRatio(ratio, floor, ratio <= LATE_RATIO_GOAL)
+
+
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], prog="bench_soak.py")
-    ap.add_argument("--duration", type=float, default=600.0, help="s of plant time (default 600)")
-    ap.add_argument("--case", default="1")
-    ap.add_argument("--controller", default="bsmc", choices=("bsmc", "pid"))
-    ap.add_argument("--rss-period", type=float, default=5.0, help="s between memory samples")
+    ap = argparse.ArgumentParser(description=__doc__, prog="bench_soak.py",
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--duration", type=float, default=600.0,
+                    help="s of plant time, >= 30 (default 600; the RSS slope needs >= %d VmRSS samples "
+                         "after the 60 s warm-up, e.g. 120 s at the default period)" % MIN_FIT_POINTS)
+    ap.add_argument("--case", default="1", help="scenario (default 1)")
+    ap.add_argument("--controller", default="bsmc", choices=("bsmc", "pid"), help="controller (default bsmc)")
+    ap.add_argument("--rss-period", type=float, default=10.0,
+                    help="s between VmRSS samples of each node, > 0 (default 10)")
     a = ap.parse_args(argv)
-    if not a.duration >= 30.0:
+    if not (math.isfinite(a.duration) and a.duration >= 30.0):
         print("bench_soak.py: error: --duration must be >= 30 s", file=sys.stderr)
+        return 2
+    if not (math.isfinite(a.rss_period) and a.rss_period > 0.0):
+        print("bench_soak.py: error: --rss-period must be > 0 s", file=sys.stderr)
         return 2
     print(f"machine: {machine()}")
     print(f"command: {' '.join([Path(sys.executable).name, *sys.argv])}")
@@ -131,38 +222,54 @@ def main(argv: list[str] | None = None) -> int:
     bare.join(timeout=5.0)
     print(f"run: case {a.case}, {a.controller}, {a.duration:g} s of plant time, {time.monotonic() - t0:.0f} s wall, "
           f"clean stop {res.clean_stop}")
-    ok = True
+    fails: list[str] = []
     # The 200 Hz publishers keep their last PUBLISHER_DEPTH samples (transient local, 50 s at
-    # 200 Hz): that history fills during the first minute and is bounded. Growth is measured from
+    # 200 Hz): that history fills during the first minute and is bounded. The slope is fitted from
     # then on (a leak keeps growing after it); the first column is the start-up, for comparison.
     full_s = PUBLISHER_DEPTH / tp.RATE_HZ + 10.0
-    print(f"{'node':16s} {'RSS first (MB)':>15s} {f'RSS at {full_s:g} s':>14s} {'RSS end (MB)':>13s} "
-          f"{'growth after (MB)':>18s}")
+    print(f"{'node':16s} {'RSS first (MB)':>15s} {f'RSS at {full_s:g} s (MB)':>19s} {'RSS end (MB)':>13s} "
+          f"{'slope after (MB/h)':>19s} {'+- (MB/h)':>10s} {'points':>7s}")
     for name, rows in sorted(sampler.samples.items()):
         rows = [r for r in rows if np.isfinite(r[1])]
         if len(rows) < 2:
             continue
         first = rows[min(len(rows) - 1, 2)]  # after the start-up (imports, first compilations)
         full = next((r for r in rows if r[0] >= full_s), rows[-1])
-        growth = rows[-1][1] - full[1]
-        ok &= growth < RSS_GOAL_MB
-        print(f"{name:16s} {first[1]:15.1f} {full[1]:14.1f} {rows[-1][1]:13.1f} {growth:18.2f}")
+        slope, err, n, passed = rss_slope(rows, after=full_s)
+        if not passed:
+            fails.append(f"{name} RSS slope {slope:.2f} MB/h" if math.isfinite(slope) else
+                         f"{name}: {n} RSS points after {full_s:g} s, < {MIN_FIT_POINTS}")
+        print(f"{name:16s} {first[1]:15.1f} {full[1]:19.1f} {rows[-1][1]:13.1f} {slope:19.2f} {err:10.2f} {n:7d}")
+    if not sampler.samples:
+        fails.append("no RSS sample of any node")
     windows = max(2, min(10, int(round(a.duration / 60.0))))
     p50 = _latency_windows(res, windows)
     drift, last_first = latency_drift(p50)
-    ok &= drift < DRIFT_GOAL  # (a soak looks for a loop that slows down; a fall is printed, not failed)
+    if not drift < DRIFT_GOAL:  # (a soak looks for a loop that slows down; a fall is printed, not failed)
+        fails.append(f"p50 drift {100 * drift:+.1f} %")
     print(f"latency p50 per {a.duration / windows:g} s window (ms): " + ", ".join(f"{v:.3f}" for v in p50))
     print(f"latency p50 drift: trend over the windows after the first {100 * drift:+.1f} % of their mean "
           f"(goal: a rise < {100 * DRIFT_GOAL:g} %); last vs first window {100 * last_first:+.1f} %")
     lost, missing = res.timing.get("lost_commands", float("nan")), res.timing.get("missing_samples", float("nan"))
-    ok &= lost == 0 and missing == 0
-    print(f"lost commands: {lost:g}, missing samples: {missing:g}, late fraction {res.timing['late_fraction']:.4f}, "
-          f"RMSE {1e3 * res.metrics['rmse_m']:.4f} mm")
+    if not (lost == 0 and missing == 0):
+        fails.append(f"{lost:g} lost commands, {missing:g} missing samples")
+    late = res.timing["late_fraction"]
+    print(f"lost commands: {lost:g}, missing samples: {missing:g}, late commands {100 * late:.3f} % "
+          f"(missed the next plant tick), RMSE {1e3 * res.metrics['rmse_m']:.4f} mm")
     if base:
-        print(f"bare sleep loop, same time: late p50 {base['late_p50_ms']:.3f} ms, p99 {base['late_p99_ms']:.3f} ms, "
-              f"max {base['late_max_ms']:.1f} ms, > 2.5 ms late {100 * base['late_fraction']:.2f} %")
-    print(f"verdict: {'PASS' if ok else 'FAIL'} (RSS growth < {RSS_GOAL_MB:g} MB per node, p50 rise < "
-          f"{100 * DRIFT_GOAL:g} %, no lost command, no missing sample)")
+        ratio, floor, passed = late_ratio(late, base["late_fraction"], wakeups=int(base["wakeups"]))
+        print(f"bare sleep loop, same time: {int(base['wakeups'])} wake-ups, late p50 {base['late_p50_ms']:.3f} ms, "
+              f"p99 {base['late_p99_ms']:.3f} ms, max {base['late_max_ms']:.1f} ms, > 2.5 ms late "
+              f"{100 * base['late_fraction']:.3f} %")
+        print(f"late commands / bare late wake-ups: {ratio:.2f} (bare fraction floored at one wake-up, "
+              f"{100 * floor:.3f} %; goal <= {LATE_RATIO_GOAL:g})")
+        if not passed:
+            fails.append(f"late ratio {ratio:.2f}")
+    else:
+        fails.append("no bare-loop figures (its thread did not finish)")
+    print(f"verdict: {'PASS' if not fails else 'FAIL: ' + '; '.join(fails)} (goals: RSS slope after "
+          f"{full_s:g} s < {RSS_SLOPE_GOAL_MB_H:g} MB/h per node, p50 rise < {100 * DRIFT_GOAL:g} %, no lost "
+          f"command, no missing sample, late commands <= {LATE_RATIO_GOAL:g}x the bare loop's late wake-ups)")
     return 0
 
 
