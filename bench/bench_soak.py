@@ -261,8 +261,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"bare sleep loop, same time: {int(base['wakeups'])} wake-ups, late p50 {base['late_p50_ms']:.3f} ms, "
               f"p99 {base['late_p99_ms']:.3f} ms, max {base['late_max_ms']:.1f} ms, > 2.5 ms late "
               f"{100 * base['late_fraction']:.3f} %")
-        print(f"late commands / bare late wake-ups: {ratio:.2f} (bare fraction floored at one wake-up, "
-              f"{100 * floor:.3f} %; goal <= {LATE_RATIO_GOAL:g})")
+        print(f"late commands / bare late wake-ups: {ratio:.2f} (goal <= {LATE_RATIO_GOAL:g}; the bare fraction used "
+              f"{100 * floor:.3f} %: floored at one wake-up, {100 / base['wakeups']:.4f} %)")
         if not passed:
             fails.append(f"late ratio {ratio:.2f}")
     else:
