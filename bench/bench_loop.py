@@ -95,12 +95,8 @@ def row_of(res: Any, offline_rmse: float) -> dict[str, Any]:
 
 def watchdog_trips(res: Any) -> int:
     """Trips of the plant's valve watchdog (its summary line at shutdown), -1 if not found."""
-    for n in res.nodes:
-        if n.name in ("plant_node", "graph_node") and n.log:
-            m = re.search(r"watchdog tripped (\d+) times", Path(n.log).read_text(errors="replace"))
-            if m:
-                return int(m.group(1))
-    return -1
+    m = re.search(r"watchdog tripped (\d+) times", res.plant_summary)
+    return int(m.group(1)) if m else -1
 
 
 def stop_margin(res: Any) -> float:
@@ -155,13 +151,14 @@ def run_side_by_side(graphs: int, a: argparse.Namespace, composed: bool, lockste
 
     def one(i: int) -> None:
         try:
-            if first is not None and i > 0:
-                time.sleep(first[1])
+            if first is not None and i > 0:  # (one start a second: 25 interpreters starting at once
+                time.sleep(first[1] + 2 * (i - 1))  # on 2 cores took longer than the harness waits)
             out[i] = run_graph(a.case, a.controller, duration=first[0] if first is not None and i == 0 else a.duration,
                                seed=a.seed, composed=composed,
                                lockstep=lockstep, namespace=f"/cyl_{i + 1}" if graphs > 1 else "/",
                                domain_id=domain, rt_priority=prio or None, cpu_affinity=a.cpu_affinity,
                                record_dir=Path(tmp.name) / f"cyl_{i + 1}" if tmp is not None else None,
+                               start_timeout=180.0 if first is not None else 60.0,
                                params={"plant_node": {"catch_up": a.catch_up}})
         except BaseException as exc:  # printed by the caller
             out[i] = exc
@@ -225,9 +222,10 @@ def real_time(a: argparse.Namespace, offline_rmse: float) -> dict[str, Any]:
 
 
 def overload(a: argparse.Namespace, offline_rmse: float) -> dict[str, Any]:
-    """Graph 1 (four processes and a recorder) runs ``3 * duration`` s; ``--overload-graphs - 1``
-    more like it start ``duration`` s after it and run ``duration`` s: the load comes and goes."""
-    long = 3 * a.duration
+    """Graph 1 (four processes and a recorder) runs ``5 * duration`` s; ``--overload-graphs - 1``
+    more like it start ``duration`` s after it and run ``duration`` s (their start-up, under the
+    load, takes seconds more): the load comes and goes; graph 1's last ``duration`` s are after it."""
+    long = 5 * a.duration
     print(f"overload: {a.overload_graphs} graphs of four processes with a recorder each; graph 1 runs "
           f"{long:g} s, the others start {a.duration:g} s after it and run {a.duration:g} s:")
     results = run_side_by_side(a.overload_graphs, a, False, record=True, first=(long, a.duration))

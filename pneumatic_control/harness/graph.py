@@ -112,6 +112,7 @@ class RunResult:
     bag: str | None = None
     #: the plant's overload lines (``overloaded: ...`` and ``no longer overloaded ...``), in order
     overload: list[str] = field(default_factory=list)
+    plant_summary: str = ""  #: the plant's summary line at its stop (samples, commands, watchdog)
     arrays: dict[str, Any] = field(default_factory=dict, repr=False)
     samples: dict[str, list] = field(default_factory=dict, repr=False)  #: topic -> [(stamp, row)]
 
@@ -581,18 +582,19 @@ def _result(plan: _Plan, monitor: Monitor, info: Mapping[str, tuple[str, list[st
     metrics, timing = metrics_from_arrays(arrays, u_max=plan.u_max, rate_hz=plan.rate_hz)
     rx_cmd, rx_meas = rx[tp.VALVE_COMMAND.name], rx[tp.MEASUREMENT.name]
     loop = (max(rx_cmd) - min(rx_meas)) / 1e9 if rx_cmd and rx_meas else float("nan")
+    overload, summary = plant_lines(nodes)
     return RunResult(case=plan.case, controller=plan.controller, preset=plan.preset, seed=plan.seed,
                      duration=plan.duration, rate_hz=plan.rate_hz, namespace=plan.namespace,
                      domain_id=plan.domain_id, metrics=metrics, timing=timing, topics=topics, nodes=nodes,
                      wall_s=wall, loop_s=loop, lockstep=plan.lockstep, composed=plan.composed,
                      bag=str(record_dir) if record_dir is not None else None,
-                     overload=overload_lines(nodes), arrays=arrays, samples=samples)
+                     overload=overload, plant_summary=summary, arrays=arrays, samples=samples)
 
 
-def overload_lines(nodes: list[NodeExit]) -> list[str]:
-    """The plant's ``overloaded: ...`` / ``no longer overloaded`` log lines (its log, or the
-    composed process's), from the text after the logger's prefix."""
-    out = []
+def plant_lines(nodes: list[NodeExit]) -> tuple[list[str], str]:
+    """From the plant's log (or the composed process's): its ``overloaded: ...`` / ``no longer
+    overloaded`` lines (the text after the logger's prefix), and its summary line at the stop."""
+    overload, summary = [], ""
     for n in nodes:
         if n.name not in ("plant_node", "graph_node") or not n.log:
             continue
@@ -601,8 +603,10 @@ def overload_lines(nodes: list[NodeExit]) -> list[str]:
         except OSError:
             continue
         for line in text.splitlines():
+            if line.startswith(("[plant_node] ", "[graph_node/plant_node] ")):
+                summary = line.split("] ", 1)[1]
             for marker in ("]: overloaded: ", "]: no longer overloaded"):
                 at = line.find(marker)
                 if at >= 0:
-                    out.append(line[at + 3:])
-    return out
+                    overload.append(line[at + 3:])
+    return overload, summary

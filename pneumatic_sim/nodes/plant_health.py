@@ -10,7 +10,7 @@ Tasks (one ``DiagnosticStatus`` each, named ``"<node>: <task>"``):
 * ``loop``: samples published and their rate, commands answered / late / lost, command latency,
   catch-up samples, lockstep timeouts. WARN when late or lost commands went up since the last report;
   ERROR ``overloaded: ...`` (with the cause: the host's load) while commands are persistently late
-  (:class:`Overload`; logged when it starts and ends).
+  and the plant holds the valve safe for it (:class:`Overload`; logged when it starts and ends).
 * ``commander``: who commands the valve, the publishers of ``valve_command``, refused sources,
   duplicate node names. WARN on more than one publisher; ERROR once a source was refused or two
   nodes share a name (someone else is trying to command this valve).
@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import math
 import os
+from collections import deque
 from typing import Any, Mapping, Sequence
 
 from pneumatic_control.nodes.diagnostics import ERROR, OK, WARN, Status
@@ -57,66 +58,70 @@ def valve_status(st: Status, valve: Any) -> None:
 
 class Overload:
     """Commands persistently late: the host cannot run the loop at its rate (too much else on the
-    CPU), said with its cause.
+    CPU). The plant then holds its valve safe (a loop whose commands come late cannot vouch for
+    them: a controller acting on states tens of ms old drives the piston into its stops) and says
+    why, until the commands are on time again.
 
-    Fed once per report period (1 s) with the samples published and the commands that missed
-    their tick (late or never came) in it: overloaded once ``periods`` periods in a row had at
-    least ``enter_fraction`` of their commands late, no longer once ``periods`` periods in a row
-    had at most ``leave_fraction``. Meanwhile the valve's watchdog keeps the valve safe (0 V
-    once the newest command is ``command_timeout`` old) and the graph comes back by its bumpless
-    path when the load goes; this only says why.
+    Fed with each sample's outcome (its command missed the next tick, or never came: ``late``).
+    Overloaded once at least ``enter_fraction`` of the last ``window`` samples were late (a
+    stall of the host that the valve's watchdog bridges is not enough: 50 % of 100 samples is a
+    0.25 s stall or late commands for 0.5 s); no longer once, from then on, at most
+    ``leave_fraction`` of ``clear_window`` samples in a row were late (2 s at 200 Hz).
 
     Args:
-        enter_fraction, leave_fraction: late fractions (0-1) that enter and leave the state.
-        periods: report periods in a row needed to enter or leave.
-        loadavg: () -> the 1-minute load average (os.getloadavg()[0]); cpus: cores.
+        window, enter_fraction: samples looked at, and the late fraction (0-1) that enters.
+        clear_window, leave_fraction: samples on time it takes to leave, and the late fraction
+            (0-1) still allowed among them.
+        loadavg: () -> the 1-minute load average (os.getloadavg()[0]); cpus: cores (for the cause).
     """
 
-    def __init__(self, *, enter_fraction: float = 0.2, leave_fraction: float = 0.02, periods: int = 2,
-                 loadavg: Any = None, cpus: int | None = None) -> None:
-        if not 0.0 <= leave_fraction < enter_fraction <= 1.0 or periods < 1:
-            raise ValueError("need 0 <= leave_fraction < enter_fraction <= 1 and periods >= 1, got "
-                             f"{leave_fraction}, {enter_fraction}, {periods}")
-        self.enter_fraction, self.leave_fraction, self.periods = enter_fraction, leave_fraction, int(periods)
+    def __init__(self, *, window: int = 100, enter_fraction: float = 0.5, clear_window: int = 400,
+                 leave_fraction: float = 0.02, loadavg: Any = None, cpus: int | None = None) -> None:
+        if not (0.0 <= leave_fraction < enter_fraction <= 1.0 and 1 <= window and 1 <= clear_window):
+            raise ValueError("need 0 <= leave_fraction < enter_fraction <= 1 and windows >= 1, got "
+                             f"{leave_fraction}, {enter_fraction}, {window}, {clear_window}")
+        self.window, self.clear_window = int(window), int(clear_window)
+        self.enter_late = enter_fraction * self.window
+        self.leave_late = leave_fraction * self.clear_window
         self.loadavg = loadavg or (lambda: os.getloadavg()[0])
         self.cpus = cpus or os.cpu_count() or 1
         self.active = False  #: overloaded now
         self.episodes = 0  #: times it became overloaded
-        self.periods_overloaded = 0  #: report periods spent overloaded
+        self.samples_overloaded = 0  #: samples judged while overloaded
         self.text = ""  #: why, while active (the ERROR line of the loop task and the log)
-        self._run = 0  # periods in a row that point the other way
-        self._late: list[float] = []
+        self._recent: deque[bool] = deque(maxlen=self.window)
+        self._late = 0  # late samples in _recent
+        self._since = 0  # samples since it entered
+        self._late_since = 0  # of those, late
 
-    def update(self, samples: int, late: int) -> str | None:
-        """One report period: ``samples`` published, ``late`` commands that missed their tick.
-
-        Returns:
-            "enter" or "leave" when the state changes (log it), else None.
-        """
-        if samples <= 0:  # (not publishing: nothing to judge)
-            return None
-        frac = min(1.0, max(0, late) / samples)
-        self._late = (self._late + [frac])[-self.periods:]
-        self.periods_overloaded += self.active
+    def sample(self, late: bool) -> str | None:
+        """One sample's outcome. Returns "enter" or "leave" when the state changes, else None."""
+        late = bool(late)
+        if len(self._recent) == self.window:
+            self._late -= self._recent[0]
+        self._recent.append(late)
+        self._late += late
         if self.active:
-            self._run = self._run + 1 if frac <= self.leave_fraction else 0
-            if self._run >= self.periods:
-                self.active, self._run, self.text = False, 0, ""
+            self.samples_overloaded += 1
+            self._since += 1
+            self._late_since += late
+            if self._late_since > self.leave_late:  # not yet: count again from here
+                self._since, self._late_since = 0, 0
+            elif self._since >= self.clear_window:
+                self.active, self.text = False, ""
                 return "leave"
             return None
-        self._run = self._run + 1 if frac >= self.enter_fraction else 0
-        if self._run < self.periods:
+        if len(self._recent) < self.window or self._late < self.enter_late:
             return None
-        self.active, self._run, self.episodes = True, 0, self.episodes + 1
+        self.active, self.episodes, self._since, self._late_since = True, self.episodes + 1, 0, 0
         load = self.loadavg()
         cause = (f"the host's CPU is overloaded: load average {load:.1f} on {self.cpus} cores"
                  if load >= 0.9 * self.cpus else
                  f"the loop's processes do not get the CPU in time (load average {load:.1f} on "
                  f"{self.cpus} cores: other work at a higher priority, or a slow host)")
-        pct = 100.0 * sum(self._late) / len(self._late)
-        self.text = (f"overloaded: {pct:.0f} % of the valve commands of the last {self.periods} s missed "
-                     f"their sample's tick; {cause}; the valve's watchdog holds it safe (0 V) whenever "
-                     f"the newest command is too old, and the loop resumes bumplessly when the load goes")
+        self.text = (f"overloaded: {100.0 * self._late / self.window:.0f} % of the last {self.window} "
+                     f"valve commands missed their sample's tick; {cause}; the valve is held at 0 V "
+                     f"until the commands are on time again for {self.clear_window} samples")
         return "enter"
 
 
@@ -155,18 +160,11 @@ class LoopStatus:
         if risen:
             st.merge(WARN, f"commands {' and '.join(risen)} since the last report")
         ov = getattr(n, "overload", None)
-        if ov is None or n.sim_clock is not None:  # (lockstep: the world waits, nothing is late)
-            return
-        change = ov.update(n.k - k0, t.late - late0)
-        if change == "enter":
-            n.get_logger().error(ov.text)
-        elif change == "leave":
-            n.get_logger().info(f"no longer overloaded: valve commands on time again for "
-                                f"{ov.periods} s")
-        st.add("overloaded", ov.active)
-        st.add("overload episodes", ov.episodes)
-        if ov.active:
-            st.merge(ERROR, ov.text)
+        if ov is not None:
+            st.add("overloaded", ov.active)
+            st.add("overload episodes", ov.episodes)
+            if ov.active:
+                st.merge(ERROR, ov.text)
 
 
 def commander_status(st: Status, gate: Any, publishers: Mapping[bytes, str], duplicates: Sequence[str],

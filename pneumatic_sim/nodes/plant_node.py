@@ -350,9 +350,22 @@ class PlantNode(Node):
             self.pub_truth.publish(cdr.encode(tp.TRUTH, self.plant.truth, stamp))
 
     def _publish_timing(self, rows: list) -> None:
-        if rows and self.pub_timing.wanted():
+        """The settled samples' timing rows: to ``plant/timing`` (if someone listens) and, in real
+        time, to the overload check (which holds the valve safe while commands come late)."""
+        if not rows:
+            return
+        if self.pub_timing.wanted():
             for j, row in rows:
                 self.pub_timing.publish(cdr.encode(tp.TIMING, row, self.grid.stamp(j)))
+        if self.sim_clock is None:
+            for _, row in rows:
+                change = self.overload.sample(row.command_late)
+                if change == "enter":
+                    self.get_logger().error(self.overload.text)
+                    self.valve.trip("overload")
+                elif change == "leave":
+                    self.get_logger().info(f"no longer overloaded: valve commands on time again for "
+                                           f"{self.overload.clear_window} samples; the valve takes them again")
 
     # --- valve commands --------------------------------------------------------------------
 
@@ -385,7 +398,8 @@ class PlantNode(Node):
         self._apply(k, cmd.voltage, published_ns, received)
 
     def _apply(self, k: int, voltage: float, published_ns: int, received: int) -> None:
-        refused = self.valve.command(k, voltage, published_ns=published_ns, newest=self.gate.newest)
+        refused = ("overloaded" if self.overload.active else
+                   self.valve.command(k, voltage, published_ns=published_ns, newest=self.gate.newest))
         if refused is not None:
             self.drops.drop(tp.VALVE_COMMAND.name, refused, f"{voltage!r} V for sample {k}")
         else:
@@ -493,7 +507,7 @@ class PlantNode(Node):
                 f"{late:.1f} ms after its deadline), {v.safe_samples} samples at 0 V, {v.estops} e-stops, "
                 f"{v.resets} resets, {v.slewed_samples} samples slew-limited; "
                 f"{self.catch_up_published} samples caught up ({'lockstep' if self.lockstep else 'hold'}); "
-                f"overloaded {self.overload.episodes} times ({self.overload.periods_overloaded} s)"
+                f"overloaded {self.overload.episodes} times ({self.overload.samples_overloaded} samples)"
                 + self._clock_summary())
 
     def _clock_summary(self) -> str:

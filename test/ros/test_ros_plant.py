@@ -279,11 +279,18 @@ def test_lockstep_timeout_takes_the_safe_path(ros_context, node_env):
 def test_persistently_late_commands_are_reported_as_overload_and_its_end_too(domain_id, tmp_path):
     """Every command applied 8 ms after it came (a fault standing in for a starved loop) for
     3.5 s: the plant says it is overloaded (ERROR, logged with the cause; `pneumatic run` prints
-    the lines) and, once the commands are on time again, that it no longer is."""
+    the lines) and holds the valve at 0 V; once the commands are on time again, it says it no
+    longer is and the loop tracks again."""
     res = run_graph("1", "bsmc", duration=9.0, seed=3, composed=True, env=child_env(domain_id),
                     log_dir=tmp_path, params={"plant_node": {"faults": "command_delay@1:8;command_delay@4.5:0"}})
     assert res.clean_stop
     assert len(res.overload) == 2, res.overload
     assert res.overload[0].startswith("overloaded: ") and "load average" in res.overload[0]
     assert res.overload[1].startswith("no longer overloaded: valve commands on time again")
-    assert "overloaded 1 times" in open(res.nodes[0].log).read()
+    log = open(res.nodes[0].log).read()
+    assert "overloaded 1 times" in log and "overloaded " in log.split("inputs dropped (")[1]  # refused
+    a = res.arrays
+    during = (a["t"] > 2.0) & (a["t"] < 4.5)
+    assert (abs(a["voltage"][during]) > 0).any()  # the controller kept commanding...
+    after = a["t"] > 7.5  # ...and tracks again after the overload (leave: 4.5 s + 400 samples)
+    assert abs(a["position"][after] - a["reference"][after]).max() < 0.01

@@ -74,20 +74,33 @@ def test_faults_task():
     assert st.level == WARN and st.get("plant load_force") == "240" and st.get("applied at sample 20") == "load@0.1:200"
 
 
-@pytest.mark.parametrize("late_per_period, changes, active_after", [
-    ([0, 0, 0, 0], [None] * 4, False),                       # on time
-    ([100, 0, 100, 0, 100], [None] * 5, False),              # never two periods in a row
-    ([40, 40], [None, "enter"], True),                       # 20 % twice: overloaded
-    ([39, 200], [None, None], False),                        # 19.5 % then all: not two in a row yet
-    ([200, 200, 4, 5], [None, "enter", None, None], True),   # 2.5 % is not enough to leave
-    ([200, 200, 4, 4], [None, "enter", None, "leave"], False),
-    ([200, 200, 0, 200, 0, 0], [None, "enter", None, None, None, "leave"], False),
+def feed(ov, pattern):
+    """Feed ``pattern``: a list of (count, late) runs; the changes it returned, with the sample index."""
+    out, i = [], 0
+    for count, late in pattern:
+        for _ in range(count):
+            change = ov.sample(late)
+            if change:
+                out.append((i, change))
+            i += 1
+    return out
+
+
+@pytest.mark.parametrize("pattern, changes, active_after", [
+    ([(1000, False)], [], False),                                  # on time
+    ([(49, True), (51, False)] * 10, [], False),                   # 49 % of every 100: not enough
+    ([(60, True)], [], False),                                     # a 0.3 s burst before 100 samples
+    ([(40, False), (60, True)], [(99, "enter")], True),            # 50 % of 100
+    ([(100, False), (50, True), (300, False)], [(149, "enter")], True),  # 300 on time: not yet
+    ([(100, False), (50, True), (400, False)], [(149, "enter"), (549, "leave")], False),
+    # 8 late of 400 are still allowed, 9 start the count again
+    ([(50, True), (50, True), (8, True), (392, False)], [(99, "enter"), (499, "leave")], False),
+    ([(100, True), (9, True), (391, False), (9, False)], [(99, "enter"), (508, "leave")], False),
 ])
-def test_overload_enters_and_leaves_after_two_periods_in_a_row(late_per_period, changes, active_after):
+def test_overload_enters_at_half_of_100_late_and_leaves_after_400_on_time(pattern, changes, active_after):
     ov = Overload(loadavg=lambda: 7.5, cpus=2)
-    got = [ov.update(200, late) for late in late_per_period]
-    assert got == changes and ov.active is active_after
-    assert ov.episodes == changes.count("enter")
+    assert feed(ov, pattern) == changes and ov.active is active_after
+    assert ov.episodes == sum(c == "enter" for _, c in changes)
 
 
 @pytest.mark.parametrize("load, cause", [
@@ -96,39 +109,34 @@ def test_overload_enters_and_leaves_after_two_periods_in_a_row(late_per_period, 
 ])
 def test_overload_names_its_cause(load, cause):
     ov = Overload(loadavg=lambda: load, cpus=2)
-    ov.update(200, 180), ov.update(200, 200)
-    assert ov.active and ov.text.startswith("overloaded: 95 % of the valve commands of the last 2 s")
-    assert cause in ov.text and "watchdog" in ov.text
+    feed(ov, [(5, False), (95, True)])
+    assert ov.active and ov.text.startswith("overloaded: 95 % of the last 100 valve commands missed")
+    assert cause in ov.text and "held at 0 V" in ov.text
 
 
-def test_overload_ignores_periods_without_samples_and_counts_its_periods():
-    ov = Overload(loadavg=lambda: 3.0, cpus=2, periods=1)
-    assert ov.update(0, 0) is None and ov.update(-5, 3) is None and not ov.active
-    assert ov.update(10, 50) == "enter"  # (more late than published: a backlog settled; capped at 100 %)
-    assert "100 %" in ov.text and ov.update(200, 0) == "leave" and ov.periods_overloaded == 1 and ov.text == ""
+def test_overload_counts_its_samples_and_episodes():
+    ov = Overload(loadavg=lambda: 3.0, cpus=2, window=10, clear_window=20)
+    assert feed(ov, [(10, True), (20, False), (10, True), (20, False)]) == [
+        (9, "enter"), (29, "leave"), (34, "enter"), (59, "leave")]  # (half of the last 10: at 34)
+    assert ov.episodes == 2 and ov.samples_overloaded == 45 and ov.text == ""
 
 
-@pytest.mark.parametrize("kw", [dict(enter_fraction=0.01, leave_fraction=0.02), dict(periods=0),
-                                dict(enter_fraction=1.5), dict(leave_fraction=-0.1)])
+@pytest.mark.parametrize("kw", [dict(enter_fraction=0.01, leave_fraction=0.02), dict(window=0),
+                                dict(clear_window=0), dict(enter_fraction=1.5), dict(leave_fraction=-0.1)])
 def test_overload_refuses_bad_settings(kw):
     with pytest.raises(ValueError, match="leave_fraction < enter_fraction"):
         Overload(**kw)
 
 
-def test_loop_task_reports_overload_as_an_error_and_logs_its_start_and_end():
-    t, lines = [0.0], []
-    logger = SimpleNamespace(error=lambda m: lines.append(("error", m)), info=lambda m: lines.append(("info", m)))
+def test_loop_task_is_an_error_while_overloaded():
+    t = [0.0]
     node = SimpleNamespace(k=0, tracker=CommandTracker(), catch_up_published=0, sim_clock=None, grid=object(),
-                           overload=Overload(loadavg=lambda: 9.0, cpus=2), get_logger=lambda: logger)
+                           overload=Overload(loadavg=lambda: 9.0, cpus=2))
     loop = LoopStatus(node, clock=lambda: t[0])
-    levels = []
-    for second, late in enumerate([150, 150, 150, 0, 0, 0], start=1):
-        node.k += 200
-        node.tracker.late += late
-        t[0] = float(second)
-        levels.append(status(loop).level)
-    assert levels == [WARN, ERROR, ERROR, ERROR, OK, OK]
-    assert [w for w, _ in lines] == ["error", "info"] and "load average 9.0 on 2 cores" in lines[0][1]
-    node.sim_clock, node.tracker.late = SimpleNamespace(timeouts=0), node.tracker.late + 200  # lockstep: not judged
-    node.k, t[0] = node.k + 200, 7.0
-    assert status(loop).get("overloaded") is None
+    assert status(loop).level == OK
+    feed(node.overload, [(100, True)])
+    st = status(loop)
+    assert st.level == ERROR and "load average 9.0 on 2 cores" in st.message and st.get("overloaded") == "true"
+    feed(node.overload, [(400, False)])
+    st = status(loop)
+    assert st.level == OK and st.get("overload episodes") == "1"
