@@ -63,10 +63,10 @@ class Overload:
     why, until the commands are on time again.
 
     Fed with each sample's outcome (its command missed the next tick, or never came: ``late``).
-    Overloaded once at least ``enter_fraction`` of the last ``window`` samples were late (a
-    stall of the host that the valve's watchdog bridges is not enough: 50 % of 100 samples is a
-    0.25 s stall or late commands for 0.5 s); no longer once, from then on, at most
-    ``leave_fraction`` of ``clear_window`` samples in a row were late (2 s at 200 Hz).
+    Overloaded once at least ``enter_fraction`` of the last ``window`` samples were late (at
+    200 Hz, 50 % of 200: late commands for a second, or a stall of 0.5 s; a shorter stall is the
+    valve watchdog's to bridge); no longer once, from then on, at most ``leave_fraction`` of
+    ``clear_window`` samples in a row were late (1 s on time at 200 Hz).
 
     Args:
         window, enter_fraction: samples looked at, and the late fraction (0-1) that enters.
@@ -75,7 +75,7 @@ class Overload:
         loadavg: () -> the 1-minute load average (os.getloadavg()[0]); cpus: cores (for the cause).
     """
 
-    def __init__(self, *, window: int = 100, enter_fraction: float = 0.5, clear_window: int = 400,
+    def __init__(self, *, window: int = 200, enter_fraction: float = 0.5, clear_window: int = 200,
                  leave_fraction: float = 0.02, loadavg: Any = None, cpus: int | None = None) -> None:
         if not (0.0 <= leave_fraction < enter_fraction <= 1.0 and 1 <= window and 1 <= clear_window):
             raise ValueError("need 0 <= leave_fraction < enter_fraction <= 1 and windows >= 1, got "

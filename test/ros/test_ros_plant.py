@@ -292,5 +292,5 @@ def test_persistently_late_commands_are_reported_as_overload_and_its_end_too(dom
     a = res.arrays
     during = (a["t"] > 2.0) & (a["t"] < 4.5)
     assert (abs(a["voltage"][during]) > 0).any()  # the controller kept commanding...
-    after = a["t"] > 7.5  # ...and tracks again after the overload (leave: 4.5 s + 400 samples)
+    after = a["t"] > 7.0  # ...and tracks again after the overload (leave: 4.5 s + 200 samples)
     assert abs(a["position"][after] - a["reference"][after]).max() < 0.01

@@ -98,7 +98,7 @@ def feed(ov, pattern):
     ([(100, True), (9, True), (391, False), (9, False)], [(99, "enter"), (508, "leave")], False),
 ])
 def test_overload_enters_at_half_of_100_late_and_leaves_after_400_on_time(pattern, changes, active_after):
-    ov = Overload(loadavg=lambda: 7.5, cpus=2)
+    ov = Overload(loadavg=lambda: 7.5, cpus=2, window=100, clear_window=400)
     assert feed(ov, pattern) == changes and ov.active is active_after
     assert ov.episodes == sum(c == "enter" for _, c in changes)
 
@@ -108,7 +108,7 @@ def test_overload_enters_at_half_of_100_late_and_leaves_after_400_on_time(patter
     (0.4, "the loop's processes do not get the CPU in time (load average 0.4 on 2 cores"),
 ])
 def test_overload_names_its_cause(load, cause):
-    ov = Overload(loadavg=lambda: load, cpus=2)
+    ov = Overload(loadavg=lambda: load, cpus=2, window=100)
     feed(ov, [(5, False), (95, True)])
     assert ov.active and ov.text.startswith("overloaded: 95 % of the last 100 valve commands missed")
     assert cause in ov.text and "held at 0 V" in ov.text
@@ -131,7 +131,7 @@ def test_overload_refuses_bad_settings(kw):
 def test_loop_task_is_an_error_while_overloaded():
     t = [0.0]
     node = SimpleNamespace(k=0, tracker=CommandTracker(), catch_up_published=0, sim_clock=None, grid=object(),
-                           overload=Overload(loadavg=lambda: 9.0, cpus=2))
+                           overload=Overload(loadavg=lambda: 9.0, cpus=2, window=100, clear_window=400))
     loop = LoopStatus(node, clock=lambda: t[0])
     assert status(loop).level == OK
     feed(node.overload, [(100, True)])
@@ -140,3 +140,10 @@ def test_loop_task_is_an_error_while_overloaded():
     feed(node.overload, [(400, False)])
     st = status(loop)
     assert st.level == OK and st.get("overload episodes") == "1"
+
+
+def test_overload_defaults_at_200_hz_a_second_half_late_enters_a_second_on_time_leaves():
+    ov = Overload(loadavg=lambda: 1.0, cpus=2)
+    assert feed(ov, [(99, True), (101, False)]) == []  # a 0.5 s stall less a sample: the watchdog's
+    assert feed(ov, [(100, True)]) == [(99, "enter")] and "of the last 200 valve commands" in ov.text
+    assert feed(ov, [(199, False)]) == [] and feed(ov, [(1, False)]) == [(0, "leave")]
