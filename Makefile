@@ -78,10 +78,13 @@ golden: $(STAMP)
 bugs: $(STAMP)
 	$(ISOLATE) nice -n 10 $(PY) bench/seeded_bugs.py
 
-# The generated tables of README.md and docs/ROS.md (topics, parameters) from the code; prints any
-# quoted figure that no longer matches (test/docs_check.py; test/test_docs.py checks both).
+# From the code: the reference pages docs/reference/*.md (nodes, CLI, topics) and the generated
+# table of docs/ROS.md (parameters), rewritten; any quoted figure that no longer matches, printed
+# (test/docs_check.py; test/test_docs.py checks both); the Python API reference (pdoc, HTML) in
+# out/api (not in git; test/test_api_docs.py checks that it builds without a warning).
 docs: $(STAMP)
 	$(ISOLATE) $(PY) -m test.docs_check
+	$(PY) -m test.api_docs out/api
 
 # Mutation testing of the pure core, plant dynamics, matcher, command hold and bag writer/reader
 # (bench/mutate.py, cosmic-ray; 2026-12-18: ten runs took 10400 s in all, two to four side by side on 2 cores): score and surviving mutants.

@@ -1,11 +1,13 @@
 """The docs' deterministic figures, from the code (``make docs`` writes, ``test_docs.py`` checks).
 
-Two kinds:
+Three kinds:
 
+* **generated pages**: docs/reference/*.md (nodes, CLI, topics) are the output of
+  :mod:`test.reference_pages` as a whole; ``make docs`` rewrites them.
 * **generated blocks**: a table between ``<!-- BEGIN GENERATED name ... -->`` and
-  ``<!-- END GENERATED name -->`` is the output of a function (the topic table of README.md from
-  ``topics.markdown_table()``, the parameter table of docs/ROS.md from the nodes' declarations).
-  ``make docs`` (``python -m test.docs_check``) rewrites them; the test fails until it ran.
+  ``<!-- END GENERATED name -->`` is the output of a function (the parameter table of docs/ROS.md
+  from the nodes' declarations). ``make docs`` (``python -m test.docs_check``) rewrites them; the
+  test fails until it ran.
 * **quoted figures**: a sentence of a doc that quotes a deterministic result (an RMSE of the
   golden table, a pole, a saturation share). Each is registered in :data:`FIGURES` with the code
   that produces it; the test formats the sentence from the code and looks for it in the doc.
@@ -28,12 +30,6 @@ REPO = Path(__file__).resolve().parents[1]
 
 
 # -- generated blocks ---------------------------------------------------------------------------
-def _topics() -> str:
-    from pneumatic_msgs_py import topics
-
-    return topics.markdown_table()
-
-
 def _parameters() -> str:
     from pneumatic_control.nodes.param_table import markdown_table
 
@@ -42,7 +38,6 @@ def _parameters() -> str:
 
 #: (file, block name) -> function returning the block's text.
 BLOCKS: dict[tuple[str, str], Callable[[], str]] = {
-    ("README.md", "topics"): _topics,
     ("docs/ROS.md", "parameters"): _parameters,
 }
 
@@ -247,6 +242,10 @@ def main() -> int:
     from pneumatic_control.nodes.env import apply_isolated_env
 
     apply_isolated_env()  # the parameter table builds nodes: localhost discovery, own domain
+    from test.reference_pages import write_pages
+
+    pages = write_pages()
+    print("generated pages: " + (", ".join(pages) + " rewritten" if pages else "up to date"))
     changed = write_blocks()
     print("generated blocks: " + (", ".join(changed) + " rewritten" if changed else "up to date"))
     stale = [f for f in FIGURES if not quoted(f)]

@@ -1,10 +1,18 @@
-"""The docs check: generated blocks and quoted figures equal what the code produces now
-(test/docs_check.py; ``make docs`` rewrites the blocks and prints stale sentences)."""
+"""The docs check: generated reference pages, generated blocks and quoted figures equal what the
+code produces now (test/docs_check.py, test/reference_pages.py; ``make docs`` rewrites the pages
+and blocks and prints stale sentences)."""
 from __future__ import annotations
 
 import pytest
 
-from test import docs_check
+from test import docs_check, reference_pages
+
+
+@pytest.mark.parametrize("path", sorted(reference_pages.PAGES))
+def test_reference_page_is_current(path):
+    page = docs_check.REPO / path
+    assert page.exists() and page.read_text() == reference_pages.PAGES[path](), (
+        f"{path} is not what the code gives now: run `make docs`")
 
 
 @pytest.mark.parametrize("path, name", sorted(docs_check.BLOCKS))
