@@ -191,12 +191,19 @@ def _sat(case: str) -> str:
 
 
 FIGURES = (
+    Figure("README.md", "case 1 RMSE, both controllers",
+           _sentence("| case 1 RMSE (goal 0.5 mm) | {b} mm | {p} mm | |",
+                     b=lambda: _mm(row("1", "bsmc")["metrics"]["rmse_m"]),
+                     p=lambda: _mm(row("1", "pid")["metrics"]["rmse_m"]))),
     Figure("README.md", "average RMSE reduction, cases 1-4",
-           _sentence("reduces the average RMSE over cases 1-4 by {r} %", r=_average_reduction)),
+           _sentence("| average RMSE over cases 1-4, reduction by BSMC+ESO (goal 90 %) | {r} % | | 77.04 % |",
+                     r=_average_reduction)),
     Figure("README.md", "reduction with gains tuned on time only (docs/RESULTS.md)",
            _sentence("reached ({r} %) by gains tuned for on-time commands only", r=_tuned_on_time_reduction)),
-    Figure("README.md", "case 1 RMSE",
-           _sentence("case 1 tracks with an RMSE of {v} mm", v=lambda: _mm(row("1", "bsmc")["metrics"]["rmse_m"]))),
+    Figure("README.md", "Eq. 34 of the simulation case, both controllers",
+           _sentence('| simulation case, the paper\'s Eq. 34 "RMSE" | {b} mm | {p} mm |',
+                     b=lambda: _mm(row("sim", "bsmc")["metrics"]["paper_rmse_m"]),
+                     p=lambda: _mm(row("sim", "pid")["metrics"]["paper_rmse_m"]))),
     Figure("docs/RESULTS.md", "the comparison table", _comparison_table),
     Figure("docs/RESULTS.md", "poles of the paper's gains",
            _sentence("(Table 2: {t2} rad/s; Table 5: {t5} rad/s)", t2=lambda: _poles("paper-sim"),
