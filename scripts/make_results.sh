@@ -44,14 +44,14 @@ echo "This file was generated on $(date +%F) at commit $(git describe --always -
 echo "$(nproc) cores, $(uname -sr); the deterministic tables are checked against the code by"
 echo "\`test/test_docs.py\` on every test run."
 echo
-echo "## BSMC + ESO against PID (issue 2), and the paper's own gains at 200 Hz"
+echo "## BSMC + ESO against PID, and the paper's own gains at 200 Hz"
 run $PN compare
 cat <<'MID'
 
 Reading: BSMC+ESO has the lower RMSE in every case, with commands on time and with every command
 one sample late (last column); the reduction of the average RMSE over cases
 1-4 (the paper's way of computing its 77.04 %) is in the table. The `200hz` presets of both
-controllers are tuned for the nominal plant and for issue 8's envelope of changed plants at once
+controllers are tuned for the nominal plant and for the robustness envelope of changed plants at once
 (next section; docs/ROBUSTNESS.md): the BSMC's nominal RMSE is a little higher than the
 `200hz-nominal` design's, and it stays stable from half to four times the payload. The `paper-*` rows run Table 2 /
 Table 5 gains at 200 Hz: two of the three BSMC poles of those gains
@@ -70,7 +70,7 @@ commands were late). The presets in `pneumatic_control/core/controllers.py` are 
 rounded to three digits.
 
 ### `200hz` (cases 1-4): tuned for the nominal plant and the envelope (`--robust`)
-Each candidate also runs on nine one-at-a-time plants of issue 8's envelope (mass x0.5, x2, x4,
+Each candidate also runs on nine one-at-a-time plants of the robustness envelope (mass x0.5, x2, x4,
 supply 3 and 5 MPa, conductance x0.7 and x1.3, friction x3, valve 40 Hz) and three plants drawn
 jointly from it, with the design model nominal; the objective is 0.5 x the nominal RMSE + 0.5 x
 the mean RMSE over those twelve plants (docs/ROBUSTNESS.md). Budget: 300 random candidates + 100
@@ -108,7 +108,7 @@ BW
 for c in 1 2 3 4 sim; do run $PN simulate --case $c --preset bandwidth-100; done
 cat <<'SPEED'
 
-## Speed of the offline simulator (issue 2)
+## Speed of the offline simulator
 The batch line times 1,000 plants that differ from case 1's (mass, supply, friction, load). Its two
 RMSE lines are two different questions: with the design model nominal (case 1's plant, what a
 controller on an unknown cylinder has) each run is a mismatch run; with the design model matched

@@ -123,11 +123,11 @@ def _header(args: argparse.Namespace, res: Any) -> list[str]:
 
 
 def targets_text(checks: list[dict[str, Any]]) -> str:
-    """One line: how many of issue 8's BSMC targets the study met, and which it did not."""
+    """One line: how many of the robustness targets for the BSMC the study met, and which it did not."""
     if not checks:
-        return "Issue 8 targets (BSMC): none covered by this study"
+        return "Robustness targets (BSMC): none covered by this study"
     missed = [c for c in checks if not c["ok"]]
-    head = f"Issue 8 targets (BSMC, docs/ROBUSTNESS.md): {len(checks) - len(missed)} of {len(checks)} met"
+    head = f"Robustness targets (BSMC, docs/ROBUSTNESS.md): {len(checks) - len(missed)} of {len(checks)} met"
     return head + ("; not met: " + "; ".join(f"case {c['case']} {c['target'].split(':')[0]} ({c['measured']})"
                                              for c in missed) if missed else "")
 

@@ -293,7 +293,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
         return 0
     print(f"pneumatic compare --cases {','.join(cases)} --seed {args.seed}   ({machine()})")
     print("RMSE = usual root-mean-square of (measured position - reference); Eq.34 = the paper's 'RMSE'.")
-    print("Tuned presets: bsmc/pid '200hz' (bench plant, tuned for the nominal plant and issue 8's envelope), "
+    print("Tuned presets: bsmc/pid '200hz' (bench plant, tuned for the nominal plant and the robustness envelope), "
           "'200hz-sim' (simulation plant); "
           "'paper-*' rows are the paper's gains (Tables 2, 5) run at 200 Hz.")
     print("Commands take effect at their sample instant (the paper's assumption); the last column "
@@ -453,7 +453,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "objective = w x nominal RMSE + (1 - w) x mean envelope RMSE (docs/ROBUSTNESS.md)")
     p.add_argument("--envelope", metavar="YAML",
                    help="with --robust: the envelope (rows and Monte Carlo ranges, as for "
-                        "`pneumatic robustness`; default: the targets' rows of issue 8)")
+                        "`pneumatic robustness`; default: the rows of the robustness targets)")
     p.add_argument("--robust-draws", type=int, default=None, metavar="N",
                    help="with --robust: joint draws from the envelope's ranges (default 3)")
     p.add_argument("--nominal-weight", type=float, default=None, metavar="W",

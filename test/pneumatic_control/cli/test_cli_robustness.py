@@ -104,7 +104,7 @@ def test_table_ends_with_the_targets_line(envelope):
     r = run("robustness", *SHORT, "--envelope", envelope, "--quiet")
     assert r.returncode == 0, r.stderr
     last = r.stdout.strip().splitlines()[-1]
-    assert last.startswith("Issue 8 targets (BSMC, docs/ROBUSTNESS.md): ") and " of 3 met" in last
+    assert last.startswith("Robustness targets (BSMC, docs/ROBUSTNESS.md): ") and " of 3 met" in last
 
 
 @pytest.mark.parametrize("args, message", [
