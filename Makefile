@@ -55,7 +55,7 @@ bench: $(STAMP)
 	$(ISOLATE) $(PY) bench/bench_loop.py
 	$(ISOLATE) $(PY) bench/bench_record.py
 
-# 10-minute soak of the graph (issue 7): memory per node, latency drift, losses (bench, not a test).
+# 10-minute soak of the graph: memory per node, latency drift, losses (bench, not a test).
 soak: $(STAMP)
 	$(ISOLATE) $(PY) bench/bench_soak.py --duration 600
 
@@ -74,7 +74,7 @@ reference-bags: $(STAMP)
 golden: $(STAMP)
 	$(PY) -m test.pneumatic_control.core.golden
 
-# The bugs of issue 10's table, each put into a scratch copy, and the tests that must catch them.
+# The seeded bugs of docs/TESTING.md, each put into a scratch copy, and the tests that must catch them.
 bugs: $(STAMP)
 	$(ISOLATE) nice -n 10 $(PY) bench/seeded_bugs.py
 
