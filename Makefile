@@ -55,7 +55,7 @@ bench: $(STAMP)
 	$(ISOLATE) $(PY) bench/bench_loop.py
 	$(ISOLATE) $(PY) bench/bench_record.py
 
-# 10-minute soak of the graph (issue 7): memory per node, latency drift, losses (bench, not a test).
+# 10-minute soak of the graph: memory per node, latency drift, losses (bench, not a test).
 soak: $(STAMP)
 	$(ISOLATE) $(PY) bench/bench_soak.py --duration 600
 
@@ -74,14 +74,17 @@ reference-bags: $(STAMP)
 golden: $(STAMP)
 	$(PY) -m test.pneumatic_control.core.golden
 
-# The bugs of issue 10's table, each put into a scratch copy, and the tests that must catch them.
+# The seeded bugs of docs/TESTING.md, each put into a scratch copy, and the tests that must catch them.
 bugs: $(STAMP)
 	$(ISOLATE) nice -n 10 $(PY) bench/seeded_bugs.py
 
-# The generated tables of README.md and docs/ROS.md (topics, parameters) from the code; prints any
-# quoted figure that no longer matches (test/docs_check.py; test/test_docs.py checks both).
+# From the code: the reference pages docs/reference/*.md (nodes, CLI, topics) and the generated
+# table of docs/ROS.md (parameters), rewritten; any quoted figure that no longer matches, printed
+# (test/docs_check.py; test/test_docs.py checks both); the Python API reference (pdoc, HTML) in
+# out/api (not in git; test/test_api_docs.py checks that it builds without a warning).
 docs: $(STAMP)
 	$(ISOLATE) $(PY) -m test.docs_check
+	$(PY) -m test.api_docs out/api
 
 # Mutation testing of the pure core, plant dynamics, matcher, command hold and bag writer/reader
 # (bench/mutate.py, cosmic-ray; 2026-12-18: ten runs took 10400 s in all, two to four side by side on 2 cores): score and surviving mutants.

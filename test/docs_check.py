@@ -1,11 +1,13 @@
 """The docs' deterministic figures, from the code (``make docs`` writes, ``test_docs.py`` checks).
 
-Two kinds:
+Three kinds:
 
+* **generated pages**: docs/reference/*.md (nodes, CLI, topics) are the output of
+  :mod:`test.reference_pages` as a whole; ``make docs`` rewrites them.
 * **generated blocks**: a table between ``<!-- BEGIN GENERATED name ... -->`` and
-  ``<!-- END GENERATED name -->`` is the output of a function (the topic table of README.md from
-  ``topics.markdown_table()``, the parameter table of docs/ROS.md from the nodes' declarations).
-  ``make docs`` (``python -m test.docs_check``) rewrites them; the test fails until it ran.
+  ``<!-- END GENERATED name -->`` is the output of a function (the parameter table of docs/ROS.md
+  from the nodes' declarations). ``make docs`` (``python -m test.docs_check``) rewrites them; the
+  test fails until it ran.
 * **quoted figures**: a sentence of a doc that quotes a deterministic result (an RMSE of the
   golden table, a pole, a saturation share). Each is registered in :data:`FIGURES` with the code
   that produces it; the test formats the sentence from the code and looks for it in the doc.
@@ -28,12 +30,6 @@ REPO = Path(__file__).resolve().parents[1]
 
 
 # -- generated blocks ---------------------------------------------------------------------------
-def _topics() -> str:
-    from pneumatic_msgs_py import topics
-
-    return topics.markdown_table()
-
-
 def _parameters() -> str:
     from pneumatic_control.nodes.param_table import markdown_table
 
@@ -42,7 +38,6 @@ def _parameters() -> str:
 
 #: (file, block name) -> function returning the block's text.
 BLOCKS: dict[tuple[str, str], Callable[[], str]] = {
-    ("README.md", "topics"): _topics,
     ("docs/ROS.md", "parameters"): _parameters,
 }
 
@@ -196,18 +191,34 @@ def _sat(case: str) -> str:
 
 
 FIGURES = (
+    Figure("README.md", "case 1 RMSE, both controllers",
+           _sentence("| case 1 RMSE (goal 0.5 mm) | {b} mm | {p} mm | |",
+                     b=lambda: _mm(row("1", "bsmc")["metrics"]["rmse_m"]),
+                     p=lambda: _mm(row("1", "pid")["metrics"]["rmse_m"]))),
     Figure("README.md", "average RMSE reduction, cases 1-4",
-           _sentence("reduces the average RMSE over cases 1-4 by {r} %", r=_average_reduction)),
+           _sentence("| average RMSE over cases 1-4, reduction by BSMC+ESO (goal 90 %) | {r} % | | 77.04 % |",
+                     r=_average_reduction)),
     Figure("README.md", "reduction with gains tuned on time only (docs/RESULTS.md)",
            _sentence("reached ({r} %) by gains tuned for on-time commands only", r=_tuned_on_time_reduction)),
-    Figure("README.md", "case 1 RMSE",
-           _sentence("case 1 tracks with an RMSE of {v} mm", v=lambda: _mm(row("1", "bsmc")["metrics"]["rmse_m"]))),
+    Figure("README.md", "Eq. 34 of the simulation case, both controllers",
+           _sentence('| simulation case, the paper\'s Eq. 34 "RMSE" | {b} mm | {p} mm |',
+                     b=lambda: _mm(row("sim", "bsmc")["metrics"]["paper_rmse_m"]),
+                     p=lambda: _mm(row("sim", "pid")["metrics"]["paper_rmse_m"]))),
     Figure("docs/RESULTS.md", "the comparison table", _comparison_table),
     Figure("docs/RESULTS.md", "poles of the paper's gains",
            _sentence("(Table 2: {t2} rad/s; Table 5: {t5} rad/s)", t2=lambda: _poles("paper-sim"),
                      t5=lambda: _poles("paper-experiment"))),
     *(Figure("docs/RESULTS.md", f"bandwidth-100 on case {c}", functools.partial(_bandwidth_100, c))
       for c in ("1", "2", "3", "4", "sim")),
+    Figure("docs/PAPER.md", "Eq. 34 of the simulation case, PID",
+           _sentence("| PID | 5.21 mm | {v} mm | yes: within 7 % |",
+                     v=lambda: _mm(row("sim", "pid")["metrics"]["paper_rmse_m"]))),
+    Figure("docs/PAPER.md", "Eq. 34 of the simulation case, BSMC",
+           _sentence("| BSMC+ESO | 0.152 mm | {v} mm | **no**: 30 times the paper's |",
+                     v=lambda: _mm(row("sim", "bsmc")["metrics"]["paper_rmse_m"]))),
+    Figure("docs/PAPER.md", "Eq. 34 reduction over cases 1-4",
+           _sentence("Eq. 34 figure over cases 1-4 by BSMC+ESO is {r} % in the project",
+                     r=lambda: f"{comparison()['average_over_experiment_cases']['paper_rmse_m']['reduction_of_averages_percent']:.2f}")),
     Figure("docs/PAPER.md", "poles of Tables 2 and 5",
            _sentence("Table 2 gives {t2} rad/s. Table 5 gives {t5} rad/s", t2=lambda: _poles("paper-sim"),
                      t5=lambda: _poles("paper-experiment"))),
@@ -247,6 +258,10 @@ def main() -> int:
     from pneumatic_control.nodes.env import apply_isolated_env
 
     apply_isolated_env()  # the parameter table builds nodes: localhost discovery, own domain
+    from test.reference_pages import write_pages
+
+    pages = write_pages()
+    print("generated pages: " + (", ".join(pages) + " rewritten" if pages else "up to date"))
     changed = write_blocks()
     print("generated blocks: " + (", ".join(changed) + " rewritten" if changed else "up to date"))
     stale = [f for f in FIGURES if not quoted(f)]
