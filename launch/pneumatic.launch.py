@@ -2,7 +2,8 @@
 
 Arguments: ``case`` (sim, 1-4, ident), ``controller`` (bsmc, pid), ``namespace`` (of the whole graph),
 ``lockstep`` (simulated time: the plant publishes /clock and waits for each command; the other
-nodes on use_sim_time), ``composed`` (the four nodes in one graph_node process), ``params_file``
+nodes on use_sim_time), ``composed`` (default true: the four nodes in one graph_node process;
+false: one process per node), ``params_file``
 (default: the case's file in share/pneumatic_control/config), ``rt_priority`` (SCHED_FIFO priority 1-99
 of every node process, with mlockall; 0 = the normal scheduler; needs root or CAP_SYS_NICE, else
 each node warns once and runs normally) and ``cpu_affinity`` (CPUs of every node process: 0, 0,1,
@@ -46,8 +47,9 @@ def generate_launch_description() -> LaunchDescription:
         DeclareLaunchArgument("namespace", default_value="", description="namespace of the graph"),
         DeclareLaunchArgument("lockstep", default_value="false", choices=["true", "false"],
                               description="run on simulated time (plant clock:=lockstep, /clock)"),
-        DeclareLaunchArgument("composed", default_value="false", choices=["true", "false"],
-                              description="the four nodes in one graph_node process"),
+        DeclareLaunchArgument("composed", default_value="true", choices=["true", "false"],
+                              description="the four nodes in one graph_node process (default; false: "
+                                          "one process per node)"),
         DeclareLaunchArgument("rt_priority", default_value="0",
                               description="SCHED_FIFO priority 1-99 of every node process, with mlockall "
                                           "(0 = the normal scheduler; needs root or CAP_SYS_NICE, else a "

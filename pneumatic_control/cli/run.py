@@ -164,11 +164,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     from pneumatic_sim.nodes.faults import describe
 
     p = sub.add_parser(
-        "run", help="run a case over ROS 2 (plant, ESO, controller, reference as processes)",
+        "run", help="run a case over ROS 2 (plant, ESO, controller, reference: composed or as processes)",
         formatter_class=argparse.RawDescriptionHelpFormatter,
         description=textwrap.fill(
-            "Start the node graph headless (one process per node, as `ros2 run` would, or all four "
-            "in one with --composed), run one case, stop every node with SIGINT and print the "
+            "Start the node graph headless (all four nodes in one graph_node process, or with "
+            "--separate one process per node, as `ros2 run` would), run one case, stop every node with SIGINT and print the "
             "tracking metrics of `pneumatic simulate` plus the loop timing. DDS stays on this host "
             "(ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST) on a ROS_DOMAIN_ID of its own.", 88),
         epilog="fault kinds (--fault KIND@TIME[:ARGS], TIME in s of plant time):\n" + describe())
@@ -199,9 +199,14 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "/clock and computes each sample once the previous one's command is in, the "
                         "other nodes run on use_sim_time; the result equals `pneumatic simulate` "
                         "(same case and seed)")
-    p.add_argument("--composed", action="store_true",
-                   help="the four nodes in one graph_node process with one hot loop (same nodes, "
-                        "parameters and topics; less CPU and latency)")
+    layout = p.add_mutually_exclusive_group()
+    layout.add_argument("--composed", dest="composed", action="store_true", default=True,
+                        help="the four nodes in one graph_node process, handing samples to each other "
+                             "inside it (default: a third of the CPU of four processes, and it keeps "
+                             "200 Hz beside a recorder and topic listeners; docs/ROS.md)")
+    layout.add_argument("--separate", dest="composed", action="store_false",
+                        help="one process per node, as four `ros2 run` would start them (same nodes, "
+                             "parameters and topics over DDS)")
     p.add_argument("--fault", type=_fault, action="append", default=[], metavar="KIND@TIME[:ARGS]",
                    help="inject a fault into the plant (repeatable), e.g. supply_pressure@5:3e6, "
                         "load@5:200, encoder_dropout@5:200 (kinds below)")

@@ -47,8 +47,8 @@ def test_declares_the_arguments_with_the_packages_choices():
     assert set(args) == ARGUMENTS
     assert sorted(ast.literal_eval(_kw(args["case"], "choices"))) == sorted(SCENARIO_NAMES)
     assert sorted(ast.literal_eval(_kw(args["controller"], "choices"))) == sorted(CONTROLLER_NAMES)
-    for name in ("lockstep", "composed"):
-        assert ast.literal_eval(_kw(args[name], "default_value")) == "false"
+    assert ast.literal_eval(_kw(args["lockstep"], "default_value")) == "false"
+    assert ast.literal_eval(_kw(args["composed"], "default_value")) == "true"  # (as `pneumatic run`)
     assert ast.literal_eval(_kw(args["rt_priority"], "default_value")) == "0"
     assert ast.literal_eval(_kw(args["cpu_affinity"], "default_value")) == ""
     for c in args.values():

@@ -80,3 +80,15 @@ def test_the_defaults_add_no_parameter(tmp_path):
 def test_run_graph_refuses_bad_values(tmp_path, kw, match):
     with pytest.raises(UsageError, match=match):
         _plan_with(tmp_path, **kw)
+
+
+@pytest.mark.parametrize("args, composed", [([], True), (["--composed"], True), (["--separate"], False)])
+def test_run_is_composed_by_default_and_separate_one_option_away(args, composed):
+    from pneumatic_control.cli.main import build_parser
+
+    assert build_parser().parse_args(["run", *args]).composed is composed
+
+
+def test_run_refuses_composed_and_separate_together():
+    res = run("--composed", "--separate")
+    assert res.returncode == 2 and "not allowed with argument" in res.stderr
