@@ -91,7 +91,7 @@ class HotLoop:
     """
 
     def __init__(self, node: Any | Sequence[Any], *, timeout_sec: float = 0.1,
-                 event_period: float = 0.1) -> None:
+                 event_period: float = 0.1, profiler: Any = None) -> None:
         self.nodes = list(node) if isinstance(node, (list, tuple)) else [node]
         if not self.nodes or any(n.context is not self.nodes[0].context for n in self.nodes):
             raise ValueError("HotLoop needs at least one node, all in one context")
@@ -104,6 +104,9 @@ class HotLoop:
         self.event_period_ns = int(event_period * 1e9)
         self._events_ws: tuple[int, Any] | None = None
         self.bus = bus_of(self.context)  # the composed graph's in-process hand-over (or None)
+        self.prof = profiler  # (profiling.Profiler: callbacks, takes and waits timed; or None)
+        if profiler is not None:
+            self._take = profiler.wrap("take", self._take)
         self._entities()  # /clock out of the executor's group now (before it starts, in run_node)
 
     def wake(self) -> None:
@@ -120,8 +123,14 @@ class HotLoop:
     def _signature(self) -> tuple[int, ...]:
         """Changes when a node gains or loses a subscription, timer or waitable (cheap: rclpy's
         own lists; a timer destroyed and another created in one callback changes it too)."""
-        return tuple(id(e) for n in self.nodes
-                     for attr in ("_subscriptions", "_timers", "_Node__waitables") for e in getattr(n, attr, ()))
+        # (count and newest of each list: an entity added, or one destroyed and another created,
+        # changes it; a tuple of every id cost 80 steps a wake-up in the composed graph)
+        out = []
+        for n in self.nodes:
+            for attr in ("_subscriptions", "_timers", "_Node__waitables"):
+                lst = getattr(n, attr, ())
+                out += (len(lst), id(lst[-1]) if lst else 0)
+        return tuple(out)
 
     def _entities(self) -> tuple[list, list, list]:
         subs, timers, events = [], [], []
@@ -159,8 +168,33 @@ class HotLoop:
             except InvalidHandle:  # destroyed meanwhile
                 continue
 
+    @staticmethod
+    def _take(s: Any) -> Any:
+        """The next message waiting on ``s`` (what its callback takes), or None."""
+        take = getattr(s, "hot_take", None)  # its own take: (message, source), or None
+        if take is not None:
+            return take()
+        with s.handle:
+            got = s.handle.take_message(s.msg_type, s.raw)
+        return None if got is None else got[0]
+
+    def _profile_callbacks(self, subs: list, timers: list) -> None:
+        """Time every callback (and ``on_drained``) as its node's ``callback`` work, once."""
+        pairs = [(e, n.get_name()) for n in self.nodes for e in (*n.subscriptions, *n.timers)
+                 if e in subs or e in timers]
+        if self.bus is not None:
+            pairs += [(s, s.node.get_name()) for subs_ in self.bus.subscriptions.values() for s in subs_]
+        for e, name in pairs:
+            if not hasattr(e.callback, "__wrapped__"):
+                e.callback = self.prof.wrap("callback", e.callback, node=name)
+            group = e.callback_group
+            if getattr(group, "on_drained", None) is not None and not hasattr(group.on_drained, "__wrapped__"):
+                group.on_drained = self.prof.wrap("callback", group.on_drained, node=name)
+
     def spin(self) -> None:
         """Run until the context shuts down or :meth:`stop` (SIGINT stops it via rclpy's handler)."""
+        if self.prof is not None:
+            self.prof.start()
         ws = None
         size = None
         last_events = 0
@@ -170,6 +204,8 @@ class HotLoop:
             if ents is None or self._signature() != sig or now - refreshed > self.timeout_ns:
                 sig, refreshed = self._signature(), now  # a callback may have added or destroyed some
                 ents = self._entities()
+                if self.prof is not None:
+                    self._profile_callbacks(ents[0], ents[1])
             subs, timers, events = ents
             if ws is None or (len(subs), len(timers)) != size:
                 size = (len(subs), len(timers))
@@ -185,7 +221,10 @@ class HotLoop:
                 continue
             ws.add_guard_condition(self._wake.handle)
             ws.add_guard_condition(self._sigint.handle)
+            cpu0 = time.thread_time_ns() if self.prof is not None else 0
             ws.wait(0 if self.bus is not None and self.bus.pending else self.timeout_ns)
+            if self.prof is not None:
+                self.prof.waited(time.thread_time_ns() - cpu0)
             if self._stop.is_set() or not self.context.ok():
                 break
             ready_s = ws.get_ready_entities("subscription")
@@ -195,19 +234,14 @@ class HotLoop:
                     continue
                 if s.callback_group.on_drained is not None and s.callback_group not in drained:
                     drained.append(s.callback_group)
-                take = getattr(s, "hot_take", None)  # its own take: (message, source), or None
                 while True:
                     try:
-                        if take is not None:
-                            got = take()
-                        else:
-                            with s.handle:
-                                got = s.handle.take_message(s.msg_type, s.raw)
+                        got = self._take(s)
                     except InvalidHandle:
                         break
                     if got is None:
                         break
-                    s.callback(got if take is not None else got[0])
+                    s.callback(got)
             for group in drained:
                 group.on_drained()
             # timers after the messages: a command that came with (or during a stall before) the

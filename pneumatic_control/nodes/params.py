@@ -27,6 +27,7 @@ import os
 import signal
 import sys
 import threading
+import time
 from dataclasses import dataclass, field
 from typing import Any, Callable, Mapping, Sequence
 
@@ -446,6 +447,9 @@ def run_node(factory: Callable[..., Any], prog: str, args: Sequence[str] | None 
         msg = " ".join(str(exc).split(", at ")[0].split())
         print(f"{prog}: error: {msg}", file=sys.stderr, flush=True)
         return EXIT_USAGE
+    from pneumatic_control.nodes import profiling
+
+    prof = profiling.install()  # (PNEUMATIC_PROFILE set: the 200 Hz path timed, bench_profile.py)
     try:
         built = factory()
     except (UsageError, ValueError) as exc:  # bad parameters (PlantError is a ValueError)
@@ -473,8 +477,10 @@ def run_node(factory: Callable[..., Any], prog: str, args: Sequence[str] | None 
         return EXIT_USAGE
     try:
         if not stop.requested:
-            spin_node(nodes, prog, stop)
+            spin_node(nodes, prog, stop, profiler=prof)
     finally:
+        if prof is not None:
+            profiling.write(prof, prog, executor_cpu_s=prof.executor_cpu_s)
         for n in nodes:  # (e.g. the plant: valve to its safe state, watchdog disarmed)
             stopped = getattr(n, "stopped", None)
             if callable(stopped):
@@ -528,7 +534,7 @@ def _startup_typos(nodes: Sequence[Any], prog: str, argv: Sequence[str], *, stri
     return bool(problems) and strict
 
 
-def spin_node(nodes: Any, prog: str, stop: StopSignals) -> None:
+def spin_node(nodes: Any, prog: str, stop: StopSignals, *, profiler: Any = None) -> None:
     """Spin ``nodes`` (one node or the nodes of one process) until ``stop`` is requested or their
     context shuts down: their hot entities (:class:`~pneumatic_control.nodes.hotloop.HotGroup`)
     in this thread by one ``HotLoop``, the rest (parameter services, ...) by a
@@ -552,9 +558,9 @@ def spin_node(nodes: Any, prog: str, stop: StopSignals) -> None:
         finally:
             executor.shutdown(timeout_sec=1.0)
         return
-    loop = HotLoop(nodes)  # (first: it takes /clock away from the executor before that spins)
+    loop = HotLoop(nodes, profiler=profiler)  # (first: it takes /clock away from the executor)
     done = threading.Event()
-    thread = threading.Thread(target=_spin_quietly, args=(executor, done), daemon=True,
+    thread = threading.Thread(target=_spin_quietly, args=(executor, done, profiler), daemon=True,
                               name=f"{prog}-executor")
     thread.start()
     stop.on_stop(loop.stop)
@@ -656,9 +662,10 @@ def _realtime(nodes: Sequence[Any], prog: str, values: Sequence[Mapping[str, Any
               file=sys.stderr, flush=True)
 
 
-def _spin_quietly(executor: Any, done: threading.Event) -> None:
+def _spin_quietly(executor: Any, done: threading.Event, profiler: Any = None) -> None:
     from rclpy.executors import ExternalShutdownException
 
+    start = time.thread_time_ns()
     try:
         while not done.is_set() and executor.context.ok():
             executor.spin_once(timeout_sec=0.1)
@@ -667,3 +674,6 @@ def _spin_quietly(executor: Any, done: threading.Event) -> None:
     except RuntimeError:  # the context shut down while the executor built its wait set
         if executor.context.ok():
             raise
+    finally:
+        if profiler is not None:
+            profiler.executor_cpu_s = (time.thread_time_ns() - start) / 1e9
