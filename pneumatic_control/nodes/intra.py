@@ -109,8 +109,9 @@ class LocalBus:
         of a wake-up, as :class:`~pneumatic_control.nodes.hotloop.HotLoop` gives it for DDS)."""
         q = self._queue
         drained: list[Any] = []
+        clock = time.monotonic_ns
         while True:
-            while q:
+            while q and clock() <= until_ns:
                 sub, msg = q.popleft()
                 sub.received += 1
                 self.delivered += 1
@@ -123,7 +124,7 @@ class LocalBus:
             for group in drained:
                 group.on_drained()
             drained.clear()
-            if time.monotonic_ns() > until_ns:
+            if clock() > until_ns:
                 return
 
     def outside_publishers(self, node: Any) -> list[str]:

@@ -159,3 +159,11 @@ def test_hot_publisher_without_a_bus_and_message_objects():
     pub.publish(msg)
     assert pub.pub.sent == [msg]
     assert pub.assert_liveliness() == "delegated"  # the rest of the publisher's API
+
+
+def test_drain_returns_when_the_time_is_up_even_without_a_drained_group():
+    bus = LocalBus()
+    bus.subscribe(FakeNode(), "/measurement", lambda m: bus.deliver("/measurement", m, None), None)  # a cycle
+    bus.deliver("/measurement", b"m", None)
+    bus.drain(until_ns=time.monotonic_ns() + 2_000_000)
+    assert bus.pending == 1 and bus.delivered > 1
