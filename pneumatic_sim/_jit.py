@@ -19,6 +19,7 @@ _KERNEL_MODULES = (
     "pneumatic_sim/_jit.py", "pneumatic_sim/params.py", "pneumatic_sim/dynamics.py",
     "pneumatic_control/core/trajectories.py", "pneumatic_control/core/model.py", "pneumatic_control/core/eso.py",
     "pneumatic_control/core/controllers.py", "pneumatic_control/core/simulate.py",
+    "pneumatic_control/core/adaptation.py",
 )
 
 

@@ -27,6 +27,7 @@ plant; it can differ from the simulated plant for robustness studies).
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -131,10 +132,11 @@ def r1_lower_bound(params: PlantParams, *, stroke_fraction: float = 1.0) -> floa
 class DesignModel:
     """The controller's model of the plant (nominal parameters).
 
-    :attr:`array` is the packed vector the compiled kernels read. Its supply-pressure entry is
-    the one value that may change after construction: a node's
-    :class:`~pneumatic_control.core.supply.MeasuredSupply` writes the measured supply into it
-    (``params`` keeps the design value)."""
+    :attr:`array` is the packed vector the compiled kernels read. Two of its entries may change
+    after construction (``params`` keeps the design values): the supply pressure (a node's
+    :class:`~pneumatic_control.core.supply.MeasuredSupply` writes the measured supply into it)
+    and the valve's flow gain (:meth:`set_flow_gain`, written each sample by
+    :class:`~pneumatic_control.core.adaptation.FlowGainEstimator`)."""
 
     params: PlantParams
 
@@ -150,6 +152,21 @@ class DesignModel:
     def array(self) -> np.ndarray:
         """Packed parameter vector for the compiled kernels."""
         return self._array  # type: ignore[attr-defined]
+
+    @property
+    def flow_gain(self) -> float:
+        """The flow-gain factor in use: the packed conductance over the design value (1 = the
+        design model's valve)."""
+        return float(self.array[_C] / self.params.sonic_conductance)
+
+    def set_flow_gain(self, theta: float) -> None:
+        """Scale the model's valve by ``theta`` (> 0): the sonic conductance (``gas`` law) and the
+        ``paper`` law's gain ``g``, so every mass-flow term and ``R3`` scale by ``theta``."""
+        theta = float(theta)
+        if not (math.isfinite(theta) and theta > 0.0):
+            raise ValueError(f"flow-gain factor must be finite and > 0, got {theta}")
+        self.array[_C] = self.params.sonic_conductance * theta
+        self.array[_G] = self.params.paper_flow_gain * theta
 
     @property
     def u_max(self) -> float:

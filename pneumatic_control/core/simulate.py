@@ -36,6 +36,7 @@ import numpy as np
 
 from pneumatic_sim._jit import jit, pjit
 
+from pneumatic_control.core import adaptation as _adapt
 from pneumatic_control.core import eso as eso_mod
 from pneumatic_control.core.controllers import ESO_BANDWIDTH_PRESETS, ControllerSpec, bsmc_law, pid_law
 from pneumatic_control.errors import UsageError
@@ -57,7 +58,7 @@ COLUMNS = (
     "est_position", "est_velocity", "est_acceleration", "est_disturbance", "est_force",
     "true_position", "true_velocity", "true_acceleration", "true_pressure_1", "true_pressure_2",
     "true_spool", "true_friction", "true_load", "true_jerk", "true_disturbance", "true_force",
-    "diag_0", "diag_1", "diag_2", "diag_3",
+    "diag_0", "diag_1", "diag_2", "diag_3", "flow_gain",
 )
 COL = {name: i for i, name in enumerate(COLUMNS)}
 N_COLS = len(COLUMNS)
@@ -99,7 +100,7 @@ def _true_jerk(t: float, x: np.ndarray, u: float, P: np.ndarray, work: np.ndarra
 @jit
 def closed_loop(P: np.ndarray, PM: np.ndarray, ref_kind: int, ref_p: np.ndarray, ctrl: int,
                 gains: np.ndarray, L: np.ndarray, noise: np.ndarray, n: int, dt: float,
-                substeps: int, out: np.ndarray, truth: bool = True, latency: float = 0.0) -> None:
+                substeps: int, out: np.ndarray, truth: bool, latency: float, adapt: np.ndarray) -> None:
     """Run ``n`` samples; row ``k`` of ``out`` (columns :data:`COLUMNS`) is sample ``k``.
     With ``truth=False`` the plant's true-state columns (16-25) are left unset (batch runs);
     column 15, the true position, is always set.
@@ -109,6 +110,12 @@ def closed_loop(P: np.ndarray, PM: np.ndarray, ref_kind: int, ref_p: np.ndarray,
     plant still holds ``u_{k-1}``, then ``u_k`` until ``t_{k+1}``. ``latency = dt`` is a
     command one whole sample late (every sample). The observer is fed the time average of
     what was held over the interval (the measurement's ``applied_voltage`` over ROS).
+
+    ``adapt`` is the flow-gain estimator's configuration (:func:`adaptation.config`; BSMC runs
+    only): when enabled, ``PM`` (which the run changes: pass a copy) takes the estimate after
+    each observer update, so the ESO's prediction over an interval and the controller at its end
+    use the estimate of the measurements so far, as eso_node and controller_node do. Column
+    ``flow_gain`` is the estimate in force at each sample (1 without adaptation).
     """
     x = np.zeros(dyn.N_STATES)
     work = np.zeros((6, dyn.N_STATES))
@@ -128,6 +135,8 @@ def closed_loop(P: np.ndarray, PM: np.ndarray, ref_kind: int, ref_p: np.ndarray,
     p2m = x[3] + sn * noise[0, 1]
     z[0] = ym
     u_prev = 0.0
+    astate = _adapt.initial_state(adapt)
+    adapting = ctrl == CTRL_BSMC and adapt[_adapt.C_ENABLED] != 0.0
     m1 = 0
     if latency > 0.0:
         m1 = min(substeps, max(1, int(round(substeps * latency / dt))))
@@ -179,6 +188,7 @@ def closed_loop(P: np.ndarray, PM: np.ndarray, ref_kind: int, ref_p: np.ndarray,
         row[27] = d1
         row[28] = d2
         row[29] = d3
+        row[30] = astate[_adapt.S_THETA]
         # plant over [t_k, t_k+1], then the measurement at k+1 and the observer update
         if latency <= 0.0:
             u_held = us
@@ -192,11 +202,14 @@ def closed_loop(P: np.ndarray, PM: np.ndarray, ref_kind: int, ref_p: np.ndarray,
             dyn.rk4_sample(t + latency, x, us, dt - latency, substeps - m1, P, work)
         u_prev = us
         r1m, r2m, bu = eso_mod.input_term(PM, ym, p1m, p2m, u_held)
+        ya, p1a, p2a = ym, p1m, p2m
         ym = dyn.quantize(x[0], enc)
         p1m = x[2] + sn * noise[k + 1, 0]
         p2m = x[3] + sn * noise[k + 1, 1]
         if ctrl == CTRL_BSMC:
             eso_mod.eso_update(z, ym, bu, r1m, r2m, L, dt, eso_mod.PREDICTION_SUBSTEPS)
+            if adapting:
+                _adapt.flow_gain_update(astate, adapt, PM, ya, p1a, p2a, ym, p1m, p2m, u_held, dt)
 
 
 #: Tracking-error amplitude (m) an oscillation must exceed on both sides to count
@@ -291,11 +304,11 @@ BATCH_METRICS = ("rmse_m", "mae_m", "max_error_m", "saturation_fraction", "paper
 @pjit
 def _batch(P: np.ndarray, PM: np.ndarray, ref_kind: int, ref_p: np.ndarray, ctrl: int,
            G: np.ndarray, L: np.ndarray, noise: np.ndarray, n: int, dt: float, substeps: int,
-           res: np.ndarray, latency: float) -> None:
+           res: np.ndarray, latency: float, A: np.ndarray) -> None:
     for i in nb.prange(P.shape[0]):
         out = np.empty((n, N_COLS))
         closed_loop(P[i], PM[i], ref_kind, ref_p, ctrl, G[i], L[i], noise, n, dt, substeps, out,
-                    False, latency)
+                    False, latency, A[i])
         _metrics_row(out, n, P[i], dt, res[i])
 
 
@@ -364,11 +377,21 @@ def _chosen_model(choice: ModelChoice, scenario: Scenario, plant: PlantParams) -
     raise UsageError(f"design model must be {NOMINAL!r}, {MATCHED!r} or a DesignModel, got {got}")
 
 
+def _adapt_config(model: DesignModel, adaptation: bool | Mapping[str, float]) -> np.ndarray:
+    if isinstance(adaptation, Mapping):
+        try:
+            return _adapt.config(model, enabled=True, **adaptation)
+        except (TypeError, ValueError) as e:
+            raise UsageError(f"adaptation settings: {e}") from None
+    return _adapt.config(model, enabled=bool(adaptation))
+
+
 def simulate(scenario: Scenario, controller: str = "bsmc", *, preset: str | None = None,
              gains: Mapping[str, float] | None = None, eso_bandwidth: float | None = None,
              seed: int = 0, duration: float | None = None, model: ModelChoice = NOMINAL,
              substeps: int = DEFAULT_SUBSTEPS, plant: PlantParams | None = None,
-             latency: float = 0.0, measured_supply: bool = True) -> SimResult:
+             latency: float = 0.0, measured_supply: bool = True,
+             adaptation: bool | Mapping[str, float] = False) -> SimResult:
     """Run one scenario in closed loop.
 
     Args:
@@ -393,6 +416,10 @@ def simulate(scenario: Scenario, controller: str = "bsmc", *, preset: str | None
             supply sensor in the measurement, as ``eso_node`` and ``controller_node`` use it with
             ``measured_supply:=true``; every other parameter of the model stays as ``model``
             says); False: the model's own. ``SimResult.model`` is the model used.
+        adaptation: the BSMC's design model takes the online flow-gain estimate
+            (:mod:`pneumatic_control.core.adaptation`) each sample; column ``flow_gain`` is the
+            estimate (``SimResult.model`` stays the model the run started from). A mapping is
+            adaptation on with these settings (keywords of :func:`adaptation.config`).
     """
     if duration is not None:
         scenario = scenario.with_duration(duration)
@@ -406,9 +433,10 @@ def simulate(scenario: Scenario, controller: str = "bsmc", *, preset: str | None
     n = scenario.n_samples
     out = np.empty((n, N_COLS))
     L = eso_mod.discrete_gains(eso_bandwidth, scenario.dt)
-    closed_loop(plant_p.to_array(), model.array, scenario.reference.kind_id, scenario.reference.array,
+    closed_loop(plant_p.to_array(), model.array.copy(), scenario.reference.kind_id, scenario.reference.array,
                 CTRL_BSMC if controller == "bsmc" else CTRL_PID, spec.array(), L,
-                noise_stream(seed, n + 1), n, scenario.dt, int(substeps), out, True, float(latency))
+                noise_stream(seed, n + 1), n, scenario.dt, int(substeps), out, True, float(latency),
+                _adapt_config(model, adaptation))
     res = SimResult(scenario.name, controller, preset, spec.gains, float(eso_bandwidth), int(seed), out,
                     plant_p, model)
     res.metrics = tracking_metrics(out[:, COL["t"]], out[:, COL["position"]], out[:, COL["ref_position"]],
@@ -416,6 +444,8 @@ def simulate(scenario: Scenario, controller: str = "bsmc", *, preset: str | None
     res.metrics["oscillation_hz"] = oscillation_rate(out, n // 2, n, scenario.dt, OSCILLATION_AMPLITUDE,
                                                      OSCILLATION_WINDOW)
     res.metrics["end_stop_margin_m"] = end_stop_margin(out, n, plant_p.half_stroke)
+    if adaptation and controller == "bsmc":
+        res.metrics["flow_gain_final"] = float(out[-1, COL["flow_gain"]])
     return res
 
 
@@ -424,7 +454,8 @@ def simulate_batch(scenario: Scenario, controller: str, *, plants: Sequence[Plan
                    eso_bandwidths: Sequence[float] | None = None,
                    models: Sequence[DesignModel] | Literal["nominal", "matched"] = NOMINAL,
                    preset: str | None = None, seed: int = 0, substeps: int = DEFAULT_SUBSTEPS,
-                   latency: float = 0.0, measured_supply: bool = True) -> dict[str, np.ndarray]:
+                   latency: float = 0.0, measured_supply: bool = True,
+                   adaptation: bool | Mapping[str, float] = False) -> dict[str, np.ndarray]:
     """Run many parameter sets of one scenario in parallel (numba threads), metrics only.
 
     Each of ``plants``, ``gains`` (overrides on ``preset``) and ``eso_bandwidths`` is either None
@@ -433,7 +464,8 @@ def simulate_batch(scenario: Scenario, controller: str, *, plants: Sequence[Plan
     whatever the row's plant, so changed ``plants`` are mismatch runs), :data:`MATCHED` (each
     row's own plant) or a sequence of ``N`` :class:`DesignModel`. All rows share the noise of
     ``seed`` and the command ``latency`` (s, see :func:`simulate`). ``measured_supply`` (default)
-    gives each row's design model the supply pressure of the row's plant (see :func:`simulate`).
+    gives each row's design model the supply pressure of the row's plant (see :func:`simulate`);
+    ``adaptation`` gives every BSMC row the online flow-gain estimate (see :func:`simulate`).
 
     Returns:
         ``{metric name: array (N,)}`` for :data:`BATCH_METRICS`.
@@ -453,13 +485,14 @@ def simulate_batch(scenario: Scenario, controller: str, *, plants: Sequence[Plan
     for bw in bws:
         _check_common(scenario, bw, substeps, latency)
     P = np.stack([p.to_array() for p in plants])
-    PM = np.stack([design_model(m, scenario, p, measured_supply=measured_supply).array
-                   for m, p in zip(explicit, plants)])
+    dms = [design_model(m, scenario, p, measured_supply=measured_supply) for m, p in zip(explicit, plants)]
+    PM = np.stack([m.array for m in dms])
+    A = np.stack([_adapt_config(m, adaptation) for m in dms])
     G = np.stack([ControllerSpec.resolve(controller, preset, g).array() for g in gsets])
     L = np.stack([eso_mod.discrete_gains(bw, scenario.dt) for bw in bws])
     n = scenario.n_samples
     res = np.empty((count, len(BATCH_METRICS)))
     _batch(P, PM, scenario.reference.kind_id, scenario.reference.array,
            CTRL_BSMC if controller == "bsmc" else CTRL_PID, G, L, noise_stream(seed, n + 1), n,
-           scenario.dt, int(substeps), res, float(latency))
+           scenario.dt, int(substeps), res, float(latency), A)
     return {name: res[:, i].copy() for i, name in enumerate(BATCH_METRICS)}

@@ -1,0 +1,399 @@
+"""Online estimation of the valve's flow gain (pure, no rclpy).
+
+The valve's flow gain is what a bench knows least, and it is the input gain ``R3`` of Eq. (10):
+a sonic conductance x0.7 makes the BSMC's input gain 1/0.7 too large, a command-proportional
+disturbance the ESO follows late (docs/ROBUSTNESS.md). :class:`FlowGainEstimator` estimates the
+factor ``theta`` on the design model's valve conductance (``gas`` law: the sonic conductance;
+``paper`` law: the gain ``g``), so every mass-flow term of the model, and so ``R3``, scales by
+``theta``, and writes it into the design model each sample (:meth:`DesignModel.set_flow_gain`).
+
+The regression (one scalar ``theta``), over the sample interval ``[t_a, t_b]``
+(the previous and the new measurement). The chamber law of both the plant
+(``pneumatic_sim.dynamics``) and the design model (``core.model``), ``gas`` law, is::
+
+    dp1/dt = n/V1 (R T qm1 - p1 A1 v)   <=>   V1/(n p1) dp1/dt + A1 dy/dt = R T qm1 / p1
+    dp2/dt = n/V2 (R T qm2 + p2 A2 v)   <=>   V2/(n p2) dp2/dt - A2 dy/dt = R T qm2 / p2
+
+(``paper`` law: ``beta = kappa p`` or the constant ``beta_e`` for ``n p``, the volume flow
+``g R11 xv`` for ``R T qm / p``). Integrated over the interval with the volume at its mean
+position, the left side is measured without any derivative::
+
+    z1 = V1_mean / n * ln(p1_b / p1_a) + A1 (y_b - y_a)      (beta_e: V1 (p1_b - p1_a) / beta_e)
+    z2 = V2_mean / n * ln(p2_b / p2_a) - A2 (y_b - y_a)
+
+and the right side is ``theta * phi_i``: the model's volume flow per unit conductance factor
+(ISO 6358 at the interval's mean pressures, the measured supply, the model's conductance)
+times the spool's mean opening over the interval. The two chamber rows are combined into one,
+weighted by each chamber's stiffness ``b_i A_i / V_i`` (:data:`ROWS`): the combination that is
+the input term ``R3 u`` of Eq. (10). The spool's opening comes from the held
+voltage through the model's spool (second order, ``valve_natural_frequency``,
+``valve_damping``; the plant's 80 Hz spool lags the command by about 3 ms of the 5 ms sample),
+integrated by RK4 with :data:`SPOOL_SUBSTEPS` sub-steps. Rows are scaled by the full-open flow
+so both are dimensionless. Position enters as the measured difference (the exact mean velocity
+over the interval, to the encoder's resolution), not the observer's velocity, which lags by its
+bandwidth.
+
+Estimator: scalar recursive least squares with exponential forgetting (:data:`FORGETTING`),
+covariance bounded (:data:`COVARIANCE_MAX`, no wind-up while the data are poor), each step's
+change bounded (:data:`RATE_MAX` per second) and the estimate projected onto
+:data:`THETA_BOUNDS`. A sample updates nothing (the estimate and covariance frozen) when the data
+say nothing about the valve's flow (:data:`REASONS`): the held voltage exactly 0 V (a watchdog
+trip, an e-stop, a valve hold), the spool near its closed centre (the leakage, not in the model,
+dominates) or crossing it within the interval, the command saturated, the piston within
+:data:`END_STOP_MARGIN` of an end stop (the impact is not in the model), pressures implausible
+(non-finite, below half the exhaust or above 1.2x the supply). A chamber row whose model flow is
+under :data:`ROW_MIN` of the full-open flow (a chamber at its supply or exhaust pressure) is
+left out.
+
+The same rule runs offline (:func:`flow_gain_update` inside the compiled loop) and in the nodes
+(:class:`FlowGainEstimator`, the same kernel), so eso_node and controller_node, fed the same
+measurements, hold the same estimate.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from pneumatic_sim._jit import jit
+from pneumatic_sim.dynamics import chamber_volumes, iso6358_flow, sqrt_reg, valve_opening
+from pneumatic_sim.params import IDX
+
+from pneumatic_control.core.model import DesignModel
+
+_MODEL = IDX["model"]
+_MODULUS = IDX["modulus"]
+_A1 = IDX["_area_1"]
+_A2 = IDX["_area_2"]
+_HALF = IDX["_half_stroke"]
+_KAPPA = IDX["kappa"]
+_BETA = IDX["beta_e"]
+_PS = IDX["supply_pressure"]
+_PR = IDX["exhaust_pressure"]
+_UMAX = IDX["u_max"]
+_R = IDX["gas_constant"]
+_T = IDX["temperature"]
+_FLOW_K = IDX["_flow_coefficient"]
+_WN_HZ = IDX["valve_natural_frequency"]
+_ZETA = IDX["valve_damping"]
+
+#: Projection bounds of the flow-gain factor (a valve 0.3x .. 3x the design model's).
+THETA_BOUNDS = (0.3, 3.0)
+#: Forgetting factor per sample (memory about 1 / (1 - lambda) = 500 samples, 2.5 s at 200 Hz).
+#: Measured, case 1 (docs/ROBUSTNESS.md): 0.995 costs the nominal plant 1.02x RMSE (the estimate
+#: follows the noise), 0.998 0.99-1.01x in cases 1-4.
+FORGETTING = 0.998
+#: Initial covariance of theta. The rows are dimensionless (the full-open flow is 1), of order
+#: 0.05 .. 0.5 while the valve moves: with 100 a second of data settles the estimate; with 1 the
+#: estimate took 1.5-1.9 s to come within 10 % and the first 2 s of case 1 cost 1.6 mm RMSE.
+COVARIANCE_INIT = 100.0
+#: Largest covariance (bounds the growth under forgetting while frozen or poorly excited).
+COVARIANCE_MAX = 100.0
+#: Largest change of the estimate, 1/s (0.015 per sample at 200 Hz).
+RATE_MAX = 3.0
+#: Mean spool opening (fraction of full) below which the valve counts as closed.
+OPENING_MIN = 0.05
+#: Distance from an end stop (m) within which nothing is learnt.
+END_STOP_MARGIN = 0.005
+#: A chamber row whose model flow is below this fraction of the full-open flow is left out.
+ROW_MIN = 0.02
+#: Regression rows: ``chambers`` (one row per chamber) or ``force`` (the default: one row, the
+#: chambers' rows weighted by their stiffness ``b_i A_i / V_i`` and normalised by the sum of the
+#: weights: the combination that is ``R3 u`` of Eq. 10, so theta fits the input gain the
+#: controller divides by). On a plant whose valve law has the model's form both give the true
+#: factor; on the ``paper`` valve law (a different pressure dependence) the per-chamber rows
+#: disagree and their compromise is a poor ``R3``: case 1 2.03 mm (``chambers``) against 1.10 mm
+#: (``force``) and 1.29 mm without adaptation.
+ROW_MODES = ("chambers", "force")
+ROWS = "force"
+#: RK4 sub-steps of the spool model per sample.
+SPOOL_SUBSTEPS = 4
+
+#: Reason codes of the last sample (state entry ``S_REASON``); 0 = the estimate was updated.
+REASONS = ("updated", "off", "zero_voltage", "valve_closed", "saturated", "end_stop",
+           "implausible_pressure", "no_flow")
+R_UPDATED, R_OFF, R_ZERO, R_CLOSED, R_SAT, R_STOP, R_PRESSURE, R_NOFLOW = range(len(REASONS))
+
+# configuration vector (cfg) and state vector (state) layouts
+C_ENABLED, C_LAMBDA, C_PMAX, C_LO, C_HI, C_RATE, C_OPEN, C_MARGIN, C_ROW, C_BASE_C, C_BASE_G, C_FORCE, C_P0 = range(13)
+N_CFG = 13
+S_THETA, S_COV, S_XV, S_DXV, S_REASON, S_UPDATES, S_FROZEN = range(7)
+N_STATE = 7
+_C = IDX["sonic_conductance"]
+_G = IDX["paper_flow_gain"]
+
+
+def config(model: DesignModel, *, enabled: bool = True, forgetting: float = FORGETTING,
+           covariance_max: float = COVARIANCE_MAX, bounds: tuple[float, float] = THETA_BOUNDS,
+           rate_max: float = RATE_MAX, opening_min: float = OPENING_MIN,
+           end_stop_margin: float = END_STOP_MARGIN, row_min: float = ROW_MIN,
+           rows: str = ROWS, covariance_init: float = COVARIANCE_INIT) -> np.ndarray:
+    """The configuration vector of :func:`flow_gain_update` for ``model`` (validated)."""
+    lo, hi = (float(b) for b in bounds)
+    checks = ((0.0 < forgetting <= 1.0, f"forgetting must be in (0, 1], got {forgetting}"),
+              (covariance_max > 0.0, f"covariance_max must be > 0, got {covariance_max}"),
+              (0.0 < lo <= 1.0 <= hi, f"bounds must satisfy 0 < lo <= 1 <= hi, got {bounds}"),
+              (rate_max > 0.0, f"rate_max must be > 0 1/s, got {rate_max}"),
+              (0.0 <= opening_min < 1.0, f"opening_min must be in [0, 1), got {opening_min}"),
+              (end_stop_margin >= 0.0, f"end_stop_margin must be >= 0 m, got {end_stop_margin}"),
+              (row_min >= 0.0, f"row_min must be >= 0, got {row_min}"),
+              (0.0 < covariance_init <= covariance_max,
+               f"covariance_init must be in (0, covariance_max], got {covariance_init}"))
+    for ok, msg in checks:
+        if not ok or not all(math.isfinite(v) for v in (forgetting, covariance_max, lo, hi, rate_max,
+                                                         opening_min, end_stop_margin, row_min,
+                                                         covariance_init)):
+            raise ValueError(msg if not ok else "adaptation settings must be finite")
+    if rows not in ROW_MODES:
+        raise ValueError(f"rows must be one of {list(ROW_MODES)}, got {rows!r}")
+    p = model.params
+    return np.array([1.0 if enabled else 0.0, forgetting, covariance_max, lo, hi, rate_max,
+                     opening_min, end_stop_margin, row_min, p.sonic_conductance, p.paper_flow_gain,
+                     float(ROW_MODES.index(rows)), covariance_init])
+
+
+@jit
+def initial_state(cfg: np.ndarray) -> np.ndarray:
+    """Estimator state at reset: theta 1 (the design model), the configured initial covariance,
+    spool at rest in its centre."""
+    s = np.zeros(N_STATE)
+    s[S_THETA] = 1.0
+    s[S_COV] = cfg[C_P0]
+    s[S_REASON] = float(R_OFF)
+    return s
+
+
+@jit
+def _spool_f(xv: float, dxv: float, us: float, wn: float, zeta: float) -> tuple:
+    return dxv, wn * wn * (us - xv) - 2.0 * zeta * wn * dxv
+
+
+@jit
+def spool_interval(state: np.ndarray, u: float, dt: float, P: np.ndarray) -> tuple:
+    """Advance the spool model (``state[S_XV], state[S_DXV]``) over ``dt`` holding ``u`` (V);
+    returns (mean opening over the interval, its smallest and largest sub-step value, mean spool
+    position V) by the trapezoid rule over the sub-steps."""
+    umax = P[_UMAX]
+    us = min(max(u, -umax), umax)
+    wn = 2.0 * math.pi * P[_WN_HZ]
+    zeta = P[_ZETA]
+    h = dt / SPOOL_SUBSTEPS
+    a = state[S_XV]
+    b = state[S_DXV]
+    o = valve_opening(a, P)
+    lo = o
+    hi = o
+    acc = 0.5 * o
+    accx = 0.5 * a
+    for i in range(SPOOL_SUBSTEPS):
+        k1a, k1b = _spool_f(a, b, us, wn, zeta)
+        k2a, k2b = _spool_f(a + 0.5 * h * k1a, b + 0.5 * h * k1b, us, wn, zeta)
+        k3a, k3b = _spool_f(a + 0.5 * h * k2a, b + 0.5 * h * k2b, us, wn, zeta)
+        k4a, k4b = _spool_f(a + h * k3a, b + h * k3b, us, wn, zeta)
+        a += h / 6.0 * (k1a + 2.0 * k2a + 2.0 * k3a + k4a)
+        b += h / 6.0 * (k1b + 2.0 * k2b + 2.0 * k3b + k4b)
+        if a > umax:  # spool travel limits, as the plant's
+            a = umax
+            b = min(b, 0.0)
+        elif a < -umax:
+            a = -umax
+            b = max(b, 0.0)
+        o = valve_opening(a, P)
+        lo = min(lo, o)
+        hi = max(hi, o)
+        w = 0.5 if i == SPOOL_SUBSTEPS - 1 else 1.0
+        acc += w * o
+        accx += w * a
+    state[S_XV] = a
+    state[S_DXV] = b
+    return acc / SPOOL_SUBSTEPS, lo, hi, accx / SPOOL_SUBSTEPS
+
+
+@jit
+def unit_flows(P: np.ndarray, p1: float, p2: float, opening: float, xv: float,
+               base_c: float, base_g: float) -> tuple:
+    """The design model's volume flows (m^3/s) into chambers 1 and 2 at the base conductance
+    (theta = 1), pressures ``p1, p2`` (Pa) and mean opening ``opening`` (fraction, signed; the
+    ``paper`` law uses the mean spool position ``xv``, V), with the model's (measured) supply.
+    Also returns the full-open reference flow that scales the rows."""
+    ps = P[_PS]
+    pr = P[_PR]
+    if P[_MODEL] == 0.0:
+        rt = P[_R] * P[_T]
+        if opening >= 0.0:
+            q1 = iso6358_flow(ps, p1, base_c, P) * rt / p1
+            q2 = -iso6358_flow(p2, pr, base_c, P) * rt / p2
+        else:
+            q1 = -iso6358_flow(p1, pr, base_c, P) * rt / p1
+            q2 = iso6358_flow(ps, p2, base_c, P) * rt / p2
+        ref = base_c * P[_FLOW_K] * rt
+        a = abs(opening)
+        return q1 * a, q2 * a, ref
+    delta = 1.0e-3 * ps
+    if xv >= 0.0:
+        q1 = base_g * sqrt_reg(ps - p1, delta)
+        q2 = -base_g * sqrt_reg(p2 - pr, delta)
+    else:
+        q1 = -base_g * sqrt_reg(p1 - pr, delta)
+        q2 = base_g * sqrt_reg(ps - p2, delta)
+    ref = base_g * math.sqrt(ps) * P[_UMAX]
+    a = abs(xv)
+    return q1 * a, q2 * a, ref
+
+
+@jit
+def flow_gain_update(state: np.ndarray, cfg: np.ndarray, P: np.ndarray,
+                     ya: float, p1a: float, p2a: float, yb: float, p1b: float, p2b: float,
+                     u: float, dt: float) -> float:
+    """One sample of the estimator in place: the interval from measurement ``a`` to measurement
+    ``b`` with the voltage ``u`` (V) held over it (``b``'s ``applied_voltage``). ``P`` is the
+    design model's packed vector (its supply is used; its flow gain is not read). Writes the
+    estimate into ``P`` (conductance and ``paper`` gain times theta) and returns it."""
+    theta = state[S_THETA]
+    mean_o, lo_o, hi_o, mean_xv = spool_interval(state, u, dt, P)
+    if cfg[C_ENABLED] == 0.0:
+        state[S_REASON] = R_OFF
+        return theta
+    reason = R_UPDATED
+    ps = P[_PS]
+    pr = P[_PR]
+    umax = P[_UMAX]
+    h = P[_HALF]
+    ok_p = True
+    for p in (p1a, p2a, p1b, p2b):
+        if not (math.isfinite(p) and 0.5 * pr <= p <= 1.2 * ps):
+            ok_p = False
+    if u == 0.0:
+        reason = R_ZERO
+    elif not ok_p or not (math.isfinite(ya) and math.isfinite(yb)):
+        reason = R_PRESSURE
+    elif abs(u) >= umax * (1.0 - 1.0e-9):
+        reason = R_SAT
+    elif abs(ya) > h - cfg[C_MARGIN] or abs(yb) > h - cfg[C_MARGIN]:
+        reason = R_STOP
+    elif abs(mean_o) < cfg[C_OPEN] or lo_o * hi_o < 0.0 or lo_o == 0.0 or hi_o == 0.0:
+        reason = R_CLOSED
+    if reason != R_UPDATED:
+        state[S_REASON] = reason
+        state[S_FROZEN] += 1.0
+        return theta
+    p1 = 0.5 * (p1a + p1b)
+    p2 = 0.5 * (p2a + p2b)
+    ym = 0.5 * (ya + yb)
+    v1, v2 = chamber_volumes(ym, P)
+    dy = yb - ya
+    if P[_MODEL] == 0.0 or P[_MODULUS] == 0.0:
+        n = P[_KAPPA]
+        z1 = v1 / n * math.log(p1b / p1a) + P[_A1] * dy
+        z2 = v2 / n * math.log(p2b / p2a) - P[_A2] * dy
+    else:
+        z1 = v1 / P[_BETA] * (p1b - p1a) + P[_A1] * dy
+        z2 = v2 / P[_BETA] * (p2b - p2a) - P[_A2] * dy
+    q1, q2, ref = unit_flows(P, p1, p2, mean_o, mean_xv, cfg[C_BASE_C], cfg[C_BASE_G])
+    scale = 1.0 / (ref * dt)
+    f1 = q1 * dt * scale
+    f2 = q2 * dt * scale
+    z1 *= scale
+    z2 *= scale
+    if abs(f1) < cfg[C_ROW] and abs(f2) < cfg[C_ROW]:
+        state[S_REASON] = R_NOFLOW
+        state[S_FROZEN] += 1.0
+        return theta
+    if cfg[C_FORCE] != 0.0:  # one row: the stiffness-weighted sum, R3 u of Eq. (10) (per m)
+        if P[_MODEL] == 0.0 or P[_MODULUS] == 0.0:
+            w1 = P[_KAPPA] * p1 * P[_A1] / v1
+            w2 = P[_KAPPA] * p2 * P[_A2] / v2
+        else:
+            w1 = P[_BETA] * P[_A1] / v1
+            w2 = P[_BETA] * P[_A2] / v2
+        wn = 1.0 / (w1 + w2)
+        f1 = (w1 * f1 - w2 * f2) * wn
+        z1 = (w1 * z1 - w2 * z2) * wn
+        f2 = 0.0
+        z2 = 0.0
+    cov = min(state[S_COV] / cfg[C_LAMBDA], cfg[C_PMAX])
+    t = theta
+    for k in range(2):
+        f = f1 if k == 0 else f2
+        z = z1 if k == 0 else z2
+        if abs(f) < cfg[C_ROW]:
+            continue
+        gain = cov * f / (1.0 + f * cov * f)
+        t += gain * (z - f * t)
+        cov -= gain * f * cov
+    step = cfg[C_RATE] * dt
+    t = min(max(t, theta - step), theta + step)
+    t = min(max(t, cfg[C_LO]), cfg[C_HI])
+    state[S_THETA] = t
+    state[S_COV] = cov
+    state[S_REASON] = R_UPDATED
+    state[S_UPDATES] += 1.0
+    P[_C] = cfg[C_BASE_C] * t
+    P[_G] = cfg[C_BASE_G] * t
+    return t
+
+
+class FlowGainEstimator:
+    """The flow-gain estimate of one design model, updated from consecutive measurements.
+
+    Args:
+        model: the design model whose flow gain is estimated and written (in place, each sample).
+        enabled: False: :meth:`update` only tracks the spool model; the model keeps its gain.
+        **settings: see :func:`config`.
+    """
+
+    def __init__(self, model: DesignModel, *, enabled: bool = True, **settings: float) -> None:
+        self.model = model
+        self.cfg = config(model, enabled=enabled, **settings)
+        self.state = initial_state(self.cfg)
+        self._last: tuple[float, float, float] | None = None
+        self.reset()
+
+    @property
+    def enabled(self) -> bool:
+        return bool(self.cfg[C_ENABLED])
+
+    @property
+    def value(self) -> float:
+        """The flow-gain factor in use (1 = the design model's valve)."""
+        return float(self.state[S_THETA])
+
+    @property
+    def reason(self) -> str:
+        """What the last sample did (:data:`REASONS`)."""
+        return REASONS[int(self.state[S_REASON])]
+
+    @property
+    def updates(self) -> int:
+        return int(self.state[S_UPDATES])
+
+    @property
+    def frozen(self) -> int:
+        return int(self.state[S_FROZEN])
+
+    def reset(self) -> None:
+        """Back to the design model's valve (theta 1), covariance and spool model reset; the next
+        measurement only starts a new interval."""
+        self.state[:] = initial_state(self.cfg)
+        self._last = None
+        self.model.set_flow_gain(1.0)
+
+    def restart(self) -> None:
+        """Keep the estimate, forget the last measurement (after a gap or an observer reset: the
+        next interval starts at the next measurement); the spool model restarts at rest."""
+        self._last = None
+        self.state[S_XV] = 0.0
+        self.state[S_DXV] = 0.0
+
+    def update(self, position: float, pressure_1: float, pressure_2: float, applied_voltage: float,
+               dt: float) -> float:
+        """One measurement: ``applied_voltage`` is the voltage held over the ``dt`` that ended at
+        it. Returns the estimate in use from now on."""
+        if self._last is None:
+            self._last = (float(position), float(pressure_1), float(pressure_2))
+            return self.value
+        ya, p1a, p2a = self._last
+        flow_gain_update(self.state, self.cfg, self.model.array, ya, p1a, p2a, float(position),
+                         float(pressure_1), float(pressure_2), float(applied_voltage), float(dt))
+        self._last = (float(position), float(pressure_1), float(pressure_2))
+        return self.value
