@@ -98,8 +98,9 @@ def _model_text(args: argparse.Namespace, res: Any) -> str:
         text = f"{args.model_file} (every case)"
     else:
         text = {"nominal": "nominal (each case's plant)", "matched": "matched (each true plant)"}[res.model]
-    return text + (", supply pressure measured (each true plant's)" if res.measured_supply
-                   else ", supply pressure the model's (not measured)")
+    return (text + (", supply pressure measured (each true plant's)" if res.measured_supply
+                    else ", supply pressure the model's (not measured)")
+            + (", flow gain estimated online (BSMC)" if res.adaptation else ""))
 
 
 def _header(args: argparse.Namespace, res: Any) -> list[str]:
@@ -109,7 +110,8 @@ def _header(args: argparse.Namespace, res: Any) -> list[str]:
     return [
         f"pneumatic robustness --cases {','.join(res.cases)} --controllers {','.join(res.controllers)} "
         f"--monte-carlo {args.monte_carlo} --seed {args.seed}"
-        f"{'' if res.measured_supply else ' --no-measured-supply'}   ({machine()})",
+        f"{'' if res.measured_supply else ' --no-measured-supply'}"
+        f"{' --adaptation' if res.adaptation else ''}   ({machine()})",
         f"design model: {_model_text(args, res)}; "
         f"gains: {presets}; command latency {1e3 * res.latency:g} ms; seed {res.seed} "
         f"(noise and draws); {res.wall_time_s:.1f} s wall, load average {res.load_average:.2f} (1 min) "
@@ -140,7 +142,7 @@ def study_json(res: Any) -> dict[str, Any]:
                    for ctl, m in per.items()} for case, per in res.runs.items()}
     return {"cases": list(res.cases), "controllers": list(res.controllers), "presets": res.presets,
             "design_model": res.model, "model_file": res.model_file,
-            "measured_supply": res.measured_supply, "seed": res.seed, "latency_s": res.latency,
+            "measured_supply": res.measured_supply, "adaptation": res.adaptation, "seed": res.seed, "latency_s": res.latency,
             "duration_s": res.duration, "envelope": res.envelope.to_dict(),
             "thresholds": {"oscillation_amplitude_m": rb.OSCILLATION_AMPLITUDE,
                            "oscillation_flag_hz": rb.OSCILLATION_FLAG_HZ,
@@ -177,7 +179,8 @@ def cmd_robustness(args: argparse.Namespace) -> int:
     log = None if args.quiet else (lambda s: print(f"robustness: {s}", file=sys.stderr, flush=True))
     res = rb.run_study(cases, controllers, envelope, n_monte_carlo=args.monte_carlo, seed=args.seed,
                        presets=presets, model=_design_model(args), latency=args.latency,
-                       duration=args.duration, measured_supply=args.measured_supply, progress=log)
+                       duration=args.duration, measured_supply=args.measured_supply,
+                       adaptation=args.adaptation, progress=log)
     res.model_file = str(args.model_file) if args.model_file else None
     if args.plot:
         from pneumatic_control.cli.plotting import plot_robustness
@@ -211,7 +214,8 @@ def _latency(text: str) -> float:
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    from pneumatic_control.cli.sim import _positive_float, add_measured_supply_argument, add_model_file_argument
+    from pneumatic_control.cli.sim import (_positive_float, add_adaptation_argument, add_measured_supply_argument,
+                                           add_model_file_argument)
     from pneumatic_control.core.simulate import MATCHED, NOMINAL
 
     p = sub.add_parser(
@@ -234,6 +238,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="design model: nominal (the case's plant, default) or matched (each true plant)")
     add_model_file_argument(p)
     add_measured_supply_argument(p)
+    add_adaptation_argument(p)
     p.add_argument("--latency", type=_latency, default=0.0, metavar="S",
                    help="command latency, 0 .. 0.005 s (default 0; 0.005 = every command one sample late)")
     p.add_argument("--duration", type=_positive_float, default=None, metavar="S",

@@ -109,7 +109,8 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     res = simulate(sc, args.controller, preset=args.preset, gains=parse_gains(args.gain),
                    eso_bandwidth=args.eso_bandwidth, seed=args.seed, latency=args.latency,
-                   plant=plant, model=model, measured_supply=args.measured_supply)
+                   plant=plant, model=model, measured_supply=args.measured_supply,
+                   adaptation=args.adaptation)
     wall = time.perf_counter() - t0
     if args.record is not None:
         from pneumatic_control.bag.simulated import write_simulated_bag
@@ -187,6 +188,13 @@ def add_measured_supply_argument(p: argparse.ArgumentParser) -> None:
                    help="the design model's supply pressure is the measured one (the simulated "
                         "plant's), as eso_node and controller_node take it from the measurement "
                         "(default); --no-measured-supply: the design model's own (no supply sensor)")
+
+
+def add_adaptation_argument(p: argparse.ArgumentParser) -> None:
+    """``--adaptation`` / ``--no-adaptation`` (the online flow-gain estimate, BSMC only)."""
+    p.add_argument("--adaptation", action=argparse.BooleanOptionalAction, default=False,
+                   help="the BSMC's design model takes the online estimate of the valve's flow "
+                        "gain each sample (core/adaptation.py); default --no-adaptation")
 
 
 def add_model_file_argument(p: argparse.ArgumentParser) -> None:
@@ -417,6 +425,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "design model stays the case's unless --model-file is given (but for the "
                         "supply pressure, which is measured: --no-measured-supply)")
     add_measured_supply_argument(p)
+    add_adaptation_argument(p)
     p.add_argument("--record", type=Path, default=None, metavar="OUT_DIR",
                    help="also write the run as a rosbag2 (MCAP) bag directory: the topics and run "
                         "description of `pneumatic run --record` (docs/BAGS.md)")

@@ -257,6 +257,7 @@ class StudyResult:
     load_average: float = math.nan  #: the machine's 1-minute load average when the study started
     model_file: str | None = None  #: the model file of ``model`` (set by the CLI), if any
     measured_supply: bool = True  #: the design model's supply is each true plant's (a supply sensor)
+    adaptation: bool = False  #: the BSMC's design model takes the online flow-gain estimate
 
     @property
     def n_rows(self) -> int:
@@ -286,7 +287,7 @@ def run_study(cases: Sequence[str], controllers: Sequence[str], envelope: Envelo
               n_monte_carlo: int = 0, seed: int = 0, presets: Mapping[str, str] | None = None,
               model: ModelChoice | ModelRule = NOMINAL, latency: float = 0.0,
               duration: float | None = None, measured_supply: bool = True,
-              progress: Callable[[str], None] | None = None) -> StudyResult:
+              adaptation: bool = False, progress: Callable[[str], None] | None = None) -> StudyResult:
     """Run the study: per case and controller one batch of the nominal, one-at-a-time and Monte
     Carlo plants (the same draws for every case), noise seed ``seed``.
 
@@ -298,13 +299,15 @@ def run_study(cases: Sequence[str], controllers: Sequence[str], envelope: Envelo
         duration: run length override, s.
         measured_supply: the design model's supply pressure is each true plant's, as the nodes take
             it from the measurement (default; ``simulate_batch``); False: the model's own.
+        adaptation: the BSMC rows take the online flow-gain estimate (``simulate_batch``).
     """
     if n_monte_carlo < 0:
         raise UsageError(f"Monte Carlo size must be >= 0, got {n_monte_carlo}")
     draws = draw_factors(envelope, n_monte_carlo, seed) if n_monte_carlo and envelope.monte_carlo else {}
     label = model if isinstance(model, str) else ("rule" if callable(model) else "model file")
     res = StudyResult(tuple(cases), tuple(controllers), envelope, draws, dict(presets or {}), seed,
-                      latency, duration, label, measured_supply=bool(measured_supply))
+                      latency, duration, label, measured_supply=bool(measured_supply),
+                      adaptation=bool(adaptation))
     res.load_average = os.getloadavg()[0]
     t0 = time.perf_counter()
     jobs = [(c, k) for c in cases for k in controllers]
@@ -315,7 +318,8 @@ def run_study(cases: Sequence[str], controllers: Sequence[str], envelope: Envelo
         models = _models(model, sc, plants)
         t1 = time.perf_counter()
         m = simulate_batch(sc, ctl, plants=plants, models=models, preset=res.presets.get(ctl),
-                           seed=seed, latency=latency, measured_supply=measured_supply)
+                           seed=seed, latency=latency, measured_supply=measured_supply,
+                           adaptation=adaptation)
         m.update(flags(m))
         res.runs.setdefault(sc.name, {})[ctl] = m
         if progress:

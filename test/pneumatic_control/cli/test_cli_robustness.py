@@ -138,3 +138,19 @@ def test_the_supply_is_measured_unless_told_otherwise(tmp_path):
         assert s.returncode == 0, s.stderr
         assert rows[flag] == pytest.approx(json.loads(s.stdout)["metrics"]["rmse_m"], rel=1e-12)
     assert rows[("--no-measured-supply",)] > 3.0 * rows[()]
+
+
+def test_robustness_with_adaptation_says_so_and_cuts_the_conductance_rows(capsys):
+    """``--adaptation``: the header says so and the BSMC's conductance x0.7 row of case 1 drops
+    from 11x its nominal RMSE to below 1.5x."""
+    from pneumatic_control.cli.main import main
+
+    rows = {}
+    for flag in ("--no-adaptation", "--adaptation"):
+        assert main(["robustness", "--cases", "1", "--controllers", "bsmc", "--monte-carlo", "0",
+                     "--quiet", flag]) == 0
+        text = capsys.readouterr().out
+        assert ("flow gain estimated online" in text) == (flag == "--adaptation")
+        line = next(l for l in text.splitlines() if l.startswith("| 1 | conductance x0.7 |"))
+        rows[flag] = float(line.split("|")[4])
+    assert rows["--no-adaptation"] > 5.0 and rows["--adaptation"] < 1.5

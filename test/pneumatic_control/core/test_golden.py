@@ -56,6 +56,8 @@ def _cli_json(*args: str) -> dict:
      dict(case="sim", controller="bsmc", preset="bandwidth-100", latency=0.005)),
     (("--case", "2", "--gain", "k3=80", "--eso-bandwidth", "120", "--duration", "6"),
      dict(case="2", controller="bsmc", gains={"k3": 80.0}, eso_bandwidth=120.0, duration=6.0)),
+    (("--case", "1", "--adaptation", "--duration", "4"), dict(case="1", adaptation=True, duration=4.0)),
+    (("--case", "1", "--no-adaptation", "--duration", "4"), dict(case="1", duration=4.0)),
 ])
 def test_simulate_json_equals_the_api_to_the_last_bit(args, kw):
     out = _cli_json("simulate", "--json", *args)
