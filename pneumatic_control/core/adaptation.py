@@ -109,6 +109,13 @@ ROWS = "force"
 #: RK4 sub-steps of the spool model per sample.
 SPOOL_SUBSTEPS = 4
 
+#: Description of the nodes' ``adaptation`` parameter.
+ADAPTATION_HELP = ("the design model's valve flow gain is estimated online from the measurements "
+                   "(recursive least squares, core/adaptation.py; eso_node and controller_node run "
+                   "the same rule on the same measurements); false: the model's own")
+#: Whether the nodes estimate the flow gain unless told (``adaptation`` parameter).
+NODE_DEFAULT = False
+
 #: Reason codes of the last sample (state entry ``S_REASON``); 0 = the estimate was updated.
 REASONS = ("updated", "off", "zero_voltage", "valve_closed", "saturated", "end_stop",
            "implausible_pressure", "no_flow")
@@ -384,6 +391,12 @@ class FlowGainEstimator:
         self._last = None
         self.state[S_XV] = 0.0
         self.state[S_DXV] = 0.0
+
+    def status(self) -> dict[str, float | int | str]:
+        """Key figures for ``/diagnostics``."""
+        return {"flow gain estimate (x the model's)": self.value, "flow gain last sample": self.reason,
+                "flow gain updates": self.updates, "flow gain frozen samples": self.frozen,
+                "flow gain covariance (1)": float(self.state[S_COV])}
 
     def update(self, position: float, pressure_1: float, pressure_2: float, applied_voltage: float,
                dt: float) -> float:

@@ -50,6 +50,7 @@ from pneumatic_control.nodes.intra import hot_publisher, hot_subscription
 from pneumatic_control.nodes.params import ParameterTable, ParamSpec, exit_process, run_node
 from pneumatic_control.core.scenarios import SCENARIO_NAMES, get_scenario
 from pneumatic_control.core.supply import MEASURED_SUPPLY_HELP, MeasuredSupply
+from pneumatic_control.core.adaptation import ADAPTATION_HELP, NODE_DEFAULT, FlowGainEstimator
 from pneumatic_msgs_py import cdr
 from pneumatic_msgs_py import topics as tp
 from pneumatic_msgs_py.samples import Estimate, Measurement, Reference
@@ -85,12 +86,19 @@ class ControllerNode(Node):
                       "state) while the newest command was not 0 V, after which the controller "
                       "holds the piston where it is until the valve applies a voltage again", 1, 1000),
             ParamSpec("measured_supply", True, MEASURED_SUPPLY_HELP),
+            ParamSpec("adaptation", NODE_DEFAULT, ADAPTATION_HELP + " (bsmc only)"),
             ParamSpec("stale_after", 20, "samples of a backlog more than this many periods older "
                       "than its newest are not answered (20 = 0.1 s, the plant's command_timeout)",
                       0, 100000)])
         self.name_, sc = p["controller"], get_scenario(p["case"])
         self.model = design_model(sc, p["model_file"])
         self.supply = MeasuredSupply(self.model, enabled=p["measured_supply"] and self.name_ == "bsmc")
+        self.adaptation = (FlowGainEstimator(self.model) if p["adaptation"] and self.name_ == "bsmc"
+                           else None)  # (the same rule as eso_node's, on the same measurements)
+        if self.adaptation is not None:  # compile now, not on the first sample
+            dt0 = 1.0 / p["rate_hz"]
+            self.adaptation.update(0.0, 3e5, 3e5, 0.0, dt0), self.adaptation.update(0.0, 3e5, 3e5, 0.0, dt0)
+            self.adaptation.reset()
         defaults = resolve_gains(self.name_, p["preset"] or sc.controller_preset)
         self.gain_params = {f"{self.name_}.{g}": g for g in defaults}
         values = self.params.declare([
@@ -198,6 +206,11 @@ class ControllerNode(Node):
         if reason:
             self.drops.drop_value(tp.MEASUREMENT.name, "supply_pressure", reason,
                                   f"{r.measurement.supply_pressure} Pa; the model keeps {self.supply.value:.6g} Pa")
+        if self.adaptation is not None:  # the interval that ended at this measurement (eso_node's rule)
+            if outage or gap != self.period_ns:  # (not one period on: a new interval, as eso_node's gate)
+                self.adaptation.restart()
+            m = r.measurement
+            self.adaptation.update(m.position, m.pressure_1, m.pressure_2, m.applied_voltage, self.dt)
         try:
             out = self.ctl.step(self.blend.apply(r.stamp_ns * 1e-9, r.reference), r.measurement,
                                 r.estimate, dt)
@@ -239,6 +252,10 @@ class ControllerNode(Node):
         st.add("waiting for inputs", self.matcher.waiting)
         st.add("failed", self.failed)
         st.add("model supply pressure (Pa)", self.supply.value)
+        st.add("adaptation", self.adaptation is not None)
+        if self.adaptation is not None:
+            for k, v in self.adaptation.status().items():
+                st.add(k, v)
 
     def summary(self) -> str:
         m = self.matcher

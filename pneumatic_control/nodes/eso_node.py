@@ -18,6 +18,7 @@ from typing import Any
 
 from rclpy.node import Node
 
+from pneumatic_control.core.adaptation import ADAPTATION_HELP, NODE_DEFAULT, FlowGainEstimator
 from pneumatic_control.core.controllers import ESO_BANDWIDTH_PRESETS
 from pneumatic_control.core.eso import DIVERGENCE_SAMPLES, DIVERGENCE_THRESHOLD, ESO, DivergenceGuard
 from pneumatic_control.core.model_file import MODEL_FILE_HELP, design_model
@@ -55,7 +56,8 @@ class EsoNode(Node):
                       1e-5, 1.0),
             ParamSpec("divergence_samples", DIVERGENCE_SAMPLES, "samples the position error must "
                       "stay above divergence_threshold before the observer is reset", 1, 10000),
-            ParamSpec("measured_supply", True, MEASURED_SUPPLY_HELP)]))
+            ParamSpec("measured_supply", True, MEASURED_SUPPLY_HELP),
+            ParamSpec("adaptation", NODE_DEFAULT, ADAPTATION_HELP)]))
         dt = 1.0 / p["rate_hz"]
         model = design_model(sc, p["model_file"])
         eso = ESO(model, bandwidth=p["bandwidth"], dt=dt)
@@ -63,8 +65,13 @@ class EsoNode(Node):
         eso.reset(warm), eso.update(warm, dt), eso.reset()
         self.eso = eso
         self.supply = MeasuredSupply(model, enabled=p["measured_supply"])
+        self.adaptation = FlowGainEstimator(model) if p["adaptation"] else None
+        if self.adaptation is not None:  # compile now, not on the first sample
+            self.adaptation.update(0.0, 3e5, 3e5, 0.0, dt), self.adaptation.update(0.0, 3e5, 3e5, 0.0, dt)
+            self.adaptation.reset()
         self.stream = ObserverStream(eso, divergence=DivergenceGuard(
-            threshold=p["divergence_threshold"], samples=p["divergence_samples"]), supply=self.supply)
+            threshold=p["divergence_threshold"], samples=p["divergence_samples"]), supply=self.supply,
+            adaptation=self.adaptation)
         self.drops = DropLog(self.get_logger().warning)
         self.gate = StampGate(int(round(1e9 / p["rate_hz"])))
         self.meas_in = GuardedInput(tp.MEASUREMENT, self.drops, gate=self.gate)
@@ -111,6 +118,10 @@ class EsoNode(Node):
         st.add("divergence resets", s.divergence_resets)
         st.add("bandwidth (rad/s)", s.eso.bandwidth)
         st.add("model supply pressure (Pa)", self.supply.value)
+        st.add("adaptation", self.adaptation is not None)
+        if self.adaptation is not None:
+            for k, v in self.adaptation.status().items():
+                st.add(k, v)
 
     def summary(self) -> str:
         s, d = self.stream, self.drops

@@ -9,6 +9,12 @@
 * ``next``: one update over the nominal sample period (Eq. 12, :class:`~pneumatic_control.core.eso.ESO`);
 * before either, the measured supply pressure goes into the observer's design model when it is
   usable (:class:`~pneumatic_control.core.supply.MeasuredSupply`; ``eso_node`` counts the drops);
+* with adaptation, after the observer, the flow-gain estimate takes the interval that ended at
+  the measurement (:class:`~pneumatic_control.core.adaptation.FlowGainEstimator`: the next
+  prediction and ``controller_node``'s BSMC at this sample use it); a ``first`` / ``gap`` /
+  ``restart`` sample keeps the estimate and starts a new interval. The divergence guard's reset
+  does not touch it: ``controller_node`` runs the same rule on the same measurements and cannot
+  see the observer's resets;
 * then the divergence guard (:class:`~pneumatic_control.core.eso.DivergenceGuard`): if the
   position estimate has stayed more than ``threshold`` from the measurement for ``samples``
   samples, or the estimate is not finite, the observer is reset from the measurement and the reset
@@ -21,6 +27,7 @@ from __future__ import annotations
 import math
 from typing import Iterable, Iterator
 
+from pneumatic_control.core.adaptation import FlowGainEstimator
 from pneumatic_control.core.eso import ESO, DivergenceGuard
 from pneumatic_control.core.supply import MeasuredSupply
 from pneumatic_control.nodes.guard import NEXT, StampGate
@@ -36,11 +43,13 @@ class ObserverStream:
     """
 
     def __init__(self, eso: ESO, *, divergence: DivergenceGuard | None = None,
-                 supply: MeasuredSupply | None = None) -> None:
+                 supply: MeasuredSupply | None = None,
+                 adaptation: FlowGainEstimator | None = None) -> None:
         self.eso = eso
         self.divergence = divergence
         self.supply = supply  #: feeds the measured supply into the observer's model (None: off)
         self.supply_reason: str | None = None  #: why the newest sample's supply was dropped, or None
+        self.adaptation = adaptation  #: the flow-gain estimate of the observer's model (None: off)
         self.updates = 0  #: samples updated over one period
         self.resets = 0  #: starts from a measurement (first sample, gaps, restarts)
         self.divergence_resets = 0  #: resets asked for by the divergence guard
@@ -58,6 +67,11 @@ class ObserverStream:
             self.updates += 1
         else:
             est = self._reset(meas)
+            if self.adaptation is not None:
+                self.adaptation.restart()
+        if self.adaptation is not None:
+            self.adaptation.update(meas.position, meas.pressure_1, meas.pressure_2,
+                                   meas.applied_voltage, self.eso.dt)
         residual = meas.position - est.position
         diverged = False
         if self.divergence is not None and self.divergence.update(residual):

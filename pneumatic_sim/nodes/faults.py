@@ -24,6 +24,8 @@ from pneumatic_sim.errors import PlantError
 FAULT_KINDS: dict[str, tuple[str, str]] = {
     "supply_pressure": ("PA", "supply pressure becomes PA (absolute, Pa) from TIME on"),
     "load": ("N", "N is added to the load force (N, + opposes extension) from TIME on"),
+    "flow_gain": ("FACTOR", "the valve's flow gain (sonic conductance, paper law's g) becomes FACTOR "
+                  "times nominal from TIME on (a clogging filter: < 1)"),
     "encoder_dropout": ("MS", "no measurement is published for MS ms (the plant runs on)"),
     "encoder_freeze": ("MS", "the encoder reads its TIME value for MS ms (0: until cleared)"),
     "pressure_bias": ("PA[:CHAMBER]", "pressure sensor CHAMBER (1, 2; default both) reads PA Pa high"),
@@ -39,7 +41,7 @@ FAULT_KINDS: dict[str, tuple[str, str]] = {
 APPLIED_HISTORY = 10
 
 #: Range of each numeric argument (lo, hi).
-_RANGES = {"supply_pressure": (1.2e5, 2.0e7), "load": (-1e4, 1e4), "encoder_dropout": (0.0, 3.6e6),
+_RANGES = {"supply_pressure": (1.2e5, 2.0e7), "load": (-1e4, 1e4), "flow_gain": (0.05, 10.0), "encoder_dropout": (0.0, 3.6e6),
            "encoder_freeze": (0.0, 3.6e6), "pressure_bias": (-1e7, 1e7), "command_delay": (0.0, 1e4),
            "plant_stall": (0.0, 6e4), "clock_jump": (-1e6, 1e6)}
 
@@ -117,11 +119,15 @@ class FaultInjector:
     Args:
         supply_pressure: nominal supply pressure, Pa.
         load_force: nominal load force, N.
+        sonic_conductance, paper_flow_gain: the valve's nominal flow gains (``flow_gain`` faults
+            scale them; None: the plant's defaults are not known, a ``flow_gain`` fault is refused).
         rate_hz: sample rate, Hz (durations in ms become samples, rounded up).
     """
 
-    def __init__(self, *, supply_pressure: float, load_force: float, rate_hz: float) -> None:
+    def __init__(self, *, supply_pressure: float, load_force: float, rate_hz: float,
+                 sonic_conductance: float | None = None, paper_flow_gain: float | None = None) -> None:
         self.nominal = (float(supply_pressure), float(load_force))
+        self.nominal_flow = (sonic_conductance, paper_flow_gain)
         self.rate_hz = float(rate_hz)
         self.pending: list[Fault] = []
         #: (sample, fault) of the last APPLIED_HISTORY applied, in the order applied (bounded)
@@ -131,6 +137,7 @@ class FaultInjector:
 
     def _clear(self) -> None:
         self.supply_pressure, self.load_force = self.nominal
+        self.flow_factor = 1.0  #: the valve's flow gain over nominal
         self.dropout_until = -1  #: no measurement published for samples < this
         self.freeze_until: int | None = None  #: encoder frozen for samples < this (None: not)
         self.frozen_position = math.nan
@@ -139,7 +146,14 @@ class FaultInjector:
         self.command_delay_ns = 0
 
     def schedule(self, faults: Iterable[Fault]) -> None:
-        """Replace the faults not applied yet by ``faults``."""
+        """Replace the faults not applied yet by ``faults``.
+
+        Raises:
+            FaultError: a ``flow_gain`` fault for an injector not given the nominal flow gains.
+        """
+        faults = list(faults)
+        if None in self.nominal_flow and any(f.kind == "flow_gain" for f in faults):
+            raise FaultError("flow_gain faults need the plant's nominal flow gains")
         self.pending = sorted(faults, key=lambda f: f.at)
 
     def due(self, k: int) -> list[Fault]:
@@ -168,6 +182,8 @@ class FaultInjector:
             self.supply_pressure = f.value
         elif f.kind == "load":
             self.load_force = self.nominal[1] + f.value
+        elif f.kind == "flow_gain":
+            self.flow_factor = f.value
         elif f.kind == "encoder_dropout":
             self.dropout_until = k + self._samples(f.value)
         elif f.kind == "encoder_freeze":
@@ -186,8 +202,12 @@ class FaultInjector:
 
     @property
     def plant_changes(self) -> dict[str, float]:
-        """Plant parameters that differ from nominal now (``supply_pressure``, ``load_force``)."""
+        """Plant parameters that differ from nominal now (``supply_pressure``, ``load_force``,
+        ``sonic_conductance`` and ``paper_flow_gain``)."""
         out = {}
+        if self.flow_factor != 1.0:
+            out["sonic_conductance"] = self.flow_factor * self.nominal_flow[0]
+            out["paper_flow_gain"] = self.flow_factor * self.nominal_flow[1]
         if self.supply_pressure != self.nominal[0]:
             out["supply_pressure"] = self.supply_pressure
         if self.load_force != self.nominal[1]:

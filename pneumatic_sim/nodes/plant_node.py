@@ -207,7 +207,9 @@ class PlantNode(Node):
         self.watchdog = Watchdog(self.valve, priority=p["watchdog_rt_priority"])
         self.commander = CommanderGate(allowed=tuple(s.strip() for s in p["command_sources"].split(",") if s.strip()))
         self.faults = FaultInjector(supply_pressure=self.plant.params.supply_pressure,
-                                    load_force=self.plant.params.load_force, rate_hz=rate)
+                                    load_force=self.plant.params.load_force, rate_hz=rate,
+                                    sonic_conductance=self.plant.params.sonic_conductance,
+                                    paper_flow_gain=self.plant.params.paper_flow_gain)
         self.faults.schedule(parse_faults(p["faults"]))
         self.nominal_params, self._plant_changes = self.plant.params, {}
         self.delayed: list[tuple[int, int, float, int]] = []  # (release ns, k, V, published ns)
@@ -431,7 +433,7 @@ class PlantNode(Node):
                 self.clock_offset_ns += int(round(f.value * 1e9))
                 again = True
         changes = self.faults.plant_changes
-        if changes != self._plant_changes:  # a supply-pressure or load step (or its end)
+        if changes != self._plant_changes:  # a supply-pressure, load or flow-gain step (or its end)
             self._plant_changes = changes
             self.plant.set_params(self.nominal_params.replace(**changes))
         return again

@@ -46,16 +46,25 @@ def _offline_estimates(off) -> np.ndarray:
 SUPPLY_3MPA = 3.0e6 + 101_325.0  #: Pa absolute
 
 
-@pytest.mark.parametrize("case, controller, duration, composed, supply", [
-    ("1", "bsmc", 20.0, False, None),  # the run: 20 s of case 1, four processes
-    ("1", "bsmc", 20.0, True, None),  # ... and composed (graph_node: one process, one hot loop)
-    ("1", "pid", 5.0, False, None),
-    ("3", "bsmc", 5.0, False, None),
-    ("3", "pid", 5.0, True, None),
-    ("1", "bsmc", 5.0, False, SUPPLY_3MPA),  # the plant's supply off the design model's: measured
+@pytest.mark.parametrize("case, controller, duration, composed, supply, valve", [
+    ("1", "bsmc", 20.0, False, None, None),  # the run: 20 s of case 1, four processes
+    ("1", "bsmc", 20.0, True, None, None),  # ... and composed (graph_node: one process, one hot loop)
+    ("1", "pid", 5.0, False, None, None),
+    ("3", "bsmc", 5.0, False, None, None),
+    ("3", "pid", 5.0, True, None, None),
+    ("1", "bsmc", 5.0, False, SUPPLY_3MPA, None),  # the plant's supply off the design model's: measured
+    # adaptation on (eso_node and controller_node each estimate the flow gain): a valve 0.7x the
+    # design model's from the first sample, four processes and composed
+    ("1", "bsmc", 5.0, False, None, 0.7),
+    ("1", "bsmc", 5.0, True, None, 0.7),
 ])
-def test_lockstep_bag_equals_offline(domain_id, tmp_path, case, controller, duration, composed, supply):
-    params = {"plant_node": {"supply_pressure": supply}} if supply else None
+def test_lockstep_bag_equals_offline(domain_id, tmp_path, case, controller, duration, composed, supply, valve):
+    params: dict = {"plant_node": {"supply_pressure": supply}} if supply else {}
+    if valve is not None:
+        params["plant_node"] = {**params.get("plant_node", {}), "faults": f"flow_gain@0:{valve:g}"}
+        params["eso_node"] = {"adaptation": True}
+        params["controller_node"] = {"adaptation": True}
+    params = params or None
     res = run_graph(case, controller, duration=duration, seed=7, lockstep=True, composed=composed,
                     params=params, env=child_env(domain_id), record_dir=tmp_path / "bag",
                     log_dir=tmp_path / "logs")
@@ -64,7 +73,13 @@ def test_lockstep_bag_equals_offline(domain_id, tmp_path, case, controller, dura
     assert res.lockstep and not any(node.traceback for node in res.nodes), res.nodes
     sc = get_scenario(case)
     plant = sc.plant.replace(supply_pressure=supply) if supply else None
-    off = simulate(sc, controller, seed=7, duration=duration, plant=plant)  # (supply measured: the default)
+    if valve is not None:
+        plant = sc.plant.replace(sonic_conductance=valve * sc.plant.sonic_conductance,
+                                 paper_flow_gain=valve * sc.plant.paper_flow_gain)
+    off = simulate(sc, controller, seed=7, duration=duration, plant=plant,  # (supply measured: the default)
+                   adaptation=valve is not None)
+    if valve is not None:  # the estimate moved: the check below is of an adapting loop
+        assert abs(off["flow_gain"][-1] - valve) < 0.05
     assert off.model.params.supply_pressure == (supply or sc.plant.supply_pressure)
     n = len(off.data)
     bag = open_bag(tmp_path / "bag")

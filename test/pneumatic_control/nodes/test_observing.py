@@ -169,3 +169,42 @@ def test_the_stream_feeds_the_measured_supply_and_drops_an_unusable_one():
         assert got == want.step(m, event)[0]
     assert supply.value == low and supply.changes == 1 and supply.dropped == 3
     assert [r for r in reasons if r] == [MISSING, IMPLAUSIBLE, IMPLAUSIBLE]
+
+
+def _adapting_stream(sc):
+    from pneumatic_control.core.adaptation import FlowGainEstimator
+
+    model = DesignModel.from_plant(sc.plant)
+    eso = ESO(model, bandwidth=ESO_BANDWIDTH_PRESETS[sc.controller_preset], dt=sc.dt)
+    return ObserverStream(eso, adaptation=FlowGainEstimator(model)), model
+
+
+def test_observer_stream_with_adaptation_equals_the_offline_loop():
+    """eso_node's rule with adaptation over the offline run's measurements: the same estimates
+    (observer and flow gain) as the compiled loop, sample by sample."""
+    sc = get_scenario("1")
+    plant = sc.plant.replace(sonic_conductance=0.7 * sc.plant.sonic_conductance)
+    off = simulate(sc, "bsmc", plant=plant, adaptation=True, duration=3.0)
+    stream, model = _adapting_stream(sc)
+    applied = np.concatenate([[0.0], off["voltage"][:-1]])
+    theta, z = [], []
+    for k in range(len(off.data)):
+        m = Measurement(off["position"][k], off["pressure_1"][k], off["pressure_2"][k], applied[k])
+        est, _ = stream.step(m, "first" if k == 0 else "next")
+        z.append(est.velocity)
+        theta.append(model.flow_gain)
+    # column flow_gain is the estimate in force at sample k: the one after measurement k
+    np.testing.assert_allclose(theta, off["flow_gain"], rtol=1e-12, atol=0)
+    np.testing.assert_allclose(z, off["est_velocity"], rtol=0, atol=1e-9)
+    assert theta[-1] < 0.8
+
+
+def test_a_gap_keeps_the_flow_gain_estimate_and_starts_a_new_interval():
+    sc = get_scenario("1")
+    stream, model = _adapting_stream(sc)
+    model.set_flow_gain(0.8)
+    stream.adaptation.state[0] = 0.8
+    stream.step(Measurement(0.0, 1.0e6, 1.0e6, 0.0), "first")
+    stream.step(Measurement(0.0, 1.0e6, 1.0e6, 0.0), "gap")
+    assert stream.adaptation.value == 0.8 and stream.adaptation._last is not None
+    assert stream.adaptation.updates == 0  # (no interval spans the gap)

@@ -24,6 +24,7 @@ M = Measurement(0.01, 3e5, 2e5, 1.0)
     ("plant_stall@4:300", Fault("plant_stall", 4.0, 300.0)),
     ("clock_jump@4:-2", Fault("clock_jump", 4.0, -2.0)),
     ("clear@9", Fault("clear", 9.0)),
+    ("flow_gain@5:0.7", Fault("flow_gain", 5.0, 0.7)),
 ])
 def test_parse(text, want):
     got = parse_fault(text)
@@ -38,6 +39,7 @@ def test_parse(text, want):
     ("load@1:2:3", "expected load@TIME:N"), ("load@1:nan", "must be finite"),
     ("supply_pressure@1:5", r"PA must be in \[120000, 2e\+07\]"), ("pressure_fail@1:3", "expected pressure_fail"),
     ("clear@1:2", "expected clear@TIME"),
+    ("flow_gain@1", "expected flow_gain@TIME:FACTOR"), ("flow_gain@1:0", r"FACTOR must be in \[0.05, 10\]"),
 ])
 def test_bad_specs_say_why(text, match):
     with pytest.raises(FaultError, match=match):
@@ -90,3 +92,24 @@ def test_applied_faults_keep_a_count_and_the_last_few(n):
         f.due(k)
     assert f.applied_count == n and not f.pending
     assert [(k, x.value) for k, x in f.applied] == [(2 * i, float(i)) for i in range(n)][-APPLIED_HISTORY:]
+
+
+def test_flow_gain_step_scales_both_flow_gains_from_its_sample_and_clear_restores():
+    """A clogging filter: ``flow_gain@5:0.7`` makes the plant's conductance and paper gain 0.7x
+    nominal from sample 1000 (5 s at 200 Hz) on; ``clear`` ends it."""
+    f = FaultInjector(supply_pressure=4e6, load_force=50.0, rate_hz=200.0, sonic_conductance=2e-8,
+                      paper_flow_gain=2.6e-7)
+    f.schedule(parse_faults("flow_gain@5:0.7 clear@8"))
+    f.due(999)
+    assert f.plant_changes == {} and not f.active
+    f.due(1000)
+    assert f.plant_changes == {"sonic_conductance": pytest.approx(1.4e-8, rel=1e-12),
+                               "paper_flow_gain": pytest.approx(1.82e-7, rel=1e-12)}
+    assert f.active
+    f.due(1600)
+    assert f.plant_changes == {}
+
+
+def test_flow_gain_fault_needs_the_nominal_flow_gains():
+    with pytest.raises(FaultError, match="nominal flow gains"):
+        injector("flow_gain@1:0.7")
