@@ -60,6 +60,9 @@ def cmd_run(args: argparse.Namespace) -> int:
     if not args.measured_supply:
         for node in ("eso_node", "controller_node"):
             params.setdefault(node, {})["measured_supply"] = False
+    if args.adaptation:
+        for node in ("eso_node", "controller_node"):
+            params.setdefault(node, {})["adaptation"] = True
     res = run_graph(sc.name, args.controller or sc.controller, duration=args.duration, seed=args.seed,
                     preset=args.preset, rate_hz=args.rate, namespace=args.namespace,
                     domain_id=args.domain_id, record_dir=args.record, record_force=args.force,
@@ -186,10 +189,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--record", type=Path, default=None, metavar="OUT_DIR",
                    help="also record every topic into this rosbag2 (MCAP) directory")
     p.add_argument("--force", action="store_true", help="replace an existing --record directory")
-    from pneumatic_control.cli.sim import add_measured_supply_argument, add_model_file_argument
+    from pneumatic_control.cli.sim import add_adaptation_argument, add_measured_supply_argument, add_model_file_argument
 
     add_model_file_argument(p)
     add_measured_supply_argument(p)
+    add_adaptation_argument(p)
     p.add_argument("--catch-up", choices=("lockstep", "hold"), default="lockstep",
                    help="the simulated plant after its own late tick: lockstep (each missed sample "
                         "waits for the previous one's command; default) or hold (all at once with "

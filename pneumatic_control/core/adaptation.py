@@ -89,6 +89,9 @@ FORGETTING = 0.998
 COVARIANCE_INIT = 100.0
 #: Largest covariance (bounds the growth under forgetting while frozen or poorly excited).
 COVARIANCE_MAX = 100.0
+#: Smallest covariance after an update (keeps the estimate able to follow a change of the valve:
+#: a clogging filter; 0 = none).
+COVARIANCE_MIN = 0.0
 #: Largest change of the estimate, 1/s (0.015 per sample at 200 Hz).
 RATE_MAX = 3.0
 #: Mean spool opening (fraction of full) below which the valve counts as closed.
@@ -122,8 +125,8 @@ REASONS = ("updated", "off", "zero_voltage", "valve_closed", "saturated", "end_s
 R_UPDATED, R_OFF, R_ZERO, R_CLOSED, R_SAT, R_STOP, R_PRESSURE, R_NOFLOW = range(len(REASONS))
 
 # configuration vector (cfg) and state vector (state) layouts
-C_ENABLED, C_LAMBDA, C_PMAX, C_LO, C_HI, C_RATE, C_OPEN, C_MARGIN, C_ROW, C_BASE_C, C_BASE_G, C_FORCE, C_P0 = range(13)
-N_CFG = 13
+C_ENABLED, C_LAMBDA, C_PMAX, C_LO, C_HI, C_RATE, C_OPEN, C_MARGIN, C_ROW, C_BASE_C, C_BASE_G, C_FORCE, C_P0, C_PMIN = range(14)
+N_CFG = 14
 S_THETA, S_COV, S_XV, S_DXV, S_REASON, S_UPDATES, S_FROZEN = range(7)
 N_STATE = 7
 _C = IDX["sonic_conductance"]
@@ -134,7 +137,8 @@ def config(model: DesignModel, *, enabled: bool = True, forgetting: float = FORG
            covariance_max: float = COVARIANCE_MAX, bounds: tuple[float, float] = THETA_BOUNDS,
            rate_max: float = RATE_MAX, opening_min: float = OPENING_MIN,
            end_stop_margin: float = END_STOP_MARGIN, row_min: float = ROW_MIN,
-           rows: str = ROWS, covariance_init: float = COVARIANCE_INIT) -> np.ndarray:
+           rows: str = ROWS, covariance_init: float = COVARIANCE_INIT,
+           covariance_min: float = COVARIANCE_MIN) -> np.ndarray:
     """The configuration vector of :func:`flow_gain_update` for ``model`` (validated)."""
     lo, hi = (float(b) for b in bounds)
     checks = ((0.0 < forgetting <= 1.0, f"forgetting must be in (0, 1], got {forgetting}"),
@@ -145,18 +149,20 @@ def config(model: DesignModel, *, enabled: bool = True, forgetting: float = FORG
               (end_stop_margin >= 0.0, f"end_stop_margin must be >= 0 m, got {end_stop_margin}"),
               (row_min >= 0.0, f"row_min must be >= 0, got {row_min}"),
               (0.0 < covariance_init <= covariance_max,
-               f"covariance_init must be in (0, covariance_max], got {covariance_init}"))
+               f"covariance_init must be in (0, covariance_max], got {covariance_init}"),
+              (0.0 <= covariance_min <= covariance_max,
+               f"covariance_min must be in [0, covariance_max], got {covariance_min}"))
     for ok, msg in checks:
         if not ok or not all(math.isfinite(v) for v in (forgetting, covariance_max, lo, hi, rate_max,
                                                          opening_min, end_stop_margin, row_min,
-                                                         covariance_init)):
+                                                         covariance_init, covariance_min)):
             raise ValueError(msg if not ok else "adaptation settings must be finite")
     if rows not in ROW_MODES:
         raise ValueError(f"rows must be one of {list(ROW_MODES)}, got {rows!r}")
     p = model.params
     return np.array([1.0 if enabled else 0.0, forgetting, covariance_max, lo, hi, rate_max,
                      opening_min, end_stop_margin, row_min, p.sonic_conductance, p.paper_flow_gain,
-                     float(ROW_MODES.index(rows)), covariance_init])
+                     float(ROW_MODES.index(rows)), covariance_init, covariance_min])
 
 
 @jit
@@ -328,6 +334,7 @@ def flow_gain_update(state: np.ndarray, cfg: np.ndarray, P: np.ndarray,
         gain = cov * f / (1.0 + f * cov * f)
         t += gain * (z - f * t)
         cov -= gain * f * cov
+    cov = max(cov, cfg[C_PMIN])
     step = cfg[C_RATE] * dt
     t = min(max(t, theta - step), theta + step)
     t = min(max(t, cfg[C_LO]), cfg[C_HI])

@@ -53,6 +53,7 @@ def test_set_flow_gain_refuses_non_physical_factors(bad):
     (dict(rows="edges"), "rows"),
     (dict(covariance_init=1e3, covariance_max=10.0), "covariance_init"),
     (dict(end_stop_margin=math.nan), "finite"),
+    (dict(covariance_min=200.0), "covariance_min"),
 ])
 def test_config_validates(kw, match):
     with pytest.raises(ValueError, match=match):
@@ -188,3 +189,24 @@ def test_adaptation_keeps_a_mismatched_valve_near_nominal(case, factor):
     off = simulate(sc, "bsmc", plant=plant).metrics["rmse_m"]
     pid = simulate(sc, "pid", plant=plant).metrics["rmse_m"]
     assert on <= 1.5 * nominal and on < pid and on < off
+
+
+def test_a_covariance_floor_follows_a_changed_valve_faster():
+    """The same measurements (case 1 on a x0.7 valve) with the estimate started converged at 1.0
+    (the valve changed just before): with a covariance floor the estimate reaches 0.77 sooner."""
+    sc, plant = _plant("1", 0.7)
+    r = simulate(sc, "bsmc", plant=plant, adaptation=True, duration=8.0)
+    times = []
+    for floor in (0.0, 5.0):
+        m = DesignModel.from_plant(sc.plant)
+        est = ad.FlowGainEstimator(m, covariance_min=floor)
+        est.state[ad.S_COV] = 1e-3  # as after a long converged run
+        t_hit = math.inf
+        for k in range(1, len(r["t"])):
+            if k == 1:
+                est.update(r["position"][0], r["pressure_1"][0], r["pressure_2"][0], 0.0, sc.dt)
+            est.update(r["position"][k], r["pressure_1"][k], r["pressure_2"][k], r["voltage"][k - 1], sc.dt)
+            if est.value <= 0.77 and t_hit == math.inf:
+                t_hit = r["t"][k]
+        times.append(t_hit)
+    assert times[1] < times[0]
