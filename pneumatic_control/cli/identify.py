@@ -66,6 +66,8 @@ def report_text(res: Any, segs: Any, *, bag: str, base_label: str, truth: Any = 
              f"chamber flow   V dp/n + p dV = R T qm(p, x_v; C, p_s) dt: {w.rows} windows, residual "
              f"RMS {w.residual_rms:.3g} J ({w.nrmse_percent:.2f} % of {w.signal_rms:.3g} J), "
              f"condition {w.condition:.3g}"]
+    if res.refused:
+        lines += ["", "REFUSED (nothing adopted, the base model stands):"] + [f"  - {r}" for r in res.refused]
     head = f"  {'parameter':<18} {'identified':>12} {'std':>10} {'unit':<11} {'base':>12}"
     if truth is not None:
         head += f" {'truth':>12} {'error %':>8}"
@@ -124,7 +126,8 @@ def result_dict(res: Any, segs: Any, *, bag: str, base_label: str, truth: Any) -
                 "nrmse_percent": f.nrmse_percent, "condition": f.condition}
             for k, f in res.fits.items()}
     est = estimates_dict(res, truth)
-    return {"bag": bag, "base": base_label, "samples": segs.samples, "stretches": len(segs.data),
+    return {"bag": bag, "base": base_label, "accepted": res.accepted, "refused": list(res.refused),
+            "samples": segs.samples, "stretches": len(segs.data),
             "duration_s": res.duration, "dt_s": segs.dt, "dropped_nonfinite": segs.dropped_nonfinite,
             "dropped_repeated": segs.dropped_repeated, "gaps": segs.gaps, "fits": fits,
             "estimates": est}
@@ -209,6 +212,16 @@ def cmd_identify(args: argparse.Namespace) -> int:
     except ValueError as exc:
         raise IdentifyError(f"{args.bag}: cannot identify: {exc}") from None
     truth = _truth(bag.run_info)
+    if res.refused:  # nothing adopted, no model file: the report says what the fit saw, exit 2
+        why = "; ".join(res.refused)
+        if args.json:
+            d = result_dict(res, segs, bag=str(args.bag), base_label=base_label, truth=truth)
+            d.update(model_file=None, plot=None)
+            print(json.dumps(d, indent=2, default=lambda x: None))
+            print(f"pneumatic identify: error: {args.bag}: fit refused: {why}", file=sys.stderr, flush=True)
+            return 2
+        print(report_text(res, segs, bag=str(args.bag), base_label=base_label, truth=truth))
+        raise IdentifyError(f"{args.bag}: fit refused, nothing adopted{' (no model file written)' if args.out else ''}: {why}")
     if args.out is not None:
         stamp = datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
         info = result_dict(res, segs, bag=str(args.bag), base_label=base_label, truth=None)

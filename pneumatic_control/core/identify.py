@@ -57,6 +57,22 @@ IDENTIFIED_UNITS = {
 }
 #: Fewest samples a segment needs (a few kernel widths).
 MIN_SAMPLES = 200
+#: Quality checks of a whole fit (:func:`quality_reasons`): a run failing any is refused (nothing
+#: adopted, :attr:`IdentResult.refused` says why). On the ``ident`` runs of the test envelope
+#: (mass x0.5-4, supply 3-5 MPa, conductance x0.7-1.3) the force fit uses >= 50 windows and
+#: both fits explain the data within 3 %; the paper's valve law (a flow law the fit does not
+#: have) leaves 47 % of the flow unexplained.
+MIN_FORCE_WINDOWS = 30  #: fewest force-balance windows (moving, off the end stops)
+MIN_FLOW_WINDOWS = 100  #: fewest chamber-flow windows
+MAX_FIT_NRMSE_PERCENT = 10.0  #: largest residual RMS of either fit, % of its signal RMS
+#: Plausible supply pressures (absolute, Pa): the fitted or given supply must lie within.
+SUPPLY_PLAUSIBLE = (0.2e6, 10.0e6)
+#: Position within this of an end stop (m) anywhere in the run is end-stop contact: the impact
+#: is in the data, and the excitation was too strong or the valve much stronger than the model.
+END_STOP_CONTACT = 1.0e-3
+#: Forces can be 0: a force estimate is adopted when its standard error is within
+#: ``max_rel_std`` of its value or within this (N), whichever is larger.
+FORCE_STD_FLOOR = 5.0
 
 
 @dataclass(frozen=True)
@@ -169,6 +185,13 @@ class IdentResult:
     fits: dict[str, FitReport]  #: ``force`` (N), ``flow`` (J)
     samples: int
     duration: float  #: s of data used
+    #: why the fit is refused (empty: accepted); a refused result adopts nothing (``params`` is
+    #: the base)
+    refused: tuple[str, ...] = ()
+
+    @property
+    def accepted(self) -> bool:
+        return not self.refused
 
 
 # --- kernels ------------------------------------------------------------------------------
@@ -522,8 +545,8 @@ def fit_flow(data: Sequence[IdentData], base: PlantParams, opt: IdentOptions,
 
 # --- the whole identification -------------------------------------------------------------
 
-#: Parameters kept even when their relative error is large (a force can be 0).
-_ALWAYS_ADOPTED = ("load_force", "coulomb_friction")
+#: Forces (can be 0): their uncertainty check has an absolute floor (:data:`FORCE_STD_FLOOR`).
+_FORCES = ("load_force", "coulomb_friction")
 
 
 def _estimates(names: Sequence[str], fit: LinearFit, base: PlantParams, opt: IdentOptions,
@@ -534,15 +557,45 @@ def _estimates(names: Sequence[str], fit: LinearFit, base: PlantParams, opt: Ide
         est = ParamEstimate(name, value, std, IDENTIFIED_UNITS[name], True, float(getattr(base, name)))
         if name in fixed:
             est.std, est.note = 0.0, "given (not fitted)"
-        elif name not in _ALWAYS_ADOPTED and value <= 0.0:
+        elif name not in _FORCES and value <= 0.0:
             est.adopted, est.note = False, "not physical (<= 0): base value kept"
-        elif name not in _ALWAYS_ADOPTED and est.rel_std > opt.max_rel_std:
+        elif name in _FORCES and est.std > max(opt.max_rel_std * abs(value), FORCE_STD_FLOOR):
+            est.adopted = False
+            est.note = (f"not identifiable from this run (std {est.std:.3g} N > the larger of "
+                        f"{100 * opt.max_rel_std:g} % and {FORCE_STD_FLOOR:g} N): base value kept")
+        elif name not in _FORCES and est.rel_std > opt.max_rel_std:
             est.adopted = False
             est.note = (f"not identifiable from this run (relative std {100 * est.rel_std:.0f} % > "
                         f"{100 * opt.max_rel_std:g} %): base value kept")
         elif name == "coulomb_friction" and value < 0.0:
             est.adopted, est.note = False, "not physical (< 0): base value kept"
         out[name] = est
+    return out
+
+
+def quality_reasons(segs: Sequence[IdentData], base: PlantParams, force: FitReport, flow: FitReport,
+                    est: dict[str, ParamEstimate]) -> list[str]:
+    """Why a whole fit must not be adopted (empty: it may): too few usable windows, a fit that
+    leaves more than :data:`MAX_FIT_NRMSE_PERCENT` of its signal unexplained, end-stop contact
+    in the excitation, a supply outside :data:`SUPPLY_PLAUSIBLE`."""
+    out = []
+    if force.rows < MIN_FORCE_WINDOWS:
+        out.append(f"force balance: {force.rows} usable windows (< {MIN_FORCE_WINDOWS})")
+    if flow.rows < MIN_FLOW_WINDOWS:
+        out.append(f"chamber flow: {flow.rows} usable windows (< {MIN_FLOW_WINDOWS})")
+    for rep in (force, flow):
+        nrmse = rep.nrmse_percent
+        if not (math.isfinite(nrmse) and nrmse <= MAX_FIT_NRMSE_PERCENT):
+            out.append(f"{rep.name}: the fit leaves {nrmse:.1f} % of the signal unexplained "
+                       f"(> {MAX_FIT_NRMSE_PERCENT:g} %): the model's form does not describe this plant")
+    reach = max(float(np.max(np.abs(d.position))) for d in segs)
+    if reach >= base.half_stroke - END_STOP_CONTACT:
+        out.append(f"end-stop contact: the position reaches {1e3 * reach:.1f} mm of the +-"
+                   f"{1e3 * base.half_stroke:g} mm stroke (the excitation hit a stop)")
+    ps = est["supply_pressure"].value
+    if not (math.isfinite(ps) and SUPPLY_PLAUSIBLE[0] <= ps <= SUPPLY_PLAUSIBLE[1]):
+        out.append(f"supply pressure {ps:.4g} Pa outside the plausible {SUPPLY_PLAUSIBLE[0]:g} .. "
+                   f"{SUPPLY_PLAUSIBLE[1]:g} Pa")
     return out
 
 
@@ -561,7 +614,8 @@ def identify(data: IdentData | Sequence[IdentData], base: PlantParams, *,
 
     Returns:
         The estimates, the fit reports and ``params``: ``base`` with every adopted estimate
-        (static friction scaled with the Coulomb level by the base's ratio).
+        (static friction scaled with the Coulomb level by the base's ratio). A fit that fails
+        :func:`quality_reasons` is refused: ``refused`` says why and nothing is adopted.
 
     Raises:
         ValueError: no usable data (too short, no motion, non-finite samples), or a plant model
@@ -584,6 +638,16 @@ def identify(data: IdentData | Sequence[IdentData], base: PlantParams, *,
     wfit, wrep, fitted = fit_flow(segs, base, opt, progress)
     est = _estimates(FORCE_NAMES, ffit, base, opt)
     est.update(_estimates(FLOW_NAMES, wfit, base, opt, () if fitted else ("supply_pressure",)))
+    refused = quality_reasons(segs, base, frep, wrep, est)
+    if refused:
+        if progress:
+            progress("refused: " + "; ".join(refused))
+        for e in est.values():
+            if e.adopted:
+                e.adopted = False
+                e.note = "fit refused: base value kept" + (f" ({e.note})" if e.note else "")
+        return IdentResult(base, est, {"force": frep, "flow": wrep}, sum(len(d) for d in segs),
+                           sum(len(d) * d.dt for d in segs), tuple(refused))
     changes = {k: e.value for k, e in est.items() if e.adopted}
     if "coulomb_friction" in changes and base.coulomb_friction > 0.0:
         changes["static_friction"] = changes["coulomb_friction"] * base.static_friction / base.coulomb_friction

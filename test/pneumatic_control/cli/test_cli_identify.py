@@ -161,3 +161,21 @@ def test_tune_takes_the_model_file_as_design_model(tmp_path, capsys):
     assert not np.allclose(nominal, with_file)  # the file's model is the one used
     got, err = status(argv + ["--model-file", str(tmp_path / "none.yaml")], capsys)
     assert got == 2 and "cannot read the model file" in err
+
+
+def test_identify_refuses_a_failed_excitation_with_exit_2_and_writes_no_model(tmp_path):
+    """A valve 10x the model's: the ident run hits the end stops; identify says why, exits 2 and
+    writes no model file (and --json marks the result refused)."""
+    bag, out = tmp_path / "bag", tmp_path / "plant.yaml"
+    r = run("simulate", "--case", "ident", "--plant-set", "sonic_conductance=2e-7", "--record", str(bag))
+    assert r.returncode == 0, r.stderr
+    r = run("identify", str(bag), "--out", str(out))
+    assert r.returncode == 2, (r.stdout, r.stderr)
+    assert "fit refused, nothing adopted (no model file written)" in r.stderr
+    assert "end-stop contact" in r.stderr and "REFUSED" in r.stdout
+    assert not out.exists()
+    r = run("identify", str(bag), "--json")
+    assert r.returncode == 2
+    d = json.loads(r.stdout)
+    assert d["accepted"] is False and any("end-stop contact" in x for x in d["refused"])
+    assert not any(e["adopted"] for e in d["estimates"].values())

@@ -214,3 +214,50 @@ def _still(n=1000):
 def test_bad_input_is_refused(make, match):
     with pytest.raises(ValueError, match=match):
         make()
+
+
+# --- the fit checks itself ----------------------------------------------------------------------
+
+@pytest.mark.parametrize("plant, options, reasons", [
+    # a valve 10x the model's: the ident run slams into the stops, few force windows survive
+    (BASE.replace(sonic_conductance=10 * BASE.sonic_conductance), {},
+     ("force balance: 7 usable windows", "end-stop contact", "chamber flow: the fit leaves")),
+    # the paper's valve law: a flow law the fit does not have
+    (BASE.replace(model="paper"), {}, ("chamber flow: the fit leaves 4",)),
+    # a supply "known" at 12 MPa absolute: outside 0.2-10 MPa
+    (BASE, {"supply_pressure": 12.0e6}, ("supply pressure 1.2e+07 Pa outside",)),
+], ids=["valve x10 (end stops)", "paper valve law", "supply 12 MPa"])
+def test_a_failed_excitation_is_refused_and_nothing_adopted(plant, options, reasons):
+    _, data = ident_run(plant)
+    res = idf.identify(data, BASE, options=idf.IdentOptions(**options))
+    assert not res.accepted
+    for want in reasons:
+        assert any(r.startswith(want) for r in res.refused), (want, res.refused)
+    assert res.params == BASE
+    assert not any(e.adopted for e in res.estimates.values())
+    assert any(e.note.startswith("fit refused") for e in res.estimates.values())  # (the others
+    # keep their own reason: not identifiable, given)
+
+
+def test_the_nominal_run_is_accepted():
+    _, data = ident_run(BASE)
+    res = idf.identify(data, BASE)
+    assert res.accepted and res.refused == ()
+
+
+class _Fit:
+    def __init__(self, values, stds):
+        self.x = np.array(values)
+        self.cov = np.diag(np.square(stds))
+
+
+@pytest.mark.parametrize("name, value, std, adopted", [
+    ("coulomb_friction", 832.0, 815.0, False),  # a force with a 98 % error: no longer adopted
+    ("coulomb_friction", 40.0, 0.5, True),
+    ("load_force", 0.2, 3.0, True),  # a force near 0: within the 5 N floor
+    ("load_force", -76.0, 40.0, False),
+    ("mass", 2.2, 0.5, False),
+])
+def test_no_parameter_bypasses_the_uncertainty_check(name, value, std, adopted):
+    est = idf._estimates([name], _Fit([value], [std]), BASE, idf.IdentOptions())
+    assert est[name].adopted is adopted
