@@ -104,3 +104,33 @@ def test_a_complete_loop_reports_ok(ros_context, node_env):
     # (nominal: the 40 rad/s observer's error peaks at about 1 mm at a friction reversal offline,
     # more when a loaded host delays a sample; the guard acts at 5 mm held for 20 samples)
     assert float(observer["residual max (m)"]) < DIVERGENCE_THRESHOLD and observer["divergence resets"] == "0"
+
+
+def test_both_nodes_report_the_flow_gain_estimate(ros_context, node_env):
+    """adaptation:=true on eso_node and controller_node, the plant's valve 0.7x the model's:
+    both tasks report the estimate, and both have learnt it (within 10 % of 0.7)."""
+    adapt = ("-p", "adaptation:=true")
+    cmds = [node_cmd("pneumatic_sim.nodes.plant_node", "-p", "faults:=flow_gain@0:0.7"),
+            node_cmd("pneumatic_control.nodes.eso_node", *adapt),
+            node_cmd("pneumatic_control.nodes.reference_node"),
+            node_cmd("pneumatic_control.nodes.controller_node", *adapt)]
+    procs = [forkserver.popen(c, env=node_env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+             for c in cmds]
+    names = ("/eso_node: observer", "/controller_node: control")
+    key = "flow gain estimate (x the model's)"
+
+    def values(d, name) -> dict:
+        return {kv.key: kv.value for kv in d[name].values} if name in d else {}
+
+    def learnt(d) -> bool:
+        return all(key in values(d, n) and abs(float(values(d, n)[key]) / 0.7 - 1.0) < 0.1 for n in names)
+
+    try:
+        latest = _collect(ros_context, learnt, procs, timeout=120.0)
+    finally:
+        _stop(procs)
+    for n in names:
+        v = values(latest, n)
+        assert v.get("adaptation") == "true", (n, v)
+        assert abs(float(v[key]) / 0.7 - 1.0) < 0.1, (n, v)
+        assert int(v["flow gain updates"]) > 100, (n, v)
