@@ -59,7 +59,7 @@ from pneumatic_sim._jit import jit
 from pneumatic_sim.dynamics import chamber_volumes, iso6358_flow, sqrt_reg, valve_opening
 from pneumatic_sim.params import IDX
 
-from pneumatic_control.core.model import DesignModel
+from pneumatic_control.core.model import EDGE, N_EDGES, DesignModel
 
 _MODEL = IDX["model"]
 _MODULUS = IDX["modulus"]
@@ -107,7 +107,10 @@ ROW_MIN = 0.02
 #: factor; on the ``paper`` valve law (a different pressure dependence) the per-chamber rows
 #: disagree and their compromise is a poor ``R3``: case 1 2.03 mm (``chambers``) against 1.10 mm
 #: (``force``) and 1.29 mm without adaptation.
-ROW_MODES = ("chambers", "force")
+#: ``edges``: one factor per metering edge (supply -> 1, 2 -> exhaust, 1 -> exhaust, supply -> 2),
+#: each from its own chamber's row when that edge is open: a valve whose edges differ, or whose
+#: law differs from the model's per edge. The scalar estimate reported is their mean.
+ROW_MODES = ("chambers", "force", "edges")
 ROWS = "force"
 #: RK4 sub-steps of the spool model per sample.
 SPOOL_SUBSTEPS = 4
@@ -128,7 +131,9 @@ R_UPDATED, R_OFF, R_ZERO, R_CLOSED, R_SAT, R_STOP, R_PRESSURE, R_NOFLOW = range(
 C_ENABLED, C_LAMBDA, C_PMAX, C_LO, C_HI, C_RATE, C_OPEN, C_MARGIN, C_ROW, C_BASE_C, C_BASE_G, C_FORCE, C_P0, C_PMIN = range(14)
 N_CFG = 14
 S_THETA, S_COV, S_XV, S_DXV, S_REASON, S_UPDATES, S_FROZEN = range(7)
-N_STATE = 7
+S_EDGE = 7  #: ``edges`` mode: the four edge factors (order of ``model.EDGE``), then their covariances
+S_EDGE_COV = 11
+N_STATE = 15
 _C = IDX["sonic_conductance"]
 _G = IDX["paper_flow_gain"]
 
@@ -173,6 +178,9 @@ def initial_state(cfg: np.ndarray) -> np.ndarray:
     s[S_THETA] = 1.0
     s[S_COV] = cfg[C_P0]
     s[S_REASON] = float(R_OFF)
+    for i in range(N_EDGES):
+        s[S_EDGE + i] = 1.0
+        s[S_EDGE_COV + i] = cfg[C_P0]
     return s
 
 
@@ -312,7 +320,32 @@ def flow_gain_update(state: np.ndarray, cfg: np.ndarray, P: np.ndarray,
         state[S_REASON] = R_NOFLOW
         state[S_FROZEN] += 1.0
         return theta
-    if cfg[C_FORCE] != 0.0:  # one row: the stiffness-weighted sum, R3 u of Eq. (10) (per m)
+    if cfg[C_FORCE] == 2.0:  # edges: each row updates the factor of the edge it flows through
+        first = 0 if mean_o >= 0.0 else 2
+        step = cfg[C_RATE] * dt
+        total = 0.0
+        for k in range(2):
+            f = f1 if k == 0 else f2
+            z = z1 if k == 0 else z2
+            i = first + k
+            if abs(f) >= cfg[C_ROW]:
+                th = state[S_EDGE + i]
+                c = min(state[S_EDGE_COV + i] / cfg[C_LAMBDA], cfg[C_PMAX])
+                gain = c * f / (1.0 + f * c * f)
+                t = th + gain * (z - f * th)
+                c = max(c - gain * f * c, cfg[C_PMIN])
+                t = min(max(t, th - step), th + step)
+                t = min(max(t, cfg[C_LO]), cfg[C_HI])
+                state[S_EDGE + i] = t
+                state[S_EDGE_COV + i] = c
+                P[EDGE + i] = t
+        for i in range(N_EDGES):
+            total += state[S_EDGE + i]
+        state[S_THETA] = total / N_EDGES
+        state[S_REASON] = R_UPDATED
+        state[S_UPDATES] += 1.0
+        return state[S_THETA]
+    if cfg[C_FORCE] == 1.0:  # one row: the stiffness-weighted sum, R3 u of Eq. (10) (per m)
         if P[_MODEL] == 0.0 or P[_MODULUS] == 0.0:
             w1 = P[_KAPPA] * p1 * P[_A1] / v1
             w2 = P[_KAPPA] * p2 * P[_A2] / v2
@@ -391,6 +424,7 @@ class FlowGainEstimator:
         self.state[:] = initial_state(self.cfg)
         self._last = None
         self.model.set_flow_gain(1.0)
+        self.model.set_edge_gains((1.0,) * N_EDGES)
 
     def restart(self) -> None:
         """Keep the estimate, forget the last measurement (after a gap or an observer reset: the

@@ -35,7 +35,7 @@ import numpy as np
 from pneumatic_sim._jit import jit
 
 from pneumatic_sim.dynamics import chamber_volumes, iso6358_flow, sqrt_reg
-from pneumatic_sim.params import IDX, PlantParams
+from pneumatic_sim.params import ARRAY_FIELDS, IDX, PlantParams
 
 
 _MODEL = IDX["model"]
@@ -54,6 +54,14 @@ _G = IDX["paper_flow_gain"]
 _R = IDX["gas_constant"]
 _T = IDX["temperature"]
 _PA = IDX["ambient_pressure"]
+
+#: A design model's packed vector is the plant's (``PlantParams.to_array``) followed by four
+#: factors on the valve's metering edges (1 = the law as written), in this order: supply -> 1
+#: and 2 -> exhaust (``u >= 0``), 1 -> exhaust and supply -> 2 (``u < 0``). Set per edge by the
+#: flow-gain estimator in its ``edges`` mode (:meth:`DesignModel.set_edge_gains`); a plant's
+#: vector has none and ``r_terms`` then uses the law as written.
+EDGE = len(ARRAY_FIELDS)
+N_EDGES = 4
 
 #: Floor of R3 (m/s^3 per V): keeps u = -N/R3 finite if both chambers' flows vanish.
 R3_MIN = 1.0
@@ -104,6 +112,11 @@ def r_terms(P: np.ndarray, y: float, p1: float, p2: float) -> tuple:
         q22p = g * sqrt_reg(p2c - pr, delta)
         q11n = g * sqrt_reg(p1c - pr, delta)
         q22n = g * sqrt_reg(ps - p2c, delta)
+    if P.shape[0] > EDGE:  # the design model's per-edge factors (exactly 1.0 unless estimated)
+        q11p *= P[EDGE]
+        q22p *= P[EDGE + 1]
+        q11n *= P[EDGE + 2]
+        q22n *= P[EDGE + 3]
     r3p = (b1 * a1 / v1 * q11p + b2 * a2 / v2 * q22p) / m
     r3n = (b1 * a1 / v1 * q11n + b2 * a2 / v2 * q22n) / m
     return r1, r2, max(r3p, R3_MIN), max(r3n, R3_MIN)
@@ -146,7 +159,7 @@ class DesignModel:
         return cls(params=params)
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "_array", self.params.to_array())
+        object.__setattr__(self, "_array", np.concatenate([self.params.to_array(), np.ones(N_EDGES)]))
 
     @property
     def array(self) -> np.ndarray:
@@ -167,6 +180,18 @@ class DesignModel:
             raise ValueError(f"flow-gain factor must be finite and > 0, got {theta}")
         self.array[_C] = self.params.sonic_conductance * theta
         self.array[_G] = self.params.paper_flow_gain * theta
+
+    @property
+    def edge_gains(self) -> tuple[float, ...]:
+        """The four per-edge factors in use (see :data:`EDGE`)."""
+        return tuple(float(v) for v in self.array[EDGE:EDGE + N_EDGES])
+
+    def set_edge_gains(self, gains) -> None:
+        """Set the four per-edge factors (each finite and > 0; order: see :data:`EDGE`)."""
+        g = [float(v) for v in gains]
+        if len(g) != N_EDGES or not all(math.isfinite(v) and v > 0.0 for v in g):
+            raise ValueError(f"edge gains must be {N_EDGES} finite factors > 0, got {gains}")
+        self.array[EDGE:EDGE + N_EDGES] = g
 
     @property
     def u_max(self) -> float:

@@ -50,7 +50,7 @@ def test_set_flow_gain_refuses_non_physical_factors(bad):
     (dict(bounds=(0.3, 0.9)), "bounds"),
     (dict(rate_max=0.0), "rate_max"),
     (dict(opening_min=1.0), "opening_min"),
-    (dict(rows="edges"), "rows"),
+    (dict(rows="ports"), "rows"),
     (dict(covariance_init=1e3, covariance_max=10.0), "covariance_init"),
     (dict(end_stop_margin=math.nan), "finite"),
     (dict(covariance_min=200.0), "covariance_min"),
@@ -210,3 +210,21 @@ def test_a_covariance_floor_follows_a_changed_valve_faster():
                 t_hit = r["t"][k]
         times.append(t_hit)
     assert times[1] < times[0]
+
+
+@pytest.mark.parametrize("factor", [0.7, 1.3])
+def test_edges_mode_estimates_every_edge_and_writes_them(factor):
+    """rows='edges': each metering edge gets its own factor (the model's four edge entries); on
+    a valve scaled as a whole all four end near the factor and the model's scalar stays 1."""
+    sc, plant = _plant("1", factor)
+    r = simulate(sc, "bsmc", plant=plant, adaptation={"rows": "edges"})
+    m = DesignModel.from_plant(sc.plant)
+    est = ad.FlowGainEstimator(m, rows="edges")
+    est.update(r["position"][0], r["pressure_1"][0], r["pressure_2"][0], 0.0, sc.dt)
+    for k in range(1, len(r["t"])):
+        est.update(r["position"][k], r["pressure_1"][k], r["pressure_2"][k], r["voltage"][k - 1], sc.dt)
+    assert est.value == r["flow_gain"][-1]  # the replay is the compiled loop's estimate
+    assert m.edge_gains == pytest.approx([factor] * 4, rel=0.03)
+    assert m.flow_gain == 1.0
+    est.reset()
+    assert m.edge_gains == (1.0,) * 4
