@@ -228,3 +228,28 @@ def test_edges_mode_estimates_every_edge_and_writes_them(factor):
     assert m.flow_gain == 1.0
     est.reset()
     assert m.edge_gains == (1.0,) * 4
+
+
+@pytest.mark.parametrize("changes", [{"sonic_conductance": 0.7}, {"sonic_conductance": 1.3},
+                                     {"sonic_conductance": 1.3, "mass": 4.0}],
+                         ids=lambda c: ",".join(f"{k}x{v:g}" for k, v in c.items()))
+def test_the_online_estimate_agrees_with_identify_on_the_same_data(changes):
+    """An ident run (PID, no adaptation in the loop): identify's conductance over the base and the
+    online estimator fed the same measurements agree within 1.5 % (measured: 0.2-0.7 %)."""
+    from pneumatic_control.core import identify as idf
+    from pneumatic_control.core.supply import MeasuredSupply
+
+    ident = get_scenario("ident")
+    base = ident.plant
+    plant = base.replace(**{k: v * getattr(base, k) for k, v in changes.items()})
+    r = simulate(ident, "pid", plant=plant, model=DesignModel(base))
+    data = idf.IdentData(ident.dt, r["position"], r["pressure_1"], r["pressure_2"], r["voltage"])
+    identified = idf.identify(data, base).estimates["sonic_conductance"].value / base.sonic_conductance
+    m = DesignModel.from_plant(base)
+    MeasuredSupply(m).update(plant.supply_pressure)
+    est = ad.FlowGainEstimator(m)
+    est.update(data.position[0], data.pressure_1[0], data.pressure_2[0], 0.0, ident.dt)
+    for k in range(1, len(data)):
+        est.update(data.position[k], data.pressure_1[k], data.pressure_2[k], data.voltage[k - 1], ident.dt)
+    assert identified == pytest.approx(changes["sonic_conductance"], rel=0.01)
+    assert est.value == pytest.approx(identified, rel=0.015)
