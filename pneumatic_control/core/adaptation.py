@@ -92,6 +92,17 @@ COVARIANCE_MAX = 100.0
 #: Smallest covariance after an update (keeps the estimate able to follow a change of the valve:
 #: a clogging filter; 0 = none).
 COVARIANCE_MIN = 0.0
+#: Change detection (0 = off): when the estimate's error over the last ~20 updates (least squares
+#: of the a-priori residuals with forgetting :data:`CHANGE_FORGETTING`, at least
+#: :data:`CHANGE_MIN_INFO` of row energy) exceeds this fraction, the covariance is reset to its
+#: initial value: the valve changed (a clogging filter) and old data no longer describe it.
+#: Measured with 0.1 (docs/ROBUSTNESS.md): a flow_gain@5:0.7 step followed within 10 % in 0.69 s
+#: instead of 2.56 s (lockstep case 1 RMSE 0.738 -> 0.593 mm), nominal unchanged, but on the
+#: ``paper`` valve law cases 1 / 4 1.089 -> 1.146 / 0.994 -> 1.125 mm (case 4 then worse than
+#: without adaptation, 1.047 mm): off by default.
+CHANGE_THRESHOLD = 0.0
+CHANGE_FORGETTING = 0.95
+CHANGE_MIN_INFO = 0.2
 #: Largest change of the estimate, 1/s (0.015 per sample at 200 Hz).
 RATE_MAX = 3.0
 #: Mean spool opening (fraction of full) below which the valve counts as closed.
@@ -128,12 +139,13 @@ REASONS = ("updated", "off", "zero_voltage", "valve_closed", "saturated", "end_s
 R_UPDATED, R_OFF, R_ZERO, R_CLOSED, R_SAT, R_STOP, R_PRESSURE, R_NOFLOW = range(len(REASONS))
 
 # configuration vector (cfg) and state vector (state) layouts
-C_ENABLED, C_LAMBDA, C_PMAX, C_LO, C_HI, C_RATE, C_OPEN, C_MARGIN, C_ROW, C_BASE_C, C_BASE_G, C_FORCE, C_P0, C_PMIN = range(14)
-N_CFG = 14
+C_ENABLED, C_LAMBDA, C_PMAX, C_LO, C_HI, C_RATE, C_OPEN, C_MARGIN, C_ROW, C_BASE_C, C_BASE_G, C_FORCE, C_P0, C_PMIN, C_CHANGE = range(15)
+N_CFG = 15
 S_THETA, S_COV, S_XV, S_DXV, S_REASON, S_UPDATES, S_FROZEN = range(7)
 S_EDGE = 7  #: ``edges`` mode: the four edge factors (order of ``model.EDGE``), then their covariances
 S_EDGE_COV = 11
-N_STATE = 15
+S_DNUM, S_DDEN, S_CHANGES = 15, 16, 17  #: change detector: short-memory sums, resets so far
+N_STATE = 18
 _C = IDX["sonic_conductance"]
 _G = IDX["paper_flow_gain"]
 
@@ -143,7 +155,7 @@ def config(model: DesignModel, *, enabled: bool = True, forgetting: float = FORG
            rate_max: float = RATE_MAX, opening_min: float = OPENING_MIN,
            end_stop_margin: float = END_STOP_MARGIN, row_min: float = ROW_MIN,
            rows: str = ROWS, covariance_init: float = COVARIANCE_INIT,
-           covariance_min: float = COVARIANCE_MIN) -> np.ndarray:
+           covariance_min: float = COVARIANCE_MIN, change_threshold: float = CHANGE_THRESHOLD) -> np.ndarray:
     """The configuration vector of :func:`flow_gain_update` for ``model`` (validated)."""
     lo, hi = (float(b) for b in bounds)
     checks = ((0.0 < forgetting <= 1.0, f"forgetting must be in (0, 1], got {forgetting}"),
@@ -156,18 +168,20 @@ def config(model: DesignModel, *, enabled: bool = True, forgetting: float = FORG
               (0.0 < covariance_init <= covariance_max,
                f"covariance_init must be in (0, covariance_max], got {covariance_init}"),
               (0.0 <= covariance_min <= covariance_max,
-               f"covariance_min must be in [0, covariance_max], got {covariance_min}"))
+               f"covariance_min must be in [0, covariance_max], got {covariance_min}"),
+              (change_threshold >= 0.0, f"change_threshold must be >= 0, got {change_threshold}"))
     for ok, msg in checks:
         if not ok or not all(math.isfinite(v) for v in (forgetting, covariance_max, lo, hi, rate_max,
                                                          opening_min, end_stop_margin, row_min,
-                                                         covariance_init, covariance_min)):
+                                                         covariance_init, covariance_min,
+                                                         change_threshold)):
             raise ValueError(msg if not ok else "adaptation settings must be finite")
     if rows not in ROW_MODES:
         raise ValueError(f"rows must be one of {list(ROW_MODES)}, got {rows!r}")
     p = model.params
     return np.array([1.0 if enabled else 0.0, forgetting, covariance_max, lo, hi, rate_max,
                      opening_min, end_stop_margin, row_min, p.sonic_conductance, p.paper_flow_gain,
-                     float(ROW_MODES.index(rows)), covariance_init, covariance_min])
+                     float(ROW_MODES.index(rows)), covariance_init, covariance_min, change_threshold])
 
 
 @jit
@@ -359,6 +373,20 @@ def flow_gain_update(state: np.ndarray, cfg: np.ndarray, P: np.ndarray,
         z2 = 0.0
     cov = min(state[S_COV] / cfg[C_LAMBDA], cfg[C_PMAX])
     t = theta
+    if cfg[C_CHANGE] > 0.0:
+        state[S_DNUM] *= CHANGE_FORGETTING
+        state[S_DDEN] *= CHANGE_FORGETTING
+        for k in range(2):
+            f = f1 if k == 0 else f2
+            if abs(f) >= cfg[C_ROW]:
+                state[S_DNUM] += (z1 if k == 0 else z2) * f - f * f * t
+                state[S_DDEN] += f * f
+        if (state[S_DDEN] >= CHANGE_MIN_INFO
+                and abs(state[S_DNUM] / state[S_DDEN]) > cfg[C_CHANGE] * abs(t)):
+            cov = max(cov, cfg[C_P0])
+            state[S_DNUM] = 0.0
+            state[S_DDEN] = 0.0
+            state[S_CHANGES] += 1.0
     for k in range(2):
         f = f1 if k == 0 else f2
         z = z1 if k == 0 else z2

@@ -54,6 +54,7 @@ def test_set_flow_gain_refuses_non_physical_factors(bad):
     (dict(covariance_init=1e3, covariance_max=10.0), "covariance_init"),
     (dict(end_stop_margin=math.nan), "finite"),
     (dict(covariance_min=200.0), "covariance_min"),
+    (dict(change_threshold=-0.1), "change_threshold"),
 ])
 def test_config_validates(kw, match):
     with pytest.raises(ValueError, match=match):
@@ -253,3 +254,29 @@ def test_the_online_estimate_agrees_with_identify_on_the_same_data(changes):
         est.update(data.position[k], data.pressure_1[k], data.pressure_2[k], data.voltage[k - 1], ident.dt)
     assert identified == pytest.approx(changes["sonic_conductance"], rel=0.01)
     assert est.value == pytest.approx(identified, rel=0.015)
+
+
+def test_change_detection_resets_the_covariance_when_the_valve_changes():
+    """A converged estimate (covariance 1e-3) at 1.0 fed a x0.7 valve's data: with change
+    detection the covariance is reset and the estimate reaches 0.77 sooner; without, no reset."""
+    sc, plant = _plant("1", 0.7)
+    r = simulate(sc, "bsmc", plant=plant, adaptation=True, duration=8.0)
+    hit = {}
+    for thr in (0.0, 0.1):
+        est = ad.FlowGainEstimator(DesignModel.from_plant(sc.plant), change_threshold=thr)
+        est.state[ad.S_COV] = 1e-3
+        hit[thr] = math.inf
+        est.update(r["position"][0], r["pressure_1"][0], r["pressure_2"][0], 0.0, sc.dt)
+        for k in range(1, len(r["t"])):
+            est.update(r["position"][k], r["pressure_1"][k], r["pressure_2"][k], r["voltage"][k - 1], sc.dt)
+            if est.value <= 0.77 and hit[thr] == math.inf:
+                hit[thr] = r["t"][k]
+        assert (est.state[ad.S_CHANGES] > 0) == (thr > 0)
+    assert hit[0.1] < hit[0.0]
+
+
+def test_change_detection_stays_quiet_on_the_nominal_plant():
+    sc = get_scenario("1")
+    plain = simulate(sc, "bsmc", adaptation=True)
+    detecting = simulate(sc, "bsmc", adaptation={"change_threshold": 0.1})
+    assert np.array_equal(plain.data, detecting.data)  # no reset fired: the same run to the bit
