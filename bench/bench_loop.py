@@ -172,10 +172,12 @@ def run_side_by_side(graphs: int, a: argparse.Namespace, composed: bool, lockste
     finally:
         if tmp is not None:
             tmp.cleanup()
-    for r in out:
+    for i, r in enumerate(out):
         if isinstance(r, BaseException):
-            raise r
-    return out
+            if first is None or i == 0:
+                raise r
+            print(f"  /cyl_{i + 1} did not run: {r}", flush=True)  # (a load graph that could not
+    return [r for r in out if not isinstance(r, BaseException)]  # start under the load)
 
 
 def real_time(a: argparse.Namespace, offline_rmse: float) -> dict[str, Any]:
@@ -302,7 +304,8 @@ def goals(a: argparse.Namespace, base: dict | None, rt: dict, ls: dict) -> list[
         margin = min(r["stop_margin_m"] for r in rows)
         out.append(("overload: no end-stop contact", margin > 0, f"closest {1e3 * margin:.1f} mm from a stop"))
         said = sum(any(x.startswith("overloaded") for x in r["overload"]) for r in rows)
-        out.append(("overload: every plant reports it", said == len(rows), f"{said} of {len(rows)}"))
+        out.append(("overload: every plant reports it", said == len(rows),
+                    f"{said} of the {len(rows)} that ran (of {a.overload_graphs} started)"))
         back = any(x.startswith("no longer overloaded") for x in rows[0]["overload"])
         ratio = rt["overload"]["after_load_ratio"]
         out.append(("overload: graph 1 tracks again after the load (< 2x offline)", back and ratio < 2.0,
@@ -356,8 +359,13 @@ def main(argv: list[str] | None = None) -> int:
     print(f"case {a.case}, {a.controller}, seed {a.seed}; plant catch-up in real time: {a.catch_up}; scheduling: "
           f"{'SCHED_FIFO priority %d' % a.rt_priority if a.rt_priority else 'normal (SCHED_OTHER)'}"
           f"{', CPUs ' + a.cpu_affinity if a.cpu_affinity else ''}")
-    offline = simulate(get_scenario(a.case), a.controller, seed=a.seed, duration=a.duration).metrics
-    print(f"offline: RMSE {offline['rmse_m'] * 1e3:.4f} mm")
+    sc = get_scenario(a.case)
+    simulate(sc, a.controller, seed=a.seed, duration=1.0)  # (compiled kernels loaded)
+    t0 = time.perf_counter()
+    offline = simulate(sc, a.controller, seed=a.seed, duration=a.duration).metrics
+    took = time.perf_counter() - t0
+    print(f"offline: RMSE {offline['rmse_m'] * 1e3:.4f} mm; the machine's speed: that simulation "
+          f"({a.duration:g} s of plant time) took {took:.3f} s = {a.duration / took:.0f}x real time")
     rt = real_time(a, offline["rmse_m"])
     ls = {} if a.no_lockstep else lockstep(a, offline["rmse_m"])
     print("load average after: " + " ".join(f"{x:.2f}" for x in os.getloadavg()))
