@@ -66,7 +66,10 @@ class Overload:
     Overloaded once at least ``enter_fraction`` of the last ``window`` samples were late (at
     200 Hz, 50 % of 200: late commands for a second, or a stall of 0.5 s; a shorter stall is the
     valve watchdog's to bridge); no longer once, from then on, at most ``leave_fraction`` of
-    ``clear_window`` samples in a row were late (1 s on time at 200 Hz).
+    ``clear_window`` samples in a row were late (at 200 Hz a second with at most a quarter late:
+    a loop that ran with some late commands before the load, as four processes beside a recorder
+    on a slow host do, gets its valve back once the load goes; a 2 % bar kept such a graph held
+    for good).
 
     Args:
         window, enter_fraction: samples looked at, and the late fraction (0-1) that enters.
@@ -76,7 +79,7 @@ class Overload:
     """
 
     def __init__(self, *, window: int = 200, enter_fraction: float = 0.5, clear_window: int = 200,
-                 leave_fraction: float = 0.02, loadavg: Any = None, cpus: int | None = None) -> None:
+                 leave_fraction: float = 0.25, loadavg: Any = None, cpus: int | None = None) -> None:
         if not (0.0 <= leave_fraction < enter_fraction <= 1.0 and 1 <= window and 1 <= clear_window):
             raise ValueError("need 0 <= leave_fraction < enter_fraction <= 1 and windows >= 1, got "
                              f"{leave_fraction}, {enter_fraction}, {window}, {clear_window}")

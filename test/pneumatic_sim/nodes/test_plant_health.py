@@ -98,7 +98,7 @@ def feed(ov, pattern):
     ([(100, True), (9, True), (391, False), (9, False)], [(99, "enter"), (508, "leave")], False),
 ])
 def test_overload_enters_at_half_of_100_late_and_leaves_after_400_on_time(pattern, changes, active_after):
-    ov = Overload(loadavg=lambda: 7.5, cpus=2, window=100, clear_window=400)
+    ov = Overload(loadavg=lambda: 7.5, cpus=2, window=100, clear_window=400, leave_fraction=0.02)
     assert feed(ov, pattern) == changes and ov.active is active_after
     assert ov.episodes == sum(c == "enter" for _, c in changes)
 
@@ -115,7 +115,7 @@ def test_overload_names_its_cause(load, cause):
 
 
 def test_overload_counts_its_samples_and_episodes():
-    ov = Overload(loadavg=lambda: 3.0, cpus=2, window=10, clear_window=20)
+    ov = Overload(loadavg=lambda: 3.0, cpus=2, window=10, clear_window=20, leave_fraction=0.02)
     assert feed(ov, [(10, True), (20, False), (10, True), (20, False)]) == [
         (9, "enter"), (29, "leave"), (34, "enter"), (59, "leave")]  # (half of the last 10: at 34)
     assert ov.episodes == 2 and ov.samples_overloaded == 45 and ov.text == ""
@@ -131,7 +131,8 @@ def test_overload_refuses_bad_settings(kw):
 def test_loop_task_is_an_error_while_overloaded():
     t = [0.0]
     node = SimpleNamespace(k=0, tracker=CommandTracker(), catch_up_published=0, sim_clock=None, grid=object(),
-                           overload=Overload(loadavg=lambda: 9.0, cpus=2, window=100, clear_window=400))
+                           overload=Overload(loadavg=lambda: 9.0, cpus=2, window=100, clear_window=400,
+                                             leave_fraction=0.02))
     loop = LoopStatus(node, clock=lambda: t[0])
     assert status(loop).level == OK
     feed(node.overload, [(100, True)])
@@ -147,3 +148,8 @@ def test_overload_defaults_at_200_hz_a_second_half_late_enters_a_second_on_time_
     assert feed(ov, [(99, True), (101, False)]) == []  # a 0.5 s stall less a sample: the watchdog's
     assert feed(ov, [(100, True)]) == [(99, "enter")] and "of the last 200 valve commands" in ov.text
     assert feed(ov, [(199, False)]) == [] and feed(ov, [(1, False)]) == [(0, "leave")]
+    # a quarter late is still on time enough to leave (the loop's own share before the load)
+    assert feed(ov, [(200, True)])[0][1] == "enter"
+    assert [c for _, c in feed(ov, [(3, False), (1, True)] * 150)] == ["leave"]
+    feed(ov, [(200, True)])
+    assert feed(ov, [(1, False), (1, True)] * 150) == []  # half late: held
