@@ -359,8 +359,10 @@ class PlantNode(Node):
         if self.pub_timing.wanted():
             for j, row in rows:
                 self.pub_timing.publish(cdr.encode(tp.TIMING, row, self.grid.stamp(j)))
-        if self.sim_clock is None:
-            for _, row in rows:
+        if self.sim_clock is None:  # (commands that came, late or not: one that never came is an
+            for _, row in rows:  # outage, the watchdog's, not a loop running behind)
+                if row.command_latency != row.command_latency:  # NaN: lost
+                    continue
                 change = self.overload.sample(row.command_late)
                 if change == "enter":
                     self.get_logger().error(self.overload.text)

@@ -47,9 +47,11 @@ def _check_run(res, controller: str, n: int) -> None:
     assert res.timing["missing_samples"] == 0
     assert res.timing["lost_commands"] == 0, _logs(res)
     assert res.timing["rate_hz"] == pytest.approx(200.0, rel=0.02)
-    # timing: the median is the graph's own cost (~1 ms here); the tail is the host's (a bare
+    # timing: the median is the graph's own cost (four processes: 0.7 ms in a fast hour of this
+    # VM, 1.3-1.6 ms in a slow one, 3.1 ms once in a CI run of a slow hour; the bound catches a
+    # loop that waits a period per hop, not the VM's speed); the tail is the host's (a bare
     # sleep loop on the development VM is > 2.5 ms late on 0.25-1.7 % of its wake-ups)
-    assert res.timing["latency_p50_ms"] < 2.0, res.timing
+    assert res.timing["latency_p50_ms"] < 5.0, res.timing
     assert res.timing["late_fraction"] < 0.05, res.timing
     diag = res.samples["controller/diagnostics"]
     assert tuple(diag[0][1]) == tuple(f for f, _ in tp.DIAGNOSTIC_FIELDS[controller])
