@@ -77,13 +77,9 @@ def _services(node_name: str) -> list[tuple[str, str]]:
 
 
 def _param_table(rows) -> str:
-    out = ["| parameter | type | default (case 1) | range / values | runtime | description |",
-           "|---|---|---|---|---|---|"]
-    for r in rows:
-        default = r.default + (" (the case's)" if r.per_case else "")
-        out.append(f"| `{r.name}` | {r.type} | {default} | {r.range} | "
-                   f"{'**yes**' if r.runtime else 'read-only'} | {r.description} |")
-    return "\n".join(out)
+    from pneumatic_control.nodes.param_table import markdown_table
+
+    return markdown_table(rows, node_column=False)
 
 
 def nodes_page() -> str:

@@ -117,14 +117,16 @@ def parameter_rows() -> list[ParamRow]:
     return rows + _process_rows()
 
 
-def markdown_table(rows: list[ParamRow] | None = None) -> str:
-    """The table of docs/ROS.md's "Parameters" section."""
+def markdown_table(rows: list[ParamRow] | None = None, *, node_column: bool = True) -> str:
+    """The table of docs/ROS.md's "Parameters" section (``node_column=False``: one node's rows,
+    as the reference page of each node has them)."""
     rows = parameter_rows() if rows is None else rows
-    out = ["| node | parameter | type | default (case 1) | range / values | runtime | description |",
-           "|---|---|---|---|---|---|---|"]
+    node = "| node " if node_column else ""
+    out = [f"{node}| parameter | type | default (case 1) | range / values | runtime | description |",
+           "|---" * (7 if node_column else 6) + "|"]
     for r in rows:
         default = r.default + (" (the case's)" if r.per_case else "")
-        out.append(f"| {r.node} | `{r.name}` | {r.type} | {default} | {r.range} | "
+        out.append((f"| {r.node} " if node_column else "") + f"| `{r.name}` | {r.type} | {default} | {r.range} | "
                    f"{'**yes**' if r.runtime else 'read-only'} | {r.description} |")
     return "\n".join(out)
 
