@@ -188,7 +188,11 @@ class HotPublisher:
         bus = self.bus
         if bus is not None and isinstance(data, bytes):
             bus.deliver(self.topic_name, data, self.gid)
-        if self.pub.get_subscription_count() > 0:
+        # (a separate node always publishes: a reliable reader its writer has not matched yet gets
+        # the sample from the transient-local history; skipping it lost a lockstep run's first
+        # command in the two-host test under load. The composed graph's local readers are served
+        # above, so it sends to DDS only for the readers outside.)
+        if bus is None or self.pub.get_subscription_count() > 0:
             self.pub.publish(data)
 
     def get_subscription_count(self) -> int:

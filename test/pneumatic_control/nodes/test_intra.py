@@ -152,12 +152,11 @@ def test_hot_publisher_sends_to_dds_only_while_a_reader_is_matched(dds, local, s
 
 def test_hot_publisher_without_a_bus_and_message_objects():
     pub = HotPublisher(FakePublisher(0), None)
-    pub.publish(b"x")
-    assert pub.pub.sent == [] and not pub.wanted() and pub.gid is None
-    pub.pub.subscribers = 1
+    pub.publish(b"x")  # (a separate node: always, for readers its writer has not matched yet)
+    assert pub.pub.sent == [b"x"] and not pub.wanted() and pub.gid is None
     msg = object()  # a message object (/clock): DDS only, never the bus
     pub.publish(msg)
-    assert pub.pub.sent == [msg]
+    assert pub.pub.sent == [b"x", msg]
     assert pub.assert_liveliness() == "delegated"  # the rest of the publisher's API
 
 
