@@ -1,0 +1,1 @@
+"""The plant side of the loop: the contract every plant implements (:mod:`.contract`)."""
