@@ -8,12 +8,15 @@ In one run, on the same machine state, one after the other:
 1. the machine itself (``--baseline`` s, no ROS): a bare Python loop sleeping to absolute 5 ms
    deadlines, and how often it wakes up more than 2.5 ms late. A virtual machine whose vCPUs are
    descheduled by the host shows stalls there that no ROS setting can remove;
-2. real time, one graph: four node processes (``separate``) and the composed ``graph_node``
+2. the graph alone, each layout: its processes started as ``ros2 run`` starts them, with no harness
+   and no reader outside (nothing subscribes to a topic from another process): the CPU of the
+   graph itself (% of one core) and its plant's own account of the commands (late, latency);
+3. real time, one graph: four node processes (``separate``) and the composed ``graph_node``
    (``composed``; one process, one hot loop), ``--repeats`` each: measurement rate, command latency
    p50/p99/max, late commands (missed the next tick), RMSE over ROS / offline RMSE (same case and
    seed), CPU of the graph's processes (% of one core, during the run);
-3. real time, ``--graphs`` graphs side by side (namespaces ``/cyl_1`` ... on one domain), each layout;
-4. lockstep on simulated time, each layout: loop time of the run (first measurement to last
+4. real time, ``--graphs`` graphs side by side (namespaces ``/cyl_1`` ... on one domain), each layout;
+5. lockstep on simulated time, each layout: loop time of the run (first measurement to last
    command), times real time, and the RMSE difference from the offline run (0 when exact).
 
 Then the issue's goals, PASS/MISS. Every figure is printed with its unit, with the machine line
@@ -45,6 +48,7 @@ from pneumatic_control.cli.run import add_realtime_arguments  # noqa: E402
 from pneumatic_control.core.scenarios import get_scenario  # noqa: E402
 from pneumatic_control.core.simulate import simulate  # noqa: E402
 from pneumatic_control.harness import run_graph  # noqa: E402
+from pneumatic_control.harness.graph import COMPOSED_MODULE, NODE_MODULES  # noqa: E402
 from pneumatic_control.nodes.env import isolated_env, pick_domain_id  # noqa: E402
 
 LAYOUTS = ("separate", "composed")
@@ -180,10 +184,85 @@ def run_side_by_side(graphs: int, a: argparse.Namespace, composed: bool, lockste
     return [r for r in out if not isinstance(r, BaseException)]  # start under the load)
 
 
+def _cpu_ticks(pids: list[int]) -> int:
+    """utime + stime of ``pids`` (clock ticks; every thread), 0 for one that is gone."""
+    total = 0
+    for pid in pids:
+        try:
+            total += sum(int(x) for x in Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[11:13])
+        except (OSError, ValueError, IndexError):
+            pass
+    return total
+
+
+def _wait_log(path: Path, text: str, timeout: float) -> bool:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if text in path.read_text(errors="replace"):
+            return True
+        time.sleep(0.05)
+    return False
+
+
+def alone(a: argparse.Namespace) -> dict[str, Any]:
+    """Section 2: each layout's processes with no harness and no outside reader; CPU over the run
+    (from 1 s after the plant's first sample to its last) and the plant's summary line."""
+    out: dict[str, Any] = {}
+    print(f"the graph alone, no reader outside ({a.duration:g} s each; CPU from 1 s after the first sample):")
+    plant = {"case": str(a.case), "seed": a.seed, "duration": a.duration, "wait_for_subscribers": 3,
+             "catch_up": a.catch_up}
+    ctrl = {"case": str(a.case), "controller": a.controller}
+    prio = [] if not a.rt_priority else ["-p", f"rt_priority:={a.rt_priority}"]
+    for layout in a.layouts:
+        env = isolated_env(pick_domain_id())
+        params = {"plant_node": plant, "eso_node": {"case": str(a.case)},
+                  "reference_node": {"case": str(a.case)}, "controller_node": ctrl}
+        if layout == "composed":
+            merged = {k: v for d in params.values() for k, v in d.items()}
+            cmds = [[sys.executable, "-m", COMPOSED_MODULE, "--ros-args", *prio,
+                     *[x for k, v in merged.items() for x in ("-p", f"{k}:={v}")]]]
+        else:
+            cmds = [[sys.executable, "-m", module, "--ros-args", *prio,
+                     *[x for k, v in params[name].items() for x in ("-p", f"{k}:={v}")]]
+                    for name, module in NODE_MODULES.items()]
+        with tempfile.TemporaryDirectory(prefix="bench_alone_") as tmp:
+            log = Path(tmp) / "log"
+            with open(log, "w") as f:
+                procs = [subprocess.Popen(c, env=env, stdout=f, stderr=subprocess.STDOUT) for c in cmds]
+            try:
+                started = _wait_log(log, "[plant_node]: starting:", 120.0)
+                time.sleep(1.0)
+                t0, c0 = time.monotonic(), _cpu_ticks([p.pid for p in procs])
+                finished = started and _wait_log(log, "[plant_node]: finished:", a.duration + 60.0)
+                t1, c1 = time.monotonic(), _cpu_ticks([p.pid for p in procs])
+            finally:
+                for p in procs:
+                    p.send_signal(signal.SIGINT)
+                for p in procs:
+                    try:
+                        p.wait(timeout=20)
+                    except subprocess.TimeoutExpired:
+                        p.kill()
+            text = log.read_text(errors="replace")
+        cpu = 100.0 * (c1 - c0) / os.sysconf("SC_CLK_TCK") / max(t1 - t0, 1e-9)
+        m = re.search(r"(\d+) commands \((\d+) late, (\d+) lost.*?latency p50 ([\d.]+) ms, p99 ([\d.]+) ms", text)
+        row = {"cpu_percent": cpu, "finished": bool(finished), "commands": int(m.group(1)) if m else -1,
+               "late_fraction": int(m.group(2)) / max(int(m.group(1)), 1) if m else float("nan"),
+               "lost_commands": int(m.group(3)) if m else -1,
+               "latency_p50_ms": float(m.group(4)) if m else float("nan"),
+               "latency_p99_ms": float(m.group(5)) if m else float("nan")}
+        out[layout] = row
+        print(f"  {layout:<9} CPU {cpu:.1f} % of a core | plant: {row['commands']} commands, "
+              f"{100 * row['late_fraction']:.3f} % late, {row['lost_commands']} lost, latency p50 "
+              f"{row['latency_p50_ms']:.3f} ms, p99 {row['latency_p99_ms']:.3f} ms"
+              + ("" if finished else " | the run did not finish in time"), flush=True)
+    return out
+
+
 def real_time(a: argparse.Namespace, offline_rmse: float) -> dict[str, Any]:
     """Sections 2 and 3: one graph per layout (repeats), then ``--graphs`` side by side."""
-    out: dict[str, Any] = {"single": {}, "side_by_side": {}}
-    print(f"real time, one graph ({a.duration:g} s each):")
+    out: dict[str, Any] = {"single": {}, "side_by_side": {}, "alone": alone(a)}
+    print(f"real time, one graph, the harness reading every topic ({a.duration:g} s each):")
     for layout in a.layouts:
         rows = []
         for i in range(a.repeats):
@@ -265,9 +344,12 @@ def goals(a: argparse.Namespace, base: dict | None, rt: dict, ls: dict) -> list[
     mean = lambda rows, key: sum(r[key] for r in rows) / len(rows)  # noqa: E731
     worst = lambda rows, key: max(r[key] for r in rows)  # noqa: E731
     for layout, limit in (("composed", 15.0), ("separate", 40.0)):
+        if layout in rt.get("alone", {}):
+            cpu = rt["alone"][layout]["cpu_percent"]
+            out.append((f"{layout} alone: CPU <= {limit:g} % of a core", cpu <= limit, f"{cpu:.1f} %"))
         if layout in single:
             cpu = mean(single[layout], "cpu_percent")
-            out.append((f"{layout}: CPU <= {limit:g} % of a core", cpu <= limit, f"{cpu:.1f} % (mean of runs)"))
+            out.append((f"{layout} + harness reading every topic: CPU", None, f"{cpu:.1f} % (mean of runs)"))
     if "composed" in single:
         comp = single["composed"]
         late, p50, p99 = worst(comp, "late_fraction"), worst(comp, "latency_p50_ms"), worst(comp, "latency_p99_ms")

@@ -47,7 +47,7 @@ from bench_loop import machine, sleep_baseline  # noqa: E402
 from pneumatic_control.harness import run_graph  # noqa: E402
 from pneumatic_msgs_py import topics as tp  # noqa: E402
 from pneumatic_msgs_py.topics import PUBLISHER_DEPTH  # noqa: E402
-from pneumatic_control.harness.graph import NODE_MODULES  # noqa: E402
+from pneumatic_control.harness.graph import COMPOSED_MODULE, NODE_MODULES  # noqa: E402
 
 #: Goals: RSS slope after the warm-up (MB/h per node), rise of the latency p50 (fraction), late
 #: commands over the bare loop's late wake-ups (ratio).
@@ -70,7 +70,7 @@ def _children() -> dict[str, int]:
             continue
         if ppid != me:
             continue
-        for name, module in NODE_MODULES.items():
+        for name, module in {**NODE_MODULES, "graph_node": COMPOSED_MODULE}.items():
             if f"-m {module} " in cmd + " ":
                 out[name] = int(d.name)
     return out
@@ -200,6 +200,9 @@ def main(argv: list[str] | None = None) -> int:
                          "after the 60 s warm-up, e.g. 120 s at the default period)" % MIN_FIT_POINTS)
     ap.add_argument("--case", default="1", help="scenario (default 1)")
     ap.add_argument("--controller", default="bsmc", choices=("bsmc", "pid"), help="controller (default bsmc)")
+    ap.add_argument("--layout", default="composed", choices=("composed", "separate"),
+                    help="composed: the four nodes in one graph_node process (the default layout of "
+                         "pneumatic run); separate: one process each (default composed)")
     ap.add_argument("--rss-period", type=float, default=10.0,
                     help="s between VmRSS samples of each node, > 0 (default 10)")
     a = ap.parse_args(argv)
@@ -217,10 +220,10 @@ def main(argv: list[str] | None = None) -> int:
     sampler.start()
     t0 = time.monotonic()
     bare.start()
-    res = run_graph(a.case, a.controller, duration=a.duration, seed=0)
+    res = run_graph(a.case, a.controller, duration=a.duration, seed=0, composed=a.layout == "composed")
     sampler.stop.set()
     bare.join(timeout=5.0)
-    print(f"run: case {a.case}, {a.controller}, {a.duration:g} s of plant time, {time.monotonic() - t0:.0f} s wall, "
+    print(f"run: case {a.case}, {a.controller}, {a.layout}, {a.duration:g} s of plant time, {time.monotonic() - t0:.0f} s wall, "
           f"clean stop {res.clean_stop}")
     fails: list[str] = []
     # The 200 Hz publishers keep their last PUBLISHER_DEPTH samples (transient local, 50 s at
