@@ -273,6 +273,8 @@ def real_time(a: argparse.Namespace, offline_rmse: float) -> dict[str, Any]:
     for key, title, kw, opts in (
             ("loaded", f"with a recorder and {a.listeners} topic listeners (a user's ros2 topic echo/hz)",
              dict(listeners=a.listeners), dict(record=True)),
+            ("loaded_rt", f"with a recorder and {a.listeners} topic listeners, rt_priority {a.busy_rt_priority}",
+             dict(listeners=a.listeners), dict(record=True, rt_priority=a.busy_rt_priority)),
             ("busy", f"with {a.busy} busy loops beside it, normal scheduler", dict(busy=a.busy), dict(rt_priority=0)),
             ("busy_rt", f"with {a.busy} busy loops beside it, rt_priority {a.busy_rt_priority}",
              dict(busy=a.busy), dict(rt_priority=a.busy_rt_priority))):
@@ -362,11 +364,13 @@ def goals(a: argparse.Namespace, base: dict | None, rt: dict, ls: dict) -> list[
     if "separate" in single:
         late = worst(single["separate"], "late_fraction")
         out.append(("separate quiet: late <= 1 %", late <= 0.01, f"{100 * late:.3f} %"))
-    for key, what in (("loaded", "recorder + listeners"), ("busy_rt", "busy loops + rt_priority"),
+    for key, what in (("loaded", "recorder + listeners"), ("loaded_rt", "recorder + listeners + rt_priority"),
+                      ("busy_rt", "busy loops + rt_priority"),
                       ("busy", "busy loops, normal scheduler")):
         for layout, r in rt.get(key, {}).items():
-            ok = r["late_fraction"] < 0.01 and (key != "loaded" or r["watchdog_trips"] == 0)
-            out.append((f"{layout} {what}: late < 1 %" + (", no watchdog trip" if key == "loaded" else ""),
+            loaded = key.startswith("loaded")
+            ok = r["late_fraction"] < 0.01 and (not loaded or r["watchdog_trips"] == 0)
+            out.append((f"{layout} {what}: late < 1 %" + (", no watchdog trip" if loaded else ""),
                         ok if key != "busy" else None,
                         f"{100 * r['late_fraction']:.3f} %, {r['watchdog_trips']} trips"))
     for layout, side in rt["side_by_side"].items():

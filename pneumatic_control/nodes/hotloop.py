@@ -87,11 +87,13 @@ class HotLoop:
             set, one thread for all of them); their other entities are left to an executor.
         timeout_sec: the longest wait before entities are looked up again, s (new hot timers or
             subscriptions are picked up within it).
-        event_period: s between two polls of the QoS events.
+        event_period: s between two polls of the QoS events (0.5 s: a zero-timeout wait on the
+            composed graph's 36 events costs about as much as one sample's messages, and the
+            events' counts accumulate in between; the diagnostics report them once a second).
     """
 
     def __init__(self, node: Any | Sequence[Any], *, timeout_sec: float = 0.1,
-                 event_period: float = 0.1, profiler: Any = None) -> None:
+                 event_period: float = 0.5, profiler: Any = None) -> None:
         self.nodes = list(node) if isinstance(node, (list, tuple)) else [node]
         if not self.nodes or any(n.context is not self.nodes[0].context for n in self.nodes):
             raise ValueError("HotLoop needs at least one node, all in one context")
