@@ -306,12 +306,17 @@ class GuardedInput:
                     msg = cdr.deserialize(self.topic, msg)
             if fast is not None:
                 (sec, nanosec, values), names = fast, self.fields
+                # (the contract's own layout: labels and lengths are the contract's by construction)
+                reason = (None if 0 <= nanosec < 1_000_000_000 and sec >= 0
+                          and (self.allow_non_finite or all(map(math.isfinite, values))) else
+                          check_message(None, sec, nanosec, names, values, allow_non_finite=self.allow_non_finite,
+                                        optional=self.optional))
             else:
                 sec, nanosec = int(msg.header.stamp.sec), int(msg.header.stamp.nanosec)
                 names, values = msg.name, msg.position
-            reason = check_message(self.fields, sec, nanosec, names, values,
-                                   allow_non_finite=self.allow_non_finite, optional=self.optional,
-                                   legacy=self.legacy)
+                reason = check_message(self.fields, sec, nanosec, names, values,
+                                       allow_non_finite=self.allow_non_finite, optional=self.optional,
+                                       legacy=self.legacy)
         except (AttributeError, TypeError, ValueError) as exc:  # not a JointState at all
             self.drops.drop(self.topic.name, LENGTH, f"unreadable: {exc}")
             return None
@@ -331,6 +336,8 @@ class GuardedInput:
                                 f"(confirmed by {self.gate.run} samples)")
         if self.fields is None:
             row: Any = dict(zip(names, values))
+        elif len(values) == len(self.fields):
+            row = self.topic.row(*values)
         else:  # (a legacy label set: the fields it lacks are NaN)
             row = self.topic.row(*values, *[math.nan] * (len(self.fields) - len(values)))
         return Taken(stamp, row, event)
