@@ -37,6 +37,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from types import MappingProxyType
 from typing import Mapping, NamedTuple, Sequence
 
 import numpy as np
@@ -91,7 +92,7 @@ def bsmc_poles(g: Mapping[str, float]) -> np.ndarray:
 #: * ``200hz-sim`` (the simulation plant): ``pneumatic tune bsmc --cases sim``.
 #: * ``bandwidth-100``: all three poles at -100 rad/s (``bsmc_gains_for_bandwidth``), the simple
 #:   one-number design.
-BSMC_PRESETS: dict[str, dict[str, float]] = {
+_BSMC: dict[str, dict[str, float]] = {
     "paper-sim": {"k1": 10.0, "k2": 10.0, "k3": 1.0e3, "c1": 1.0e2, "c2": 1.0e3},
     "paper-experiment": {"k1": 50.0, "k2": 50.0, "k3": 1.0e3, "c1": 5.0e2, "c2": 1.0e3},
     "200hz": {"k1": 20.8, "k2": 5.07, "k3": 98.8, "c1": 3.81e3, "c2": 66.9},
@@ -102,7 +103,7 @@ BSMC_PRESETS: dict[str, dict[str, float]] = {
 #: PID presets. ``paper-sim`` / ``paper-experiment``: Tables 2 / 5 read as V/mm. ``200hz``,
 #: ``200hz-nominal``, ``200hz-sim``: tuned by ``pneumatic tune pid`` with the same options, budget
 #: and objective as the BSMC preset of the same name (docs/RESULTS.md).
-PID_PRESETS: dict[str, dict[str, float]] = {
+_PID: dict[str, dict[str, float]] = {
     "paper-sim": {"kp": 15.0e3, "ki": 1.0e3, "kd": 3.0e3, "derivative_filter": 0.005, "tracking_time": 0.1},
     "paper-experiment": {"kp": 15.0e3, "ki": 10.0e3, "kd": 0.3e3, "derivative_filter": 0.005,
                          "tracking_time": 0.1},
@@ -113,22 +114,48 @@ PID_PRESETS: dict[str, dict[str, float]] = {
                   "tracking_time": 0.0133},
 }
 #: Observer bandwidth (rad/s) that goes with each BSMC preset (the paper's Table 2: 100 rad/s).
-ESO_BANDWIDTH_PRESETS: dict[str, float] = {
+_ESO_BW: dict[str, float] = {
     "paper-sim": 100.0, "paper-experiment": 100.0, "200hz": 40.0, "200hz-nominal": 72.4,
     "200hz-sim": 200.0, "bandwidth-100": 100.0}
 DEFAULT_PRESET = "200hz"
-PRESETS = {"bsmc": BSMC_PRESETS, "pid": PID_PRESETS}
 #: The ``bandwidth-100`` preset names a BSMC design only; a PID asked for it gets ``200hz``.
-PID_PRESETS["bandwidth-100"] = dict(PID_PRESETS["200hz"])
+_PID["bandwidth-100"] = dict(_PID["200hz"])
 #: ``ident``: the identification run (case ``ident``) on a cylinder whose parameters are not known
 #: yet. A proportional controller only (no integrator to wind up, no derivative on the encoder
 #: steps), 40 V/m: a crossover near 2 Hz, well below the pneumatic resonance of the heaviest
 #: plant of the envelope (mass x4), so the run stays stable and inside the stroke from mass x0.5
 #: to x4, supply 3 to 5 MPa, conductance x0.7 to x1.3 (test_identify.py). The BSMC needs a model
 #: and has no identification gains: ``ident`` names its ``200hz`` design.
-PID_PRESETS["ident"] = {"kp": 40.0, "ki": 0.0, "kd": 0.0, "derivative_filter": 0.01, "tracking_time": 0.1}
-BSMC_PRESETS["ident"] = dict(BSMC_PRESETS["200hz"])
-ESO_BANDWIDTH_PRESETS["ident"] = ESO_BANDWIDTH_PRESETS["200hz"]
+_PID["ident"] = {"kp": 40.0, "ki": 0.0, "kd": 0.0, "derivative_filter": 0.01, "tracking_time": 0.1}
+_BSMC["ident"] = dict(_BSMC["200hz"])
+_ESO_BW["ident"] = _ESO_BW["200hz"]
+
+
+def _frozen(table: Mapping[str, Mapping[str, float]]) -> Mapping[str, Mapping[str, float]]:
+    return MappingProxyType({name: MappingProxyType(dict(g)) for name, g in table.items()})
+
+
+# The published tables are read-only views (a script that changed one would change every later
+# run's defaults in the process): ``resolve_gains`` copies a preset before overlaying gains.
+#: BSMC presets (see above), read-only: ``{preset: {gain: value}}``.
+BSMC_PRESETS: Mapping[str, Mapping[str, float]] = _frozen(_BSMC)
+#: PID presets (see above), read-only.
+PID_PRESETS: Mapping[str, Mapping[str, float]] = _frozen(_PID)
+#: Observer bandwidth (rad/s) of each preset, read-only.
+ESO_BANDWIDTH_PRESETS: Mapping[str, float] = MappingProxyType(dict(_ESO_BW))
+#: ``{controller: its preset table}``, read-only.
+PRESETS: Mapping[str, Mapping[str, Mapping[str, float]]] = MappingProxyType(
+    {"bsmc": BSMC_PRESETS, "pid": PID_PRESETS})
+del _BSMC, _PID, _ESO_BW
+#: Observer bandwidth (rad/s) for a preset missing from :data:`ESO_BANDWIDTH_PRESETS`: Table 2's.
+TABLE_2_BANDWIDTH = 100.0
+
+
+def preset_eso_bandwidth(preset: str | None = None) -> float:
+    """The observer bandwidth (rad/s) that goes with ``preset`` (default :data:`DEFAULT_PRESET`):
+    the one every default of the package uses (``simulate``, ``eso_node``, :class:`ESO`,
+    :class:`~pneumatic_control.core.stack.ControlStack`)."""
+    return float(ESO_BANDWIDTH_PRESETS.get(preset or DEFAULT_PRESET, TABLE_2_BANDWIDTH))
 
 
 class ControlOutput(NamedTuple):

@@ -37,14 +37,18 @@ import numpy as np
 
 from pneumatic_sim._jit import jit
 
+from pneumatic_control.core import controllers as _ctl
 from pneumatic_control.core.model import DesignModel, lumped_force, r_terms
 from pneumatic_msgs_py.samples import Estimate, Measurement
 
 
 #: RK4 sub-steps of the prediction over one sample.
 PREDICTION_SUBSTEPS = 4
-#: Default observer bandwidth, rad/s (Table 2's gains).
-DEFAULT_BANDWIDTH = 100.0
+#: Observer bandwidth of Table 2's gains, rad/s.
+TABLE_2_BANDWIDTH = _ctl.TABLE_2_BANDWIDTH
+#: Default observer bandwidth, rad/s: the default gain preset's (``controllers.DEFAULT_PRESET``,
+#: 40 rad/s), so ``ESO(model)`` is the observer the default controller gains were tuned with.
+DEFAULT_BANDWIDTH = _ctl.preset_eso_bandwidth(_ctl.DEFAULT_PRESET)
 
 
 def paper_gains(bandwidth: float) -> tuple[float, float, float, float]:

@@ -38,7 +38,7 @@ from pneumatic_sim._jit import jit, pjit
 
 from pneumatic_control.core import adaptation as _adapt
 from pneumatic_control.core import eso as eso_mod
-from pneumatic_control.core.controllers import ESO_BANDWIDTH_PRESETS, ControllerSpec, bsmc_law, pid_law
+from pneumatic_control.core.controllers import ControllerSpec, bsmc_law, pid_law, preset_eso_bandwidth
 from pneumatic_control.errors import UsageError
 from pneumatic_control.core.metrics import tracking_metrics
 from pneumatic_control.core.model import DesignModel, lumped_force, r_terms
@@ -425,7 +425,7 @@ def simulate(scenario: Scenario, controller: str = "bsmc", *, preset: str | None
         scenario = scenario.with_duration(duration)
     preset = preset or scenario.controller_preset
     if eso_bandwidth is None:
-        eso_bandwidth = ESO_BANDWIDTH_PRESETS.get(preset, eso_mod.DEFAULT_BANDWIDTH)
+        eso_bandwidth = preset_eso_bandwidth(preset)
     _check_common(scenario, eso_bandwidth, substeps, latency)
     spec = ControllerSpec.resolve(controller, preset, gains)
     plant_p = plant or scenario.plant
@@ -480,7 +480,7 @@ def simulate_batch(scenario: Scenario, controller: str, *, plants: Sequence[Plan
         explicit = [_chosen_model(models, scenario, p) for p in plants]
     gsets = list(gains) if gains is not None else [{}] * count
     preset = preset or scenario.controller_preset
-    default_bw = ESO_BANDWIDTH_PRESETS.get(preset, eso_mod.DEFAULT_BANDWIDTH)
+    default_bw = preset_eso_bandwidth(preset)
     bws = list(eso_bandwidths) if eso_bandwidths is not None else [default_bw] * count
     for bw in bws:
         _check_common(scenario, bw, substeps, latency)

@@ -1,10 +1,12 @@
 """BSMC (Eq. 25) and PID: the law against its derivation, poles, saturation, errors."""
 from __future__ import annotations
 
+import operator
+
 import numpy as np
 import pytest
 
-from pneumatic_control.core.controllers import (BSMC_GAIN_NAMES, BSMC_PRESETS, ESO_BANDWIDTH_PRESETS, PID, PRESETS,
+from pneumatic_control.core.controllers import (BSMC_GAIN_NAMES, BSMC_PRESETS, ESO_BANDWIDTH_PRESETS, PID, PID_PRESETS, PRESETS,
                                            bsmc_gains_for_bandwidth, bsmc_law,
                                            bsmc_poles, make_controller, resolve_gains)
 from pneumatic_control.errors import UsageError
@@ -533,3 +535,26 @@ def test_measurement_fields_must_be_finite_the_supply_may_be_nan(name, field):
     bad[field] = float("nan")
     with pytest.raises(ValueError, match="measurement must be finite"):
         ctl.step(ref, Measurement(*bad), est, 0.005)
+
+
+@pytest.mark.parametrize("mutate", [
+    lambda: operator.setitem(BSMC_PRESETS, "mine", {"k1": 1.0}),
+    lambda: operator.setitem(BSMC_PRESETS["200hz"], "k1", 1.0),
+    lambda: operator.setitem(PID_PRESETS["200hz"], "kp", 1.0),
+    lambda: operator.setitem(PRESETS, "pid", {}),
+    lambda: operator.setitem(PRESETS["bsmc"]["200hz"], "k3", 0.5),
+    lambda: operator.setitem(ESO_BANDWIDTH_PRESETS, "200hz", 100.0),
+    lambda: operator.delitem(BSMC_PRESETS, "200hz"),
+])
+def test_presets_are_read_only(mutate):
+    """A script cannot change the package's defaults for every later run in the process."""
+    before = resolve_gains("bsmc"), resolve_gains("pid"), dict(ESO_BANDWIDTH_PRESETS)
+    with pytest.raises(TypeError, match="does not support item"):
+        mutate()
+    assert (resolve_gains("bsmc"), resolve_gains("pid"), dict(ESO_BANDWIDTH_PRESETS)) == before
+
+
+def test_resolved_gains_are_a_copy():
+    g = resolve_gains("bsmc", "200hz")
+    g["k1"] = 1.0
+    assert BSMC_PRESETS["200hz"]["k1"] == 20.8 and resolve_gains("bsmc", "200hz")["k1"] == 20.8

@@ -230,11 +230,15 @@ def test_eso_class_is_the_kernel_with_the_previous_samples_model_terms():
     assert PREDICTION_SUBSTEPS == 4
 
 
-def test_default_bandwidth_is_table_2s():
-    """Table 2's q = (4e2, 6e4, 4e6, 1e8) is w = 100 rad/s: the default observer."""
+def test_default_bandwidth_is_the_default_presets():
+    """``ESO(model)`` is the observer the default gains go with (the ``200hz`` preset's 40 rad/s,
+    what simulate() and eso_node use), not Table 2's 100 rad/s (q = (4e2, 6e4, 4e6, 1e8))."""
+    from pneumatic_control.core.controllers import DEFAULT_PRESET, ESO_BANDWIDTH_PRESETS
+
     eso = ESO(DesignModel.from_plant(get_scenario("1").plant))
-    assert eso.bandwidth == 100.0 and eso.dt == T
-    np.testing.assert_array_equal(eso.L, discrete_gains(100.0, T))
+    assert eso.bandwidth == ESO_BANDWIDTH_PRESETS[DEFAULT_PRESET] == 40.0 and eso.dt == T
+    np.testing.assert_array_equal(eso.L, discrete_gains(40.0, T))
+    assert paper_gains(100.0) == (4e2, 6e4, 4e6, 1e8)
 
 
 # --- inputs and the small formulas (mutation testing found these unpinned) ------------------------
