@@ -49,6 +49,8 @@ from pneumatic_sim._jit import jit
 from pneumatic_sim.dynamics import gas_mass_flows
 from pneumatic_sim.params import PlantParams
 
+from pneumatic_msgs_py.samples import Measurement
+
 #: Identified parameters: name -> unit (PlantParams field names).
 IDENTIFIED_UNITS = {
     "mass": "kg", "viscous_friction": "N s/m", "coulomb_friction": "N", "load_force": "N",
@@ -104,6 +106,26 @@ class IdentData:
 
     def __len__(self) -> int:
         return len(self.position)
+
+    @classmethod
+    def from_measurements(cls, measurements: Sequence[Measurement], dt: float) -> "IdentData":
+        """The stretch of consecutive samples ``measurements`` (one every ``dt`` s, no gap), with
+        the voltage aligned: ``Measurement.applied_voltage`` of sample ``k + 1`` is the voltage held
+        over ``[t_k, t_k+1)`` that ended at it, so it becomes ``voltage[k]`` (the last entry,
+        held after the stretch, is unknown and set to 0 V; it is not used). Taking sample ``k``'s
+        own ``applied_voltage`` instead would pair every interval with the previous one's
+        voltage (one sample, 5 ms, of lag: a third of the spool's step response).
+
+        Raises:
+            ValueError: fewer than 2 samples, ``dt`` not finite and > 0, or a non-finite
+                position, pressure or voltage (the supply may be NaN).
+        """
+        rows = [tuple(m)[:4] for m in measurements]
+        if len(rows) < 2:
+            raise ValueError(f"need at least 2 measurements, got {len(rows)}")
+        a = np.array(rows, dtype=np.float64)
+        held = np.append(a[1:, 3], 0.0)
+        return cls(float(dt), a[:, 0], a[:, 1], a[:, 2], held)
 
 
 @dataclass(frozen=True)

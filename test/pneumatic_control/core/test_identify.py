@@ -11,6 +11,7 @@ from pneumatic_control.core import identify as idf
 from pneumatic_control.core.model import DesignModel
 from pneumatic_control.core.scenarios import get_scenario
 from pneumatic_control.core.simulate import simulate
+from pneumatic_msgs_py.samples import Measurement
 from pneumatic_sim.params import P_ATM
 
 IDENT = get_scenario("ident")
@@ -261,3 +262,43 @@ class _Fit:
 def test_no_parameter_bypasses_the_uncertainty_check(name, value, std, adopted):
     est = idf._estimates([name], _Fit([value], [std]), BASE, idf.IdentOptions())
     assert est[name].adopted is adopted
+
+
+def _measured_run(true):
+    """The ident run's measurements as a plant reports them: Plant driven by the run's voltages."""
+    from pneumatic_sim.plant import Plant
+
+    r, direct = ident_run(true)
+    plant = Plant(true)
+    meas = [plant.reset()] + [plant.step(u, DT) for u in r["voltage"][:-1]]
+    return r, direct, meas
+
+
+def test_ident_data_from_measurements_aligns_the_held_voltage():
+    """``applied_voltage`` of sample k+1 is the voltage held over [t_k, t_k+1): from_measurements
+    gives exactly the data of the run's own columns; pairing each sample with its own
+    ``applied_voltage`` (one sample late) is caught: a worse flow fit, a wrong conductance."""
+    true = BASE.replace(**CHANGED["conductance x0.7"])
+    r, direct, meas = _measured_run(true)
+    data = idf.IdentData.from_measurements(meas, DT)
+    for name in ("position", "pressure_1", "pressure_2"):
+        np.testing.assert_array_equal(getattr(data, name), getattr(direct, name))
+    np.testing.assert_array_equal(data.voltage[:-1], direct.voltage[:-1])
+    shifted = idf.IdentData(DT, data.position, data.pressure_1, data.pressure_2,
+                            np.array([m.applied_voltage for m in meas]))
+    assert not np.array_equal(shifted.voltage[:-1], direct.voltage[:-1])
+    good, bad = idf.identify(data, BASE), idf.identify(shifted, BASE)
+    err = {k: abs(res.estimates["sonic_conductance"].value / true.sonic_conductance - 1.0)
+           for k, res in (("good", good), ("bad", bad))}
+    assert err["good"] < BOUNDS["sonic_conductance"] < err["bad"], err
+    assert good.fits["flow"].nrmse_percent < bad.fits["flow"].nrmse_percent
+
+
+@pytest.mark.parametrize("meas, dt, match", [
+    ([Measurement(0.0, 1e6, 1e6, 0.0)], 0.005, "at least 2"),
+    ([Measurement(0.0, 1e6, 1e6, 0.0)] * 3, 0.0, "dt must be finite"),
+    ([Measurement(0.0, 1e6, 1e6, 0.0), Measurement(0.0, 1e6, 1e6, math.nan)], 0.005, "voltage has 1"),
+])
+def test_ident_data_from_bad_measurements_is_refused(meas, dt, match):
+    with pytest.raises(ValueError, match=match):
+        idf.IdentData.from_measurements(meas, dt)
