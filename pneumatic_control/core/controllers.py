@@ -285,6 +285,9 @@ class BSMC:
         self.gains = merged
 
     def step(self, ref: Reference, meas: Measurement, est: Estimate | None, dt: float) -> ControlOutput:
+        """Eq. (25) at one sample. ``meas.supply_pressure`` is not read: the model's supply is
+        what its vector holds (:class:`~pneumatic_control.core.stack.ControllerHalf` writes the
+        measured one into its own model first)."""
         _check_dt(dt)
         if est is None:
             raise ValueError("bsmc needs the ESO estimate")

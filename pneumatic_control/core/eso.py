@@ -181,6 +181,11 @@ class ESO:
         self._z = np.zeros(4)
         self._last: Measurement | None = None
 
+    @property
+    def started(self) -> bool:
+        """True once a measurement has been taken since the last :meth:`reset` without one."""
+        return self._last is not None
+
     def reset(self, meas: Measurement | None = None) -> Estimate:
         """Start from rest at the measured position (or 0 m without a measurement)."""
         self._z[:] = 0.0
@@ -193,7 +198,10 @@ class ESO:
 
     def update(self, meas: Measurement, dt: float) -> Estimate:
         """One sample: ``meas.applied_voltage`` is the voltage held over the ``dt`` that ended at
-        ``meas``; the model terms come from the previous measurement.
+        ``meas``; the model terms come from the previous measurement. ``meas.supply_pressure``
+        is not read here: the model's supply is whatever its vector holds (the
+        :class:`~pneumatic_control.core.stack.ObserverHalf` writes the measured supply into its
+        own model before this update; use it, or :class:`ControlStack`, to get that rule).
 
         Raises:
             ValueError: non-finite measurement or ``dt`` not within 1 % of the nominal sample time.

@@ -146,8 +146,10 @@ class DesignModel:
     """The controller's model of the plant (nominal parameters).
 
     :attr:`array` is the packed vector the compiled kernels read. Two of its entries may change
-    after construction (``params`` keeps the design values): the supply pressure (a node's
-    :class:`~pneumatic_control.core.supply.MeasuredSupply` writes the measured supply into it)
+    after construction (``params`` keeps the design values): the supply pressure (a
+    :class:`~pneumatic_control.core.supply.MeasuredSupply` writes the measured supply into it;
+    the :class:`~pneumatic_control.core.stack.ControlStack` halves each do so on their own
+    :meth:`copy`)
     and the valve's flow gain (:meth:`set_flow_gain`, written each sample by
     :class:`~pneumatic_control.core.adaptation.FlowGainEstimator`)."""
 
@@ -160,6 +162,15 @@ class DesignModel:
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "_array", np.concatenate([self.params.to_array(), np.ones(N_EDGES)]))
+
+    def copy(self) -> "DesignModel":
+        """An independent model with the same parameters and the same packed vector (measured
+        supply, flow-gain and edge factors as they are now): what each half of a
+        :class:`~pneumatic_control.core.stack.ControlStack` owns, so nothing written into one
+        model's vector reaches another by accident."""
+        twin = DesignModel(self.params)
+        twin.array[:] = self.array
+        return twin
 
     @property
     def array(self) -> np.ndarray:
