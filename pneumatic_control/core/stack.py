@@ -232,6 +232,7 @@ class ControllerHalf:
             ValueError: non-finite input, ``dt <= 0``, or a BSMC without an estimate (the model
                 may then have taken this sample's supply and flow gain; the command is not given).
         """
+        self.supply_reason = None
         _check_dt(dt)
         _check_measurement(meas)
         self.supply_reason = self.supply.update(meas.supply_pressure)

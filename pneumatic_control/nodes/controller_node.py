@@ -37,8 +37,7 @@ from typing import Any, Mapping
 
 from rclpy.node import Node
 
-from pneumatic_control.core.controllers import (
-    CONTROLLER_NAMES, GAIN_UNITS, PRESETS, make_controller, resolve_gains)
+from pneumatic_control.core.controllers import CONTROLLER_NAMES, GAIN_UNITS, PRESETS, resolve_gains
 from pneumatic_control.errors import UsageError
 from pneumatic_control.core.model_file import MODEL_FILE_HELP, design_model
 from pneumatic_control.core.resume import HOLD_AFTER, RESUME_AFTER, RESUME_BLEND_S, ResumeBlend, ValveHold
@@ -49,11 +48,12 @@ from pneumatic_control.nodes.hotloop import HotGroup
 from pneumatic_control.nodes.intra import hot_publisher, hot_subscription
 from pneumatic_control.nodes.params import ParameterTable, ParamSpec, exit_process, run_node
 from pneumatic_control.core.scenarios import SCENARIO_NAMES, get_scenario
-from pneumatic_control.core.supply import MEASURED_SUPPLY_HELP, MeasuredSupply
-from pneumatic_control.core.adaptation import ADAPTATION_HELP, NODE_DEFAULT, FlowGainEstimator
+from pneumatic_control.core.stack import ControllerHalf
+from pneumatic_control.core.supply import MEASURED_SUPPLY_HELP
+from pneumatic_control.core.adaptation import ADAPTATION_HELP, NODE_DEFAULT
 from pneumatic_msgs_py import cdr
 from pneumatic_msgs_py import topics as tp
-from pneumatic_msgs_py.samples import Estimate, Measurement, Reference
+
 
 #: Allowed range of each gain (the unit is controllers.GAIN_UNITS[name]).
 GAIN_RANGES = {"k1": (0.0, 1e4), "k2": (0.0, 1e4), "k3": (1e-3, 1e4), "c1": (0.0, 1e8),
@@ -91,23 +91,19 @@ class ControllerNode(Node):
                       "than its newest are not answered (20 = 0.1 s, the plant's command_timeout)",
                       0, 100000)])
         self.name_, sc = p["controller"], get_scenario(p["case"])
-        self.model = design_model(sc, p["model_file"])
-        self.supply = MeasuredSupply(self.model, enabled=p["measured_supply"] and self.name_ == "bsmc")
-        self.adaptation = (FlowGainEstimator(self.model) if p["adaptation"] and self.name_ == "bsmc"
-                           else None)  # (the same rule as eso_node's, on the same measurements)
-        if self.adaptation is not None:  # compile now, not on the first sample
-            dt0 = 1.0 / p["rate_hz"]
-            self.adaptation.update(0.0, 3e5, 3e5, 0.0, dt0), self.adaptation.update(0.0, 3e5, 3e5, 0.0, dt0)
-            self.adaptation.reset()
         defaults = resolve_gains(self.name_, p["preset"] or sc.controller_preset)
         self.gain_params = {f"{self.name_}.{g}": g for g in defaults}
         values = self.params.declare([
             ParamSpec(f"{self.name_}.{g}", float(v), f"{g}, {GAIN_UNITS[g]}", *GAIN_RANGES[g],
                       read_only=False) for g, v in defaults.items()])
-        self.ctl = make_controller(self.name_, model=self.model, gains=self._gains(values))
-        self.ctl.step(Reference(0.0, 0.0, 0.0, 0.0), Measurement(0.0, 3e5, 3e5, 0.0),
-                      Estimate(0.0, 0.0, 0.0, 0.0, 0.0), 1.0 / p["rate_hz"])  # compile now
-        self.ctl.reset()
+        # the control stack's controller half (core/stack.py), on its own copy of the design model:
+        # measured supply and flow-gain estimate (bsmc only; the rules eso_node's half runs on the
+        # same measurements), then the law
+        self.half = ControllerHalf(self.name_, design_model(sc, p["model_file"]), self._gains(values),
+                                   dt=1.0 / p["rate_hz"], measured_supply=p["measured_supply"],
+                                   adaptation=p["adaptation"])
+        self.model, self.supply, self.adaptation = self.half.model, self.half.supply, self.half.adaptation
+        self.ctl = self.half.ctl
         self.params.on_change(self._apply_gains)
         self.dt = 1.0 / p["rate_hz"]
         self.period_ns = int(round(1e9 / p["rate_hz"]))
@@ -202,21 +198,17 @@ class ControllerNode(Node):
             self.resumes += outage and gap is not None
             self.blend.start(r.stamp_ns * 1e-9, r.measurement.position, r.reference, count=not held)
         dt = self.dt if outage else gap / 1e9  # (as the offline loop: lockstep runs equal it)
-        reason = self.supply.update(r.measurement.supply_pressure)
-        if reason:
-            self.drops.drop_value(tp.MEASUREMENT.name, "supply_pressure", reason,
-                                  f"{r.measurement.supply_pressure} Pa; the model keeps {self.supply.value:.6g} Pa")
-        if self.adaptation is not None:  # the interval that ended at this measurement (eso_node's rule)
-            if outage or gap != self.period_ns:  # (not one period on: a new interval, as eso_node's gate)
-                self.adaptation.restart()
-            m = r.measurement
-            self.adaptation.update(m.position, m.pressure_1, m.pressure_2, m.applied_voltage, self.dt)
-        try:
-            out = self.ctl.step(self.blend.apply(r.stamp_ns * 1e-9, r.reference), r.measurement,
-                                r.estimate, dt)
+        try:  # (new interval of the flow-gain estimate: not one period on, as eso_node's gate)
+            out = self.half.control(self.blend.apply(r.stamp_ns * 1e-9, r.reference), r.measurement,
+                                    r.estimate, dt, new_interval=outage or gap != self.period_ns)
         except ValueError as exc:  # non-finite input (the guards make this unlikely)
+            out = None
             self.failed += 1
             self.drops.note("failed", f"sample not answered: {exc}")
+        if self.half.supply_reason:
+            self.drops.drop_value(tp.MEASUREMENT.name, "supply_pressure", self.half.supply_reason,
+                                  f"{r.measurement.supply_pressure} Pa; the model keeps {self.supply.value:.6g} Pa")
+        if out is None:
             return
         self.window["answered"] += 1
         self.window["saturated"] += out.voltage != out.unsaturated_voltage

@@ -2,8 +2,9 @@
 
 On each ``measurement`` that passes the input guard (:mod:`pneumatic_control.nodes.guard`:
 malformed, non-finite, off-grid or out-of-window stamps are dropped, counted and logged at most
-once a second per reason) the observer steps by the rules of
-:class:`pneumatic_control.nodes.observing.ObserverStream`: the first sample, and the one that
+once a second per reason) the observer steps by the rules of the control stack's observer half
+(:class:`pneumatic_control.core.stack.ObserverHalf`, through
+:class:`pneumatic_control.nodes.observing.ObserverStream`): the first sample, and the one that
 confirms a gap or a restart of the stamps, reset the observer from the measurement; the others
 are updates with the sample period (the measured supply pressure, when finite and plausible, is
 the design model's supply: :mod:`pneumatic_control.core.supply`, parameter ``measured_supply``) (the measurement's ``applied_voltage`` is what the plant held
@@ -18,12 +19,12 @@ from typing import Any
 
 from rclpy.node import Node
 
-from pneumatic_control.core.adaptation import ADAPTATION_HELP, NODE_DEFAULT, FlowGainEstimator
-from pneumatic_control.core.controllers import ESO_BANDWIDTH_PRESETS
-from pneumatic_control.core.eso import DIVERGENCE_SAMPLES, DIVERGENCE_THRESHOLD, ESO, DivergenceGuard
+from pneumatic_control.core.adaptation import ADAPTATION_HELP, NODE_DEFAULT
+from pneumatic_control.core.controllers import ESO_BANDWIDTH_PRESETS, preset_eso_bandwidth
+from pneumatic_control.core.eso import DIVERGENCE_SAMPLES, DIVERGENCE_THRESHOLD
 from pneumatic_control.core.model_file import MODEL_FILE_HELP, design_model
 from pneumatic_control.core.scenarios import SCENARIO_NAMES, get_scenario
-from pneumatic_control.core.supply import MEASURED_SUPPLY_HELP, MeasuredSupply
+from pneumatic_control.core.supply import MEASURED_SUPPLY_HELP
 from pneumatic_control.nodes import diagnostics as dg
 from pneumatic_control.nodes.guard import DropLog, GuardedInput, StampGate
 from pneumatic_control.nodes.hotloop import HotGroup
@@ -32,7 +33,6 @@ from pneumatic_control.nodes.observing import ObserverStream
 from pneumatic_control.nodes.params import ParameterTable, ParamSpec, exit_process, run_node
 from pneumatic_msgs_py import cdr
 from pneumatic_msgs_py import topics as tp
-from pneumatic_msgs_py.samples import Measurement
 
 
 class EsoNode(Node):
@@ -47,7 +47,7 @@ class EsoNode(Node):
             ParamSpec("preset", "", "gain preset whose observer bandwidth is the default "
                       "('' = the case's)", choices=("",) + tuple(sorted(ESO_BANDWIDTH_PRESETS)))])
         sc = get_scenario(p["case"])
-        w_o = ESO_BANDWIDTH_PRESETS[p["preset"] or sc.controller_preset]
+        w_o = preset_eso_bandwidth(p["preset"] or sc.controller_preset)
         p.update(self.params.declare([
             ParamSpec("bandwidth", float(w_o), "observer bandwidth w_o, rad/s", 1.0, 2000.0),
             ParamSpec("rate_hz", tp.RATE_HZ, "sample rate of the measurements, Hz", 1.0, 2000.0),
@@ -59,19 +59,12 @@ class EsoNode(Node):
             ParamSpec("measured_supply", True, MEASURED_SUPPLY_HELP),
             ParamSpec("adaptation", NODE_DEFAULT, ADAPTATION_HELP)]))
         dt = 1.0 / p["rate_hz"]
-        model = design_model(sc, p["model_file"])
-        eso = ESO(model, bandwidth=p["bandwidth"], dt=dt)
-        warm = Measurement(0.0, 3e5, 3e5, 0.0)  # compile the kernels now, not on the first sample
-        eso.reset(warm), eso.update(warm, dt), eso.reset()
-        self.eso = eso
-        self.supply = MeasuredSupply(model, enabled=p["measured_supply"])
-        self.adaptation = FlowGainEstimator(model) if p["adaptation"] else None
-        if self.adaptation is not None:  # compile now, not on the first sample
-            self.adaptation.update(0.0, 3e5, 3e5, 0.0, dt), self.adaptation.update(0.0, 3e5, 3e5, 0.0, dt)
-            self.adaptation.reset()
-        self.stream = ObserverStream(eso, divergence=DivergenceGuard(
-            threshold=p["divergence_threshold"], samples=p["divergence_samples"]), supply=self.supply,
-            adaptation=self.adaptation)
+        # the control stack's observer half (core/stack.py), on its own copy of the design model
+        self.stream = ObserverStream.build(
+            design_model(sc, p["model_file"]), dt=dt, bandwidth=p["bandwidth"],
+            measured_supply=p["measured_supply"], adaptation=p["adaptation"],
+            divergence_threshold=p["divergence_threshold"], divergence_samples=p["divergence_samples"])
+        self.eso, self.supply, self.adaptation = self.stream.eso, self.stream.supply, self.stream.adaptation
         self.drops = DropLog(self.get_logger().warning)
         self.gate = StampGate(int(round(1e9 / p["rate_hz"])))
         self.meas_in = GuardedInput(tp.MEASUREMENT, self.drops, gate=self.gate)

@@ -1,6 +1,8 @@
 """The observer's per-sample rules, shared by ``eso_node`` and the bag analyser (pure, no rclpy).
 
-:class:`ObserverStream` takes the measurements that passed the input guard
+The rules are the control stack's observer half (:mod:`pneumatic_control.core.stack`), so a
+loop of one's own with :class:`~pneumatic_control.core.stack.ControlStack` runs what the node
+runs. :class:`ObserverStream` takes the measurements that passed the input guard
 (:mod:`pneumatic_control.nodes.guard`) with the gate's event and returns the estimate to publish:
 
 * ``first`` / ``gap`` / ``restart``: the observer starts again from the measurement (at rest at
@@ -27,73 +29,23 @@ from __future__ import annotations
 import math
 from typing import Iterable, Iterator
 
-from pneumatic_control.core.adaptation import FlowGainEstimator
-from pneumatic_control.core.eso import ESO, DivergenceGuard
-from pneumatic_control.core.supply import MeasuredSupply
+from pneumatic_control.core.stack import ObserverHalf
 from pneumatic_control.nodes.guard import NEXT, StampGate
 from pneumatic_msgs_py.samples import Estimate, Measurement
 
 
-class ObserverStream:
-    """One observer fed by a guarded measurement stream.
-
-    Args:
-        eso: the observer (its ``dt`` is the nominal sample period).
-        divergence: the divergence guard (None: no guard).
-    """
-
-    def __init__(self, eso: ESO, *, divergence: DivergenceGuard | None = None,
-                 supply: MeasuredSupply | None = None,
-                 adaptation: FlowGainEstimator | None = None) -> None:
-        self.eso = eso
-        self.divergence = divergence
-        self.supply = supply  #: feeds the measured supply into the observer's model (None: off)
-        self.supply_reason: str | None = None  #: why the newest sample's supply was dropped, or None
-        self.adaptation = adaptation  #: the flow-gain estimate of the observer's model (None: off)
-        self.updates = 0  #: samples updated over one period
-        self.resets = 0  #: starts from a measurement (first sample, gaps, restarts)
-        self.divergence_resets = 0  #: resets asked for by the divergence guard
-        self.residual = math.nan  #: newest y - z1_hat, m
-        self.residual_max = 0.0  #: largest |y - z1_hat| since :meth:`take_residual_max`, m
+class ObserverStream(ObserverHalf):
+    """The observer half of the control stack (:class:`~pneumatic_control.core.stack.ObserverHalf`:
+    the same rules, the same order) fed by a guarded measurement stream: the gate's event says
+    whether a sample restarts the observer. Build it with :meth:`ObserverHalf.build` (``eso_node``
+    does) or from its parts."""
 
     def step(self, meas: Measurement, event: str) -> tuple[Estimate, bool]:
         """The estimate for ``meas`` (finite; the guard has checked it) and whether the divergence
-        guard reset the observer on this sample. The measured supply (if usable, see
-        :class:`~pneumatic_control.core.supply.MeasuredSupply`) goes into the model first;
-        :attr:`supply_reason` says why it was not."""
-        self.supply_reason = None if self.supply is None else self.supply.update(meas.supply_pressure)
-        if event == NEXT:
-            est = self.eso.update(meas, self.eso.dt)
-            self.updates += 1
-        else:
-            est = self._reset(meas)
-            if self.adaptation is not None:
-                self.adaptation.restart()
-        if self.adaptation is not None:
-            self.adaptation.update(meas.position, meas.pressure_1, meas.pressure_2,
-                                   meas.applied_voltage, self.eso.dt)
-        residual = meas.position - est.position
-        diverged = False
-        if self.divergence is not None and self.divergence.update(residual):
-            est = self._reset(meas)
-            self.divergence_resets += 1
-            residual = meas.position - est.position
-            diverged = True
-        self.residual = residual
-        if not math.isfinite(residual) or abs(residual) > self.residual_max:
-            self.residual_max = abs(residual)
-        return est, diverged
-
-    def _reset(self, meas: Measurement) -> Estimate:
-        self.resets += 1
-        if self.divergence is not None:
-            self.divergence.reset()
-        return self.eso.reset(meas)
-
-    def take_residual_max(self) -> float:
-        """The largest ``|y - z1_hat|`` since the previous call, m (then starts again)."""
-        r, self.residual_max = self.residual_max, 0.0
-        return r
+        guard reset the observer on this sample; ``event`` is the gate's (``next``: one update,
+        else a start from the measurement). :attr:`supply_reason` says why the measured supply
+        was not taken."""
+        return self.observe(meas, restart=event != NEXT)
 
 
 def rerun(stream: ObserverStream, gate: StampGate,
