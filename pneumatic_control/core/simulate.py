@@ -29,7 +29,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Literal, Mapping, Sequence, Union
+from typing import Any, Literal, Mapping, Sequence, Union
 
 import numba as nb
 import numpy as np
@@ -45,6 +45,7 @@ from pneumatic_control.core.model import DesignModel, lumped_force, r_terms
 from pneumatic_control.core.scenarios import Scenario
 from pneumatic_control.core.supply import with_measured_supply
 from pneumatic_control.core.trajectories import evaluate
+from pneumatic_control.plant.contract import PlantInterface
 from pneumatic_sim import dynamics as dyn
 from pneumatic_sim.params import IDX, PlantParams
 from pneumatic_sim.plant import DEFAULT_SUBSTEPS, noise_stream
@@ -326,6 +327,8 @@ class SimResult:
     plant: PlantParams  #: the simulated plant
     model: DesignModel  #: the design model the ESO and the controller used
     metrics: dict = field(default_factory=dict)
+    #: the plant object the run drove (``simulate(plant=<PlantInterface>)``), else None
+    plant_object: Any = None
 
     @property
     def gains_label(self) -> str:
@@ -389,10 +392,19 @@ def _adapt_config(model: DesignModel, adaptation: bool | Mapping[str, float]) ->
 def simulate(scenario: Scenario, controller: str = "bsmc", *, preset: str | None = None,
              gains: Mapping[str, float] | None = None, eso_bandwidth: float | None = None,
              seed: int = 0, duration: float | None = None, model: ModelChoice = NOMINAL,
-             substeps: int = DEFAULT_SUBSTEPS, plant: PlantParams | None = None,
+             substeps: int = DEFAULT_SUBSTEPS, plant: PlantParams | PlantInterface | None = None,
              latency: float = 0.0, measured_supply: bool = True,
              adaptation: bool | Mapping[str, float] = False) -> SimResult:
     """Run one scenario in closed loop.
+
+    With ``plant`` a :class:`~pneumatic_sim.params.PlantParams` (or None) the run is the compiled
+    loop :func:`closed_loop`; with ``plant`` any object of the plant contract
+    (:class:`pneumatic_control.plant.contract.PlantInterface`: ``reset() -> Measurement``,
+    ``step(u, dt) -> Measurement``) a :class:`~pneumatic_control.core.stack.ControlStack` drives
+    it sample by sample in Python (:func:`run_plant`): the same metrics, the true-state columns
+    from the object's ``truth`` if it has one (NaN otherwise; ``true_position`` is then the
+    measured position), ``seed`` and ``substeps`` unused (the object has its own), ``latency``
+    must be 0. For :class:`pneumatic_sim.plant.Plant` both give the same run to the bit.
 
     Args:
         scenario: the case (plant, reference, duration, sample time).
@@ -407,8 +419,9 @@ def simulate(scenario: Scenario, controller: str = "bsmc", *, preset: str | None
             from ``scenario.plant``, also when ``plant`` is changed), :data:`MATCHED` (built from
             the simulated plant) or a :class:`DesignModel`. The PID uses none.
         substeps: plant RK4 sub-steps per sample.
-        plant: the simulated plant (default ``scenario.plant``); the design model stays nominal
-            unless ``model`` says otherwise.
+        plant: the simulated plant (default ``scenario.plant``), or a plant object (see above);
+            the design model stays nominal unless ``model`` says otherwise (``MATCHED`` needs
+            an object's ``params``).
         latency: s from a sample instant to the valve receiving the command computed from it
             (``0 <= latency <= dt``; 0 = the paper's instantaneous controller, ``dt`` = every
             command one sample late). See :func:`closed_loop`.
@@ -428,6 +441,10 @@ def simulate(scenario: Scenario, controller: str = "bsmc", *, preset: str | None
         eso_bandwidth = preset_eso_bandwidth(preset)
     _check_common(scenario, eso_bandwidth, substeps, latency)
     spec = ControllerSpec.resolve(controller, preset, gains)
+    if plant is not None and not isinstance(plant, PlantParams):
+        return run_plant(scenario, plant, spec, preset=preset, eso_bandwidth=float(eso_bandwidth),
+                         model=model, latency=latency, measured_supply=measured_supply,
+                         adaptation=adaptation)
     plant_p = plant or scenario.plant
     model = design_model(model, scenario, plant_p, measured_supply=measured_supply)
     n = scenario.n_samples
@@ -439,14 +456,86 @@ def simulate(scenario: Scenario, controller: str = "bsmc", *, preset: str | None
                 _adapt_config(model, adaptation))
     res = SimResult(scenario.name, controller, preset, spec.gains, float(eso_bandwidth), int(seed), out,
                     plant_p, model)
+    return _with_metrics(res, scenario.dt, adaptation)
+
+
+def _with_metrics(res: SimResult, dt: float, adaptation: bool | Mapping[str, float]) -> SimResult:
+    """``res`` with the metrics of :func:`simulate` (u_max and half stroke of ``res.plant``)."""
+    out, n = res.data, len(res.data)
     res.metrics = tracking_metrics(out[:, COL["t"]], out[:, COL["position"]], out[:, COL["ref_position"]],
-                                   out[:, COL["voltage"]], u_max=plant_p.u_max)
-    res.metrics["oscillation_hz"] = oscillation_rate(out, n // 2, n, scenario.dt, OSCILLATION_AMPLITUDE,
+                                   out[:, COL["voltage"]], u_max=res.plant.u_max)
+    res.metrics["oscillation_hz"] = oscillation_rate(out, n // 2, n, dt, OSCILLATION_AMPLITUDE,
                                                      OSCILLATION_WINDOW)
-    res.metrics["end_stop_margin_m"] = end_stop_margin(out, n, plant_p.half_stroke)
-    if adaptation and controller == "bsmc":
+    res.metrics["end_stop_margin_m"] = end_stop_margin(out, n, res.plant.half_stroke)
+    if adaptation and res.controller == "bsmc":
         res.metrics["flow_gain_final"] = float(out[-1, COL["flow_gain"]])
     return res
+
+
+def _object_model(choice: ModelChoice, scenario: Scenario, plant: Any) -> DesignModel:
+    params = getattr(plant, "params", None)
+    if choice == MATCHED and not isinstance(params, PlantParams):
+        raise UsageError(f"model {MATCHED!r} needs the plant object's params (a PlantParams); "
+                         f"{type(plant).__name__} has none: pass a DesignModel")
+    return _chosen_model(choice, scenario, params if isinstance(params, PlantParams) else scenario.plant)
+
+
+def run_plant(scenario: Scenario, plant: PlantInterface, spec: ControllerSpec, *, preset: str,
+              eso_bandwidth: float, model: ModelChoice = NOMINAL, latency: float = 0.0,
+              measured_supply: bool = True, adaptation: bool | Mapping[str, float] = False) -> SimResult:
+    """:func:`simulate` against a plant object: ``plant.reset()``, then per sample
+    :meth:`ControlStack.step <pneumatic_control.core.stack.ControlStack.step>` and
+    ``plant.step(command.voltage, dt)`` (Python, one sample at a time). The measured supply is
+    taken from the measurements by the stack (NaN: the model keeps its own). On any error the
+    plant's ``safe()`` is called (if it has one) before the error goes on."""
+    from pneumatic_control.core.stack import ControlStack
+    from pneumatic_control.plant.contract import make_safe
+
+    if not (callable(getattr(plant, "reset", None)) and callable(getattr(plant, "step", None))):
+        raise UsageError(f"plant must be PlantParams or an object with reset() and step(u, dt); "
+                         f"got {type(plant).__name__}")
+    if latency != 0.0:
+        raise UsageError(f"a plant object runs without simulated latency (0 s), got {latency} s")
+    dm = _object_model(model, scenario, plant)
+    stack = ControlStack(dm, spec.name, dt=scenario.dt, preset=preset, gains=spec.gains,
+                         eso_bandwidth=eso_bandwidth, measured_supply=measured_supply,
+                         adaptation=adaptation)
+    n, dt = scenario.n_samples, scenario.dt
+    out = np.full((n, N_COLS), np.nan)
+    try:
+        meas = plant.reset()
+        first = meas
+        for k in range(n):
+            t = k * dt
+            ref = scenario.reference.sample(t)
+            _truth_row(out[k], plant, meas)
+            cmd = stack.step(ref, meas, dt)
+            est, diag = stack.estimate, stack.output.diagnostics
+            out[k, :10] = (t, meas.position, meas.pressure_1, meas.pressure_2, *ref, *cmd)
+            if est is not None:
+                out[k, 10:15] = est
+            out[k, 26:30] = diag[:4]
+            out[k, 30] = stack.flow_gain
+            meas = plant.step(cmd.voltage, dt)
+    except BaseException:
+        make_safe(plant)
+        raise
+    used = with_measured_supply(dm, first.supply_pressure) if measured_supply else dm
+    params = getattr(plant, "params", None)
+    res = SimResult(scenario.name, spec.name, preset, spec.gains, float(eso_bandwidth),
+                    int(getattr(plant, "seed", -1)), out,
+                    params if isinstance(params, PlantParams) else used.params, used, plant_object=plant)
+    return _with_metrics(res, dt, adaptation)
+
+
+def _truth_row(row: np.ndarray, plant: Any, meas: Any) -> None:
+    """The true-state columns 15-22 from ``plant.truth`` (a :class:`~pneumatic_msgs_py.samples.Truth`)
+    if the plant has one; else only ``true_position``, the measured position."""
+    truth = getattr(plant, "truth", None)
+    if truth is None:
+        row[15] = meas.position
+        return
+    row[15:23] = truth
 
 
 def simulate_batch(scenario: Scenario, controller: str, *, plants: Sequence[PlantParams] | None = None,

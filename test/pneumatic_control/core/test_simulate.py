@@ -1,6 +1,8 @@
 """The closed-loop comparison (issue: must show) and the simulator's API."""
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
@@ -8,7 +10,8 @@ from pneumatic_control.cli.sim import PAPER_REDUCTION, run_comparison
 from pneumatic_control.errors import UsageError
 from pneumatic_control.core.scenarios import EXPERIMENT_CASES, get_scenario
 from pneumatic_control.core.model import DesignModel
-from pneumatic_control.core.simulate import MATCHED, NOMINAL, simulate, simulate_batch
+from pneumatic_control.core.simulate import COLUMNS, MATCHED, NOMINAL, simulate, simulate_batch
+from pneumatic_msgs_py.samples import Measurement
 
 
 @pytest.fixture(scope="module")
@@ -252,3 +255,96 @@ def test_robust_objective_refuses_bad_settings(kw, match):
 
     with pytest.raises(UsageError, match=match):
         RobustObjective(**kw)
+
+
+# --- any plant: simulate(plant=<an object of the plant contract>) ---------------------------------
+class DoubleIntegrator:
+    """A user's own plant in a few lines: ``y'' = gain u`` (m/s^2 per V), the valve clipped to
+    +-10 V, chamber pressures that follow the piston, no supply sensor (NaN)."""
+
+    def __init__(self, gain: float = 2.0) -> None:
+        self.gain = gain
+        self.safe_calls = 0
+
+    def reset(self) -> Measurement:
+        self.y = self.v = self.u = 0.0
+        return self._measure()
+
+    def step(self, u: float, dt: float) -> Measurement:
+        self.u = min(max(u, -10.0), 10.0)
+        a = self.gain * self.u
+        self.y, self.v = self.y + self.v * dt + 0.5 * a * dt * dt, self.v + a * dt
+        return self._measure()
+
+    def safe(self) -> None:
+        self.safe_calls += 1
+
+    def _measure(self) -> Measurement:
+        return Measurement(self.y, 1.5e6 + 1e6 * self.y, 1.5e6 - 1e6 * self.y, self.u, math.nan)
+
+
+#: PD for the double integrator of gain 2: both closed-loop poles at -20 rad/s.
+PD = {"kp": 200.0, "ki": 0.0, "kd": 20.0, "derivative_filter": 0.002, "tracking_time": 0.1}
+
+
+def test_a_users_own_plant_runs_through_the_contract():
+    """Case 1's reference (0.2 m sine at 0.25 Hz) on a double integrator: the PD's tracking error
+    is ``r'' / (g kp)`` to first order, 1.2 mm amplitude (0.9 mm RMS), plus one sample of delay."""
+    from pneumatic_control.plant.contract import PlantInterface
+
+    sc = get_scenario("1").with_duration(10.0)
+    plant = DoubleIntegrator()
+    assert isinstance(plant, PlantInterface)
+    res = simulate(sc, "pid", gains=PD, plant=plant)
+    assert res.plant_object is plant and res.data.shape == (sc.n_samples, len(COLUMNS))
+    assert set(res.metrics) == set(simulate(sc.with_duration(1.0), "pid").metrics)
+    assert 0.5e-3 < res.metrics["rmse_m"] < 1.5e-3 and res.metrics["saturation_fraction"] == 0.0
+    np.testing.assert_array_equal(res["true_position"], res["position"])  # (no truth: measured)
+    assert plant.safe_calls == 0
+
+
+@pytest.mark.parametrize("controller, case, adaptation", [
+    ("bsmc", "1", False), ("pid", "1", False), ("bsmc", "3", True), ("bsmc", "sim", False)])
+def test_the_packages_plant_through_the_contract_is_the_compiled_run_to_the_bit(controller, case, adaptation):
+    """pneumatic_sim's Plant driven by the Python ControlStack = the compiled closed_loop: every
+    column both record (the true jerk, disturbance and force are the compiled loop's only; the
+    PID's observer columns too), and the metrics, exactly."""
+    from pneumatic_sim.plant import Plant
+
+    sc = get_scenario(case).with_duration(5.0)
+    compiled = simulate(sc, controller, adaptation=adaptation)
+    python = simulate(sc, controller, plant=Plant(sc.plant), adaptation=adaptation)
+    skip = {"true_jerk", "true_disturbance", "true_force"}
+    skip |= {c for c in COLUMNS if c.startswith("est_")} if controller == "pid" else set()
+    for name in set(COLUMNS) - skip:
+        np.testing.assert_array_equal(python[name], compiled[name], err_msg=name)
+    assert python.metrics == compiled.metrics
+    assert python.model.params == compiled.model.params
+
+
+class FailingPlant(DoubleIntegrator):
+    def step(self, u: float, dt: float) -> Measurement:
+        from pneumatic_control.plant.contract import PlantIOError
+
+        if self.y != 0.0 or u != 0.0:
+            raise PlantIOError("timeout", "no frame in 20 ms")
+        return super().step(u, dt)
+
+
+def test_a_failing_plant_is_made_safe_and_the_error_goes_on():
+    from pneumatic_control.plant.contract import PlantIOError
+
+    plant = FailingPlant()
+    with pytest.raises(PlantIOError, match="timeout"):
+        simulate(get_scenario("1").with_duration(1.0), "pid", gains=PD, plant=plant)
+    assert plant.safe_calls == 1
+
+
+@pytest.mark.parametrize("plant, kw, match", [
+    (object(), {}, "reset\\(\\) and step"),
+    (DoubleIntegrator(), {"latency": 0.001}, "without simulated latency"),
+    (DoubleIntegrator(), {"model": "matched"}, "needs the plant object's params"),
+])
+def test_plant_object_usage_errors(plant, kw, match):
+    with pytest.raises(UsageError, match=match):
+        simulate(get_scenario("1").with_duration(1.0), "pid", plant=plant, **kw)
