@@ -4,8 +4,8 @@
 sample arrays the live harness collects, and computes the metrics with the same pure functions
 (:mod:`pneumatic_control.harness.run_metrics` when present), so the numbers equal the live run's.
 
-``rerun_observer=True`` feeds the recorded measurements, in stamp order, into a fresh
-:class:`~pneumatic_control.core.eso.ESO` built from the run description stored in the bag (case /
+``rerun_observer=True`` feeds the recorded measurements, in stamp order, into a fresh observer
+half of the control stack (:class:`~pneumatic_control.core.stack.ObserverHalf`, as ``eso_node``) built from the run description stored in the bag (case /
 plant parameters, observer bandwidth, sample time) and compares its estimates with the recorded
 ``estimate`` topic, sample by sample (matched by stamp): a regression check of the observer on
 recorded data.
@@ -231,15 +231,15 @@ def _bandwidth(run: Mapping[str, str]) -> float:
 def rerun_eso(bag: Bag, namespace: str | None = None) -> ObserverComparison:
     """Feed the recorded measurements into a fresh ESO and compare with the recorded estimates.
 
-    Same rules as ``eso_node`` (:mod:`pneumatic_control.nodes.observing`, with the node's stamp
-    gate and divergence guard): measurements in the order they were recorded; the first one and
+    Same rules as ``eso_node`` (the control stack's observer half through
+    :mod:`pneumatic_control.nodes.observing`, with the node's stamp gate, measured supply and
+    divergence guard): measurements in the order they were recorded; the first one and
     the one that confirms a gap or a restart of the stamps reset the observer, the others are
     updates with the nominal period; stamps the gate drops are dropped.
 
     Raises:
         BagError: no measurements or estimates, or no model parameters in the bag.
     """
-    from pneumatic_control.core.eso import ESO, DivergenceGuard
     from pneumatic_control.core.model import DesignModel
     from pneumatic_control.nodes.guard import StampGate
     from pneumatic_control.nodes.observing import ObserverStream, rerun
@@ -254,8 +254,8 @@ def rerun_eso(bag: Bag, namespace: str | None = None) -> ObserverComparison:
     bw = _bandwidth(bag.run_info)
     rate = _rate(bag.run_info) or tp.RATE_HZ
     dt = 1.0 / rate
-    stream = ObserverStream(ESO(DesignModel.from_plant(plant), bandwidth=bw, dt=dt),
-                            divergence=DivergenceGuard())  # eso_node's defaults
+    # eso_node's observer half with its defaults (measured supply on, divergence guard on)
+    stream = ObserverStream.build(DesignModel.from_plant(plant), dt=dt, bandwidth=bw)
     gate = StampGate(int(round(1e9 / rate)))
     recorded = ((int(s), Measurement(*row)) for s, row in zip(meas.stamp_ns, meas.values))
     stamps, offline = [], []
