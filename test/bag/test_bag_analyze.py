@@ -61,15 +61,32 @@ def test_rerun_observer_reproduces_the_recorded_estimates(name):
     assert max(cmp.max_abs.values()) == 0.0  # same kernel, same float64 inputs
 
 
+def _heavier_model() -> str:
+    from pneumatic_control.core.scenarios import get_scenario
+
+    p = get_scenario("1").plant
+    return json.dumps(p.replace(mass=2.0 * p.mass).to_dict())
+
+
 @pytest.mark.parametrize("change, field", [
     ({"eso_bandwidth": "60.0"}, "velocity"),  # a different observer
-    ({"case": "4"}, "disturbance"),  # another plant as design model (3 MPa supply)
+    ({"model_params": _heavier_model()}, "disturbance"),  # another plant as design model (mass x2)
 ])
 def test_rerun_observer_catches_a_changed_observer(change, field):
     bag = open_bag(BAGS / "case1_bsmc_10s")
     bag.run_info.update(change)
     cmp = rerun_eso(bag)
     assert not cmp.passed and cmp.failed[field] > 0 and cmp.max_abs[field] > cmp.tolerance[field]
+
+
+def test_rerun_observer_takes_the_measured_supply_as_eso_node_does():
+    """Case 4's design model differs from case 1's only in its supply (3 MPa): the re-run, like
+    eso_node with ``measured_supply`` (its default), takes the recorded 4 MPa supply into its
+    model, so it still reproduces the recorded estimates exactly."""
+    bag = open_bag(BAGS / "case1_bsmc_10s")
+    bag.run_info.update({"case": "4"})
+    cmp = rerun_eso(bag)
+    assert cmp.passed and max(cmp.max_abs.values()) == 0.0
 
 
 def test_cli_analyze_json_plot_and_rerun(tmp_path, capsys):
