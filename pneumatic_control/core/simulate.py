@@ -556,9 +556,17 @@ def simulate_batch(scenario: Scenario, controller: str, *, plants: Sequence[Plan
     gives each row's design model the supply pressure of the row's plant (see :func:`simulate`);
     ``adaptation`` gives every BSMC row the online flow-gain estimate (see :func:`simulate`).
 
+    ``plants`` may also be plant objects (:class:`~pneumatic_control.plant.contract.PlantInterface`):
+    each row is then :func:`simulate` against its object, one after the other in Python (see
+    :func:`run_plant`; ``eso_bandwidths`` and ``models`` as above, ``seed`` and ``substeps`` unused).
+
     Returns:
         ``{metric name: array (N,)}`` for :data:`BATCH_METRICS`.
     """
+    if plants is not None and any(not isinstance(p, PlantParams) for p in plants):
+        return _batch_objects(scenario, controller, list(plants), gains=gains, eso_bandwidths=eso_bandwidths,
+                              models=models, preset=preset, latency=latency,
+                              measured_supply=measured_supply, adaptation=adaptation)
     explicit = None if isinstance(models, str) else list(models)
     lengths = {len(s) for s in (plants, gains, eso_bandwidths, explicit) if s is not None}
     if len(lengths) > 1:
@@ -584,4 +592,24 @@ def simulate_batch(scenario: Scenario, controller: str, *, plants: Sequence[Plan
     _batch(P, PM, scenario.reference.kind_id, scenario.reference.array,
            CTRL_BSMC if controller == "bsmc" else CTRL_PID, G, L, noise_stream(seed, n + 1), n,
            scenario.dt, int(substeps), res, float(latency), A)
+    return {name: res[:, i].copy() for i, name in enumerate(BATCH_METRICS)}
+
+
+def _batch_objects(scenario: Scenario, controller: str, plants: list, *, gains, eso_bandwidths, models,
+                   preset, latency, measured_supply, adaptation) -> dict[str, np.ndarray]:
+    """:func:`simulate_batch` rows on plant objects: :func:`simulate` per row, the batch metrics."""
+    count = len(plants)
+    rows = {"gains": gains, "eso_bandwidths": eso_bandwidths,
+            "models": None if isinstance(models, str) else models}
+    for name, seq in rows.items():
+        if seq is not None and len(seq) != count:
+            raise UsageError(f"batch sequences differ in length: plants {count}, {name} {len(seq)}")
+    res = np.empty((count, len(BATCH_METRICS)))
+    for i, plant in enumerate(plants):
+        r = simulate(scenario, controller, preset=preset, plant=plant, latency=latency,
+                     gains=None if gains is None else gains[i],
+                     eso_bandwidth=None if eso_bandwidths is None else eso_bandwidths[i],
+                     model=models if isinstance(models, str) else models[i],
+                     measured_supply=measured_supply, adaptation=adaptation)
+        _metrics_row(r.data, len(r.data), r.plant.to_array(), scenario.dt, res[i])
     return {name: res[:, i].copy() for i, name in enumerate(BATCH_METRICS)}

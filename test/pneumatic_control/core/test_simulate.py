@@ -348,3 +348,17 @@ def test_a_failing_plant_is_made_safe_and_the_error_goes_on():
 def test_plant_object_usage_errors(plant, kw, match):
     with pytest.raises(UsageError, match=match):
         simulate(get_scenario("1").with_duration(1.0), "pid", plant=plant, **kw)
+
+
+def test_batch_rows_on_plant_objects_equal_the_compiled_batch():
+    from pneumatic_sim.plant import Plant
+
+    sc = get_scenario("1").with_duration(3.0)
+    params = [sc.plant, sc.plant.replace(mass=1.5 * sc.plant.mass)]
+    compiled = simulate_batch(sc, "bsmc", plants=params)
+    objects = simulate_batch(sc, "bsmc", plants=[Plant(p) for p in params])
+    assert compiled.keys() == objects.keys()
+    for name in compiled:
+        np.testing.assert_array_equal(objects[name], compiled[name], err_msg=name)
+    user = simulate_batch(sc, "pid", plants=[DoubleIntegrator(2.0), DoubleIntegrator(4.0)], gains=[PD, PD])
+    assert np.all(user["rmse_m"] < 2e-3) and user["rmse_m"][1] < user["rmse_m"][0]
