@@ -37,14 +37,18 @@ import numpy as np
 
 from pneumatic_sim._jit import jit
 
+from pneumatic_control.core import controllers as _ctl
 from pneumatic_control.core.model import DesignModel, lumped_force, r_terms
 from pneumatic_msgs_py.samples import Estimate, Measurement
 
 
 #: RK4 sub-steps of the prediction over one sample.
 PREDICTION_SUBSTEPS = 4
-#: Default observer bandwidth, rad/s (Table 2's gains).
-DEFAULT_BANDWIDTH = 100.0
+#: Observer bandwidth of Table 2's gains, rad/s.
+TABLE_2_BANDWIDTH = _ctl.TABLE_2_BANDWIDTH
+#: Default observer bandwidth, rad/s: the default gain preset's (``controllers.DEFAULT_PRESET``,
+#: 40 rad/s), so ``ESO(model)`` is the observer the default controller gains were tuned with.
+DEFAULT_BANDWIDTH = _ctl.preset_eso_bandwidth(_ctl.DEFAULT_PRESET)
 
 
 def paper_gains(bandwidth: float) -> tuple[float, float, float, float]:
@@ -177,6 +181,11 @@ class ESO:
         self._z = np.zeros(4)
         self._last: Measurement | None = None
 
+    @property
+    def started(self) -> bool:
+        """True once a measurement has been taken since the last :meth:`reset` without one."""
+        return self._last is not None
+
     def reset(self, meas: Measurement | None = None) -> Estimate:
         """Start from rest at the measured position (or 0 m without a measurement)."""
         self._z[:] = 0.0
@@ -189,7 +198,10 @@ class ESO:
 
     def update(self, meas: Measurement, dt: float) -> Estimate:
         """One sample: ``meas.applied_voltage`` is the voltage held over the ``dt`` that ended at
-        ``meas``; the model terms come from the previous measurement.
+        ``meas``; the model terms come from the previous measurement. ``meas.supply_pressure``
+        is not read here: the model's supply is whatever its vector holds (the
+        :class:`~pneumatic_control.core.stack.ObserverHalf` writes the measured supply into its
+        own model before this update; use it, or :class:`ControlStack`, to get that rule).
 
         Raises:
             ValueError: non-finite measurement or ``dt`` not within 1 % of the nominal sample time.
