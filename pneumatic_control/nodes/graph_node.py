@@ -4,9 +4,13 @@ The composed graph: ``plant_node``, ``eso_node``, ``reference_node`` and ``contr
 same classes as the separate executables, with the same names, parameters and topics, built in
 one process on one rclpy context; one :class:`~pneumatic_control.nodes.hotloop.HotLoop` (one
 wait set, this thread) serves the 200 Hz path of all four and one executor thread their
-parameter services. Messages between them still go through DDS (Fast DDS hands them over inside
-the process, without the network, in the publishing thread), so every subscriber outside -- the
-recorder, ``ros2 topic echo`` -- sees each message once, exactly as from separate processes.
+parameter services. Between them the samples go through the process's
+:class:`~pneumatic_control.nodes.intra.LocalBus` (the serialized bytes, through the same input
+guards, in publication order, no DDS reader); DDS carries each sample only to subscribers outside
+the process (the recorder, ``ros2 topic echo``), which see each message once, exactly as from
+separate processes. The nodes are built plant, reference, observer, controller: a measurement
+reaches the reference node before the observer, so the controller holds the sample's own
+reference when its estimate arrives (it never extrapolates one in this graph).
 
 Parameters as for the separate nodes: ``-p name:=value`` applies to every node that declares
 ``name`` (``case``, ``rate_hz``, ``preset`` are shared on purpose), ``-p plant_node:seed:=3``
@@ -29,8 +33,9 @@ from pneumatic_sim.nodes.plant_node import PlantNode
 
 #: s between two looks for publishers of the graph's topics outside the process.
 OUTSIDE_CHECK_PERIOD = 1.0
-#: The composed nodes, in the order they are built (the plant waits for its subscribers).
-NODE_CLASSES = (PlantNode, EsoNode, ReferenceNode, ControllerNode)
+#: The composed nodes, in the order they are built (the plant waits for its subscribers; the bus
+#: delivers a sample to the subscriptions in the order they were made).
+NODE_CLASSES = (PlantNode, ReferenceNode, EsoNode, ControllerNode)
 
 
 def make_graph(**kwargs: Any) -> list[Any]:

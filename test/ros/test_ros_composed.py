@@ -2,6 +2,8 @@
 the same node names, parameters and topics as four processes, every message seen once outside."""
 from __future__ import annotations
 
+import re
+
 import pytest
 from rclpy.parameter import Parameter
 
@@ -32,6 +34,10 @@ def test_composed_graph_runs_in_real_time_with_the_same_topics(domain_id, tmp_pa
     assert res.topics["measurement"].rate_hz == pytest.approx(200.0, rel=0.05)  # real time
     assert res.timing["missing_samples"] == 0
     assert res.metrics["max_error_m"] < 0.01  # tracks the 200 mm sine (the figures: bench_loop.py)
+    # built plant, reference, observer, controller: each sample's reference is there before its
+    # estimate, so the controller answers with the sample's own reference, never an extrapolated one
+    log = open(res.nodes[0].log).read()
+    assert re.search(r"controller_node\] \w+: \d+ samples answered.*reference extrapolated for 0,", log), log[-3000:]
 
 
 @pytest.mark.parametrize("yaml", ["case_3.yaml"])
