@@ -290,10 +290,23 @@ def match_by_stamp(base: np.ndarray, other: np.ndarray) -> tuple[np.ndarray, np.
 
 def plot_bag(bag: Bag, path: str | Path, *, namespace: str | None = None,
              result: AnalysisResult | None = None) -> Path:
-    """Figure of the recorded run (tracking, error, voltage, estimates vs the plant's truth)."""
+    """Figure of the recorded run (tracking, error, voltage, estimates vs the plant's truth, the
+    flow-gain estimate when the controller adapted)."""
     from pneumatic_control.cli.plotting import plot_run
 
     ns = namespace if namespace is not None else (bag.namespaces() or ["/"])[0]
+    t, signals = plot_signals(bag, ns)
+    title = f"{bag.path.name}: " + ", ".join(f"{k} {v}" for k, v in bag.run_info.items()
+                                            if k in ("case", "controller"))
+    if result is not None:
+        title += f" -- RMSE {result.metrics.get('rmse_m', math.nan) * 1e3:.3f} mm"
+    return plot_run(path, t, signals, title=title)
+
+
+def plot_signals(bag: Bag, ns: str) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    """Time (s) and the signals :func:`plot_bag` draws, one value per measurement (SI units; NaN
+    where a topic has no sample): ``position``, ``ref_position``, ``voltage``, ``est_*``,
+    ``true_*`` and, from ``controller/diagnostics`` with adaptation on, ``flow_gain`` (1)."""
     arrays = run_arrays(bag, ns)
     stamps = arrays["stamp_ns"]
     signals: dict[str, np.ndarray] = {"position": arrays["position"],
@@ -314,8 +327,10 @@ def plot_bag(bag: Bag, path: str | Path, *, namespace: str | None = None,
             col = np.full(len(stamps), np.nan)
             col[i] = s.column(src)[j]
             signals[prefix + dst] = col
-    title = f"{bag.path.name}: " + ", ".join(f"{k} {v}" for k, v in bag.run_info.items()
-                                            if k in ("case", "controller"))
-    if result is not None:
-        title += f" -- RMSE {result.metrics.get('rmse_m', math.nan) * 1e3:.3f} mm"
-    return plot_run(path, arrays["t"], signals, title=title)
+    diag = _optional(bag, tp.CONTROLLER_DIAGNOSTICS.name, ns)
+    if diag is not None and len(diag) and tp.FLOW_GAIN_FIELD[0] in diag.fields:  # (adaptation on)
+        i, j = match_by_stamp(stamps, diag.stamp_ns)
+        col = np.full(len(stamps), np.nan)
+        col[i] = diag.column(tp.FLOW_GAIN_FIELD[0])[j]
+        signals["flow_gain"] = col
+    return arrays["t"], signals

@@ -137,7 +137,8 @@ def sample_rows(res: Any, model: Any, *, latency: float, substeps: int) -> dict[
         "valve_command": np.column_stack([u, res["unsaturated_voltage"]]),
         "controller/diagnostics": np.column_stack(
             [res[f"diag_{i}"] for i in range(4)] + [res["unsaturated_voltage"],
-                                                    (u != res["unsaturated_voltage"]).astype(float)]),
+                                                    (u != res["unsaturated_voltage"]).astype(float)]
+            + ([res["flow_gain"]] if getattr(res, "adaptation", False) else [])),
     }
 
 
@@ -163,7 +164,7 @@ def write_simulated_bag(path: str | Path, res: Any, scenario: Any, *, latency: f
     order = [t.name for t in tp.TOPICS]
     after_command = {"valve_command", "controller/diagnostics", "plant/timing"}
     diag_fields = tp.DIAGNOSTIC_FIELDS[res.controller]
-    labels = tuple(f for f, _ in diag_fields)
+    labels = tuple(f for f, _ in diag_fields) + ((tp.FLOW_GAIN_FIELD[0],) if getattr(res, "adaptation", False) else ())
     t0 = (int(time.time()) * NS_PER_S) if start_ns is None else int(start_ns)
     dt_ns = int(round(scenario.dt * NS_PER_S))
     lat_ns = int(round(latency * NS_PER_S))

@@ -41,6 +41,11 @@ def plot_run(path: str | Path, t: np.ndarray, signals: Mapping[str, np.ndarray],
     line(ax[2], "voltage", "valve command", color="C2")
     ax[2].set_ylabel("voltage, V")
     ax[2].set_title("Controller output (Fig. 6)")
+    if "flow_gain" in signals and np.size(signals["flow_gain"]):  # (adaptation: the online estimate)
+        tw = ax[2].twinx()
+        tw.plot(t, np.asarray(signals["flow_gain"]), color="C4", lw=1.2, label="flow-gain estimate")
+        tw.set_ylabel("flow-gain factor, 1 (= design model)")
+        tw.legend(loc="lower right", fontsize=8)
     panels = [
         (ax[3], "position", "Position estimate (Fig. 7)", "mm", mm),
         (ax[4], "velocity", "Velocity estimate (Fig. 8)", "m/s", 1.0),

@@ -125,6 +125,8 @@ def cmd_simulate(args: argparse.Namespace) -> int:
                 "est_disturbance", "est_force", "true_position", "true_velocity", "true_acceleration",
                 "true_disturbance", "true_force")
         sig = {k: res[k] for k in keys}
+        if res.adaptation:
+            sig["flow_gain"] = res["flow_gain"]
         if args.controller != "bsmc":
             for k in keys:
                 if k.startswith("est_"):

@@ -329,6 +329,8 @@ class SimResult:
     metrics: dict = field(default_factory=dict)
     #: the plant object the run drove (``simulate(plant=<PlantInterface>)``), else None
     plant_object: Any = None
+    #: the BSMC ran with the online flow-gain estimate (column ``flow_gain`` moves)
+    adaptation: bool = False
 
     @property
     def gains_label(self) -> str:
@@ -467,7 +469,8 @@ def _with_metrics(res: SimResult, dt: float, adaptation: bool | Mapping[str, flo
     res.metrics["oscillation_hz"] = oscillation_rate(out, n // 2, n, dt, OSCILLATION_AMPLITUDE,
                                                      OSCILLATION_WINDOW)
     res.metrics["end_stop_margin_m"] = end_stop_margin(out, n, res.plant.half_stroke)
-    if adaptation and res.controller == "bsmc":
+    res.adaptation = bool(adaptation) and res.controller == "bsmc"
+    if res.adaptation:
         res.metrics["flow_gain_final"] = float(out[-1, COL["flow_gain"]])
     return res
 

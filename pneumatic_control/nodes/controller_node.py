@@ -214,9 +214,11 @@ class ControllerNode(Node):
         self.window["saturated"] += out.voltage != out.unsaturated_voltage
         self.last_voltage = out.voltage
         self.pub_cmd.publish(cdr.encode(tp.VALVE_COMMAND, (out.voltage, out.unsaturated_voltage), r.stamp_ns))
-        if self.pub_diag.wanted():
-            self.pub_diag.publish(cdr.encode(tp.CONTROLLER_DIAGNOSTICS, out.diagnostics, r.stamp_ns,
-                                            fields=self.ctl.diagnostic_fields))
+        if self.pub_diag.wanted():  # (with adaptation: the flow-gain factor this command used)
+            values, fields = out.diagnostics, self.ctl.diagnostic_fields
+            if self.adaptation is not None:
+                values, fields = (*values, self.adaptation.value), (*fields, tp.FLOW_GAIN_FIELD[0])
+            self.pub_diag.publish(cdr.encode(tp.CONTROLLER_DIAGNOSTICS, values, r.stamp_ns, fields=fields))
 
     def _control_status(self, st: dg.Status) -> None:
         n, sat = self.window["answered"], self.window["saturated"]

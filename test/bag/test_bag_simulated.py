@@ -187,3 +187,27 @@ def test_bag_of_the_old_measurement_decodes_with_the_supply_unknown(tmp_path):
 def test_reference_bags_carry_the_measured_supply():
     s = open_bag(LIVE).samples("measurement")
     assert s.fields == tp.MEASUREMENT.fields and np.isfinite(s.values).all()
+
+
+@pytest.mark.parametrize("controller, adaptation, has_estimate", [
+    ("bsmc", True, True),  # the estimate the BSMC's model used, sample for sample
+    ("bsmc", False, False),  # no adaptation: the contract's six labels only
+    ("pid", True, False),  # the PID has no model to adapt
+])
+def test_the_flow_gain_estimate_is_recorded_and_plotted(tmp_path, controller, adaptation, has_estimate):
+    from pneumatic_control.bag.analyze import plot_bag, plot_signals
+
+    sc = get_scenario("1").with_duration(3.0)
+    plant = sc.plant.replace(sonic_conductance=0.7 * sc.plant.sonic_conductance)
+    res = simulate(sc, controller, plant=plant, adaptation=adaptation)
+    write_simulated_bag(tmp_path / "b", res, sc, start_ns=1_800_000_000 * 10**9)
+    bag = open_bag(tmp_path / "b")
+    diag = bag.samples(tp.CONTROLLER_DIAGNOSTICS.name)
+    assert (tp.FLOW_GAIN_FIELD[0] in diag.fields) == has_estimate
+    _, signals = plot_signals(bag, "/")
+    assert ("flow_gain" in signals) == has_estimate
+    if has_estimate:
+        assert np.array_equal(diag.column("flow_gain"), res["flow_gain"])
+        assert np.array_equal(signals["flow_gain"], res["flow_gain"])
+        assert abs(signals["flow_gain"][-1] - 0.7) < 0.1  # (it moved toward the valve's 0.7)
+    assert plot_bag(bag, tmp_path / "run.png").stat().st_size > 10_000

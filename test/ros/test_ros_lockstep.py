@@ -20,6 +20,7 @@ from pneumatic_control.core.model import DesignModel
 from pneumatic_control.core.scenarios import get_scenario
 from pneumatic_control.core.simulate import simulate
 from pneumatic_control.harness import run_graph
+from pneumatic_msgs_py import topics as tp
 from pneumatic_msgs_py.samples import Measurement
 from rostest_helpers import child_env
 
@@ -98,6 +99,11 @@ def test_lockstep_bag_equals_offline(domain_id, tmp_path, case, controller, dura
     assert (meas.column("supply_pressure") == off.plant.supply_pressure).all()
     np.testing.assert_allclose(cmd.column("voltage"), off["voltage"], rtol=0, atol=TOL)
     np.testing.assert_allclose(cmd.column("unsaturated_voltage"), off["unsaturated_voltage"], rtol=0, atol=TOL)
+    diag = bag.samples("controller/diagnostics")
+    if valve is not None:  # the flow-gain factor each command used, recorded: the offline estimate
+        np.testing.assert_allclose(diag.column(tp.FLOW_GAIN_FIELD[0]), off["flow_gain"], rtol=0, atol=1e-9)
+    else:
+        assert tp.FLOW_GAIN_FIELD[0] not in diag.fields
     z = _offline_estimates(off) if controller == "pid" else np.column_stack(
         [off[c] for c in ("est_position", "est_velocity", "est_acceleration", "est_disturbance")])
     for i, label in enumerate(("position", "velocity", "acceleration", "disturbance")):
