@@ -1,0 +1,327 @@
+"""The serial twin: the simulated cylinder behind the board's frame protocol, on a pty pair.
+
+``pneumatic twin serial --device config/devices/serial_twin.yaml --pty /tmp/pneumatic_serial``
+opens a pseudo-terminal pair (``os.openpty``), prints the slave's path (and links ``--pty`` to
+it), and then behaves as the microcontroller board of :mod:`.serial_frame` would: its own 200 Hz
+clock sends one sample frame per period, and each period holds the valve at the last valid
+command received during it (:class:`pneumatic_sim.plant.Plant` of the chosen case integrates the
+period). Codes on the wire are made with the device file's scaling (:class:`.serial_link.Scaling`),
+so :func:`.serial_link.open_device` on the slave reads the simulated cylinder in SI units.
+
+Like the firmware, the twin centres the valve (0 V, ``STATUS_SAFE``) when a command says
+``CMD_SAFE``, before the first ``CMD_ENABLE``, and when no valid command came for
+:data:`~.serial_frame.WATCHDOG_PERIODS` periods (``STATUS_CMD_TIMEOUT``).
+
+Faults (:data:`FAULTS`; :meth:`SerialTwin.inject` or ``--fault KIND@START[+DURATION]``):
+``unplug`` closes the pty (the driver's next read fails: device_gone), ``stall`` sends nothing
+while the cylinder keeps moving (timeout), ``crc`` corrupts the CRC of every frame (crc),
+``freeze`` holds the encoder count (frozen_encoder while the valve is open), ``wire_break_1``,
+``wire_break_2``, ``wire_break_supply`` put 0 mA on that pressure channel (out_of_range).
+"""
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import sys
+import threading
+import time
+import tty
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from pneumatic_control.errors import UsageError
+from pneumatic_control.plant import serial_frame as sf
+from pneumatic_control.plant.serial_link import SerialConfig, read_device_file
+
+#: The faults the twin injects.
+FAULTS = ("unplug", "stall", "crc", "freeze", "wire_break_1", "wire_break_2", "wire_break_supply")
+#: Behind its clock by more than this many periods, the twin restarts its grid (counted as an overrun).
+MAX_LATE_PERIODS = 5
+
+
+@dataclass(frozen=True)
+class ScheduledFault:
+    """A fault from ``--fault KIND@START[+DURATION]``: s after the twin starts, s long (inf: for good)."""
+
+    kind: str
+    start: float
+    duration: float = math.inf
+
+    @classmethod
+    def parse(cls, text: str) -> "ScheduledFault":
+        """``crc@2+0.05`` -> crc at 2 s for 0.05 s; ``unplug@3`` -> unplugged at 3 s.
+
+        Raises:
+            UsageError: malformed, unknown kind, negative or non-finite times.
+        """
+        kind, at, rest = text.partition("@")
+        if not at or kind not in FAULTS:
+            raise UsageError(f"--fault {text!r}: expected KIND@START[+DURATION], KIND one of {', '.join(FAULTS)}")
+        start, _, dur = rest.partition("+")
+        try:
+            t0 = float(start)
+            d = float(dur) if dur else math.inf
+        except ValueError:
+            raise UsageError(f"--fault {text!r}: START and DURATION are seconds") from None
+        if not (math.isfinite(t0) and t0 >= 0 and d > 0 and not math.isnan(d)):
+            raise UsageError(f"--fault {text!r}: START must be >= 0 s and DURATION > 0 s")
+        return cls(kind, t0, d)
+
+
+class SerialTwin:
+    """The simulated board on a pty (see the module docstring).
+
+    Args:
+        cfg: the device file's validated ``serial:`` section (scaling and rate).
+        case: scenario whose plant is simulated (``1``..``4``, ``sim``, ``ident``).
+        seed: pressure-noise seed.
+        schedule: faults to inject at given times.
+
+    Attributes:
+        slave_path: the path the driver opens.
+        sent: sample frames sent; commands: valid command frames received; overruns: grid restarts.
+    """
+
+    def __init__(self, cfg: SerialConfig, *, case: str = "1", seed: int = 0,
+                 schedule: tuple[ScheduledFault, ...] = ()) -> None:
+        from pneumatic_control.core.scenarios import get_scenario
+        from pneumatic_sim.plant import Plant
+
+        self.cfg = cfg
+        self.period = cfg.period
+        self.plant = Plant(get_scenario(case).plant, seed=seed)
+        self.plant.step(0.0, self.period)  # compile the kernel before the clock starts
+        self.plant.reset()
+        self._master, self._slave = os.openpty()
+        tty.setraw(self._slave)  # no echo, no line editing: bytes pass unchanged
+        os.set_blocking(self._master, False)
+        self.slave_path = os.ttyname(self._slave)
+        self._dec: sf.FrameDecoder[sf.CommandFrame] = sf.FrameDecoder(sf.COMMAND)
+        self._cmd: sf.CommandFrame | None = None
+        self._cmd_age = 0
+        self._enabled = False
+        self._seq = 0
+        self._tick = 0
+        self._faults: dict[str, int] = {}  # kind -> last tick it is active on
+        self._frozen_count: int | None = None
+        self._schedule = sorted(schedule, key=lambda f: f.start)
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self.sent = 0
+        self.commands = 0
+        self.overruns = 0
+        self.write_drops = 0
+        self.unplugged = False
+
+    # --- control --------------------------------------------------------------------------
+    def start(self) -> "SerialTwin":
+        """Start the 200 Hz clock in a thread."""
+        self._thread = threading.Thread(target=self._run, name="serial-twin", daemon=True)
+        self._thread.start()
+        return self
+
+    def stop(self) -> None:
+        """Stop the clock and close the pty."""
+        self._stop.set()
+        if self._thread is not None and self._thread is not threading.current_thread():
+            self._thread.join(timeout=2.0)
+        self._unplug()
+
+    def __enter__(self) -> "SerialTwin":
+        return self.start()
+
+    def __exit__(self, *exc: Any) -> None:
+        self.stop()
+
+    def inject(self, kind: str, duration: float = math.inf) -> None:
+        """Start fault ``kind`` (:data:`FAULTS`) now, for ``duration`` s (inf: until :meth:`clear`).
+
+        Raises:
+            ValueError: unknown kind or ``duration <= 0``.
+        """
+        if kind not in FAULTS:
+            raise ValueError(f"unknown fault {kind!r}; one of {', '.join(FAULTS)}")
+        if not duration > 0:
+            raise ValueError(f"fault duration must be > 0 s, got {duration}")
+        with self._lock:
+            ticks = math.ceil(duration / self.period) if math.isfinite(duration) else 1 << 62
+            self._faults[kind] = self._tick + ticks
+            if kind == "freeze":
+                self._frozen_count = None
+        if kind == "unplug":
+            self._unplug()
+
+    def clear(self) -> None:
+        """End every fault (an unplugged pty stays closed)."""
+        with self._lock:
+            self._faults.clear()
+
+    @property
+    def position(self) -> float:
+        """The simulated piston position, m (true, not quantised)."""
+        return self.plant.state[0]
+
+    # --- the clock ------------------------------------------------------------------------
+    def _run(self) -> None:
+        grid = time.monotonic()
+        while not self._stop.is_set() and not self.unplugged:
+            grid += self.period
+            late = time.monotonic() - grid
+            if late < 0:
+                self._stop.wait(-late)
+            elif late > MAX_LATE_PERIODS * self.period:
+                self.overruns += 1
+                grid = time.monotonic()
+            self._period()
+
+    def _active(self, kind: str) -> bool:
+        return self._faults.get(kind, -1) >= self._tick
+
+    def _period(self) -> None:
+        with self._lock:
+            self._tick += 1
+            t = self._tick * self.period
+            while self._schedule and self._schedule[0].start <= t:
+                f = self._schedule.pop(0)
+                self._faults[f.kind] = self._tick + (math.ceil(f.duration / self.period)
+                                                     if math.isfinite(f.duration) else 1 << 62)
+                if f.kind == "unplug":
+                    self._unplug()
+                    return
+            code, status = self._valve()
+            m = self.plant.step(self.cfg.scaling.valve_volts(code), self.period)
+            frame = self._frame(m, code, status)
+        self._write(frame)
+
+    def _valve(self) -> tuple[int, int]:
+        """Drain the commands; (valve code held this period, status bits)."""
+        self._read_commands()
+        self._cmd_age += 1
+        cmd = self._cmd
+        if cmd is not None and cmd.flags & sf.CMD_SAFE:
+            self._enabled = False
+        elif cmd is not None and cmd.flags & sf.CMD_ENABLE:
+            self._enabled = True
+        if self._cmd_age > sf.WATCHDOG_PERIODS:
+            return 0, sf.STATUS_SAFE | (sf.STATUS_CMD_TIMEOUT if self._enabled else 0)
+        if not self._enabled or cmd is None:
+            return 0, sf.STATUS_SAFE
+        return cmd.valve, sf.STATUS_ENABLED
+
+    def _read_commands(self) -> None:
+        while True:
+            try:
+                data = os.read(self._master, 4096)
+            except (BlockingIOError, OSError):
+                return
+            if not data:
+                return
+            for c in self._dec.feed(data):
+                self._cmd, self._cmd_age = c, 0
+                self.commands += 1
+
+    def _frame(self, m: Any, code: int, status: int) -> bytes | None:
+        sc = self.cfg.scaling
+        count = sc.count(m.position)
+        if self._active("freeze"):
+            if self._frozen_count is None:
+                self._frozen_count = count
+            count = self._frozen_count
+        else:
+            self._frozen_count = None
+
+        def adc(channel: Any, pa: float, fault: str) -> int:
+            if channel is None:
+                return 0
+            return 0 if self._active(fault) else sc.adc_code(channel.to_volts(pa))
+
+        frame = sf.encode_sample(sf.SampleFrame(
+            seq=self._seq, encoder=count,
+            adc_p1=adc(sc.pressure_1, m.pressure_1, "wire_break_1"),
+            adc_p2=adc(sc.pressure_2, m.pressure_2, "wire_break_2"),
+            adc_supply=adc(sc.supply, m.supply_pressure, "wire_break_supply"),
+            valve=code, status=status))
+        self._seq = (self._seq + 1) % sf.SEQ_MODULO
+        if self._active("stall"):
+            return None
+        if self._active("crc"):
+            frame = frame[:-1] + bytes([frame[-1] ^ 0xFF])
+        return frame
+
+    def _write(self, frame: bytes | None) -> None:
+        if frame is None or self.unplugged:
+            return
+        try:
+            os.write(self._master, frame)
+            self.sent += 1
+        except BlockingIOError:  # nobody reads the slave: the pty's buffer is full
+            self.write_drops += 1
+        except OSError:
+            self.write_drops += 1
+
+    def _unplug(self) -> None:
+        if self.unplugged:
+            return
+        self.unplugged = True
+        for fd in (self._master, self._slave):
+            try:
+                os.close(fd)
+            except OSError:
+                pass
+
+
+# --- CLI: pneumatic twin serial ----------------------------------------------------------------
+def register(twin_subparsers: Any) -> None:
+    """Add ``serial`` to ``pneumatic twin``'s subcommands."""
+    from pneumatic_control.core.scenarios import SCENARIO_NAMES
+
+    p = twin_subparsers.add_parser(
+        "serial", help="the simulated cylinder behind the microcontroller frame protocol, on a pty",
+        description="Simulate the serial I/O board (docs/hardware/serial.md): open a pty pair, print "
+                    "the slave's path, send a sample frame every period (200 Hz) and apply the "
+                    "commands received. Stop with Ctrl-C.")
+    p.add_argument("--device", required=True, type=Path,
+                   help="device file whose serial: section gives the scaling (config/devices/serial_twin.yaml)")
+    p.add_argument("--pty", metavar="LINK", type=Path, default=None,
+                   help="also make LINK a symlink to the pty's slave (a stable port for the device file)")
+    p.add_argument("--case", default="1", choices=SCENARIO_NAMES, help="scenario whose plant is simulated")
+    p.add_argument("--seed", type=int, default=0, help="pressure-noise seed")
+    p.add_argument("--duration", type=float, default=0.0, help="stop after this many s (0: until Ctrl-C)")
+    p.add_argument("--fault", action="append", default=[], metavar="KIND@START[+DURATION]",
+                   help=f"inject a fault at START s for DURATION s (default: for good); KIND: {', '.join(FAULTS)}")
+    p.set_defaults(func=run_cli)
+
+
+def run_cli(args: argparse.Namespace) -> int:
+    """``pneumatic twin serial``: run the twin until Ctrl-C or ``--duration``."""
+    if not (math.isfinite(args.duration) and args.duration >= 0):
+        raise UsageError(f"--duration must be >= 0 s, got {args.duration}")
+    schedule = tuple(ScheduledFault.parse(f) for f in args.fault)
+    cfg = read_device_file(args.device)
+    twin = SerialTwin(cfg, case=args.case, seed=args.seed, schedule=schedule)
+    link: Path | None = args.pty
+    if link is not None:
+        if link.is_symlink():
+            link.unlink()
+        elif link.exists():
+            twin.stop()
+            raise UsageError(f"--pty {link}: exists and is not a symlink; choose another path")
+        link.symlink_to(twin.slave_path)
+    print(f"serial twin: case {args.case}, {cfg.rate_hz:g} Hz, slave {twin.slave_path}"
+          + (f" (linked from {link})" if link else ""), flush=True)
+    t0 = time.monotonic()
+    try:
+        with twin:
+            while not twin.unplugged and (args.duration == 0 or time.monotonic() - t0 < args.duration):
+                time.sleep(min(5.0, args.duration or 5.0))
+                print(f"serial twin: {time.monotonic() - t0:.0f} s, {twin.sent} samples sent, "
+                      f"{twin.commands} commands, {twin.overruns} clock overruns", file=sys.stderr, flush=True)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        if link is not None and link.is_symlink():
+            link.unlink()
+    return 0
