@@ -12,7 +12,8 @@ from glob import glob
 from setuptools import find_packages, setup
 
 PACKAGE = "pneumatic_control"
-NODE_EXECUTABLES = ["plant_node", "eso_node", "controller_node", "reference_node", "graph_node"]
+NODE_EXECUTABLES = ["plant_node", "eso_node", "controller_node", "reference_node", "graph_node",
+                    "ros2_control_bridge"]
 
 setup(
     name=PACKAGE,
@@ -22,6 +23,7 @@ setup(
         ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
         (f"share/{PACKAGE}", ["package.xml"]),
         (f"share/{PACKAGE}/config", sorted(glob("config/*.yaml"))),
+        (f"share/{PACKAGE}/config/devices", sorted(glob("config/devices/*.yaml"))),
         (f"share/{PACKAGE}/launch", sorted(glob("launch/*.launch.py"))),
         (f"lib/{PACKAGE}", [f"scripts/{exe}" for exe in NODE_EXECUTABLES]),
     ],

@@ -28,7 +28,8 @@ from builtin_interfaces.msg import Time as TimeMsg
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.duration import Duration
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, LivelinessPolicy, QoSProfile, ReliabilityPolicy
-from sensor_msgs.msg import JointState
+from sensor_msgs.msg import FluidPressure, JointState
+from std_msgs.msg import Float64MultiArray
 
 from pneumatic_msgs_py.samples import (
     Command, Estimate, Measurement, Reference, Timing, Truth)
@@ -211,6 +212,51 @@ DIAGNOSTIC_FIELDS: dict[str, tuple[tuple[str, str], ...]] = {
 TOPICS: tuple[Topic, ...] = (
     MEASUREMENT, TRUTH, TIMING, ESTIMATE, REFERENCE, VALVE_COMMAND, CONTROLLER_DIAGNOSTICS)
 TOPICS_BY_NAME: dict[str, Topic] = {t.name: t for t in TOPICS}
+
+# --- the ros2_control bridge's topics outside the graph (pneumatic_control.nodes.ros2_control_bridge)
+#: QoS of the bridge's subscriptions to ros2_control's and the sensors' topics: best effort, keep
+#: last 10, volatile (rclcpp's SensorDataQoS): it matches a reliable publisher
+#: (joint_state_broadcaster) as well as a best-effort one (a sensor driver), and the newest sample
+#: is the one that counts.
+SENSOR_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.BEST_EFFORT,
+                        durability=DurabilityPolicy.VOLATILE)
+#: QoS of the bridge's command publisher: reliable, keep last 10, volatile, what
+#: forward_command_controller's ``~/commands`` subscription requests (rclcpp's SystemDefaultsQoS).
+FORWARD_COMMAND_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
+                                 reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
+
+
+@dataclass(frozen=True)
+class ExternalTopic:
+    """A topic of another package's interface the bridge reads or writes (its name is a node
+    parameter; this is the default)."""
+
+    name: str  #: default name, relative (namespaces and remaps apply)
+    type_name: str
+    msg_type: type
+    qos: QoSProfile
+    description: str
+
+
+JOINT_STATES = ExternalTopic(
+    "joint_states", "sensor_msgs/msg/JointState", JointState, SENSOR_QOS,
+    "joint_state_broadcaster's joint states: the cylinder joint's position, m")
+PRESSURE_1 = ExternalTopic(
+    "pressure_1", "sensor_msgs/msg/FluidPressure", FluidPressure, SENSOR_QOS,
+    "cap-side chamber pressure, absolute, Pa")
+PRESSURE_2 = ExternalTopic(
+    "pressure_2", "sensor_msgs/msg/FluidPressure", FluidPressure, SENSOR_QOS,
+    "rod-side chamber pressure, absolute, Pa")
+SUPPLY_PRESSURE = ExternalTopic(
+    "supply_pressure", "sensor_msgs/msg/FluidPressure", FluidPressure, SENSOR_QOS,
+    "supply pressure at the valve, absolute, Pa (optional)")
+FORWARD_COMMANDS = ExternalTopic(
+    "valve_controller/commands", "std_msgs/msg/Float64MultiArray", Float64MultiArray, FORWARD_COMMAND_QOS,
+    "forward_command_controller's commands: one entry, the valve voltage, V")
+#: What the bridge reads (outside topics and the graph's ``valve_command``) and writes.
+BRIDGE_SUBSCRIBES = (JOINT_STATES, PRESSURE_1, PRESSURE_2, SUPPLY_PRESSURE)
+BRIDGE_PUBLISHES = (FORWARD_COMMANDS,)
+
 
 @dataclass(frozen=True)
 class DiagnosticsTopic:

@@ -25,7 +25,7 @@ from rostest_helpers import REPO, child_env
 
 pytestmark = pytest.mark.ros
 
-EXES = ("plant_node", "eso_node", "controller_node", "reference_node", "graph_node")
+EXES = ("plant_node", "eso_node", "controller_node", "reference_node", "graph_node", "ros2_control_bridge")
 #: How the graph is started in the run test: four executables, or the composed one.
 LAYOUTS = {
     "separate": {"plant_node": ["-p", "duration:=1.0", "-p", "wait_for_subscribers:=3", "-p", "case:=2"],
