@@ -36,6 +36,10 @@ NODE_SUMMARY = {
                       "derivatives.",
     "controller_node": "BSMC (or PID) on the estimate and reference: one valve command per "
                        "measurement, stamped with it.",
+    "ros2_control_bridge": "In place of plant_node for a bench run by ros2_control: the cylinder "
+                           "joint's state and the pressure sensors' topics in, `measurement` out; "
+                           "`valve_command` out to a forward_command_controller, 0 V while no "
+                           "command comes (../hardware/ros2_control.md).",
 }
 
 
@@ -89,7 +93,8 @@ def nodes_page() -> str:
     rows = _rows()
     out = [HEADER, "# Nodes\n",
            "The four executables of the graph (`ros2 run pneumatic_control <node>`, or "
-           "`pneumatic run`, which starts all four; `graph_node` runs all four in one process). "
+           "`pneumatic run`, which starts all four; `graph_node` runs all four in one process), "
+           "and `ros2_control_bridge`, which takes plant_node's place on a ros2_control bench. "
            "Units are SI unless a description says otherwise. Parameters marked **yes** can be set "
            "while the node runs (`ros2 param set`); the others are read at start-up "
            "(`--ros-args -p name:=value` or `--params-file config/case_N.yaml`). "
@@ -100,6 +105,8 @@ def nodes_page() -> str:
     for name in NODE_CLASSES:
         pubs = [t.name for t in topics.TOPICS if t.publisher == name]
         subs = [t.name for t in topics.TOPICS if name in t.subscribers]
+        if name in topics.NODE_TOPICS:
+            pubs, subs = ([t.name for t in ts] for ts in topics.NODE_TOPICS[name])
         services = _services(name)
         out.append(f"## {name}\n")
         out.append(NODE_SUMMARY[name] + "\n")

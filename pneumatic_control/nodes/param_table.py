@@ -15,12 +15,13 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
-#: node name -> (module, class) of the four executables.
+#: node name -> (module, class) of the graph's four executables and the ros2_control bridge.
 NODE_CLASSES = {
     "plant_node": ("pneumatic_sim.nodes.plant_node", "PlantNode"),
     "eso_node": ("pneumatic_control.nodes.eso_node", "EsoNode"),
     "reference_node": ("pneumatic_control.nodes.reference_node", "ReferenceNode"),
     "controller_node": ("pneumatic_control.nodes.controller_node", "ControllerNode"),
+    "ros2_control_bridge": ("pneumatic_control.nodes.ros2_control_bridge", "Ros2ControlBridge"),
 }
 #: rclpy's own parameters, declared on every node (not ours to document here).
 RCLPY_PARAMETERS = frozenset({"use_sim_time", "start_type_description_service"})

@@ -234,7 +234,7 @@ PARAMETERS = (
     ParamSpec("command_timeout_s", 0.025, "no command forwarded for this long: 0 V sent every period, s",
               0.001, 10.0, read_only=False),
     ParamSpec("voltage_limit", 10.0, "commands clipped to +- this, V", 0.1, 100.0, read_only=False),
-    ParamSpec("rate_hz", tp.RATE_HZ, "period of the command watchdog, Hz", 1.0, 2000.0),
+    ParamSpec("rate_hz", tp.RATE_HZ, "rate of the command watchdog (it checks once per 1 / rate_hz), Hz", 1.0, 2000.0),
 )
 
 

@@ -325,3 +325,21 @@ def run_cli(args: argparse.Namespace) -> int:
         if link is not None and link.is_symlink():
             link.unlink()
     return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m pneumatic_control.plant.serial_twin [options]``: the same as
+    ``pneumatic twin serial [options]``."""
+    from pneumatic_control.errors import PneumaticError, report
+
+    parser = argparse.ArgumentParser(prog="pneumatic twin")
+    register(parser.add_subparsers(dest="twin", required=True))
+    args = parser.parse_args(["serial", *(sys.argv[1:] if argv is None else argv)])
+    try:
+        return args.func(args)
+    except PneumaticError as exc:
+        return report("pneumatic twin serial", exc)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -4,6 +4,7 @@ the 0 V watchdog; parameters; the executable's start and stop."""
 from __future__ import annotations
 
 import math
+import re
 import signal
 import subprocess
 import threading
@@ -17,7 +18,7 @@ from pneumatic_control.errors import UsageError
 from pneumatic_control.nodes.ros2_control_bridge import Ros2ControlBridge
 from pneumatic_msgs_py import topics as tp
 from pneumatic_msgs_py.samples import Command
-from rostest_helpers import node_cmd
+from rostest_helpers import REPO, node_cmd
 
 pytestmark = pytest.mark.ros
 
@@ -188,8 +189,19 @@ def test_runtime_changes_are_validated(bench):
             assert len(d.floating_point_range) == 1, d.name
 
 
-def test_the_executable_starts_and_stops_cleanly(node_env, tmp_path):
-    cmd = node_cmd("pneumatic_control.nodes.ros2_control_bridge", "-p", "joint_name:=rod")
+def _doc_params_file(tmp_path) -> str:
+    """The parameter file of docs/hardware/ros2_control.md."""
+    text = (REPO / "docs" / "hardware" / "ros2_control.md").read_text()
+    block = re.search(r"starts the bridge with this file -->\n```yaml\n(.*?)```", text, re.S)
+    assert block is not None
+    path = tmp_path / "bridge.yaml"
+    path.write_text(block.group(1))
+    return str(path)
+
+
+def test_the_executable_starts_with_the_doc_parameter_file_and_stops_cleanly(node_env, tmp_path):
+    cmd = node_cmd("pneumatic_control.nodes.ros2_control_bridge", "--params-file", _doc_params_file(tmp_path),
+                   "-p", "strict_parameters:=true")
     log = tmp_path / "bridge.log"
     with open(log, "wb") as f:
         p = subprocess.Popen(cmd, env=node_env, stdout=f, stderr=subprocess.STDOUT)

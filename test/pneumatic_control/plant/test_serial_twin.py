@@ -213,3 +213,43 @@ def test_eso_bsmc_track_the_case_reference_over_the_serial_link(rig):
     print(f"case 1 over the serial twin: RMSE {rmse * 1e3:.2f} mm over 1.5 s, {lost} samples lost")
     assert rmse < 5e-3
     assert abs(m.position - sc.reference.sample(400 * DT).position) < 0.01
+
+
+def test_the_twin_command_serves_its_pty_link(tmp_path, capsys):
+    """``python -m pneumatic_control.plant.serial_twin`` (= ``pneumatic twin serial``): the driver
+    opens the --pty link, and the link is gone when the twin stops."""
+    import threading
+
+    from pneumatic_control.plant.serial_twin import main
+    from .serial_rig import DEVICE_FILE
+
+    link = tmp_path / "tty_twin"
+    rc = []
+    t = threading.Thread(target=lambda: rc.append(main(["--device", str(DEVICE_FILE), "--pty", str(link),
+                                                        "--duration", "2", "--case", "3"])))
+    t.start()
+    try:
+        assert _wait(link.is_symlink)
+        plant = open_device(config(**LOOSE), port=str(link))
+        plant.reset()
+        assert len(_run(plant, 10)) == 10
+        plant.close()
+    finally:
+        t.join(timeout=10.0)
+    assert rc == [0] and not link.exists() and not link.is_symlink()
+    assert "serial twin: case 3, 200 Hz, slave /dev/pts/" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("argv, match", [
+    (["--fault", "crc@x"], "START and DURATION are seconds"),
+    (["--duration", "-1"], "--duration must be >= 0 s"),
+    (["--pty", "{dir}"], "exists and is not a symlink"),
+])
+def test_the_twin_command_refuses_bad_input(tmp_path, capsys, argv, match):
+    from pneumatic_control.plant.serial_twin import main
+    from .serial_rig import DEVICE_FILE
+
+    argv = [a.format(dir=tmp_path) for a in argv]
+    assert main(["--device", str(DEVICE_FILE), *argv]) == 2
+    err = capsys.readouterr().err.strip()
+    assert match in err and len(err.splitlines()) == 1
