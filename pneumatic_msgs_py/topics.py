@@ -254,8 +254,11 @@ FORWARD_COMMANDS = ExternalTopic(
     "valve_controller/commands", "std_msgs/msg/Float64MultiArray", Float64MultiArray, FORWARD_COMMAND_QOS,
     "forward_command_controller's commands: one entry, the valve voltage, V")
 #: What the bridge reads (outside topics and the graph's ``valve_command``) and writes.
-BRIDGE_SUBSCRIBES = (JOINT_STATES, PRESSURE_1, PRESSURE_2, SUPPLY_PRESSURE)
-BRIDGE_PUBLISHES = (FORWARD_COMMANDS,)
+BRIDGE_SUBSCRIBES = (JOINT_STATES, PRESSURE_1, PRESSURE_2, SUPPLY_PRESSURE, VALVE_COMMAND)
+BRIDGE_PUBLISHES = (MEASUREMENT, FORWARD_COMMANDS)
+#: Topics of the nodes outside the graph's contract (:data:`TOPICS` names the graph's own):
+#: node -> (published, subscribed).
+NODE_TOPICS = {"ros2_control_bridge": (BRIDGE_PUBLISHES, BRIDGE_SUBSCRIBES)}
 
 
 @dataclass(frozen=True)
