@@ -17,7 +17,7 @@ SOURCES := $(shell find pneumatic_control pneumatic_sim pneumatic_msgs_py -name 
 
 # The package is installed for real (not editable) so that data_files land in the prefix:
 # .venv/lib/pneumatic_control/<exe> and share/ament_index for `ros2 run`; any source change reinstalls.
-$(STAMP): requirements.txt setup.py setup.cfg package.xml resource/pneumatic_control $(SOURCES) $(wildcard config/*.yaml) $(wildcard scripts/*)
+$(STAMP): requirements.txt setup.py setup.cfg package.xml resource/pneumatic_control $(SOURCES) $(wildcard config/*.yaml) $(wildcard config/devices/*.yaml) $(wildcard scripts/*)
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
 	$(PY) -m pip install -q -r requirements.txt

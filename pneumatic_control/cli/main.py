@@ -21,6 +21,8 @@ SUBCOMMAND_MODULES = (
     "pneumatic_control.cli.run",  # run (headless ROS graph)
     "pneumatic_control.cli.bag",  # record, replay, analyze, recover
     "pneumatic_control.cli.identify",  # identify
+    "pneumatic_control.cli.twin",  # twin modbus, twin serial (hardware twins)
+    "pneumatic_control.cli.io",  # io check, io jog, io home (bring-up of a bench)
 )
 
 
