@@ -406,7 +406,7 @@ def _wait_connected(monitor: Monitor, plan: _Plan, procs: Mapping[str, subproces
         need = {}
     while True:
         _check_alive(procs, logs, "while the graph connects")
-        missing = monitor.unmatched(need)
+        missing = [m for m in monitor.unmatched(need) if m != tp.TRUTH.name or _has_truth(plan)]
         if "recorder" in procs and b"matched" not in (logs / "recorder.log").read_bytes():
             missing.append("recorder")
         if not missing:
@@ -421,6 +421,11 @@ def _wait_connected(monitor: Monitor, plan: _Plan, procs: Mapping[str, subproces
         if time.monotonic() > deadline:
             raise GraphError(f"no measurement within {start_timeout:g} s (is every node up? logs: {logs})")
         time.sleep(0.05)
+
+
+def _has_truth(plan: _Plan) -> bool:
+    """The plant publishes ``plant/truth`` (the simulated backend; a bench has none)."""
+    return plan.node_params["plant_node"].get("backend", "sim") != "device"
 
 
 def _wait_finished(monitor: Monitor, plan: _Plan, procs: Mapping[str, subprocess.Popen], logs: Path,
@@ -444,8 +449,9 @@ def _wait_finished(monitor: Monitor, plan: _Plan, procs: Mapping[str, subprocess
     final = max(s for s in (monitor.last_stamp(tp.MEASUREMENT.name), monitor.last_stamp(tp.TRUTH.name), -1)
                 if s is not None)
     while True:
-        counts = tuple(monitor.count(t.name) for t in MONITORED)
-        if all(c >= n or (monitor.last_stamp(t.name) or -1) >= final >= 0 for t, c in zip(MONITORED, counts)):
+        topics = MONITORED if _has_truth(plan) else tuple(t for t in MONITORED if t is not tp.TRUTH)
+        counts = tuple(monitor.count(t.name) for t in topics)
+        if all(c >= n or (monitor.last_stamp(t.name) or -1) >= final >= 0 for t, c in zip(topics, counts)):
             return
         if time.monotonic() - quiet_since > 2.0:
             return

@@ -23,7 +23,8 @@ Faults, each a :class:`~pneumatic_control.plant.contract.PlantIOError` (the call
 valve safe and latches):
 
 - ``device_gone``: the connection is refused, reset or closed;
-- ``timeout``: no reply within ``timeout_s``, or the whole step took longer than ``dt``;
+- ``timeout``: no reply within ``timeout_s`` (the plant node also counts a step longer than its
+  period, ``io_timeout``, as one);
 - ``protocol``: a Modbus exception reply (illegal address, device busy) or a malformed one;
 - ``frozen_encoder``: the counter did not change for ``encoder.frozen_samples`` samples while
   ``|u|`` was above ``encoder.frozen_voltage_v``, away from the end stops (``encoder.stroke_m``);
@@ -198,12 +199,8 @@ class ModbusPlant:
         self.applied = self.written
         self._write(u)
         meas = self._read()
-        took = time.perf_counter() - t0
-        self.io_times.append(took)
+        self.io_times.append(time.perf_counter() - t0)
         self.steps += 1
-        if took > dt:
-            raise PlantIOError("timeout", f"write + read took {took * 1e3:.1f} ms, longer than the "
-                                          f"{dt * 1e3:.1f} ms period")
         return meas
 
     def safe(self) -> None:

@@ -14,6 +14,9 @@ Tasks (one ``DiagnosticStatus`` each, named ``"<node>: <task>"``):
 * ``commander``: who commands the valve, the publishers of ``valve_command``, refused sources,
   duplicate node names. WARN on more than one publisher; ERROR once a source was refused or two
   nodes share a name (someone else is trying to command this valve).
+* ``device`` (backend ``device`` only): the I/O driver: ERROR ``I/O fault (REASON): ...`` while
+  a fault is latched (valve safe, commands refused until ``~/reset`` reopens the device), else
+  OK; faults by reason, reopens, the I/O time per sample (p50, p99).
 * ``faults``: injected faults applied and pending; WARN while one is in effect (a test, not a
   nominal run).
 """
@@ -54,6 +57,25 @@ def valve_status(st: Status, valve: Any) -> None:
     st.add("resumes after a gap", valve.gaps)
     st.add("samples slew-limited", valve.slewed_samples)
     st.add("latch faults", valve.latch_faults)
+
+
+def device_status(st: Status, device: Any) -> None:
+    """The ``device`` task (``device``: a :class:`~pneumatic_sim.nodes.backend.DeviceBackend`)."""
+    fault = device.fault
+    if fault is not None:
+        st.summary(ERROR, f"I/O fault ({fault.reason}): {fault.detail}; valve at 0 V, commands refused "
+                          f"until ~/reset")
+    else:
+        st.summary(OK, "device answering")
+    st.add("device", device.name)
+    st.add("fault reason", fault.reason if fault is not None else "")
+    st.add("I/O faults", device.faults)
+    for reason, n in sorted(device.faults_by.items()):
+        st.add(f"I/O faults ({reason})", n)
+    st.add("reopens", device.reopens)
+    p50, p99 = device.step_percentiles()
+    st.add("I/O time per sample p50 (ms)", p50 * 1e3)
+    st.add("I/O time per sample p99 (ms)", p99 * 1e3)
 
 
 class Overload:

@@ -56,11 +56,14 @@ from pneumatic_control.nodes.params import ParameterTable, ParamSpec, exit_proce
 from pneumatic_control.core.scenarios import SCENARIO_NAMES, get_scenario
 from pneumatic_msgs_py import cdr
 from pneumatic_msgs_py import topics as tp
+from pneumatic_control.plant.contract import PlantIOError
+from pneumatic_sim.nodes.backend import BACKENDS, DeviceBackend
 from pneumatic_sim.nodes.clock import (
     CLOCK_MODES, DEFAULT_LOCKSTEP_TIMEOUT, LockstepGate, sim_time_refusal)
 from pneumatic_sim.nodes.commander import UNKNOWN, CommanderGate, SourceTaker, duplicate_names
 from pneumatic_sim.nodes.faults import FaultError, FaultInjector, parse_faults
-from pneumatic_sim.nodes.plant_health import LoopStatus, Overload, commander_status, faults_status, valve_status
+from pneumatic_sim.nodes.plant_health import (
+    LoopStatus, Overload, commander_status, device_status, faults_status, valve_status)
 from pneumatic_sim.nodes.sampling import CommandTracker, PublishedSamples, SampleGrid
 from pneumatic_sim.nodes.valve import ValveDriver, ValveEvent, Watchdog
 from pneumatic_sim.nodes.valve_watchdog import WatchdogProcess
@@ -127,15 +130,25 @@ class PlantNode(Node):
         p = self.params.declare([
             ParamSpec("case", "1", "scenario whose plant is simulated", choices=SCENARIO_NAMES),
             ParamSpec("plant_preset", "", "plant preset instead of the case's ('' = the case's)",
-                      choices=("",) + tuple(sorted(PLANT_PRESETS)))])
+                      choices=("",) + tuple(sorted(PLANT_PRESETS))),
+            ParamSpec("backend", "sim", "what the node samples: sim (the simulated cylinder) or device (a "
+                      "bench's I/O driver, from device_file; no plant/truth)", choices=BACKENDS),
+            ParamSpec("device_file", "", "backend device: the device file (YAML: driver, addresses, "
+                      "scaling; docs/HARDWARE.md)"),
+            ParamSpec("io_timeout", 0.0, "backend device: a sample whose I/O takes longer is a timeout "
+                      "fault, s (0 = one period)", 0.0, 1.0)])
         base = plant_preset(p["plant_preset"]) if p["plant_preset"] else get_scenario(p["case"]).plant
         p.update(self.params.declare(
             [ParamSpec(n, float(getattr(base, n)), d, lo, hi) for n, d, lo, hi in PLANT_FIELDS]
             + list(LOOP_PARAMS) + list(SAFETY_PARAMS)))
-        self.plant = Plant(base.replace(**{n: p[n] for n, *_ in PLANT_FIELDS}),
-                           seed=p["seed"], substeps=p["substeps"])
-        self.plant.step(0.0, 1.0 / p["rate_hz"]), self.plant.truth  # compile the kernels now,
-        self.plant.reset()  # not on the first tick
+        self.device: DeviceBackend | None = None
+        if p["backend"] == "device":
+            self.plant = self.device = self._open_device(p, base.replace(**{n: p[n] for n, *_ in PLANT_FIELDS}))
+        else:
+            self.plant = Plant(base.replace(**{n: p[n] for n, *_ in PLANT_FIELDS}),
+                               seed=p["seed"], substeps=p["substeps"])
+            self.plant.step(0.0, 1.0 / p["rate_hz"]), self.plant.truth  # compile the kernels now,
+            self.plant.reset()  # not on the first tick
         self.cfg = p
         self.n_samples = int(round(p["duration"] * p["rate_hz"])) if p["duration"] > 0 else None
         self.tracker = CommandTracker()
@@ -152,7 +165,8 @@ class PlantNode(Node):
         self.pub_clock = (hot_publisher(self, tp.CLOCK_TOPIC, tp.CLOCK_QOS, self.hot, ClockMsg)
                           if self.sim_clock is not None else None)
         self.pub_meas = hot_publisher(self, tp.MEASUREMENT, tp.PUBLISHER_QOS, self.hot)
-        self.pub_truth = hot_publisher(self, tp.TRUTH, tp.PUBLISHER_QOS, self.hot)
+        self.pub_truth = (hot_publisher(self, tp.TRUTH, tp.PUBLISHER_QOS, self.hot)
+                          if self.device is None else None)  # (no truth on a bench)
         self.pub_timing = hot_publisher(self, tp.TIMING, tp.PUBLISHER_QOS, self.hot)
         self.sub_cmd = hot_subscription(self, tp.VALVE_COMMAND, self.on_command, qos, self.hot,
                                         event_callbacks=self.cmd_health.event_callbacks(), with_source=True)
@@ -178,6 +192,16 @@ class PlantNode(Node):
             self.get_logger().info(f"watchdog thread at normal priority ({self.watchdog.priority_error})")
 
     # --- set-up ------------------------------------------------------------------------------
+
+    def _open_device(self, p: Mapping[str, Any], params: Any) -> DeviceBackend:
+        if not p["device_file"]:
+            raise UsageError("backend device needs device_file (the device's YAML file)")
+        try:
+            dev = DeviceBackend(p["device_file"], params=params, period=p["io_timeout"] or 1.0 / p["rate_hz"])
+        except PlantIOError as exc:
+            raise UsageError(f"device_file {p['device_file']}: cannot open the device: {exc}") from exc
+        self.get_logger().info(f"backend device: {dev.name}")
+        return dev
 
     def _refuse_sim_time(self) -> None:
         refused = sim_time_refusal("use_sim_time", self.get_parameter("use_sim_time").value)
@@ -239,6 +263,8 @@ class PlantNode(Node):
         self.diag.add("commander", lambda st: commander_status(
             st, self.commander, self._cmd_publishers, self._duplicates, attributed=self.attributed))
         self.diag.add("faults", lambda st: faults_status(st, self.faults))
+        if self.device is not None:
+            self.diag.add("device", lambda st: device_status(st, self.device))
 
     def _on_params(self, changed: Mapping[str, Any]) -> None:
         if "faults" in changed:
@@ -306,6 +332,8 @@ class PlantNode(Node):
             self.timer.cancel()
             self.timer = None
             self.valve.finish()
+            if self.device is not None:
+                self.device.safe()
             self.get_logger().info(f"finished: {self.k} samples published, valve at 0 V")
 
     def on_lockstep_timer(self) -> None:
@@ -341,14 +369,19 @@ class PlantNode(Node):
     def _publish_sample(self, k: int, *, lateness: float, period: float) -> None:
         self._release_delayed()
         self._publish_timing(self.tracker.tick(k))
-        meas = self.plant.reset() if k == 0 else self.plant.step(self.valve.interval(k - 1), self.grid.period)
+        if self.device is not None:
+            meas = self._device_sample(k)
+            if meas is None:  # (a latched I/O fault: no sample to vouch for)
+                return
+        else:
+            meas = self.plant.reset() if k == 0 else self.plant.step(self.valve.interval(k - 1), self.grid.period)
         stamp = self.grid.stamp(k)
         if self.faults.publishes(k):  # (an encoder dropout publishes no measurement)
             mono = time.monotonic_ns()
             self.tracker.published(k, mono, lateness=lateness, period=period)
             self.gate.published(k, mono)
             self.pub_meas.publish(cdr.encode(tp.MEASUREMENT, self.faults.sense(k, meas), stamp))
-        if self.pub_truth.wanted():  # (evaluation topics: built only while someone listens)
+        if self.pub_truth is not None and self.pub_truth.wanted():  # (evaluation topics: built only while someone listens)
             self.pub_truth.publish(cdr.encode(tp.TRUTH, self.plant.truth, stamp))
 
     def _publish_timing(self, rows: list) -> None:
@@ -371,6 +404,23 @@ class PlantNode(Node):
                     self.get_logger().info(f"no longer overloaded: valve commands on time again for "
                                            f"{self.overload.clear_window} samples; the valve takes them again")
 
+    # --- the device backend ------------------------------------------------------------------
+
+    def _device_sample(self, k: int) -> Any:
+        """Sample ``k`` from the device (its valve written with the interval's command), or None
+        while an I/O fault is latched (the valve safe, commands refused, until ~/reset)."""
+        dev = self.device
+        if dev.fault is not None:
+            self.valve.interval(k - 1)  # (the valve driver's bookkeeping; the device stays safe)
+            return None
+        try:
+            return dev.reset() if k == 0 else dev.step(self.valve.interval(k - 1), self.grid.period)
+        except PlantIOError as exc:
+            self.valve.trip(f"I/O fault ({exc.reason})")
+            self.get_logger().error(f"device I/O fault at sample {k}: {exc}: valve to 0 V, commands refused "
+                                    f"until ~/reset")
+            return None
+
     # --- valve commands --------------------------------------------------------------------
 
     def on_command(self, got: Any) -> None:
@@ -380,6 +430,9 @@ class PlantNode(Node):
         if taken is None:
             return
         stamp, cmd = taken.stamp_ns, taken.row
+        if self.device is not None and self.device.fault is not None:
+            self.drops.drop(tp.VALVE_COMMAND.name, "io_fault", f"device I/O fault ({self.device.fault.reason})")
+            return
         where = self.gate.check(stamp) if self.gate is not None else "before_start"
         if isinstance(where, str):
             newest = self.gate.newest if self.gate is not None else -1
@@ -449,7 +502,7 @@ class PlantNode(Node):
                 self.clock_offset_ns += int(round(f.value * 1e9))
                 again = True
         changes = self.faults.plant_changes
-        if changes != self._plant_changes:  # a supply-pressure, load or flow-gain step (or its end)
+        if changes != self._plant_changes and self.device is None:  # a supply-pressure, load or flow-gain step
             self._plant_changes = changes
             self.plant.set_params(self.nominal_params.replace(**changes))
         return again
@@ -458,9 +511,22 @@ class PlantNode(Node):
 
     def _on_estop(self, _req: Any, resp: Any) -> Any:
         resp.success, resp.message = True, self.valve.emergency_stop()
+        if self.device is not None:
+            self.device.safe()  # (now, not at the next sample)
         return resp
 
     def _on_reset(self, _req: Any, resp: Any) -> Any:
+        if self.device is not None and self.device.fault is not None:
+            try:
+                text = self.device.reopen()
+            except PlantIOError as exc:
+                resp.success, resp.message = False, f"device I/O fault stays latched: {exc}"
+                self.get_logger().error(resp.message)
+                return resp
+            self.get_logger().info(f"reset: {text}; the valve resumes with a fresh command")
+            latched, more = self.valve.reset()
+            resp.success, resp.message = True, text + (f"; {more}" if latched else "")
+            return resp
         latched, text = self.valve.reset()
         forgiven = self.commander.forgive()
         if forgiven:
@@ -471,6 +537,8 @@ class PlantNode(Node):
 
     def _on_valve_event(self, ev: ValveEvent) -> None:
         log = self.get_logger()
+        if ev.kind in ("trip", "estop") and self.device is not None:
+            self.device.safe()  # (the valve written safe now, from the thread that tripped)
         if ev.kind == "trip":
             self.commander.commander_silent()
             log.warning(ev.detail)
@@ -500,6 +568,8 @@ class PlantNode(Node):
         """The node no longer spins (``run_node``, before the summary line): the run is over for
         the valve too (0 V, the watchdog disarmed: no trip of a loop that was stopped on purpose)."""
         self.valve.finish()
+        if self.device is not None:
+            self.device.close()
 
     def summary(self) -> str:
         t, v = self.tracker, self.valve
@@ -522,6 +592,8 @@ class PlantNode(Node):
 
     def destroy_node(self) -> None:
         self.watchdog.stop()
+        if self.device is not None:
+            self.device.close()
         if self.external is not None:
             self.external.close()
         if self.taker is not None:
