@@ -96,7 +96,7 @@ def parse_section(section: Mapping[str, Any]) -> ModbusSection:
     if max(used) - min(used) >= 125:
         raise UsageError(f"{w}input_registers: spread over more than 125 registers (one read request)")
     timeout = number(section, "timeout_s", w, default=0.004, lo=1e-4, hi=10.0)
-    return ModbusSection(host=host, port=integer(section, "port", w, default=DEFAULT_PORT, lo=1, hi=65535),
+    return ModbusSection(host=host, port=integer(section, "port", w, default=DEFAULT_PORT, lo=0, hi=65535),
                          device_id=integer(section, "device_id", w, default=1, lo=0, hi=255),
                          timeout_s=timeout,
                          connect_timeout_s=number(section, "connect_timeout_s", w, default=1.0, lo=1e-3, hi=60.0),

@@ -11,7 +11,8 @@ whenever; a client never paces it.
 Faults (``--fault KIND@TIME[:DURATION]``, TIME in s after the first non-zero valve command,
 DURATION in s, default: to the end; or :meth:`ModbusTwin.inject` from Python):
 
-- ``drop``: the server closes every connection and refuses new ones (device gone);
+- ``drop``: the server closes every connection and refuses new ones (device gone); the valve
+  output goes to 0 V as an I/O module's fieldbus watchdog puts it;
 - ``stall``: the next input read is answered DURATION s late (default 0.05 s);
 - ``freeze``: the encoder counter stops;
 - ``wire_break``: pressure_1's input reads 2 mA (below the 3.6 mA wire-break threshold).
@@ -94,6 +95,10 @@ class ModbusTwin:
         self.samples = 0  #: samples advanced
         self.overruns = 0  #: periods the twin's own clock missed (the machine was busy)
         self.reads = self.writes = 0
+        #: (reads served so far, monotonic s) of each valve write that took the valve from
+        #: non-zero to 0 V: how many samples a driver took to go safe
+        self.zero_writes: list[tuple[int, float]] = []
+        self.fault_reads: dict[str, int] = {}  #: fault kind -> reads served when it became visible
         self.faults = list(faults)
         self.started_at: float | None = None  #: monotonic s of the first non-zero valve command
         self.active: dict[str, float] = {}  #: fault kind -> monotonic s it ends
@@ -185,6 +190,8 @@ class ModbusTwin:
             v = self.cfg.valve.from_raw(s16(int(values[self.section.valve_register - address])))
             with self.lock:
                 self.writes += 1
+                if self.voltage != 0.0 and abs(v) < 1e-9:
+                    self.zero_writes.append((self.reads, time.monotonic()))
                 self.voltage = max(-self.cfg.valve.u_max_v, min(self.cfg.valve.u_max_v, v))
                 if self.started_at is None and abs(v) > 1e-3:
                     self.started_at = time.monotonic()
@@ -223,8 +230,13 @@ class ModbusTwin:
         end = time.monotonic() + duration
         with self.lock:
             self.active[kind] = end
+            self.fault_reads[kind] = self.reads
             if kind == "freeze":
                 self.counter_frozen = self._counter()
+            elif kind == "wire_break":
+                self.inputs = self._encode()  # (visible from the next read on)
+            elif kind == "drop":  # the module's fieldbus watchdog: outputs safe on a lost connection
+                self.voltage = 0.0
         if kind == "drop" and self.loop is not None:
             asyncio.run_coroutine_threadsafe(self._drop(duration), self.loop)
         print(f"twin: fault {kind} for {duration:g} s", file=sys.stderr, flush=True)
