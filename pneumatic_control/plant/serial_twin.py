@@ -5,8 +5,8 @@ opens a pseudo-terminal pair (``os.openpty``), prints the slave's path (and link
 it), and then behaves as the microcontroller board of :mod:`.serial_frame` would: its own 200 Hz
 clock sends one sample frame per period, and each period holds the valve at the last valid
 command received during it (:class:`pneumatic_sim.plant.Plant` of the chosen case integrates the
-period). Codes on the wire are made with the device file's scaling (:class:`.serial_link.Scaling`),
-so :func:`.serial_link.open_device` on the slave reads the simulated cylinder in SI units.
+period). Codes on the wire are made with the device file's channel scaling
+(:mod:`pneumatic_control.plant.devices`), so :func:`.serial_link.open_device` on the slave reads the simulated cylinder in SI units.
 
 Like the firmware, the twin centres the valve (0 V, ``STATUS_SAFE``) when a command says
 ``CMD_SAFE``, before the first ``CMD_ENABLE``, and when no valid command came for
@@ -33,7 +33,8 @@ from typing import Any
 
 from pneumatic_control.errors import UsageError
 from pneumatic_control.plant import serial_frame as sf
-from pneumatic_control.plant.serial_link import SerialConfig, read_device_file
+from pneumatic_control.plant.devices import DeviceConfig
+from pneumatic_control.plant.serial_link import check_device, read_device_file, wrap32
 
 #: The faults the twin injects.
 FAULTS = ("unplug", "stall", "crc", "freeze", "wire_break_1", "wire_break_2", "wire_break_supply")
@@ -74,7 +75,7 @@ class SerialTwin:
     """The simulated board on a pty (see the module docstring).
 
     Args:
-        cfg: the device file's validated ``serial:`` section (scaling and rate).
+        cfg: the device file (its channels' scaling and the ``serial:`` section's rate).
         case: scenario whose plant is simulated (``1``..``4``, ``sim``, ``ident``).
         seed: pressure-noise seed.
         schedule: faults to inject at given times.
@@ -84,13 +85,14 @@ class SerialTwin:
         sent: sample frames sent; commands: valid command frames received; overruns: grid restarts.
     """
 
-    def __init__(self, cfg: SerialConfig, *, case: str = "1", seed: int = 0,
+    def __init__(self, cfg: DeviceConfig, *, case: str = "1", seed: int = 0,
                  schedule: tuple[ScheduledFault, ...] = ()) -> None:
         from pneumatic_control.core.scenarios import get_scenario
         from pneumatic_sim.plant import Plant
 
         self.cfg = cfg
-        self.period = cfg.period
+        self.section = check_device(cfg)
+        self.period = self.section.period
         self.plant = Plant(get_scenario(case).plant, seed=seed)
         self.plant.step(0.0, self.period)  # compile the kernel before the clock starts
         self.plant.reset()
@@ -192,7 +194,7 @@ class SerialTwin:
                     self._unplug()
                     return
             code, status = self._valve()
-            m = self.plant.step(self.cfg.scaling.valve_volts(code), self.period)
+            m = self.plant.step(self.cfg.valve.from_raw(code), self.period)
             frame = self._frame(m, code, status)
         self._write(frame)
 
@@ -224,8 +226,7 @@ class SerialTwin:
                 self.commands += 1
 
     def _frame(self, m: Any, code: int, status: int) -> bytes | None:
-        sc = self.cfg.scaling
-        count = sc.count(m.position)
+        count = wrap32(self.cfg.encoder.to_count(m.position))
         if self._active("freeze"):
             if self._frozen_count is None:
                 self._frozen_count = count
@@ -233,16 +234,17 @@ class SerialTwin:
         else:
             self._frozen_count = None
 
-        def adc(channel: Any, pa: float, fault: str) -> int:
+        def adc(name: str, pa: float, fault: str) -> int:
+            channel = self.cfg.pressures.get(name)
             if channel is None:
                 return 0
-            return 0 if self._active(fault) else sc.adc_code(channel.to_volts(pa))
+            return 0 if self._active(fault) else channel.to_raw(pa)
 
         frame = sf.encode_sample(sf.SampleFrame(
             seq=self._seq, encoder=count,
-            adc_p1=adc(sc.pressure_1, m.pressure_1, "wire_break_1"),
-            adc_p2=adc(sc.pressure_2, m.pressure_2, "wire_break_2"),
-            adc_supply=adc(sc.supply, m.supply_pressure, "wire_break_supply"),
+            adc_p1=adc("pressure_1", m.pressure_1, "wire_break_1"),
+            adc_p2=adc("pressure_2", m.pressure_2, "wire_break_2"),
+            adc_supply=adc("supply_pressure", m.supply_pressure, "wire_break_supply"),
             valve=code, status=status))
         self._seq = (self._seq + 1) % sf.SEQ_MODULO
         if self._active("stall"):
@@ -310,7 +312,7 @@ def run_cli(args: argparse.Namespace) -> int:
             twin.stop()
             raise UsageError(f"--pty {link}: exists and is not a symlink; choose another path")
         link.symlink_to(twin.slave_path)
-    print(f"serial twin: case {args.case}, {cfg.rate_hz:g} Hz, slave {twin.slave_path}"
+    print(f"serial twin: case {args.case}, {twin.section.rate_hz:g} Hz, slave {twin.slave_path}"
           + (f" (linked from {link})" if link else ""), flush=True)
     t0 = time.monotonic()
     try:

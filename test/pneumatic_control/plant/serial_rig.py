@@ -7,18 +7,19 @@ from typing import Any
 
 import yaml
 
-from pneumatic_control.plant.serial_link import SerialConfig, parse_config
+from pneumatic_control.plant.devices import DeviceConfig, parse_device
+from pneumatic_control.plant.serial_link import check_device
 
 DEVICE_FILE = Path(__file__).resolve().parents[3] / "config" / "devices" / "serial_twin.yaml"
 _BASE = yaml.safe_load(DEVICE_FILE.read_text())
 
 
 def device(**changes: Any) -> dict:
-    """The example file's mapping; ``changes`` are dotted keys under ``serial`` (``adc.bits=12``),
-    a value of ``...`` deletes the key."""
+    """The example file's mapping; ``changes`` are keys with ``__`` for nesting
+    (``serial__crc_burst=2``, ``encoder__zero_count=5``); a value of ``...`` deletes the key."""
     cfg = copy.deepcopy(_BASE)
     for dotted, value in changes.items():
-        node = cfg["serial"]
+        node = cfg
         *parents, last = dotted.split("__")
         for p in parents:
             node = node[p]
@@ -29,6 +30,8 @@ def device(**changes: Any) -> dict:
     return cfg
 
 
-def config(**changes: Any) -> SerialConfig:
-    """:func:`device` validated."""
-    return parse_config(device(**changes))
+def config(**changes: Any) -> DeviceConfig:
+    """:func:`device`, loaded and checked as the serial link does."""
+    cfg = parse_device(device(**changes))
+    check_device(cfg)
+    return cfg

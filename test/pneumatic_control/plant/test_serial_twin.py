@@ -18,7 +18,7 @@ from .serial_rig import config
 
 DT = 0.005
 #: Generous on a shared machine: only the timeout test uses the device file's 3 periods.
-LOOSE = {"timeout_periods": 100.0}
+LOOSE = {"serial__timeout_periods": 100.0}
 
 
 def _wait(cond, timeout: float = 5.0) -> bool:
@@ -105,6 +105,13 @@ def test_frozen_encoder_needs_an_open_valve(rig):
     assert info.value.reason == "frozen_encoder"
 
 
+def test_a_piston_at_its_end_stop_is_not_a_frozen_encoder(rig):
+    twin, plant = rig
+    plant.reset()
+    ms = _run(plant, 200, lambda k: 8.0)  # full speed into the end stop, then held there
+    assert ms[-1].position > 0.245 and ms[-1].position == ms[-60].position
+
+
 def test_a_short_stall_is_counted_as_a_sequence_gap(rig):
     twin, plant = rig
     plant.reset()
@@ -114,7 +121,7 @@ def test_a_short_stall_is_counted_as_a_sequence_gap(rig):
     assert plant.counters["seq_gaps"] >= 1 and plant.counters["lost_samples"] >= 15
 
 
-@pytest.mark.parametrize("rig", [dict(LOOSE, crc_burst=5)], indirect=True)
+@pytest.mark.parametrize("rig", [dict(LOOSE, serial__crc_burst=5)], indirect=True)
 def test_fewer_bad_frames_than_the_burst_are_counted_not_raised(rig):
     twin, plant = rig
     plant.reset()
