@@ -79,14 +79,21 @@ class SerialTwin:
         case: scenario whose plant is simulated (``1``..``4``, ``sim``, ``ident``).
         seed: pressure-noise seed.
         schedule: faults to inject at given times.
+        link: a symlink to make (and keep) pointing at the pty's slave; removed by :meth:`stop`.
+
+    Raises:
+        UsageError: ``link`` exists and is not a symlink.
 
     Attributes:
         slave_path: the path the driver opens.
         sent: sample frames sent; commands: valid command frames received; overruns: grid restarts.
+        fault_ticks: kind -> the tick (period number) a fault was injected at; its first affected
+            frame is the next one.
+        safe_ticks: the ticks at which a command frame with CMD_SAFE arrived.
     """
 
     def __init__(self, cfg: DeviceConfig, *, case: str = "1", seed: int = 0,
-                 schedule: tuple[ScheduledFault, ...] = ()) -> None:
+                 schedule: tuple[ScheduledFault, ...] = (), link: Path | None = None) -> None:
         from pneumatic_control.core.scenarios import get_scenario
         from pneumatic_sim.plant import Plant
 
@@ -96,11 +103,12 @@ class SerialTwin:
         self.plant = Plant(get_scenario(case).plant, seed=seed)
         self.plant.step(0.0, self.period)  # compile the kernel before the clock starts
         self.plant.reset()
-        self._master, self._slave = os.openpty()
-        tty.setraw(self._slave)  # no echo, no line editing: bytes pass unchanged
-        os.set_blocking(self._master, False)
-        self.slave_path = os.ttyname(self._slave)
+        self.link = link
+        if link is not None and link.exists() and not link.is_symlink():
+            raise UsageError(f"--pty {link}: exists and is not a symlink; choose another path")
         self._dec: sf.FrameDecoder[sf.CommandFrame] = sf.FrameDecoder(sf.COMMAND)
+        self.unplugged = True
+        self._plug()
         self._cmd: sf.CommandFrame | None = None
         self._cmd_age = 0
         self._enabled = False
@@ -116,7 +124,8 @@ class SerialTwin:
         self.commands = 0
         self.overruns = 0
         self.write_drops = 0
-        self.unplugged = False
+        self.fault_ticks: dict[str, int] = {}
+        self.safe_ticks: list[int] = []
 
     # --- control --------------------------------------------------------------------------
     def start(self) -> "SerialTwin":
@@ -131,6 +140,27 @@ class SerialTwin:
         if self._thread is not None and self._thread is not threading.current_thread():
             self._thread.join(timeout=2.0)
         self._unplug()
+        if self.link is not None and self.link.is_symlink():
+            self.link.unlink()
+
+    def replug(self) -> None:
+        """A new pty after ``unplug`` (the board plugged in again; ``link`` follows it)."""
+        with self._lock:
+            self._plug()
+
+    def _plug(self) -> None:
+        if not self.unplugged:
+            return
+        self._master, self._slave = os.openpty()
+        tty.setraw(self._slave)  # no echo, no line editing: bytes pass unchanged
+        os.set_blocking(self._master, False)
+        self.slave_path = os.ttyname(self._slave)
+        self._dec.reset()
+        if self.link is not None:
+            if self.link.is_symlink():
+                self.link.unlink()
+            self.link.symlink_to(self.slave_path)
+        self.unplugged = False
 
     def __enter__(self) -> "SerialTwin":
         return self.start()
@@ -151,6 +181,7 @@ class SerialTwin:
         with self._lock:
             ticks = math.ceil(duration / self.period) if math.isfinite(duration) else 1 << 62
             self._faults[kind] = self._tick + ticks
+            self.fault_ticks[kind] = self._tick
             if kind == "freeze":
                 self._frozen_count = None
         if kind == "unplug":
@@ -169,7 +200,7 @@ class SerialTwin:
     # --- the clock ------------------------------------------------------------------------
     def _run(self) -> None:
         grid = time.monotonic()
-        while not self._stop.is_set() and not self.unplugged:
+        while not self._stop.is_set():
             grid += self.period
             late = time.monotonic() - grid
             if late < 0:
@@ -190,9 +221,9 @@ class SerialTwin:
                 f = self._schedule.pop(0)
                 self._faults[f.kind] = self._tick + (math.ceil(f.duration / self.period)
                                                      if math.isfinite(f.duration) else 1 << 62)
+                self.fault_ticks[f.kind] = self._tick - 1
                 if f.kind == "unplug":
                     self._unplug()
-                    return
             code, status = self._valve()
             m = self.plant.step(self.cfg.valve.from_raw(code), self.period)
             frame = self._frame(m, code, status)
@@ -214,7 +245,7 @@ class SerialTwin:
         return cmd.valve, sf.STATUS_ENABLED
 
     def _read_commands(self) -> None:
-        while True:
+        while not self.unplugged:
             try:
                 data = os.read(self._master, 4096)
             except (BlockingIOError, OSError):
@@ -224,6 +255,8 @@ class SerialTwin:
             for c in self._dec.feed(data):
                 self._cmd, self._cmd_age = c, 0
                 self.commands += 1
+                if c.flags & sf.CMD_SAFE:
+                    self.safe_ticks.append(self._tick)
 
     def _frame(self, m: Any, code: int, status: int) -> bytes | None:
         count = wrap32(self.cfg.encoder.to_count(m.position))
@@ -286,7 +319,8 @@ def register(twin_subparsers: Any) -> None:
                     "the slave's path, send a sample frame every period (200 Hz) and apply the "
                     "commands received. Stop with Ctrl-C.")
     p.add_argument("--device", required=True, type=Path,
-                   help="device file whose serial: section gives the scaling (config/devices/serial_twin.yaml)")
+                   help="device file (driver: serial) whose channels scale the codes "
+                        "(config/devices/serial_twin.yaml)")
     p.add_argument("--pty", metavar="LINK", type=Path, default=None,
                    help="also make LINK a symlink to the pty's slave (a stable port for the device file)")
     p.add_argument("--case", default="1", choices=SCENARIO_NAMES, help="scenario whose plant is simulated")
@@ -303,29 +337,19 @@ def run_cli(args: argparse.Namespace) -> int:
         raise UsageError(f"--duration must be >= 0 s, got {args.duration}")
     schedule = tuple(ScheduledFault.parse(f) for f in args.fault)
     cfg = read_device_file(args.device)
-    twin = SerialTwin(cfg, case=args.case, seed=args.seed, schedule=schedule)
     link: Path | None = args.pty
-    if link is not None:
-        if link.is_symlink():
-            link.unlink()
-        elif link.exists():
-            twin.stop()
-            raise UsageError(f"--pty {link}: exists and is not a symlink; choose another path")
-        link.symlink_to(twin.slave_path)
+    twin = SerialTwin(cfg, case=args.case, seed=args.seed, schedule=schedule, link=link)
     print(f"serial twin: case {args.case}, {twin.section.rate_hz:g} Hz, slave {twin.slave_path}"
           + (f" (linked from {link})" if link else ""), flush=True)
     t0 = time.monotonic()
     try:
         with twin:
-            while not twin.unplugged and (args.duration == 0 or time.monotonic() - t0 < args.duration):
+            while args.duration == 0 or time.monotonic() - t0 < args.duration:
                 time.sleep(min(5.0, args.duration or 5.0))
                 print(f"serial twin: {time.monotonic() - t0:.0f} s, {twin.sent} samples sent, "
                       f"{twin.commands} commands, {twin.overruns} clock overruns", file=sys.stderr, flush=True)
     except KeyboardInterrupt:
-        pass
-    finally:
-        if link is not None and link.is_symlink():
-            link.unlink()
+        twin.stop()
     return 0
 
 

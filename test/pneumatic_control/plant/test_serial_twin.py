@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -260,3 +261,25 @@ def test_the_twin_command_refuses_bad_input(tmp_path, capsys, argv, match):
     assert main(["--device", str(DEVICE_FILE), *argv]) == 2
     err = capsys.readouterr().err.strip()
     assert match in err and len(err.splitlines()) == 1
+
+
+def test_an_unplugged_twin_plugs_in_again_behind_its_link(tmp_path):
+    link = tmp_path / "tty"
+    cfg = config(**LOOSE)
+    with SerialTwin(cfg, link=link) as twin:
+        plant = open_device(cfg, port=str(link))
+        plant.reset()
+        twin.inject("unplug")
+        with pytest.raises(PlantIOError) as info:
+            _run(plant, 50)
+        assert info.value.reason == "device_gone"
+        plant.close()
+        twin.replug()
+        assert link.resolve() == Path(twin.slave_path)
+        plant = open_device(cfg, port=str(link))
+        plant.reset()
+        assert len(_run(plant, 10)) == 10
+        plant.safe()
+        assert _wait(lambda: twin.safe_ticks and twin.safe_ticks[-1] > twin.fault_ticks["unplug"])
+        plant.close()
+    assert not link.is_symlink()
