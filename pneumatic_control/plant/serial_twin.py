@@ -90,6 +90,9 @@ class SerialTwin:
         fault_ticks: kind -> the tick (period number) a fault was injected at; its first affected
             frame is the next one.
         safe_ticks: the ticks at which a command frame with CMD_SAFE arrived.
+        commands_at: (tick, valve code) of every other command frame (one per host sample).
+        valve_code: the valve code held over the newest period (0: safe).
+        valve_changes: (tick, code) each time the held valve code changed.
     """
 
     def __init__(self, cfg: DeviceConfig, *, case: str = "1", seed: int = 0,
@@ -124,8 +127,11 @@ class SerialTwin:
         self.commands = 0
         self.overruns = 0
         self.write_drops = 0
+        self.valve_code = 0  #: the valve code held over the newest period
+        self.valve_changes: list[tuple[int, int]] = []
         self.fault_ticks: dict[str, int] = {}
         self.safe_ticks: list[int] = []
+        self.commands_at: list[tuple[int, int]] = []
 
     # --- control --------------------------------------------------------------------------
     def start(self) -> "SerialTwin":
@@ -225,6 +231,9 @@ class SerialTwin:
                 if f.kind == "unplug":
                     self._unplug()
             code, status = self._valve()
+            if code != self.valve_code:
+                self.valve_changes.append((self._tick, code))
+            self.valve_code = code
             m = self.plant.step(self.cfg.valve.from_raw(code), self.period)
             frame = self._frame(m, code, status)
         self._write(frame)
@@ -257,6 +266,8 @@ class SerialTwin:
                 self.commands += 1
                 if c.flags & sf.CMD_SAFE:
                     self.safe_ticks.append(self._tick)
+                else:
+                    self.commands_at.append((self._tick, c.valve))
 
     def _frame(self, m: Any, code: int, status: int) -> bytes | None:
         count = wrap32(self.cfg.encoder.to_count(m.position))
