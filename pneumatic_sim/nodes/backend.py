@@ -148,6 +148,14 @@ class DeviceBackend:
             except Exception:  # noqa: BLE001
                 pass
 
+    def summary(self) -> str:
+        """The backend's account for the plant's summary line: I/O faults, reopens and the time the
+        driver's step took per sample (ms; write the command, read the sample: a device-paced
+        board's step includes the wait for its next sample) over the last samples kept."""
+        p50, p99 = (1e3 * x for x in self.step_percentiles())
+        return (f"device: {self.faults} I/O faults, {self.reopens} reopens, driver step p50 {p50:.3f} ms, "
+                f"p99 {p99:.3f} ms over its last {len(self.step_s)} samples")
+
     def step_percentiles(self) -> tuple[float, float]:
         """(p50, p99) of the recent steps' I/O time, s (NaN before the first)."""
         if not self.step_s:

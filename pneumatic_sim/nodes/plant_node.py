@@ -582,7 +582,10 @@ class PlantNode(Node):
                 f"{v.resets} resets, {v.slewed_samples} samples slew-limited; "
                 f"{self.catch_up_published} samples caught up ({'lockstep' if self.lockstep else 'hold'}); "
                 f"overloaded {self.overload.episodes} times ({self.overload.samples_overloaded} samples)"
-                + self._clock_summary())
+                + self._clock_summary() + self._device_summary())
+
+    def _device_summary(self) -> str:
+        return f"; {self.device.summary()}" if self.device is not None else ""
 
     def _clock_summary(self) -> str:
         if self.sim_clock is None:
