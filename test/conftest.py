@@ -26,7 +26,7 @@ from pneumatic_control.nodes.env import DOMAIN_RANGE, RANGE_VARIABLE, pick_domai
 REALTIME_MODULES = frozenset({
     "test_ros_bumpless.py", "test_ros_diagnostics.py", "test_ros_guards.py", "test_ros_plant.py",
     "test_ros_plant_inputs.py", "test_ros_pure.py", "test_bag_analyze.py", "test_bag_ident_live.py",
-    "test_bag_replay.py",
+    "test_bag_replay.py", "test_ros_device.py",
 })
 #: Real-time modules whose figures are the graph's own on this machine (a topic's rate within 2 %,
 #: latency, a graph across two network namespaces, the installed executables): run last, one at

@@ -26,8 +26,9 @@ valve safe and latches):
 - ``timeout``: no reply within ``timeout_s`` (the plant node also counts a step longer than its
   period, ``io_timeout``, as one);
 - ``protocol``: a Modbus exception reply (illegal address, device busy) or a malformed one;
-- ``frozen_encoder``: the counter did not change for ``encoder.frozen_samples`` samples while
-  ``|u|`` was above ``encoder.frozen_voltage_v``, away from the end stops (``encoder.stroke_m``);
+- ``frozen_encoder``: the counter did not change over ``encoder.frozen_samples`` samples with
+  ``|u|`` above ``encoder.frozen_voltage_v`` (since its last change), away from the end stops
+  (``encoder.stroke_m``);
 - ``out_of_range``: a pressure outside its ``range_pa``, a 4-20 mA input below its wire-break
   threshold (``wire_break_ma``), or a position outside ``encoder.range_m``.
 
@@ -277,11 +278,13 @@ class ModbusPlant:
             self._last_counter = counter
             self.position_count += delta
             open_valve = abs(self.applied) > enc.frozen_voltage_v
-            still = delta == 0 and open_valve and not enc.at_end_stop(enc.to_m(self.position_count))
-            self.frozen = self.frozen + 1 if still else 0
+            if delta != 0:
+                self.frozen = 0
+            elif open_valve and not enc.at_end_stop(enc.to_m(self.position_count)):
+                self.frozen += 1  # (samples with the valve closed since the last change do not count)
             if self.frozen >= enc.frozen_samples:
-                raise PlantIOError("frozen_encoder", f"encoder count {counter} unchanged for {self.frozen} "
-                                                     f"samples with the valve at {self.applied:.2f} V")
+                raise PlantIOError("frozen_encoder", f"encoder count {counter} unchanged over {self.frozen} "
+                                                     f"samples with the valve open (now {self.applied:.2f} V)")
         y = enc.to_m(self.position_count)
         if not enc.range_m[0] <= y <= enc.range_m[1]:
             raise PlantIOError("out_of_range", f"position {y:.4f} m is outside [{enc.range_m[0]:g}, "

@@ -5,7 +5,8 @@ Modbus I/O module would: the same register map as the device file's ``modbus:`` 
 values encoded with the device file's scaling (ADC counts of the 4-20 mA transmitters, a 32-bit
 encoder counter that wraps, a signed valve output register), so a driver talking to it goes
 through the whole path a bench has. Its own clock advances the plant one sample per period
-(``rate_hz``) with the valve voltage held from the valve's register, whoever reads it and
+(``rate_hz``, 1 kHz by default: an I/O module refreshes its registers faster than the 200 Hz
+loop reads them) with the valve voltage held from the valve's register, whoever reads it and
 whenever; a client never paces it.
 
 Faults (``--fault KIND@TIME[:DURATION]``, TIME in s after the first non-zero valve command,
@@ -25,6 +26,7 @@ import argparse
 import asyncio
 import math
 import re
+import signal
 import sys
 import threading
 import time
@@ -42,6 +44,8 @@ FAULT_KINDS = ("drop", "stall", "freeze", "wire_break")
 #: Raw signal of a broken 4-20 mA loop in the wire_break fault, mA.
 BROKEN_MA = 2.0
 DEFAULT_STALL_S = 0.05
+#: The twin's own sample rate, Hz (its registers' refresh rate).
+DEFAULT_RATE_HZ = 1000.0
 
 
 @dataclass
@@ -74,12 +78,12 @@ class ModbusTwin:
     Args:
         cfg: a ``driver: modbus`` device file (its map and scaling; host/port are the twin's own).
         port: TCP port (0: any free one; :attr:`port` says which after :meth:`start`).
-        case: scenario whose plant is simulated. seed: pressure noise seed. rate_hz: its clock.
+        case: scenario whose plant is simulated. seed: pressure noise seed. rate_hz: its clock, Hz.
         faults: scheduled :class:`TwinFault` s.
     """
 
     def __init__(self, cfg: DeviceConfig, *, port: int, host: str = "127.0.0.1", case: str = "1",
-                 seed: int = 0, rate_hz: float = 200.0, faults: tuple[TwinFault, ...] = ()) -> None:
+                 seed: int = 0, rate_hz: float = DEFAULT_RATE_HZ, faults: tuple[TwinFault, ...] = ()) -> None:
         from pneumatic_control.core.scenarios import get_scenario
         from pneumatic_sim.plant import Plant
 
@@ -152,8 +156,11 @@ class ModbusTwin:
         self.stop()
 
     async def _listen(self) -> None:
+        import logging
+
         from pymodbus.server import ModbusTcpServer
 
+        logging.getLogger("pymodbus").setLevel(logging.CRITICAL)  # (its debug lines are per frame)
         self.server = ModbusTcpServer(self._device(), address=(self.host, self.port))
         await self.server.serve_forever(background=True)
         if self.port == 0:
@@ -190,6 +197,8 @@ class ModbusTwin:
             v = self.cfg.valve.from_raw(s16(int(values[self.section.valve_register - address])))
             with self.lock:
                 self.writes += 1
+                if "drop" in self.active:  # (a write that raced the drop: the link is gone, the output safe)
+                    return None
                 if self.voltage != 0.0 and abs(v) < 1e-9:
                     self.zero_writes.append((self.reads, time.monotonic()))
                 self.voltage = max(-self.cfg.valve.u_max_v, min(self.cfg.valve.u_max_v, v))
@@ -294,7 +303,8 @@ def register(twin_sub: Any) -> None:
     p.add_argument("--device", type=Path, default=DEFAULT_DEVICE,
                    help="device file: register map and scaling (default config/devices/modbus_twin.yaml)")
     p.add_argument("--seed", type=int, default=0, help="pressure-noise seed")
-    p.add_argument("--rate", type=float, default=200.0, help="the twin's sample rate, Hz (default 200)")
+    p.add_argument("--rate", type=float, default=DEFAULT_RATE_HZ,
+                   help=f"the twin's own sample rate (its registers' refresh), Hz (default {DEFAULT_RATE_HZ:g})")
     p.add_argument("--duration", type=float, default=0.0, help="stop after this long, s (0: run until interrupted)")
     p.add_argument("--fault", action="append", default=[], metavar="KIND@TIME[:DURATION]",
                    help=f"inject a fault ({', '.join(FAULT_KINDS)}) TIME s after the first non-zero valve "
@@ -316,6 +326,7 @@ def run_twin(args: argparse.Namespace) -> int:
     faults = tuple(parse_twin_fault(f) for f in args.fault)
     twin = ModbusTwin(load_device(args.device), port=args.port, host=args.host, case=args.case,
                       seed=args.seed, rate_hz=args.rate, faults=faults)
+    signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))  # (stop as on ^C)
     twin.start()
     print(f"twin: case {args.case} on modbus tcp {twin.host}:{twin.port} at {args.rate:g} Hz "
           f"({args.device})", flush=True)

@@ -104,9 +104,9 @@ def test_samples_scale_to_si_and_follow_the_twin(twin: ModbusTwin) -> None:
 
 @pytest.mark.parametrize("kind, duration, volts, reason, detail", [
     ("wire_break", 10.0, 2.5, "out_of_range", r"pressure_1: 2\.00 mA is below 3\.6 mA \(wire break\)"),
-    ("freeze", 10.0, 2.5, "frozen_encoder", r"unchanged for 20 samples with the valve at 2\.50 V"),
+    ("freeze", 10.0, 2.5, "frozen_encoder", r"unchanged over 20 samples with the valve open \(now 2\.50 V\)"),
     ("stall", 0.5, 2.5, "timeout", r"input read: no reply within 50 ms"),
-    ("drop", 10.0, 2.5, "device_gone", r"connection lost|not connected|connection closed"),
+    ("drop", 10.0, 2.5, "device_gone", r"connection lost|not connected|connection closed|Connection reset"),
 ])
 def test_each_fault_has_its_reason(twin: ModbusTwin, kind: str, duration: float, volts: float, reason: str,
                                    detail: str) -> None:
