@@ -7,7 +7,10 @@ encoder counter that wraps, a signed valve output register), so a driver talking
 through the whole path a bench has. Its own clock advances the plant one sample per period
 (``rate_hz``, 1 kHz by default: an I/O module refreshes its registers faster than the 200 Hz
 loop reads them) with the valve voltage held from the valve's register, whoever reads it and
-whenever; a client never paces it.
+whenever; a client never paces it. With ``lockstep=True`` (``--lockstep``) there is no clock:
+each input read first advances the plant one period with the valve voltage held, so a client
+that writes and reads once per sample sees exactly the sampled plant of the offline simulator,
+at whatever pace the machine allows (the identification bench's deterministic path).
 
 Faults (``--fault KIND@TIME[:DURATION]``, TIME in s after the first non-zero valve command,
 DURATION in s, default: to the end; or :meth:`ModbusTwin.inject` from Python):
@@ -83,7 +86,8 @@ class ModbusTwin:
     """
 
     def __init__(self, cfg: DeviceConfig, *, port: int, host: str = "127.0.0.1", case: str = "1",
-                 seed: int = 0, rate_hz: float = DEFAULT_RATE_HZ, faults: tuple[TwinFault, ...] = ()) -> None:
+                 seed: int = 0, rate_hz: float = DEFAULT_RATE_HZ, faults: tuple[TwinFault, ...] = (),
+                 lockstep: bool = False) -> None:
         from pneumatic_control.core.scenarios import get_scenario
         from pneumatic_sim.plant import Plant
 
@@ -92,6 +96,7 @@ class ModbusTwin:
         self.cfg, self.section = cfg, parse_section(cfg.section)
         self.host, self.port = host, int(port)
         self.period = 1.0 / rate_hz
+        self.lockstep = bool(lockstep)  #: each input read advances the plant one period (no clock)
         self.plant = Plant(get_scenario(case).plant, seed=seed)
         self.meas = self.plant.reset()
         self.lock = threading.Lock()
@@ -136,9 +141,11 @@ class ModbusTwin:
         ready.wait(10.0)
         if failed:
             raise UsageError(f"Modbus twin: cannot listen on {self.host}:{self.port} ({failed[0]})")
-        clock = threading.Thread(target=self._run_clock, name="modbus-twin-clock", daemon=True)
-        clock.start()
-        self._threads = [t, clock]
+        self._threads = [t]
+        if not self.lockstep:
+            clock = threading.Thread(target=self._run_clock, name="modbus-twin-clock", daemon=True)
+            clock.start()
+            self._threads.append(clock)
         return self
 
     def stop(self) -> None:
@@ -189,6 +196,8 @@ class ModbusTwin:
             stall = self._take_stall()
             if stall:
                 await asyncio.sleep(stall)
+            if self.lockstep:
+                self._advance()
             with self.lock:
                 self.reads += 1
                 for a, v in self.inputs.items():
@@ -219,18 +228,22 @@ class ModbusTwin:
             delay = nxt - time.monotonic()
             if delay > 0:
                 time.sleep(delay)
-            with self.lock:
-                u = self.voltage
-            meas = self.plant.step(u, self.period)
-            self._schedule()
-            with self.lock:
-                self.meas, self.samples = meas, self.samples + 1
-                self.inputs = self._encode()
+            self._advance()
             nxt += self.period
             if time.monotonic() - nxt > self.period:  # (a stall of this process: start the grid over)
                 self.overruns += 1
                 nxt = time.monotonic() + self.period
         self.inputs = self._encode()
+
+    def _advance(self) -> None:
+        """One period of the plant with the valve voltage held; the registers of its sample."""
+        with self.lock:
+            u = self.voltage
+        meas = self.plant.step(u, self.period)
+        self._schedule()
+        with self.lock:
+            self.meas, self.samples = meas, self.samples + 1
+            self.inputs = self._encode()
 
     def inject(self, kind: str, duration: float = math.inf) -> None:
         """Start fault ``kind`` now for ``duration`` s."""
@@ -305,6 +318,8 @@ def register(twin_sub: Any) -> None:
     p.add_argument("--seed", type=int, default=0, help="pressure-noise seed")
     p.add_argument("--rate", type=float, default=DEFAULT_RATE_HZ,
                    help=f"the twin's own sample rate (its registers' refresh), Hz (default {DEFAULT_RATE_HZ:g})")
+    p.add_argument("--lockstep", action="store_true",
+                   help="no clock: each input read advances the plant one period (1 / --rate s)")
     p.add_argument("--duration", type=float, default=0.0, help="stop after this long, s (0: run until interrupted)")
     p.add_argument("--fault", action="append", default=[], metavar="KIND@TIME[:DURATION]",
                    help=f"inject a fault ({', '.join(FAULT_KINDS)}) TIME s after the first non-zero valve "
@@ -325,7 +340,7 @@ def run_twin(args: argparse.Namespace) -> int:
         raise UsageError(f"--duration {args.duration} s is negative")
     faults = tuple(parse_twin_fault(f) for f in args.fault)
     twin = ModbusTwin(load_device(args.device), port=args.port, host=args.host, case=args.case,
-                      seed=args.seed, rate_hz=args.rate, faults=faults)
+                      seed=args.seed, rate_hz=args.rate, faults=faults, lockstep=args.lockstep)
     signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))  # (stop as on ^C)
     twin.start()
     print(f"twin: case {args.case} on modbus tcp {twin.host}:{twin.port} at {args.rate:g} Hz "
