@@ -154,6 +154,8 @@ class ModbusPlant:
         self.frozen = 0  #: samples of an unchanged counter with the valve open
         self.io_times: deque[float] = deque(maxlen=IO_HISTORY)  #: s per step (write + read)
         self.steps = 0
+        #: a reply may still be in flight (after a timeout or a malformed frame): reconnect first
+        self.stale = False
 
     # --- connection ------------------------------------------------------------------------
 
@@ -168,6 +170,7 @@ class ModbusPlant:
         if not self.client.connect():
             self.client = None
             raise PlantIOError("device_gone", f"no Modbus TCP device at {s.host}:{s.port}")
+        self.stale = False
         self.client.comm_params.timeout_connect = s.timeout_s  # (the sync client reads with it too)
         sock = getattr(self.client, "socket", None)
         if sock is not None:
@@ -209,7 +212,7 @@ class ModbusPlant:
         or a protocol fault the connection is opened again first (a late reply must not be taken
         for this one's)."""
         try:
-            if self.client is None:
+            if self.client is None or self.stale:
                 self.connect()
             self._write(0.0)
         except Exception:  # noqa: BLE001
@@ -240,13 +243,16 @@ class ModbusPlant:
         except ModbusIOException as exc:
             if self.client is None or self.client.socket is None:
                 raise PlantIOError("device_gone", f"{what}: connection closed") from exc
+            self.stale = True
             raise PlantIOError("timeout", f"{what}: no reply within {self.section.timeout_s * 1e3:g} ms") from exc
         except OSError as exc:
             self.close_socket()
             raise PlantIOError("device_gone", f"{what}: {exc.strerror or exc}") from exc
         except Exception as exc:  # noqa: BLE001 - a malformed frame the stack could not decode
+            self.stale = True
             raise PlantIOError("protocol", f"{what}: {type(exc).__name__}: {exc}") from exc
         if reply is None or reply.isError():
+            self.stale = reply is None
             code = getattr(reply, "exception_code", None)
             raise PlantIOError("protocol", f"{what}: exception reply (code {code})")
         return reply
@@ -260,6 +266,7 @@ class ModbusPlant:
         reply = self._call("input read", self.client.read_input_registers, self.first, count=self.count)
         regs = list(reply.registers)
         if len(regs) != self.count:
+            self.stale = True
             raise PlantIOError("protocol", f"input read: {len(regs)} registers, asked for {self.count}")
         at = {k: regs[a - self.first] for k, a in self.section.inputs.items()}
         e = self.section.inputs["encoder"]

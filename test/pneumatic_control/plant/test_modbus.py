@@ -117,7 +117,10 @@ def test_each_fault_has_its_reason(twin: ModbusTwin, kind: str, duration: float,
     with pytest.raises(PlantIOError, match=detail) as err:
         run(plant, volts, 200)
     assert err.value.reason == reason
+    before = plant.client
     plant.safe()
+    # after a timeout a late reply may be in flight: the safe write goes over a new connection
+    assert (plant.client is not before) == (kind == "stall") or kind == "drop", (kind, before, plant.client)
     if kind != "drop":  # (dropped: the twin's fieldbus watchdog already put its output at 0 V)
         assert twin.voltage == 0.0 and twin.zero_writes
 
