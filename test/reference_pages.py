@@ -138,6 +138,10 @@ def cli_page() -> str:
         for name, p in sub.choices.items():
             out.append(f"## `pneumatic {name}`\n")
             out.append("```text\n" + _help(p) + "\n```\n")
+            nested = next((a for a in p._actions if isinstance(a, argparse._SubParsersAction)), None)
+            for child, q in (nested.choices.items() if nested is not None else ()):
+                out.append(f"### `pneumatic {name} {child}`\n")
+                out.append("```text\n" + _help(q) + "\n```\n")
     finally:
         if old is None:
             os.environ.pop("COLUMNS", None)

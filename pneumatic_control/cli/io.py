@@ -9,7 +9,7 @@
   fault, or when stdin closes (the dead-man: ``Ctrl-D`` on a terminal, the end of a pipe).
   ``|V|`` above :data:`JOG_LIMIT_V` is refused unless ``--force-limit``.
 - ``pneumatic io home DEVICE.yaml``: moves slowly (``--volts``, default :data:`HOME_VOLTS_V`) to
-  the low end stop until the encoder count stops changing, then to the high one, and sets
+  the retracted end stop until the encoder count stops changing, then to the extended one, and sets
   ``encoder.zero_count`` to the count half-way between them (mid-stroke = 0 m), written into the
   device file in place (its comments and other keys kept). The encoder's range and frozen
   checks are off while homing (the old zero is not trusted); the pressure checks stay on.
@@ -50,7 +50,8 @@ DEFAULT_PERIOD_S = 0.005
 def register(sub: Any) -> None:
     """Add ``pneumatic io`` and its ``check``, ``jog`` and ``home`` subcommands."""
     p = sub.add_parser("io", help="bring-up of a bench: check its channels, jog the valve, home the encoder",
-                       description=__doc__.split("\n\n")[0])
+                       description="Bring-up of a bench through its device file: check the channels, jog the "
+                                   "valve with a dead-man, home the encoder.")
     io = p.add_subparsers(dest="io", metavar="ACTION", parser_class=type(p))
     io.required = True
 
@@ -76,9 +77,9 @@ def register(sub: Any) -> None:
 
     h = io.add_parser("home", help="find both end stops at a small voltage; zero_count = mid-stroke, "
                                    "written to the device file",
-                      description="Moves to the low end stop, then the high one, at --volts V until the "
-                                  "encoder count stops changing; sets encoder.zero_count so that mid-stroke "
-                                  "is 0 m and writes it into DEVICE in place (comments kept).")
+                      description="Moves to the retracted end stop (-V), then the extended one (+V), at "
+                                  "--volts V until the encoder count stops changing; sets encoder.zero_count "
+                                  "so that mid-stroke is 0 m and writes it into DEVICE in place (comments kept).")
     _common(h)
     h.add_argument("--volts", type=float, default=HOME_VOLTS_V,
                    help=f"valve voltage of the moves, V (default {HOME_VOLTS_V:g}, at most {HOME_LIMIT_V:g})")
@@ -320,13 +321,13 @@ def run_home(args: argparse.Namespace) -> int:
     enc = cfg.encoder
     still_n = max(5, int(round(args.still / period)))
     plant = open_device(_homing_config(cfg))
-    ends: dict[str, int] = {}
+    ends: dict[str, int] = {}  #: end stop -> its count
     status, why = 0, ""
     try:
         with DeadMan() as deadman:
             plant.reset()
             pace = Paced(plant, period)
-            for end, sign in (("low", -1), ("high", +1)):
+            for end, sign in (("retracted", -1), ("extended", +1)):
                 volts = sign * abs(v)
                 last: list[int] = [plant.position_count, 0]  # [count, samples unchanged]
 
@@ -357,7 +358,7 @@ def run_home(args: argparse.Namespace) -> int:
     if status:
         print(f"pneumatic io home: error: {why}; valve at 0 V; {args.device} unchanged", file=sys.stderr)
         return status
-    lo, hi = sorted((ends["low"], ends["high"]))
+    lo, hi = sorted((ends["retracted"], ends["extended"]))
     stroke = (hi - lo) * enc.metres_per_count
     if stroke <= 0:
         print(f"pneumatic io home: error: both end stops at count {lo}: the piston did not move "

@@ -15,7 +15,8 @@ TWIN_MODULES = ("pneumatic_control.plant.modbus_twin", "pneumatic_control.plant.
 def register(sub: Any) -> None:
     """Add ``pneumatic twin`` and each twin module's sub-subcommand."""
     p = sub.add_parser("twin", help="hardware twins: the simulated cylinder behind a real I/O protocol",
-                       description=__doc__.split("\n\n")[0])
+                       description="Hardware twins: the simulated cylinder behind a real I/O protocol, for "
+                                   "the drivers' whole path without a bench.")
     twins = p.add_subparsers(dest="twin", metavar="TWIN", parser_class=type(p))
     twins.required = True
     for name in TWIN_MODULES:

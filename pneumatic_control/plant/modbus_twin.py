@@ -309,7 +309,9 @@ class ModbusTwin:
 def register(twin_sub: Any) -> None:
     """Add ``pneumatic twin modbus`` to the ``twin`` subparsers."""
     p = twin_sub.add_parser("modbus", help="the simulated cylinder behind a Modbus TCP server (loopback)",
-                            description=__doc__.split("\n\n")[0] + " Runs until interrupted or --duration s.")
+                            description="The simulated cylinder behind a real pymodbus server: the device file's "
+                                        "register map and scaling, faults on demand. Runs until interrupted or "
+                                        "--duration s.")
     p.add_argument("--port", type=int, required=True, help="TCP port to listen on (0: any free one)")
     p.add_argument("--host", default="127.0.0.1", help="address to listen on (default 127.0.0.1)")
     p.add_argument("--case", default="1", help="scenario whose plant is simulated (default 1)")
