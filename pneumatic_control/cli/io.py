@@ -5,8 +5,9 @@
   in mA or V, the value, the plausible range of the device file). Exit 1 if a channel is out of
   range or the device fails.
 - ``pneumatic io jog DEVICE.yaml --volts V --duration S``: holds the valve at ``V`` V for ``S`` s
-  and puts it back to its safe state (0 V) when the step ends, on Ctrl-C or SIGTERM, on any I/O
-  fault, or when stdin closes (the dead-man: ``Ctrl-D`` on a terminal, the end of a pipe).
+  and puts it back to its safe state (0 V) when the step ends, on Ctrl-C, Ctrl-Z, SIGTERM or
+  SIGHUP, on any I/O fault, or when stdin closes or cannot be read (the dead-man: ``Ctrl-D`` on
+  a terminal, the end of a pipe, a read from the background).
   ``|V|`` above :data:`JOG_LIMIT_V` is refused unless ``--force-limit``.
 - ``pneumatic io home DEVICE.yaml``: moves slowly (``--volts``, default :data:`HOME_VOLTS_V`) to
   the retracted end stop until the encoder count stops changing, then to the extended one, and sets
@@ -66,7 +67,8 @@ def register(sub: Any) -> None:
     j = io.add_parser("jog", help="a small valve step with a dead-man (valve safe at the end, ^C, SIGTERM, "
                                   "stdin closed)",
                       description=f"Holds the valve at --volts V for --duration s, then 0 V. The valve goes "
-                                  f"to 0 V at once on Ctrl-C, SIGTERM, an I/O fault or when stdin closes. "
+                                  f"to 0 V at once on Ctrl-C, Ctrl-Z, SIGTERM, SIGHUP, an I/O fault or when "
+                                  f"stdin closes. "
                                   f"|V| above {JOG_LIMIT_V:g} V needs --force-limit.")
     _common(j)
     j.add_argument("--volts", type=float, required=True, help="valve voltage of the step, V")
@@ -197,13 +199,20 @@ def run_check(args: argparse.Namespace) -> int:
 
 # --- the dead-man --------------------------------------------------------------------------
 
+#: Signals that end a move at once (the process would otherwise be stopped or killed with the
+#: valve open: SIGTSTP is Ctrl-Z, SIGHUP the terminal gone). SIGTTIN is ignored, so a read of a
+#: terminal from the background fails (EIO) and trips the dead-man instead of stopping the process.
+DEADMAN_SIGNALS = ("SIGTERM", "SIGHUP", "SIGTSTP")
+
+
 class DeadMan:
-    """Set on SIGTERM or when stdin closes (Ctrl-C raises KeyboardInterrupt as usual)."""
+    """Set on SIGTERM, SIGHUP, SIGTSTP (Ctrl-Z), or when stdin closes or cannot be read
+    (Ctrl-C raises KeyboardInterrupt as usual)."""
 
     def __init__(self) -> None:
         self.why: str | None = None
         self.event = threading.Event()
-        self._old: Any = None
+        self._old: dict[int, Any] = {}
 
     def trip(self, why: str) -> None:
         if self.why is None:
@@ -212,7 +221,12 @@ class DeadMan:
 
     def __enter__(self) -> "DeadMan":
         if threading.current_thread() is threading.main_thread():
-            self._old = signal.signal(signal.SIGTERM, lambda *_: self.trip("SIGTERM"))
+            for name in DEADMAN_SIGNALS:
+                sig = getattr(signal, name, None)
+                if sig is not None:
+                    self._old[sig] = signal.signal(sig, lambda *_, n=name: self.trip(n))
+            if hasattr(signal, "SIGTTIN"):
+                self._old[signal.SIGTTIN] = signal.signal(signal.SIGTTIN, signal.SIG_IGN)
         try:
             fd = sys.stdin.fileno()
         except (AttributeError, OSError, ValueError):
@@ -227,13 +241,13 @@ class DeadMan:
         try:
             while os.read(fd, 4096):
                 pass
-        except OSError:
-            pass
+        except OSError as exc:
+            self.trip(f"stdin unreadable ({exc.strerror or exc})")
         self.trip("stdin closed")
 
     def __exit__(self, *exc: Any) -> None:
-        if self._old is not None:
-            signal.signal(signal.SIGTERM, self._old)
+        for sig, old in self._old.items():
+            signal.signal(sig, old)
 
 
 def _hold(pace: Paced, volts: float, until: Callable[[Any], bool], deadman: DeadMan, timeout: float) -> tuple[Any, str]:
@@ -268,8 +282,8 @@ def run_jog(args: argparse.Namespace) -> int:
     try:
         with DeadMan() as deadman:
             start = plant.reset()
-            print(f"jog: {v:+.3f} V for {dur:g} s from {start.position:+.6f} m (valve to 0 V on ^C, SIGTERM "
-                  f"or stdin closed)", flush=True)
+            print(f"jog: {v:+.3f} V for {dur:g} s from {start.position:+.6f} m (valve to 0 V on ^C, ^Z, "
+                  f"SIGTERM, SIGHUP or stdin closed)", flush=True)
             pace = Paced(plant, period)
             t0 = time.monotonic()
             meas, why = _hold(pace, v, lambda m: time.monotonic() - t0 >= dur, deadman, dur + 1.0)

@@ -93,25 +93,27 @@ def test_check_fails_on_a_wire_break(twin: ModbusTwin, dev: Path) -> None:
     assert re.search(r"pressure_2\s+OK ", out) and "out of range: pressure_1" in out, out
 
 
-@pytest.mark.parametrize("stop", ["end", "stdin", "sigterm"])
+@pytest.mark.parametrize("stop", ["end", "stdin", "sigterm", "sighup", "sigtstp"])
 def test_jog_leaves_the_valve_safe(twin: ModbusTwin, dev: Path, stop: str) -> None:
     duration = "1.0" if stop == "end" else "10"
     proc = cli("jog", str(dev), "--volts", "1.5", "--duration", duration)
     try:
-        wait_for(lambda: abs(twin.voltage - 1.5) < 1e-6 or proc.poll() is not None, 60, "the jog's 1.5 V")
-        assert proc.poll() is None, finish(proc)
         started = time.monotonic()
+        if stop != "end":  # (the 1 s step: its zero write after 1.5 V is the twin's record below)
+            wait_for(lambda: abs(twin.voltage - 1.5) < 1e-6 or proc.poll() is not None, 60, "the jog's 1.5 V")
+            assert proc.poll() is None, finish(proc)
+            started = time.monotonic()
         if stop == "stdin":
             proc.stdin.close()
-        elif stop == "sigterm":
-            proc.send_signal(signal.SIGTERM)
+        elif stop != "end":
+            proc.send_signal(getattr(signal, stop.upper()))
         rc, out, err = finish(proc, 60)
     finally:
         if proc.poll() is None:
             proc.kill()
     assert rc == 0, out + err
     assert twin.voltage == 0.0 and twin.zero_writes, (twin.voltage, twin.zero_writes)
-    why = {"end": "step over", "stdin": "stdin closed", "sigterm": "SIGTERM"}[stop]
+    why = {"end": "step over", "stdin": "stdin closed"}.get(stop, stop.upper())
     assert re.search(rf"jog: {why} after \d+\.\d{{3}} s: valve at 0 V; position [+-]\d\.\d{{6}} m "
                      rf"\(moved [+-]\d\.\d{{6}} m\)", out), out
     if stop != "end":  # the dead-man ended the 10 s step at once
@@ -121,7 +123,8 @@ def test_jog_leaves_the_valve_safe(twin: ModbusTwin, dev: Path, stop: str) -> No
 def test_home_puts_mid_stroke_at_zero(twin: ModbusTwin, tmp_path: Path) -> None:
     path = tmp_path / "bench.yaml"
     path.write_text(device_text(twin.port, zero_shift=ZERO_ERROR))
-    rc, out, err = finish(cli("home", str(path), "--volts", "2.5"), 180)
+    # (--still 1 s: the in-process twin's counter stands still while this loaded machine stalls its thread)
+    rc, out, err = finish(cli("home", str(path), "--volts", "2.5", "--still", "1.0"), 180)
     assert rc == 0, out + err
     cfg = load_device(path)
     enc = cfg.encoder
