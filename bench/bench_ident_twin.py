@@ -23,11 +23,10 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from pneumatic_control.core.identify import IDENTIFIED_UNITS, IdentResult, identify  # noqa: E402
+from pneumatic_control.core.identify import IDENTIFIED_UNITS, IdentData, IdentResult, identify  # noqa: E402
 from pneumatic_control.core.model import DesignModel  # noqa: E402
 from pneumatic_control.core.scenarios import get_scenario  # noqa: E402
 from pneumatic_control.core.simulate import simulate  # noqa: E402
-from pneumatic_control.core.identify import IdentData  # noqa: E402
 from pneumatic_control.plant.devices import bundled_device, load_device  # noqa: E402
 from pneumatic_control.plant.excitation import run_excitation  # noqa: E402
 from pneumatic_control.plant.modbus import open_device  # noqa: E402
