@@ -26,8 +26,9 @@ valve safe and latches):
 - ``timeout``: no reply within ``timeout_s`` (the plant node also counts a step longer than its
   period, ``io_timeout``, as one);
 - ``protocol``: a Modbus exception reply (illegal address, device busy) or a malformed one;
-- ``frozen_encoder``: the counter did not change for ``encoder.frozen_samples`` samples while
-  ``|u|`` was above ``encoder.frozen_voltage_v``, away from the end stops (``encoder.stroke_m``);
+- ``frozen_encoder``: the counter did not change over ``encoder.frozen_samples`` samples with
+  ``|u|`` above ``encoder.frozen_voltage_v`` (since its last change), away from the end stops
+  (``encoder.stroke_m``);
 - ``out_of_range``: a pressure outside its ``range_pa``, a 4-20 mA input below its wire-break
   threshold (``wire_break_ma``), or a position outside ``encoder.range_m``.
 
@@ -153,6 +154,8 @@ class ModbusPlant:
         self.frozen = 0  #: samples of an unchanged counter with the valve open
         self.io_times: deque[float] = deque(maxlen=IO_HISTORY)  #: s per step (write + read)
         self.steps = 0
+        #: a reply may still be in flight (after a timeout or a malformed frame): reconnect first
+        self.stale = False
 
     # --- connection ------------------------------------------------------------------------
 
@@ -167,6 +170,7 @@ class ModbusPlant:
         if not self.client.connect():
             self.client = None
             raise PlantIOError("device_gone", f"no Modbus TCP device at {s.host}:{s.port}")
+        self.stale = False
         self.client.comm_params.timeout_connect = s.timeout_s  # (the sync client reads with it too)
         sock = getattr(self.client, "socket", None)
         if sock is not None:
@@ -208,7 +212,7 @@ class ModbusPlant:
         or a protocol fault the connection is opened again first (a late reply must not be taken
         for this one's)."""
         try:
-            if self.client is None:
+            if self.client is None or self.stale:
                 self.connect()
             self._write(0.0)
         except Exception:  # noqa: BLE001
@@ -239,13 +243,16 @@ class ModbusPlant:
         except ModbusIOException as exc:
             if self.client is None or self.client.socket is None:
                 raise PlantIOError("device_gone", f"{what}: connection closed") from exc
+            self.stale = True
             raise PlantIOError("timeout", f"{what}: no reply within {self.section.timeout_s * 1e3:g} ms") from exc
         except OSError as exc:
             self.close_socket()
             raise PlantIOError("device_gone", f"{what}: {exc.strerror or exc}") from exc
         except Exception as exc:  # noqa: BLE001 - a malformed frame the stack could not decode
+            self.stale = True
             raise PlantIOError("protocol", f"{what}: {type(exc).__name__}: {exc}") from exc
         if reply is None or reply.isError():
+            self.stale = reply is None
             code = getattr(reply, "exception_code", None)
             raise PlantIOError("protocol", f"{what}: exception reply (code {code})")
         return reply
@@ -259,6 +266,7 @@ class ModbusPlant:
         reply = self._call("input read", self.client.read_input_registers, self.first, count=self.count)
         regs = list(reply.registers)
         if len(regs) != self.count:
+            self.stale = True
             raise PlantIOError("protocol", f"input read: {len(regs)} registers, asked for {self.count}")
         at = {k: regs[a - self.first] for k, a in self.section.inputs.items()}
         e = self.section.inputs["encoder"]
@@ -277,11 +285,13 @@ class ModbusPlant:
             self._last_counter = counter
             self.position_count += delta
             open_valve = abs(self.applied) > enc.frozen_voltage_v
-            still = delta == 0 and open_valve and not enc.at_end_stop(enc.to_m(self.position_count))
-            self.frozen = self.frozen + 1 if still else 0
+            if delta != 0:
+                self.frozen = 0
+            elif open_valve and not enc.at_end_stop(enc.to_m(self.position_count)):
+                self.frozen += 1  # (samples with the valve closed since the last change do not count)
             if self.frozen >= enc.frozen_samples:
-                raise PlantIOError("frozen_encoder", f"encoder count {counter} unchanged for {self.frozen} "
-                                                     f"samples with the valve at {self.applied:.2f} V")
+                raise PlantIOError("frozen_encoder", f"encoder count {counter} unchanged over {self.frozen} "
+                                                     f"samples with the valve open (now {self.applied:.2f} V)")
         y = enc.to_m(self.position_count)
         if not enc.range_m[0] <= y <= enc.range_m[1]:
             raise PlantIOError("out_of_range", f"position {y:.4f} m is outside [{enc.range_m[0]:g}, "
