@@ -9,6 +9,7 @@ import sys
 from typing import Any, Sequence
 
 from pneumatic_control.cli.sim import machine
+from pneumatic_control.cluster import add_arguments as add_cluster_arguments, runner_from_args
 from pneumatic_control.errors import UsageError
 
 #: Largest Monte Carlo size accepted (a guard against a typo; 1,000 plants take about a minute).
@@ -177,10 +178,11 @@ def cmd_robustness(args: argparse.Namespace) -> int:
     envelope = rb.load_envelope(args.envelope) if args.envelope else rb.DEFAULT_ENVELOPE
     presets = {c: p for c, p in (("bsmc", args.bsmc_preset), ("pid", args.pid_preset)) if p}
     log = None if args.quiet else (lambda s: print(f"robustness: {s}", file=sys.stderr, flush=True))
-    res = rb.run_study(cases, controllers, envelope, n_monte_carlo=args.monte_carlo, seed=args.seed,
-                       presets=presets, model=_design_model(args), latency=args.latency,
-                       duration=args.duration, measured_supply=args.measured_supply,
-                       adaptation=args.adaptation, progress=log)
+    with runner_from_args(args, log=log) as runner:
+        res = rb.run_study(cases, controllers, envelope, n_monte_carlo=args.monte_carlo, seed=args.seed,
+                           presets=presets, model=_design_model(args), latency=args.latency,
+                           duration=args.duration, measured_supply=args.measured_supply,
+                           adaptation=args.adaptation, progress=log, runner=runner)
     res.model_file = str(args.model_file) if args.model_file else None
     if args.plot:
         from pneumatic_control.cli.plotting import plot_robustness
@@ -245,5 +247,6 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="override every case's duration, s")
     p.add_argument("--plot", metavar="PNG", help="write RMSE against each factor (both controllers)")
     p.add_argument("--json", action="store_true", help="every figure as JSON (Monte Carlo runs included)")
-    p.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
+    add_cluster_arguments(p)
+    p.add_argument("--quiet", action="store_true", help="no progress bar or lines on stderr")
     p.set_defaults(func=cmd_robustness)

@@ -375,9 +375,12 @@ def cmd_tune(args: argparse.Namespace) -> int:
     robust = _robust_objective(args)
     t0 = time.perf_counter()
     log = (lambda s: print(s, file=sys.stderr, flush=True)) if not args.quiet else None
-    r = tune(args.controller, cases, samples=args.samples, refine=args.refine,
-             max_saturation=args.max_saturation, seed=args.seed, latencies=_latencies(args.latencies),
-             model=_tune_model(args), robust=robust, progress=log)
+    from pneumatic_control.cluster import runner_from_args
+
+    with runner_from_args(args, log=log) as runner:
+        r = tune(args.controller, cases, samples=args.samples, refine=args.refine,
+                 max_saturation=args.max_saturation, seed=args.seed, latencies=_latencies(args.latencies),
+                 model=_tune_model(args), robust=robust, progress=log, runner=runner)
     wall = time.perf_counter() - t0
     if args.json:
         out = dict(r.__dict__, model_file=str(args.model_file) if args.model_file else None,
@@ -467,6 +470,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="with --robust: joint draws from the envelope's ranges (default 3)")
     p.add_argument("--nominal-weight", type=float, default=None, metavar="W",
                    help="with --robust: weight w of the nominal plant, 0 .. 1 (default 0.5)")
-    p.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
+    from pneumatic_control.cluster import add_arguments as add_cluster_arguments
+
+    add_cluster_arguments(p)
+    p.add_argument("--quiet", action="store_true", help="no progress bar or lines on stderr")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_tune)

@@ -21,8 +21,9 @@ Every run is judged by :func:`flags` (each threshold is a named constant here):
   the samples.
 
 A run with any flag is *unstable*. The study itself (:func:`run_study`) runs every case and
-controller as one :func:`~pneumatic_control.core.simulate.simulate_batch` call: the nominal plant,
-the one-at-a-time plants and the Monte Carlo plants.
+controller as one :func:`~pneumatic_control.core.simulate.simulate_batch` call (the nominal plant,
+the one-at-a-time plants and the Monte Carlo plants), cut in chunks by a
+:class:`~pneumatic_control.cluster.Runner` (this process, or a cluster).
 """
 from __future__ import annotations
 
@@ -35,9 +36,9 @@ from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 
+from pneumatic_control.cluster import BatchCall, Runner
 from pneumatic_control.core.scenarios import Scenario, get_scenario
-from pneumatic_control.core.simulate import (NOMINAL, OSCILLATION_AMPLITUDE, ModelChoice,
-                                             simulate_batch)
+from pneumatic_control.core.simulate import NOMINAL, OSCILLATION_AMPLITUDE, ModelChoice
 from pneumatic_control.errors import UsageError
 from pneumatic_sim.params import P_ATM, PlantParams
 
@@ -287,7 +288,8 @@ def run_study(cases: Sequence[str], controllers: Sequence[str], envelope: Envelo
               n_monte_carlo: int = 0, seed: int = 0, presets: Mapping[str, str] | None = None,
               model: ModelChoice | ModelRule = NOMINAL, latency: float = 0.0,
               duration: float | None = None, measured_supply: bool = True,
-              adaptation: bool = False, progress: Callable[[str], None] | None = None) -> StudyResult:
+              adaptation: bool = False, progress: Callable[[str], None] | None = None,
+              runner: Runner | None = None) -> StudyResult:
     """Run the study: per case and controller one batch of the nominal, one-at-a-time and Monte
     Carlo plants (the same draws for every case), noise seed ``seed``.
 
@@ -300,6 +302,9 @@ def run_study(cases: Sequence[str], controllers: Sequence[str], envelope: Envelo
         measured_supply: the design model's supply pressure is each true plant's, as the nodes take
             it from the measurement (default; ``simulate_batch``); False: the model's own.
         adaptation: the BSMC rows take the online flow-gain estimate (``simulate_batch``).
+        runner: where the batches run, in chunks (:class:`~pneumatic_control.cluster.Runner`: this
+            process by default, or a cluster; its checkpoint resumes this job). The draws are made
+            here, so the result is the same to the bit on any runner.
     """
     if n_monte_carlo < 0:
         raise UsageError(f"Monte Carlo size must be >= 0, got {n_monte_carlo}")
@@ -310,21 +315,26 @@ def run_study(cases: Sequence[str], controllers: Sequence[str], envelope: Envelo
                       adaptation=bool(adaptation))
     res.load_average = os.getloadavg()[0]
     t0 = time.perf_counter()
-    jobs = [(c, k) for c in cases for k in controllers]
-    for i, (case, ctl) in enumerate(jobs):
+    runner = runner or Runner()
+    runner.begin({"job": "robustness", "cases": list(cases), "controllers": list(controllers),
+                  "envelope": envelope.to_dict(), "n_monte_carlo": n_monte_carlo, "seed": seed,
+                  "presets": res.presets, "model": model, "latency": latency, "duration": duration,
+                  "measured_supply": bool(measured_supply), "adaptation": adaptation})
+    jobs, calls = [], []
+    for case, ctl in [(c, k) for c in cases for k in controllers]:
         sc = get_scenario(case)
         sc = sc.with_duration(duration) if duration is not None else sc
         plants = study_plants(sc, envelope, draws)
-        models = _models(model, sc, plants)
-        t1 = time.perf_counter()
-        m = simulate_batch(sc, ctl, plants=plants, models=models, preset=res.presets.get(ctl),
-                           seed=seed, latency=latency, measured_supply=measured_supply,
-                           adaptation=adaptation)
+        jobs.append((sc, ctl, len(plants)))
+        calls.append(BatchCall(sc, ctl, dict(plants=plants, models=_models(model, sc, plants),
+                                             preset=res.presets.get(ctl), seed=seed, latency=latency,
+                                             measured_supply=measured_supply, adaptation=adaptation)))
+    for i, ((sc, ctl, n), m) in enumerate(zip(jobs, runner.map(calls, stage="study", label="robustness"))):
         m.update(flags(m))
         res.runs.setdefault(sc.name, {})[ctl] = m
         if progress:
-            progress(f"case {sc.name} {ctl}: {len(plants)} runs in {time.perf_counter() - t1:.1f} s "
-                     f"({i + 1}/{len(jobs)}, {time.perf_counter() - t0:.1f} s elapsed)")
+            progress(f"case {sc.name} {ctl}: {n} runs ({i + 1}/{len(jobs)}, "
+                     f"{time.perf_counter() - t0:.1f} s elapsed)")
     res.cases = tuple(res.runs)
     res.wall_time_s = time.perf_counter() - t0
     return res

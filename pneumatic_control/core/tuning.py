@@ -35,10 +35,11 @@ from typing import Callable, Sequence
 
 import numpy as np
 
+from pneumatic_control.cluster import BatchCall, Runner
 from pneumatic_control.core import robustness as rb
 from pneumatic_control.core.scenarios import Scenario, get_scenario
 from pneumatic_control.core.model import DesignModel
-from pneumatic_control.core.simulate import NOMINAL, simulate_batch
+from pneumatic_control.core.simulate import NOMINAL
 from pneumatic_sim.params import PlantParams
 
 Candidate = tuple[dict, float]  # (gains, observer bandwidth rad/s)
@@ -133,36 +134,45 @@ def run_keys(cases: Sequence[str], latencies: Sequence[float]) -> list[str]:
     return [f"{c}@{1e3 * lat:g}ms" for c in cases for lat in latencies]
 
 
-def _runs(controller: str, sc: Scenario, cands: Sequence[Candidate], plants: Sequence[PlantParams],
-          latency: float, seed: int, model: DesignModel | None) -> dict[str, np.ndarray]:
-    """RMSE and saturation of every candidate on every plant: arrays (candidates, plants)."""
+def _call(controller: str, sc: Scenario, cands: Sequence[Candidate], plants: Sequence[PlantParams],
+          latency: float, seed: int, model: DesignModel | None) -> BatchCall:
+    """The batch of every candidate on every plant (row = candidate x plant, plants inner)."""
     n, k = len(cands), len(plants)
     models = NOMINAL if model is None else [model] * (n * k)
-    r = simulate_batch(sc, controller, plants=[p for _ in cands for p in plants],
-                       gains=[c[0] for c in cands for _ in plants], models=models,
-                       eso_bandwidths=[c[1] for c in cands for _ in plants], seed=seed, latency=latency)
+    return BatchCall(sc, controller, dict(
+        plants=[p for _ in cands for p in plants], gains=[c[0] for c in cands for _ in plants],
+        models=models, eso_bandwidths=[c[1] for c in cands for _ in plants], seed=seed, latency=latency))
+
+
+def _shape(r: dict[str, np.ndarray], n: int, k: int) -> dict[str, np.ndarray]:
+    """RMSE (inf where not finite) and saturation of a :func:`_call`'s rows: arrays (candidates, plants)."""
     rm = np.where(np.isfinite(r["rmse_m"]), r["rmse_m"], np.inf)
     return {"rmse_m": rm.reshape(n, k), "saturation_fraction": r["saturation_fraction"].reshape(n, k)}
 
 
 def evaluate(controller: str, cases: Sequence[str], cands: Sequence[Candidate], *, seed: int = 0,
              latencies: Sequence[float] = DEFAULT_LATENCIES, model: DesignModel | None = None,
-             robust: RobustObjective | None = None
-             ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+             robust: RobustObjective | None = None, runner: Runner | None = None,
+             stage: str = "evaluate") -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """(objective m, max saturation fraction of the nominal runs, nominal RMSE (runs x N), mean
     envelope RMSE (runs x N; NaN without ``robust``)) of each candidate; the runs are every case at
     every latency (s), in the order of :func:`run_keys`. ``model``: the design model of every run
-    (default: each case's plant, nominal). ``robust``: the envelope plants (module docstring)."""
+    (default: each case's plant, nominal). ``robust``: the envelope plants (module docstring).
+    ``runner``: where the batches run, in chunks (default: this process; ``stage`` names the map
+    in its checkpoint)."""
     nom, env = [], []
     sat = np.zeros(len(cands))
+    jobs = []
     for case in cases:
         sc = get_scenario(case)
-        plants = [sc.plant] + (robust.plants(sc) if robust else [])
-        for lat in latencies:
-            r = _runs(controller, sc, cands, plants, lat, seed, model)
-            nom.append(r["rmse_m"][:, 0])
-            env.append(r["rmse_m"][:, 1:].mean(axis=1) if robust else np.full(len(cands), np.nan))
-            sat = np.maximum(sat, r["saturation_fraction"][:, 0])
+        jobs += [(sc, [sc.plant] + (robust.plants(sc) if robust else []), lat) for lat in latencies]
+    calls = [_call(controller, sc, cands, plants, lat, seed, model) for sc, plants, lat in jobs]
+    results = (runner or Runner()).map(calls, stage=stage, label=f"{controller} {stage}")
+    for (_, plants, _), raw in zip(jobs, results):
+        r = _shape(raw, len(cands), len(plants))
+        nom.append(r["rmse_m"][:, 0])
+        env.append(r["rmse_m"][:, 1:].mean(axis=1) if robust else np.full(len(cands), np.nan))
+        sat = np.maximum(sat, r["saturation_fraction"][:, 0])
     nom_a, env_a = np.array(nom), np.array(env)
     w = robust.nominal_weight if robust else 1.0
     objective = (w * nom_a + (1.0 - w) * env_a).mean(axis=0) if robust else nom_a.mean(axis=0)
@@ -181,14 +191,21 @@ def tune(controller: str, cases: Sequence[str], *, samples: int = 800, refine: i
          max_saturation: float = 0.08, seed: int = 1,
          latencies: Sequence[float] = DEFAULT_LATENCIES, model: DesignModel | None = None,
          robust: RobustObjective | None = None,
-         progress: Callable[[str], None] | None = None) -> TuneResult:
+         progress: Callable[[str], None] | None = None, runner: Runner | None = None) -> TuneResult:
     """Random search (``samples``) then local refinement around the best (``refine``).
 
     Args:
         latencies: command latencies the objective averages over, s (each ``0 .. dt``).
         model: design model of every run, e.g. from a model file (default: each case's plant).
         robust: also run every candidate on an envelope's plants (module docstring).
+        runner: where the batches run, in chunks (:class:`~pneumatic_control.cluster.Runner`:
+            this process by default, or a cluster; its checkpoint resumes this job). Every draw
+            is made here, so the result is the same to the bit on any runner.
     """
+    runner = runner or Runner()
+    runner.begin({"job": "tune", "controller": controller, "cases": list(cases), "samples": samples,
+                  "refine": refine, "max_saturation": max_saturation, "seed": seed,
+                  "latencies": [float(x) for x in latencies], "model": model, "robust": robust})
     rng = np.random.default_rng(seed)
     draw = sample_bsmc if controller == "bsmc" else sample_pid
     lat = tuple(float(x) for x in latencies)
@@ -197,7 +214,8 @@ def tune(controller: str, cases: Sequence[str], *, samples: int = 800, refine: i
     batch = [draw(rng) for _ in range(samples)]
     rounds = 4
     for k in range(rounds + 1):
-        obj, sat, nom, env = evaluate(controller, cases, batch, latencies=lat, model=model, robust=robust)
+        obj, sat, nom, env = evaluate(controller, cases, batch, latencies=lat, model=model, robust=robust,
+                                      runner=runner, stage=f"round{k}")
         all_c += batch
         for col, vals in zip(cols, (np.where(sat <= max_saturation, obj, np.inf), nom.T, env.T, sat)):
             col += list(vals)

@@ -1,0 +1,323 @@
+"""Sweeps of :func:`~pneumatic_control.core.simulate.simulate_batch` calls in chunks, in this
+process or on a Dask.distributed cluster (``--cluster``), with a progress bar and a checkpoint.
+
+A sweep (``pneumatic tune``, ``pneumatic robustness``) is a list of :class:`BatchCall` (one
+``simulate_batch`` call each: a scenario, a controller and per-row sequences). :class:`Runner`
+splits every call into chunks of ``chunk_size`` rows (each chunk is still one vectorised
+``simulate_batch`` call), runs the chunks here (no cluster: exactly the computation of one
+process) or on the engine's workers, and joins each call's chunks back in row order.
+
+Same answer anywhere: a row's metrics depend only on its own parameters and the noise seed, which
+every row of a call shares (``simulate_batch``'s contract); every random draw of a sweep (the
+tuning candidates, the Monte Carlo plants) is made by the caller before the chunks are cut, and
+each chunk carries its seed with it. No worker draws anything, and results are gathered by chunk
+index, whatever the order they finish in. So a seed gives the same bits on one process, on ``N``
+local workers and on a cluster (``test/pneumatic_control/cluster/test_cluster.py``).
+
+Engines (:func:`parse_cluster`):
+    * ``None``: this process, chunk after chunk (numba's threads use every core);
+    * ``"local:N"``: a Dask ``LocalCluster`` of ``N`` worker processes on this host, one task at a
+      time each, numba on one thread each (``N`` = the cores to use);
+    * ``"tcp://HOST:PORT"`` (or ``HOST:PORT``): the scheduler of a cluster started by hand
+      (``dask scheduler``, ``dask worker ADDRESS --nthreads K``; docs/RESULTS.md).
+
+On every worker :class:`~pneumatic_control.cluster.worker.WarmUp` compiles (or loads from
+numba's cache) the batch kernel once, before its first chunk, and gives numba the worker's thread
+count; a worker runs its chunks one at a time (a lock), each on all of those threads. A worker lost mid-run costs only the chunks it held:
+the scheduler runs them again on the others (Dask's ``allowed-failures``, 3 by default).
+"""
+from __future__ import annotations
+
+import logging
+import os
+import re
+import sys
+import threading
+import time
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any, Callable, Mapping, Sequence
+
+import numpy as np
+
+from pneumatic_control.cluster.checkpoint import Checkpoint, digest
+from pneumatic_control.errors import UsageError
+
+#: Rows (runs) per chunk unless told: about a second of one core on a 20 s case, so the engine's
+#: per-task cost (ms) is nothing and a lost worker costs a second of work per chunk it held.
+DEFAULT_CHUNK_SIZE = 64
+#: Keyword arguments of ``simulate_batch`` that hold one value per row.
+ROW_ARGS = ("plants", "gains", "eso_bandwidths", "models")
+#: Largest ``N`` of ``local:N``.
+MAX_LOCAL_WORKERS = 256
+#: s to wait for a scheduler to answer and for its first worker.
+CONNECT_TIMEOUT_S = 30.0
+
+_ADDRESS = re.compile(r"^(?:(?:tcp|tls|ws|wss)://)?[A-Za-z0-9_.\-\[\]:]+:\d{1,5}$")
+
+
+@dataclass(frozen=True)
+class BatchCall:
+    """One ``simulate_batch(scenario, controller, **kwargs)`` call (its public signature)."""
+
+    scenario: Any
+    controller: str
+    kwargs: Mapping[str, Any] = field(default_factory=dict)
+
+    @property
+    def rows(self) -> int:
+        lengths = {len(v) for k, v in self.kwargs.items()
+                   if k in ROW_ARGS and v is not None and not isinstance(v, str)}
+        if len(lengths) > 1:
+            raise UsageError(f"batch sequences differ in length: {sorted(lengths)}")
+        return lengths.pop() if lengths else 1
+
+    def split(self, chunk_size: int) -> list["BatchCall"]:
+        """The call as consecutive chunks of at most ``chunk_size`` rows."""
+        n = self.rows
+        per_row = {k: v for k, v in self.kwargs.items()
+                   if k in ROW_ARGS and v is not None and not isinstance(v, str)}
+        if not per_row:
+            return [self]
+        return [replace(self, kwargs={**self.kwargs, **{k: list(v[a:a + chunk_size]) for k, v in per_row.items()}})
+                for a in range(0, n, chunk_size)]
+
+
+def join(parts: Sequence[Mapping[str, np.ndarray]]) -> dict[str, np.ndarray]:
+    """The metrics of consecutive chunks of one call, concatenated in row order."""
+    return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+
+
+_LOCK = threading.Lock()
+#: numba threads of a chunk on a worker (set by :class:`~pneumatic_control.cluster.worker.WarmUp`;
+#: None here: numba's default, every core).
+WORKER_THREADS: int | None = None
+
+
+def run_call(call: BatchCall) -> dict[str, np.ndarray]:
+    """Run one chunk (on a worker or here): ``simulate_batch`` through its public signature, one
+    chunk at a time per process, on the worker's numba threads (numba's count is per thread)."""
+    from pneumatic_control.core.simulate import simulate_batch
+
+    with _LOCK:
+        if WORKER_THREADS is not None:
+            import numba
+
+            numba.set_num_threads(WORKER_THREADS)
+        return simulate_batch(call.scenario, call.controller, **call.kwargs)
+
+
+def parse_cluster(text: str | None) -> tuple[str, int] | tuple[str, str] | None:
+    """``None`` -> None; ``"local:N"`` -> ("local", N); a scheduler address -> ("address", it).
+    UsageError, one line, on anything else."""
+    if text is None:
+        return None
+    t = text.strip()
+    if t.startswith("local:"):
+        n = t[len("local:"):]
+        if not n.isdigit() or not 1 <= int(n) <= MAX_LOCAL_WORKERS:
+            raise UsageError(f"--cluster {text}: local:N needs N within 1 .. {MAX_LOCAL_WORKERS}")
+        return "local", int(n)
+    if not _ADDRESS.match(t):
+        raise UsageError(f"--cluster {text}: expected local:N or a scheduler address such as "
+                         "tcp://127.0.0.1:8786")
+    return "address", t if "://" in t else f"tcp://{t}"
+
+
+class _Bar:
+    """tqdm bar over the rows of one map (rate in runs/s and time left), or nothing."""
+
+    def __init__(self, enabled: bool, total: int, initial: int, label: str) -> None:
+        self._bar = None
+        if enabled:
+            from tqdm import tqdm
+
+            tty = sys.stderr.isatty()
+            self._bar = tqdm(total=total, initial=initial, desc=label, unit="run", file=sys.stderr,
+                             mininterval=0.5 if tty else 30.0, dynamic_ncols=tty, leave=True)
+
+    def update(self, n: int) -> None:
+        if self._bar is not None:
+            self._bar.update(n)
+
+    def close(self) -> None:
+        if self._bar is not None:
+            self._bar.close()
+
+
+class Runner:
+    """Runs :class:`BatchCall` lists in chunks, here or on a Dask cluster (module docstring).
+
+    Args:
+        cluster: None (this process), ``"local:N"`` or a scheduler address.
+        checkpoint: file of the finished chunks (resumes a run of the same job; see
+            :mod:`~pneumatic_control.cluster.checkpoint`); None: none.
+        chunk_size: rows per chunk (>= 1).
+        progress: show a tqdm bar per map on stderr.
+        log: one-line messages (engine started, workers, warm-up), or None.
+    """
+
+    def __init__(self, cluster: str | None = None, *, checkpoint: str | Path | None = None,
+                 chunk_size: int = DEFAULT_CHUNK_SIZE, progress: bool = False,
+                 log: Callable[[str], None] | None = None) -> None:
+        if isinstance(chunk_size, bool) or not isinstance(chunk_size, int) or chunk_size < 1:
+            raise UsageError(f"chunk size must be an integer >= 1, got {chunk_size!r}")
+        self.engine = parse_cluster(cluster)
+        self.cluster = cluster
+        self.checkpoint_path = None if checkpoint is None else Path(checkpoint)
+        self.chunk_size = chunk_size
+        self.progress = progress
+        self.log = log
+        self.checkpoint: Checkpoint | None = None
+        self.start_s = 0.0  #: s to start or reach the engine (0 without one)
+        self.warmup_s: list[float] = []  #: per worker, s to compile / load the kernel
+        self.computed = 0  #: chunks computed by this runner (not taken from the checkpoint)
+        self.resumed = 0  #: chunks taken from the checkpoint
+        self._client: Any = None
+        self._local: Any = None
+
+    # --- engine ------------------------------------------------------------------------------
+    def __enter__(self) -> "Runner":
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.close()
+
+    def _connect(self) -> Any:
+        if self.engine is None or self._client is not None:
+            return self._client
+        from distributed import Client, LocalCluster
+
+        t0 = time.perf_counter()
+        kind, what = self.engine
+        try:
+            if kind == "local":
+                self._local = LocalCluster(n_workers=int(what), threads_per_worker=1, processes=True, host="127.0.0.1",
+                                           dashboard_address=None, silence_logs=logging.ERROR)
+                self._client = Client(self._local)
+            else:
+                self._client = Client(str(what), timeout=CONNECT_TIMEOUT_S)
+                self._client.wait_for_workers(1, timeout=CONNECT_TIMEOUT_S)
+        except (OSError, TimeoutError) as exc:
+            self.close()
+            raise UsageError(f"--cluster {self.cluster}: no scheduler with a worker answered "
+                             f"within {CONNECT_TIMEOUT_S:g} s ({type(exc).__name__}: {exc})") from None
+        from pneumatic_control.cluster.worker import WarmUp, warmup_seconds
+
+        self._client.register_plugin(WarmUp(), name=WarmUp.name)
+        self.start_s = time.perf_counter() - t0
+        self.warmup_s = sorted(self._client.run(warmup_seconds).values())
+        if self.log:
+            w = ", ".join(f"{s:.2f}" for s in self.warmup_s)
+            self.log(f"cluster {self.cluster}: {len(self.warmup_s)} workers ready in {self.start_s:.2f} s "
+                     f"(numba warm-up per worker: {w} s)")
+        return self._client
+
+    def close(self) -> None:
+        """Write the checkpoint and stop the engine (a local cluster) or leave it (an address)."""
+        if self.checkpoint is not None:
+            self.checkpoint.flush()
+        for obj in (self._client, self._local):
+            if obj is not None:
+                obj.close()
+        self._client = self._local = None
+
+    # --- jobs --------------------------------------------------------------------------------
+    def begin(self, params: Mapping[str, Any]) -> None:
+        """Start a job with these parameters: opens the checkpoint (resuming it if it is this job's;
+        UsageError if it is another's). The chunk size enters the parameters."""
+        if self.checkpoint_path is not None:
+            from pneumatic_sim import _jit
+
+            self.checkpoint = Checkpoint(self.checkpoint_path, {**params, "chunk_size": self.chunk_size,
+                                                                "kernels": _jit._source_hash()})
+            if len(self.checkpoint) and self.log:
+                self.log(f"checkpoint {self.checkpoint_path}: resuming, {len(self.checkpoint)} chunks done")
+
+    def simulate_batch(self, scenario: Any, controller: str, **kwargs: Any) -> dict[str, np.ndarray]:
+        """``simulate_batch`` (same signature, same result) run in chunks on this runner."""
+        return self.map([BatchCall(scenario, controller, kwargs)], stage="batch")[0]
+
+    def map(self, calls: Sequence[BatchCall], *, stage: str, label: str | None = None
+            ) -> list[dict[str, np.ndarray]]:
+        """The metrics of every call, in order; ``stage`` names this map within the job (chunk ids
+        of the checkpoint are ``<stage>:<index>``)."""
+        chunks = [(ci, c) for ci, call in enumerate(calls) for c in call.split(self.chunk_size)]
+        done: dict[int, dict[str, np.ndarray]] = {}
+        digests = [digest(c) for _, c in chunks] if self.checkpoint is not None else []
+        for i in range(len(chunks) if self.checkpoint is not None else 0):
+            got = self.checkpoint.get(f"{stage}:{i}", digests[i])
+            if got is not None:
+                done[i] = got
+        self.resumed += len(done)
+        todo = [i for i in range(len(chunks)) if i not in done]
+        if todo and self.engine is not None:
+            self._connect()
+        bar = _Bar(self.progress, sum(c.rows for _, c in chunks), sum(chunks[i][1].rows for i in done),
+                   label or stage)
+
+        def finished(i: int, metrics: dict[str, np.ndarray]) -> None:
+            done[i] = metrics
+            self.computed += 1
+            if self.checkpoint is not None:
+                self.checkpoint.put(f"{stage}:{i}", digests[i], metrics)
+            bar.update(chunks[i][1].rows)
+
+        try:
+            if self.engine is None:
+                for i in todo:
+                    finished(i, run_call(chunks[i][1]))
+            else:
+                self._run_on_cluster(chunks, todo, finished)
+        finally:
+            bar.close()
+            if self.checkpoint is not None:
+                self.checkpoint.flush()
+        per_call: list[list[dict[str, np.ndarray]]] = [[] for _ in calls]
+        for i, (ci, _) in enumerate(chunks):
+            per_call[ci].append(done[i])
+        return [join(p) for p in per_call]
+
+    def _run_on_cluster(self, chunks: Sequence[tuple[int, BatchCall]], todo: Sequence[int],
+                        finished: Callable[[int, dict[str, np.ndarray]], None]) -> None:
+        from distributed import as_completed
+
+        client = self._connect()
+        futures = {client.submit(run_call, chunks[i][1], pure=False): i for i in todo}
+        try:
+            for fut in as_completed(list(futures)):
+                finished(futures[fut], fut.result())
+        finally:
+            client.cancel([f for f in futures if not f.done()])
+
+
+def runner_from_args(args: Any, *, log: Callable[[str], None] | None = None) -> Runner:
+    """The :class:`Runner` of a CLI's ``--cluster``, ``--checkpoint``, ``--chunk-size`` and
+    ``--quiet`` (:func:`add_arguments`)."""
+    return Runner(args.cluster, checkpoint=args.checkpoint, chunk_size=args.chunk_size,
+                  progress=not args.quiet, log=log)
+
+
+def _chunk_size(text: str) -> int:
+    import argparse
+
+    if not text.isdigit() or int(text) < 1:
+        raise argparse.ArgumentTypeError(f"must be an integer >= 1, got {text!r}")
+    return int(text)
+
+
+def add_arguments(p: Any) -> None:
+    """``--cluster``, ``--checkpoint`` and ``--chunk-size`` of a sweep subcommand."""
+    p.add_argument("--cluster", metavar="ADDRESS", default=None,
+                   help="run the chunks on a Dask cluster: a scheduler address (tcp://HOST:PORT) "
+                        "or local:N (N worker processes on this host); default: this process. "
+                        "Same result to the bit either way")
+    p.add_argument("--checkpoint", metavar="FILE", type=Path, default=None,
+                   help="keep finished chunks in FILE; the same command resumes an interrupted run "
+                        "from it (another job's file is refused)")
+    p.add_argument("--chunk-size", type=_chunk_size, default=DEFAULT_CHUNK_SIZE, metavar="RUNS",
+                   help=f"runs per chunk (one vectorised batch each; default {DEFAULT_CHUNK_SIZE})")
+
+
+__all__ = ["BatchCall", "Runner", "run_call", "join", "parse_cluster", "add_arguments",
+           "runner_from_args", "DEFAULT_CHUNK_SIZE", "Checkpoint"]
