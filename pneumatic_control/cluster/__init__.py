@@ -269,6 +269,12 @@ class Runner:
                     finished(i, run_call(chunks[i][1]))
             else:
                 self._run_on_cluster(chunks, todo, finished)
+        except KeyboardInterrupt:
+            if self.checkpoint is not None and self.log:
+                self.checkpoint.flush()
+                self.log(f"checkpoint {self.checkpoint_path}: {len(self.checkpoint)} chunks kept; "
+                         "the same command resumes from them")
+            raise
         finally:
             bar.close()
             if self.checkpoint is not None:

@@ -18,7 +18,6 @@ import json
 import os
 import pickle
 import time
-import zipfile
 from pathlib import Path
 from typing import Any, Mapping
 
@@ -88,7 +87,7 @@ class Checkpoint:
                 arrays = {cid: {m: np.array(z[f"{cid}|{m}"]) for m in meta["metrics"][cid]} for cid in digests}
         except UsageError:
             raise
-        except (OSError, ValueError, KeyError, TypeError, zipfile.BadZipFile, json.JSONDecodeError) as exc:
+        except Exception as exc:  # noqa: BLE001 - untrusted file: any failure to read it is one line
             raise UsageError(f"checkpoint {self.path} is not a readable checkpoint file ({exc}); "
                              "remove it to start afresh") from None
         self._digests, self._arrays = digests, arrays

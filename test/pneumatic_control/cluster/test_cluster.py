@@ -1,0 +1,213 @@
+"""Sweeps in chunks: here and on a real Dask cluster of separate processes on loopback (a
+scheduler and two workers started as `dask scheduler` / `dask worker`), the same bits as one
+process; a worker killed mid-run (SIGKILL) costs its chunks, not the result; an interrupted tune
+resumes from its checkpoint with the same gains."""
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from pneumatic_control import cluster
+from pneumatic_control.cluster import BatchCall, Runner, parse_cluster
+from pneumatic_control.core import robustness as rb
+from pneumatic_control.core import tuning
+from pneumatic_control.core.scenarios import get_scenario
+from pneumatic_control.core.simulate import simulate_batch
+from pneumatic_control.errors import UsageError
+
+REPO = Path(__file__).resolve().parents[3]
+DEADLINE_S = 120.0
+#: A small Monte Carlo study: 2 s of case 1, two rows and 20 draws, both controllers (46 runs).
+ENVELOPE = rb.Envelope({"mass": (2.0,), "friction": (3.0,)}, dict(rb.DEFAULT_ENVELOPE.monte_carlo))
+STUDY = dict(n_monte_carlo=20, seed=4, duration=2.0)
+#: A small tune: 12 candidates + 4 refinements on case 1 on time (16 runs of 20 s).
+TUNE = dict(samples=12, refine=4, latencies=(0.0,), seed=3)
+TUNE_ARGS = ("tune", "pid", "--cases", "1", "--samples", "12", "--refine", "4", "--latencies", "0",
+             "--seed", "3", "--json", "--quiet", "--chunk-size", "2")
+
+
+def _equal(a, b) -> bool:
+    return a.keys() == b.keys() and all(np.asarray(a[k]).tobytes() == np.asarray(b[k]).tobytes() for k in a)
+
+
+def _study_equal(x: rb.StudyResult, y: rb.StudyResult) -> bool:
+    return x.runs.keys() == y.runs.keys() and all(
+        _equal(x.runs[c][k], y.runs[c][k]) for c in x.runs for k in x.runs[c])
+
+
+def _tune_fields(r: tuning.TuneResult) -> tuple:
+    return r.gains, r.rmse_per_case, r.saturation_per_case, r.objective, r.evaluated
+
+
+@pytest.mark.parametrize("text, want", [
+    (None, None), ("local:2", ("local", 2)), ("tcp://127.0.0.1:8786", ("address", "tcp://127.0.0.1:8786")),
+    ("127.0.0.1:8786", ("address", "tcp://127.0.0.1:8786")), ("[::1]:8786", ("address", "tcp://[::1]:8786")),
+])
+def test_parse_cluster(text, want):
+    assert parse_cluster(text) == want
+
+
+@pytest.mark.parametrize("text, message", [
+    ("local:0", "local:N needs N within 1 .. 256"), ("local:x", "local:N needs N"),
+    ("local:999", "local:N needs N"), ("somewhere", "expected local:N or a scheduler address"),
+    ("tcp://host", "expected local:N"), ("http://a b:1", "expected local:N"),
+])
+def test_bad_cluster_is_one_line(text, message):
+    with pytest.raises(UsageError, match=message):
+        parse_cluster(text)
+
+
+@pytest.mark.parametrize("size", [0, -1, 2.5, True])
+def test_bad_chunk_size(size):
+    with pytest.raises(UsageError, match="chunk size must be an integer >= 1"):
+        Runner(chunk_size=size)
+
+
+@pytest.mark.parametrize("chunk", [1, 3, 7, 64])
+def test_chunks_give_the_bits_of_one_batch(chunk):
+    sc = get_scenario("2").with_duration(1.0)
+    plants = [sc.plant.replace(mass=sc.plant.mass * (0.5 + 0.1 * i)) for i in range(7)]
+    gains = [{"kp": 100.0 + 20 * i} for i in range(7)]
+    whole = simulate_batch(sc, "pid", plants=plants, gains=gains, seed=5)
+    calls = BatchCall(sc, "pid", {"plants": plants, "gains": gains, "seed": 5})
+    assert sum(c.rows for c in calls.split(chunk)) == 7 and len(calls.split(chunk)) == -(-7 // chunk)
+    with Runner(chunk_size=chunk) as r:
+        assert _equal(r.simulate_batch(sc, "pid", plants=plants, gains=gains, seed=5), whole)
+
+
+def test_rows_of_unequal_length_are_refused():
+    sc = get_scenario("1")
+    with pytest.raises(UsageError, match=r"differ in length: \[1, 2\]"):
+        BatchCall(sc, "pid", {"plants": [sc.plant], "gains": [{}, {}]}).rows
+
+
+def test_interrupted_serial_run_resumes_from_its_checkpoint(tmp_path, monkeypatch):
+    ck = tmp_path / "ck.npz"
+    want = rb.run_study(["1"], ["pid"], ENVELOPE, **STUDY)
+    real, calls = cluster.run_call, []
+
+    def interrupted(call):
+        if len(calls) == 3:
+            raise KeyboardInterrupt
+        calls.append(call)
+        return real(call)
+
+    monkeypatch.setattr(cluster, "run_call", interrupted)
+    with pytest.raises(KeyboardInterrupt), Runner(checkpoint=ck, chunk_size=4) as r:
+        rb.run_study(["1"], ["pid"], ENVELOPE, runner=r, **STUDY)
+    monkeypatch.setattr(cluster, "run_call", real)
+    with Runner(checkpoint=ck, chunk_size=4) as r:
+        got = rb.run_study(["1"], ["pid"], ENVELOPE, runner=r, **STUDY)
+    assert (r.resumed, r.computed) == (3, 3)  # 23 runs in 6 chunks: 3 kept, 3 run
+    assert _study_equal(got, want)
+    with pytest.raises(UsageError, match=r"another job \(differs in: seed\)"), Runner(checkpoint=ck, chunk_size=4) as r:
+        rb.run_study(["1"], ["pid"], ENVELOPE, runner=r, **{**STUDY, "seed": 5})
+
+
+# --- a real cluster: scheduler and two workers, separate processes on loopback -----------------
+def _env() -> dict:
+    return dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+
+
+def _wait(what: str, ok, deadline_s: float = DEADLINE_S) -> None:
+    end = time.monotonic() + deadline_s
+    while not ok():
+        if time.monotonic() > end:
+            raise AssertionError(f"timed out waiting for {what}")
+        time.sleep(0.05)
+
+
+class Cluster:
+    """`dask scheduler` and `dask worker` processes (no nanny: a killed worker stays dead)."""
+
+    def __init__(self, tmp: Path, workers: int = 2) -> None:
+        self.file = tmp / "scheduler.json"
+        common = dict(cwd=REPO, env=_env(), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        self.scheduler = subprocess.Popen(
+            [sys.executable, "-m", "distributed.cli.dask_scheduler", "--host", "127.0.0.1", "--port", "0",
+             "--no-dashboard", "--scheduler-file", str(self.file)], **common)
+        _wait("the scheduler file", lambda: self.file.exists() and "address" in self.file.read_text())
+        self.address = json.loads(self.file.read_text())["address"]
+        self.workers = [subprocess.Popen(
+            [sys.executable, "-m", "distributed.cli.dask_worker", "--scheduler-file", str(self.file),
+             "--nthreads", "1", "--no-nanny", "--no-dashboard", "--host", "127.0.0.1"], **common)
+            for _ in range(workers)]
+        from distributed import Client
+
+        with Client(self.address, timeout=DEADLINE_S) as c:
+            c.wait_for_workers(workers, timeout=DEADLINE_S)
+
+    def close(self) -> None:
+        for p in [*self.workers, self.scheduler]:
+            if p.poll() is None:
+                p.terminate()
+        for p in [*self.workers, self.scheduler]:
+            try:
+                p.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+
+
+@pytest.fixture
+def dask_cluster(tmp_path):
+    simulate_batch(get_scenario("1").with_duration(0.05), "bsmc")  # numba's cache, for the workers
+    c = Cluster(tmp_path)
+    yield c
+    c.close()
+
+
+def test_tune_and_monte_carlo_on_a_cluster_equal_one_process(dask_cluster):
+    with Runner(dask_cluster.address, chunk_size=3) as r:
+        study = rb.run_study(["1"], ["bsmc", "pid"], ENVELOPE, runner=r, **STUDY)
+        tuned = tuning.tune("pid", ["1"], runner=r, **TUNE)
+        assert len(r.warmup_s) == 2 and all(s > 0 for s in r.warmup_s)
+    assert _study_equal(study, rb.run_study(["1"], ["bsmc", "pid"], ENVELOPE, **STUDY))
+    assert _tune_fields(tuned) == _tune_fields(tuning.tune("pid", ["1"], **TUNE))
+
+
+def test_a_worker_killed_mid_run_costs_its_chunks_not_the_result(dask_cluster):
+    want = rb.run_study(["1"], ["bsmc", "pid"], ENVELOPE, **STUDY)
+    out: dict = {}
+    with Runner(dask_cluster.address, chunk_size=2) as r:
+        r._connect()  # the workers warm before the clock of the run starts
+        run = threading.Thread(target=lambda: out.update(
+            res=rb.run_study(["1"], ["bsmc", "pid"], ENVELOPE, runner=r, **STUDY)))
+        run.start()
+        _wait("a first chunk", lambda: r.computed >= 1)
+        done_at_kill = r.computed
+        dask_cluster.workers[0].send_signal(signal.SIGKILL)
+        run.join(DEADLINE_S)
+        assert not run.is_alive()
+        assert len(r._client.scheduler_info()["workers"]) == 1  # the run finished on the other
+    assert done_at_kill < 24  # 46 runs in 24 chunks: killed mid-run
+    assert _study_equal(out["res"], want)
+
+
+def test_an_interrupted_tune_resumes_from_its_checkpoint_with_the_same_gains(dask_cluster, tmp_path):
+    ck = tmp_path / "tune.npz"
+    cmd = [sys.executable, "-m", "pneumatic_control.cli", *TUNE_ARGS, "--cluster", dask_cluster.address,
+           "--checkpoint", str(ck)]
+    first = subprocess.Popen(cmd, cwd=REPO, env=_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    _wait("the first checkpoint", ck.exists)
+    first.send_signal(signal.SIGINT)
+    _, err = first.communicate(timeout=DEADLINE_S)
+    assert first.returncode == 130 and "interrupted" in err  # stopped before the end
+    again = subprocess.run(cmd, cwd=REPO, env=_env(), capture_output=True, text=True, timeout=DEADLINE_S)
+    assert again.returncode == 0, again.stderr
+    got = json.loads(again.stdout)
+    want = tuning.tune("pid", ["1"], **TUNE)
+    assert (got["gains"], got["rmse_per_case"], got["objective"]) == (want.gains, want.rmse_per_case, want.objective)
+    other = subprocess.run([*cmd[:-2], "--checkpoint", str(ck), "--seed", "4"], cwd=REPO, env=_env(),
+                           capture_output=True, text=True, timeout=DEADLINE_S)
+    assert other.returncode == 2 and "is of another job (differs in: seed)" in other.stderr
+    assert len(other.stderr.strip().splitlines()) == 1
