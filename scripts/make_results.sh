@@ -1,6 +1,12 @@
 #!/usr/bin/env bash
 # Regenerates docs/RESULTS.md from the commands it quotes (run from the repository root after
-# `make install`).   Usage: scripts/make_results.sh [--no-tune]
+# `make install`).
+# Usage: scripts/make_results.sh [--no-tune] [--no-cluster-bench] [--cluster ADDRESS|local:N] [--estimate]
+#   --no-tune: skip the `pneumatic tune` blocks (hours); --no-cluster-bench: skip bench/bench_cluster.py
+#   --cluster: run every `pneumatic tune` block on that engine (same result to the bit, see
+#     docs/RESULTS.md "Sweeps on a cluster"; the block quotes the command without it)
+#   --estimate: run nothing; measure the engine's throughput and print how long each long block
+#     (the tune blocks here, the studies of docs/ROBUSTNESS.md) would take at it.
 # RESULTS_TUNE_CACHE=DIR: a `pneumatic tune` command whose output DIR holds (as written by an
 # earlier run of this script with the same DIR, at the same commit) is not run again; its saved
 # output is quoted (tuning depends on the code only, not on the presets; the robust runs take long).
@@ -9,6 +15,33 @@ cd "$(dirname "$0")/.."
 PN=.venv/bin/pneumatic
 PY=.venv/bin/python
 out=docs/RESULTS.md
+notune=0; nobench=0; estimate=0; cluster=()
+while [ $# -gt 0 ]; do
+  case "$1" in
+    --no-tune) notune=1 ;;
+    --no-cluster-bench) nobench=1 ;;
+    --estimate) estimate=1 ;;
+    --cluster) [ $# -ge 2 ] || { echo "make_results.sh: --cluster needs ADDRESS or local:N" >&2; exit 2; }
+               cluster=(--cluster "$2"); shift ;;
+    --cluster=*) cluster=(--cluster "${1#--cluster=}") ;;
+    *) echo "make_results.sh: unknown option $1 (see the header of the script)" >&2; exit 2 ;;
+  esac
+  shift
+done
+# The tune blocks, in the order quoted below.
+ROBUST_TUNES=("bsmc --cases 1,2,3,4 --robust --samples 300 --refine 100 --quiet"
+              "pid --cases 1,2,3,4 --robust --samples 300 --refine 100 --quiet")
+NOMINAL_TUNES=("bsmc --cases 1,2,3,4 --quiet" "pid --cases 1,2,3,4 --quiet" "bsmc --cases sim --quiet"
+               "pid --cases sim --quiet")
+ONTIME_TUNES=("bsmc --cases 1,2,3,4 --latencies 0 --quiet" "pid --cases 1,2,3,4 --latencies 0 --quiet")
+# The studies quoted in docs/ROBUSTNESS.md (run by hand; --estimate times them too).
+STUDIES=("robustness --monte-carlo 1000" "robustness --monte-carlo 1000 --adaptation"
+         "robustness --bsmc-preset 200hz-nominal --pid-preset 200hz-nominal --monte-carlo 1000")
+if [ "$estimate" = 1 ]; then
+  blocks=()
+  for a in "${ROBUST_TUNES[@]}" "${NOMINAL_TUNES[@]}" "${ONTIME_TUNES[@]}"; do blocks+=("tune $a"); done
+  exec $PY bench/bench_cluster.py --estimate ${cluster[@]+"${cluster[@]}"} "${blocks[@]}" "${STUDIES[@]}"
+fi
 tmp=$(mktemp)
 run() { echo '```'; echo "\$ $*"; "$@" 2>&1; echo '```'; }
 tune() {
@@ -19,10 +52,10 @@ tune() {
     echo '```'; echo "\$ $PN tune $*"; cat "$cache"; echo '```'
   elif [ -n "$cache" ]; then
     mkdir -p "$RESULTS_TUNE_CACHE"
-    $PN tune "$@" > "$cache" 2>&1
+    $PN tune "$@" ${cluster[@]+"${cluster[@]}"} > "$cache" 2>&1
     echo '```'; echo "\$ $PN tune $*"; cat "$cache"; echo '```'
   else
-    run $PN tune "$@"
+    echo '```'; echo "\$ $PN tune $*"; $PN tune "$@" ${cluster[@]+"${cluster[@]}"} 2>&1; echo '```'
   fi
 }
 {
@@ -76,8 +109,8 @@ jointly from it, with the design model nominal; the objective is 0.5 x the nomin
 the mean RMSE over those twelve plants (docs/ROBUSTNESS.md). Budget: 300 random candidates + 100
 refinements for each controller.
 MID
-if [ "${1:-}" != "--no-tune" ]; then
-  for c in bsmc pid; do tune $c --cases 1,2,3,4 --robust --samples 300 --refine 100 --quiet; done
+if [ "$notune" = 0 ]; then
+  for a in "${ROBUST_TUNES[@]}"; do tune $a; done
 fi
 cat <<'NOMINAL'
 
@@ -86,10 +119,8 @@ The objective is the mean RMSE on the nominal plant; budget 800 random candidate
 refinements for each controller. `200hz-nominal` is the contrast of docs/ROBUSTNESS.md: lower
 RMSE on the nominal plant, less robust.
 NOMINAL
-if [ "${1:-}" != "--no-tune" ]; then
-  for args in "bsmc --cases 1,2,3,4" "pid --cases 1,2,3,4" "bsmc --cases sim" "pid --cases sim"; do
-    tune $args --quiet
-  done
+if [ "$notune" = 0 ]; then
+  for a in "${NOMINAL_TUNES[@]}"; do tune $a; done
 fi
 cat <<'ONTIME'
 
@@ -98,8 +129,8 @@ The same search without the late-command runs: a lower RMSE on time (the "mean R
 mean over cases 1-4, so the reduction of the averages is 1 - BSMC mean / PID mean), and no delay
 margin (check one with `pneumatic simulate --case 1 --latency 0.005 --gain ...`).
 ONTIME
-if [ "${1:-}" != "--no-tune" ]; then
-  for c in bsmc pid; do tune $c --cases 1,2,3,4 --latencies 0 --quiet; done
+if [ "$notune" = 0 ]; then
+  for a in "${ONTIME_TUNES[@]}"; do tune $a; done
 fi
 cat <<'BW'
 

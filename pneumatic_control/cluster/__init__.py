@@ -23,7 +23,9 @@ Engines (:func:`parse_cluster`):
 
 On every worker :class:`~pneumatic_control.cluster.worker.WarmUp` compiles (or loads from
 numba's cache) the batch kernel once, before its first chunk, and gives numba the worker's thread
-count; a worker runs its chunks one at a time (a lock), each on all of those threads. A worker lost mid-run costs only the chunks it held:
+count; a worker runs its chunks one at a time (a lock), each on all of those threads. A worker
+whose kernel sources differ from this process's (another commit) is refused when the runner
+connects. A worker lost mid-run costs only the chunks it held:
 the scheduler runs them again on the others (Dask's ``allowed-failures``, 3 by default).
 """
 from __future__ import annotations
@@ -202,11 +204,18 @@ class Runner:
             self.close()
             raise UsageError(f"--cluster {self.cluster}: no scheduler with a worker answered "
                              f"within {CONNECT_TIMEOUT_S:g} s ({type(exc).__name__}: {exc})") from None
-        from pneumatic_control.cluster.worker import WarmUp, warmup_seconds
+        from pneumatic_control.cluster.worker import WarmUp, worker_info
+        from pneumatic_sim import _jit
 
         self._client.register_plugin(WarmUp(), name=WarmUp.name)
         self.start_s = time.perf_counter() - t0
-        self.warmup_s = sorted(self._client.run(warmup_seconds).values())
+        info = self._client.run(worker_info)
+        other = sorted(w for w, i in info.items() if i["kernels"] != _jit._source_hash())
+        if other:
+            self.close()
+            raise UsageError(f"--cluster {self.cluster}: worker {other[0]} runs other code (kernel sources "
+                             "differ from this checkout's); install the same commit on every worker")
+        self.warmup_s = sorted(i["seconds"] for i in info.values())
         if self.log:
             w = ", ".join(f"{s:.2f}" for s in self.warmup_s)
             self.log(f"cluster {self.cluster}: {len(self.warmup_s)} workers ready in {self.start_s:.2f} s "

@@ -37,7 +37,10 @@ class WarmUp(WorkerPlugin):
         self.seconds = time.perf_counter() - t0
 
 
-def warmup_seconds(dask_worker: Any) -> float:
-    """``client.run`` target: the worker's warm-up time, s (NaN before it ran)."""
+def worker_info(dask_worker: Any) -> dict[str, Any]:
+    """``client.run`` target: the worker's warm-up time (s, NaN before it ran) and the hash of its
+    kernel sources (a worker on other code would give other numbers)."""
+    from pneumatic_sim import _jit
+
     plugin = dask_worker.plugins.get(WarmUp.name)
-    return float(getattr(plugin, "seconds", float("nan")))
+    return {"seconds": float(getattr(plugin, "seconds", float("nan"))), "kernels": _jit._source_hash()}
