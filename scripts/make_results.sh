@@ -147,6 +147,73 @@ to each plant the controller knows the plant exactly, so that figure says nothin
 robustness. The mismatch study proper is `pneumatic robustness` (docs/ROBUSTNESS.md).
 SPEED
 run $PY bench/bench_sim.py
+cat <<'CLUSTER'
+
+## Sweeps on a cluster (`--cluster`, `--checkpoint`)
+`pneumatic tune` and `pneumatic robustness` cut their `simulate_batch` calls into chunks of
+`--chunk-size` runs (64 by default; each chunk is one vectorised batch, about a second of a core)
+and run them in the command's own process (no `--cluster`: numba's threads on every core, the
+computation of before), on `--cluster local:N` (a Dask `LocalCluster` of N worker processes on
+this host) or on `--cluster tcp://HOST:PORT` (a Dask scheduler and its workers on other hosts).
+Module `pneumatic_control.cluster`; in Python, `Runner("local:2").simulate_batch(...)` (the
+signature of `simulate_batch`), `tune(..., runner=Runner(...))`, `run_study(..., runner=...)`.
+
+* **Same answer anywhere.** A run's metrics depend only on its own parameters and the noise seed,
+  which every run of a batch shares; the tuning candidates and the Monte Carlo plants are drawn in
+  the command's process before the chunks are cut, each chunk carries its seed, no worker draws
+  anything, and the chunks are gathered by index. The tuned gains and every table are the same to
+  the bit in one process, on N local workers and on a cluster
+  (`test/pneumatic_control/cluster/test_cluster.py`).
+* **Long runs you can leave.** A progress bar (tqdm: runs done, runs/s, time left) on stderr
+  unless `--quiet`; `--checkpoint FILE` keeps every finished chunk (an `.npz` read without pickle,
+  rewritten atomically at most every 2 s, on Ctrl-C and at the end); the same command resumes
+  from it with the same result, and a file of another job (other parameters, chunk size or
+  kernel sources) is refused in one line naming what differs. A worker lost mid-run costs the
+  chunks it held: the scheduler runs them again on the others. A worker on other code (kernel
+  sources) is refused when the command connects.
+* **Workers.** Each worker compiles the batch kernel once (or loads it from numba's cache) before
+  its first chunk and runs one chunk at a time on its own threads (`dask worker --nthreads K`:
+  numba on K threads). Warm-up measured here: 0.5-1.6 s per worker with the cache of this commit
+  on disk, about 18 s for a cold compile (the first call of a fresh checkout).
+
+The engine is Dask.distributed (`distributed` 2026.8.0, requirements.txt). Ray 2.60.0 and Dask
+were measured with the same job on this 2-core machine (a scratch script, commit fba32e9, two
+runs each, alternating; the machine was shared with other sessions, load average 2.1-2.9):
+
+| measured | Dask.distributed (LocalCluster, 2 processes) | Ray (`ray.init(num_cpus=2)`) |
+|---|---:|---:|
+| engine start | 1.30-1.38 s | 4.46-5.91 s |
+| first task on each worker (numba cache load) | 0.93-0.96 s | 2.11-3.84 s |
+| 100 no-op tasks | 310-348 ms | 118-154 ms |
+| 100-run job (2 chunks of 50), wall minus compute | 0.02-0.03 s | 0.01 s |
+| 1,024 runs of case 1 in chunks of 64, 2 workers | 54-76 runs/s | 47-107 runs/s |
+| installed size | 24 MB (dask + distributed) | 240 MB |
+
+Throughput was the load's, not the engine's (the spread within one engine exceeds the gap); with
+chunks of a second, Ray's lower cost per task is invisible. Dask starts within the 2 s goal where
+Ray takes 4-6 s, is a sixth of the install, and starts a cluster by hand with two commands.
+
+Starting a cluster by hand (every host with this repository at the same commit, `make install`;
+the scheduler has no authentication: keep it on a trusted network):
+
+```text
+# the scheduler, on the head host
+.venv/bin/dask scheduler --host 0.0.0.0 --port 8786 --no-dashboard
+# on each worker host: one process per core, numba on one thread each
+.venv/bin/dask worker tcp://HEAD:8786 --nworkers $(nproc) --nthreads 1
+# from any host that reaches the scheduler
+.venv/bin/pneumatic robustness --monte-carlo 1000 --cluster tcp://HEAD:8786 --checkpoint out/study.npz
+```
+
+`scripts/make_results.sh --cluster ADDRESS` runs the tune blocks of this file on a cluster;
+`--estimate` runs nothing and prints how long each long block (and the studies of
+docs/ROBUSTNESS.md) would take at the measured throughput. Scaling, 1 process against local
+workers, and the engine's cost (`bench/bench_cluster.py`; the goals: >= 1.7x with 2 workers on a
+2-core machine, engine overhead on a 100-run job < 2 s, a resumed tune equal to the uninterrupted
+one). On a 2-core machine "1 process" already runs numba on both cores, so the speed-up that
+measures the engine is the one against `local:1`:
+CLUSTER
+if [ "$nobench" = 0 ]; then run $PY bench/bench_cluster.py; fi
 cat <<'CONV'
 
 ## Sub-step convergence
