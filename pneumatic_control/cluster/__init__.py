@@ -127,20 +127,34 @@ def parse_cluster(text: str | None) -> tuple[str, int] | tuple[str, str] | None:
 
 
 class _Bar:
-    """tqdm bar over the rows of one map (rate in runs/s and time left), or nothing."""
+    """Progress of one map on stderr: a tqdm bar (runs done, runs/s, time left) on a terminal; in a
+    log (stderr not a terminal) one line every ``LOG_EVERY_S`` with the same figures."""
+
+    LOG_EVERY_S = 30.0
 
     def __init__(self, enabled: bool, total: int, initial: int, label: str) -> None:
         self._bar = None
-        if enabled:
+        self._enabled, self._total, self._done, self._label = enabled, total, initial, label
+        self._t0 = self._last = time.monotonic()
+        self._initial = initial
+        if enabled and sys.stderr.isatty():
             from tqdm import tqdm
 
-            tty = sys.stderr.isatty()
             self._bar = tqdm(total=total, initial=initial, desc=label, unit="run", file=sys.stderr,
-                             mininterval=0.5 if tty else 30.0, dynamic_ncols=tty, leave=True)
+                             mininterval=0.5, dynamic_ncols=True)
 
     def update(self, n: int) -> None:
+        self._done += n
         if self._bar is not None:
             self._bar.update(n)
+        elif self._enabled and time.monotonic() - self._last >= self.LOG_EVERY_S:
+            from tqdm import tqdm
+
+            self._last = now = time.monotonic()
+            rate = (self._done - self._initial) / max(now - self._t0, 1e-9)
+            left = (self._total - self._done) / rate if rate > 0 else float("inf")
+            print(f"{self._label}: {self._done}/{self._total} runs, {rate:.1f} runs/s, "
+                  f"{tqdm.format_interval(left) if left < 1e7 else '?'} left", file=sys.stderr, flush=True)
 
     def close(self) -> None:
         if self._bar is not None:
@@ -155,7 +169,8 @@ class Runner:
         checkpoint: file of the finished chunks (resumes a run of the same job; see
             :mod:`~pneumatic_control.cluster.checkpoint`); None: none.
         chunk_size: rows per chunk (>= 1).
-        progress: show a tqdm bar per map on stderr.
+        progress: show the progress of each map on stderr (a tqdm bar on a terminal, a line every
+            30 s in a log).
         log: one-line messages (engine started, workers, warm-up), or None.
     """
 

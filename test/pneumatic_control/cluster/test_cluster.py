@@ -84,6 +84,19 @@ def test_chunks_give_the_bits_of_one_batch(chunk):
         assert _equal(r.simulate_batch(sc, "pid", plants=plants, gains=gains, seed=5), whole)
 
 
+def test_progress_in_a_log_is_a_line_with_rate_and_time_left(capsys, monkeypatch):
+    monkeypatch.setattr(cluster._Bar, "LOG_EVERY_S", 0.0)
+    sc = get_scenario("1").with_duration(0.5)
+    with Runner(chunk_size=2, progress=True) as r:
+        r.map([BatchCall(sc, "pid", {"plants": [sc.plant] * 5})], stage="s", label="study")
+    lines = capsys.readouterr().err.splitlines()
+    assert [x.split(",")[0] for x in lines] == ["study: 2/5 runs", "study: 4/5 runs", "study: 5/5 runs"]
+    assert all(" runs/s, " in x and x.endswith(" left") for x in lines)
+    with Runner(chunk_size=2, progress=False) as r:
+        r.map([BatchCall(sc, "pid", {"plants": [sc.plant] * 5})], stage="s")
+    assert capsys.readouterr().err == ""
+
+
 def test_rows_of_unequal_length_are_refused():
     sc = get_scenario("1")
     with pytest.raises(UsageError, match=r"differ in length: \[1, 2\]"):
@@ -193,15 +206,19 @@ def test_a_worker_killed_mid_run_costs_its_chunks_not_the_result(dask_cluster):
     assert _study_equal(out["res"], want)
 
 
-def test_an_interrupted_tune_resumes_from_its_checkpoint_with_the_same_gains(dask_cluster, tmp_path):
+@pytest.mark.parametrize("stop", [signal.SIGINT, signal.SIGKILL], ids=["ctrl-c", "head-lost"])
+def test_an_interrupted_tune_resumes_from_its_checkpoint_with_the_same_gains(dask_cluster, tmp_path, stop):
     ck = tmp_path / "tune.npz"
     cmd = [sys.executable, "-m", "pneumatic_control.cli", *TUNE_ARGS, "--cluster", dask_cluster.address,
            "--checkpoint", str(ck)]
     first = subprocess.Popen(cmd, cwd=REPO, env=_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     _wait("the first checkpoint", ck.exists)
-    first.send_signal(signal.SIGINT)
+    first.send_signal(stop)
     _, err = first.communicate(timeout=DEADLINE_S)
-    assert first.returncode == 130 and "interrupted" in err  # stopped before the end
+    if stop == signal.SIGINT:  # stopped before the end, saying so
+        assert first.returncode == 130 and "interrupted" in err
+    else:
+        assert first.returncode == -signal.SIGKILL
     again = subprocess.run(cmd, cwd=REPO, env=_env(), capture_output=True, text=True, timeout=DEADLINE_S)
     assert again.returncode == 0, again.stderr
     got = json.loads(again.stdout)
