@@ -12,6 +12,11 @@ class UsageError(PneumaticError, ValueError):
     """Bad input from a user (unknown name, out-of-range value); CLIs exit with status 2."""
 
 
+class ClusterError(PneumaticError):
+    """A sweep's cluster failed mid-run (scheduler lost, a chunk's workers died too often); the
+    finished chunks are in the checkpoint, if any, and the same command resumes from them."""
+
+
 class BagError(PneumaticError):
     """A bag cannot be read or written as asked (truncated, not a bag, missing topics)."""
 

@@ -43,7 +43,7 @@ from typing import Any, Callable, Mapping, Sequence
 import numpy as np
 
 from pneumatic_control.cluster.checkpoint import Checkpoint, digest
-from pneumatic_control.errors import UsageError
+from pneumatic_control.errors import ClusterError, UsageError
 
 #: Rows (runs) per chunk unless told: about a second of one core on a 20 s case, so the engine's
 #: per-task cost (ms) is nothing and a lost worker costs a second of work per chunk it held.
@@ -299,6 +299,12 @@ class Runner:
                 self.log(f"checkpoint {self.checkpoint_path}: {len(self.checkpoint)} chunks kept; "
                          "the same command resumes from them")
             raise
+        except ClusterError as exc:
+            if self.checkpoint is None:
+                raise ClusterError(f"{exc}; no --checkpoint, so the run starts afresh next time") from None
+            self.checkpoint.flush()
+            raise ClusterError(f"{exc}; {len(self.checkpoint)} chunks kept in checkpoint {self.checkpoint_path}, "
+                               "the same command resumes from them") from None
         finally:
             bar.close()
             if self.checkpoint is not None:
@@ -310,20 +316,44 @@ class Runner:
 
     def _run_on_cluster(self, chunks: Sequence[tuple[int, BatchCall]], todo: Sequence[int],
                         finished: Callable[[int, dict[str, np.ndarray]], None]) -> None:
+        """Submit every chunk of ``todo``; ``finished`` as each comes back (any order). A lost
+        worker's chunks run again on the others (the scheduler's); a lost scheduler or a chunk
+        whose workers died ``allowed-failures`` times is a :class:`ClusterError`."""
+        from concurrent.futures import CancelledError
+
         from distributed import as_completed
+        from distributed.scheduler import KilledWorker
 
         client = self._connect()
         futures = {client.submit(run_call, chunks[i][1], pure=False): i for i in todo}
         try:
             for fut in as_completed(list(futures)):
                 finished(futures[fut], fut.result())
+        except (CancelledError, OSError) as exc:  # FutureCancelledError, CommClosedError
+            raise ClusterError(f"--cluster {self.cluster}: lost the scheduler mid-run "
+                               f"({type(exc).__name__})") from None
+        except KilledWorker as exc:
+            raise ClusterError(f"--cluster {self.cluster}: a chunk's workers died too often, the scheduler "
+                               f"gave it up ({type(exc).__name__})") from None
         finally:
-            client.cancel([f for f in futures if not f.done()])
+            try:
+                client.cancel([f for f in futures if not f.done()])
+            except Exception:  # noqa: BLE001 - the scheduler may be gone; nothing left to cancel
+                pass
 
 
 def runner_from_args(args: Any, *, log: Callable[[str], None] | None = None) -> Runner:
     """The :class:`Runner` of a CLI's ``--cluster``, ``--checkpoint``, ``--chunk-size`` and
     ``--quiet`` (:func:`add_arguments`)."""
+    if args.cluster is not None:  # a lost scheduler is one line of ours, not distributed's tracebacks
+        try:
+            import distributed  # noqa: F401 - (its import sets its loggers' levels: after it)
+        except ImportError:
+            raise UsageError(f"--cluster {args.cluster}: needs the distributed package "
+                             "(pip install distributed, requirements.txt)") from None
+
+        for name in ["distributed", *[n for n in logging.root.manager.loggerDict if n.startswith("distributed.")]]:
+            logging.getLogger(name).setLevel(logging.CRITICAL)
     return Runner(args.cluster, checkpoint=args.checkpoint, chunk_size=args.chunk_size,
                   progress=not args.quiet, log=log)
 

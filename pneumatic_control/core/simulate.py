@@ -455,7 +455,8 @@ def simulate_batch(scenario: Scenario, controller: str, *, plants: Sequence[Plan
                    models: Sequence[DesignModel] | Literal["nominal", "matched"] = NOMINAL,
                    preset: str | None = None, seed: int = 0, substeps: int = DEFAULT_SUBSTEPS,
                    latency: float = 0.0, measured_supply: bool = True,
-                   adaptation: bool | Mapping[str, float] = False) -> dict[str, np.ndarray]:
+                   adaptation: bool | Mapping[str, float] = False, cluster: str | None = None,
+                   chunk_size: int | None = None) -> dict[str, np.ndarray]:
     """Run many parameter sets of one scenario in parallel (numba threads), metrics only.
 
     Each of ``plants``, ``gains`` (overrides on ``preset``) and ``eso_bandwidths`` is either None
@@ -467,9 +468,23 @@ def simulate_batch(scenario: Scenario, controller: str, *, plants: Sequence[Plan
     gives each row's design model the supply pressure of the row's plant (see :func:`simulate`);
     ``adaptation`` gives every BSMC row the online flow-gain estimate (see :func:`simulate`).
 
+    ``cluster`` runs the rows in chunks of ``chunk_size`` (default
+    :data:`~pneumatic_control.cluster.DEFAULT_CHUNK_SIZE`) on a Dask cluster: ``"local:N"`` (``N``
+    worker processes here) or a scheduler address (``tcp://HOST:PORT``); the result is the same
+    to the bit (:mod:`pneumatic_control.cluster`). For several calls on one cluster, or a
+    checkpoint, use a :class:`~pneumatic_control.cluster.Runner`.
+
     Returns:
         ``{metric name: array (N,)}`` for :data:`BATCH_METRICS`.
     """
+    if cluster is not None or chunk_size is not None:
+        from pneumatic_control.cluster import DEFAULT_CHUNK_SIZE, Runner
+
+        with Runner(cluster, chunk_size=DEFAULT_CHUNK_SIZE if chunk_size is None else chunk_size) as r:
+            return r.simulate_batch(scenario, controller, plants=plants, gains=gains,
+                                    eso_bandwidths=eso_bandwidths, models=models, preset=preset, seed=seed,
+                                    substeps=substeps, latency=latency, measured_supply=measured_supply,
+                                    adaptation=adaptation)
     explicit = None if isinstance(models, str) else list(models)
     lengths = {len(s) for s in (plants, gains, eso_bandwidths, explicit) if s is not None}
     if len(lengths) > 1:

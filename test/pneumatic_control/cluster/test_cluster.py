@@ -1,7 +1,11 @@
 """Sweeps in chunks: here and on a real Dask cluster of separate processes on loopback (a
 scheduler and two workers started as `dask scheduler` / `dask worker`), the same bits as one
 process; a worker killed mid-run (SIGKILL) costs its chunks, not the result; an interrupted tune
-resumes from its checkpoint with the same gains."""
+or Monte Carlo study (Ctrl-C, the head process killed, the scheduler killed) resumes from its
+checkpoint with the same result; bad ``--cluster`` values are one line and exit 2.
+
+The tests assert no timing (deadlines only), so they run with the rest (``-m "not realtime"``);
+one cluster serves the module (its start is most of the cost), the lost-scheduler test has its own."""
 from __future__ import annotations
 
 import json
@@ -22,6 +26,7 @@ from pneumatic_control.core import robustness as rb
 from pneumatic_control.core import tuning
 from pneumatic_control.core.scenarios import get_scenario
 from pneumatic_control.core.simulate import simulate_batch
+from pneumatic_control.harness import forkserver
 from pneumatic_control.errors import UsageError
 
 REPO = Path(__file__).resolve().parents[3]
@@ -31,6 +36,10 @@ ENVELOPE = rb.Envelope({"mass": (2.0,), "friction": (3.0,)}, dict(rb.DEFAULT_ENV
 STUDY = dict(n_monte_carlo=20, seed=4, duration=2.0)
 #: A small tune: 12 candidates + 4 refinements on case 1 on time (16 runs of 20 s).
 TUNE = dict(samples=12, refine=4, latencies=(0.0,), seed=3)
+#: The Monte Carlo study of the command line: 1 s of case 1, the default envelope's rows and 16
+#: draws, PID only, chunks of 2 runs.
+STUDY_ARGS = ("robustness", "--cases", "1", "--controllers", "pid", "--monte-carlo", "16", "--duration", "1",
+              "--seed", "2", "--json", "--quiet", "--chunk-size", "2")
 TUNE_ARGS = ("tune", "pid", "--cases", "1", "--samples", "12", "--refine", "4", "--latencies", "0",
              "--seed", "3", "--json", "--quiet", "--chunk-size", "2")
 
@@ -97,6 +106,22 @@ def test_progress_in_a_log_is_a_line_with_rate_and_time_left(capsys, monkeypatch
     assert capsys.readouterr().err == ""
 
 
+@pytest.mark.parametrize("value, message", [
+    ("local:0", "--cluster local:0: local:N needs N within 1 .. 256"),
+    ("tcp://host", "--cluster tcp://host: expected local:N or a scheduler address"),
+    ("tcp://127.0.0.1:1", "--cluster tcp://127.0.0.1:1: no scheduler with a worker answered within 1 s"),
+])
+@pytest.mark.parametrize("command", [("tune", "pid", "--cases", "1", "--samples", "2", "--refine", "0"),
+                                     ("robustness", "--cases", "1", "--monte-carlo", "2")], ids=["tune", "robustness"])
+def test_bad_cluster_on_the_command_line_is_one_line_and_exit_2(command, value, message, capsys, monkeypatch):
+    from pneumatic_control.cli.main import main
+
+    monkeypatch.setattr(cluster, "CONNECT_TIMEOUT_S", 1.0)
+    assert main([*command, "--quiet", "--cluster", value]) == 2
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1 and message in err
+
+
 def test_rows_of_unequal_length_are_refused():
     sc = get_scenario("1")
     with pytest.raises(UsageError, match=r"differ in length: \[1, 2\]"):
@@ -144,39 +169,77 @@ class Cluster:
 
     def __init__(self, tmp: Path, workers: int = 2) -> None:
         self.file = tmp / "scheduler.json"
-        common = dict(cwd=REPO, env=_env(), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         self.scheduler = subprocess.Popen(
             [sys.executable, "-m", "distributed.cli.dask_scheduler", "--host", "127.0.0.1", "--port", "0",
-             "--no-dashboard", "--scheduler-file", str(self.file)], **common)
+             "--no-dashboard", "--scheduler-file", str(self.file)], **self._common())
         _wait("the scheduler file", lambda: self.file.exists() and "address" in self.file.read_text())
         self.address = json.loads(self.file.read_text())["address"]
-        self.workers = [subprocess.Popen(
+        self.workers: list[subprocess.Popen] = []
+        for _ in range(workers):
+            self.add_worker()
+
+    @staticmethod
+    def _common() -> dict:
+        return dict(cwd=REPO, env=_env(), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+
+    def add_worker(self) -> subprocess.Popen:
+        """One more worker (one thread); returns when the scheduler has every worker."""
+        self.workers.append(subprocess.Popen(
             [sys.executable, "-m", "distributed.cli.dask_worker", "--scheduler-file", str(self.file),
-             "--nthreads", "1", "--no-nanny", "--no-dashboard", "--host", "127.0.0.1"], **common)
-            for _ in range(workers)]
+             "--nthreads", "1", "--no-nanny", "--no-dashboard", "--host", "127.0.0.1"], **self._common()))
         from distributed import Client
 
         with Client(self.address, timeout=DEADLINE_S) as c:
-            c.wait_for_workers(workers, timeout=DEADLINE_S)
+            c.wait_for_workers(sum(w.poll() is None for w in self.workers), timeout=DEADLINE_S)
+        return self.workers[-1]
 
     def close(self) -> None:
-        for p in [*self.workers, self.scheduler]:
-            if p.poll() is None:
-                p.terminate()
-        for p in [*self.workers, self.scheduler]:
-            try:
-                p.wait(timeout=20)
-            except subprocess.TimeoutExpired:
-                p.kill()
-                p.wait()
+        """The workers first (they would wait for a scheduler that is gone), then the scheduler."""
+        for group in (self.workers, [self.scheduler]):
+            for p in group:
+                if p.poll() is None:
+                    p.terminate()
+            for p in group:
+                try:
+                    p.wait(timeout=5)
+                except subprocess.TimeoutExpired:
+                    p.kill()
+                    p.wait()
 
 
-@pytest.fixture
-def dask_cluster(tmp_path):
+def _warm_cache() -> None:
     simulate_batch(get_scenario("1").with_duration(0.05), "bsmc")  # numba's cache, for the workers
-    c = Cluster(tmp_path)
+
+
+@pytest.fixture(scope="module")
+def dask_cluster(tmp_path_factory):
+    _warm_cache()
+    c = Cluster(tmp_path_factory.mktemp("cluster"))
     yield c
     c.close()
+
+
+def _cli(args, **kw):
+    """``pneumatic ARGS`` as a process of its own (forked from the warm parent under pytest)."""
+    return [sys.executable, "-m", "pneumatic_control.cli", *args], dict(cwd=REPO, env=_env(), text=True, **kw)
+
+
+def _study_json(stdout: str) -> tuple:
+    got = json.loads(stdout)
+    return got["one_at_a_time"], got["monte_carlo"]
+
+
+_WHOLE: dict = {}
+
+
+def _whole_study() -> tuple:
+    """The tables of STUDY_ARGS run in one process without a checkpoint (computed once)."""
+    if not _WHOLE:
+        cmd, kw = _cli(STUDY_ARGS, capture_output=True, timeout=DEADLINE_S)
+        whole = forkserver.run(cmd, **kw)
+        assert whole.returncode == 0, whole.stderr
+        _WHOLE["tables"] = _study_json(whole.stdout)
+    return _WHOLE["tables"]
 
 
 def test_tune_and_monte_carlo_on_a_cluster_equal_one_process(dask_cluster):
@@ -186,10 +249,15 @@ def test_tune_and_monte_carlo_on_a_cluster_equal_one_process(dask_cluster):
         assert len(r.warmup_s) == 2 and all(s > 0 for s in r.warmup_s)
     assert _study_equal(study, rb.run_study(["1"], ["bsmc", "pid"], ENVELOPE, **STUDY))
     assert _tune_fields(tuned) == _tune_fields(tuning.tune("pid", ["1"], **TUNE))
+    sc = get_scenario("2").with_duration(0.5)
+    plants = [sc.plant.replace(mass=sc.plant.mass * (0.6 + 0.1 * i)) for i in range(5)]
+    assert _equal(simulate_batch(sc, "pid", plants=plants, seed=2, cluster=dask_cluster.address, chunk_size=2),
+                  simulate_batch(sc, "pid", plants=plants, seed=2))
 
 
 def test_a_worker_killed_mid_run_costs_its_chunks_not_the_result(dask_cluster):
     want = rb.run_study(["1"], ["bsmc", "pid"], ENVELOPE, **STUDY)
+    doomed = dask_cluster.add_worker()  # the module's two stay
     out: dict = {}
     with Runner(dask_cluster.address, chunk_size=2) as r:
         r._connect()  # the workers warm before the clock of the run starts
@@ -198,20 +266,22 @@ def test_a_worker_killed_mid_run_costs_its_chunks_not_the_result(dask_cluster):
         run.start()
         _wait("a first chunk", lambda: r.computed >= 1)
         done_at_kill = r.computed
-        dask_cluster.workers[0].send_signal(signal.SIGKILL)
+        doomed.send_signal(signal.SIGKILL)
+        doomed.wait()
         run.join(DEADLINE_S)
         assert not run.is_alive()
-        assert len(r._client.scheduler_info()["workers"]) == 1  # the run finished on the other
+        assert len(r._client.scheduler_info()["workers"]) == 2  # the run finished on the others
     assert done_at_kill < 24  # 46 runs in 24 chunks: killed mid-run
     assert _study_equal(out["res"], want)
 
 
 @pytest.mark.parametrize("stop", [signal.SIGINT, signal.SIGKILL], ids=["ctrl-c", "head-lost"])
-def test_an_interrupted_tune_resumes_from_its_checkpoint_with_the_same_gains(dask_cluster, tmp_path, stop):
-    ck = tmp_path / "tune.npz"
-    cmd = [sys.executable, "-m", "pneumatic_control.cli", *TUNE_ARGS, "--cluster", dask_cluster.address,
-           "--checkpoint", str(ck)]
-    first = subprocess.Popen(cmd, cwd=REPO, env=_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+@pytest.mark.parametrize("job", ["tune", "monte-carlo"])
+def test_an_interrupted_run_resumes_from_its_checkpoint_with_the_same_result(dask_cluster, tmp_path, job, stop):
+    ck = tmp_path / f"{job}.npz"
+    args = [*(TUNE_ARGS if job == "tune" else STUDY_ARGS), "--cluster", dask_cluster.address, "--checkpoint", str(ck)]
+    cmd, kw = _cli(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    first = forkserver.popen(cmd, **kw)
     _wait("the first checkpoint", ck.exists)
     first.send_signal(stop)
     _, err = first.communicate(timeout=DEADLINE_S)
@@ -219,12 +289,39 @@ def test_an_interrupted_tune_resumes_from_its_checkpoint_with_the_same_gains(das
         assert first.returncode == 130 and "interrupted" in err
     else:
         assert first.returncode == -signal.SIGKILL
-    again = subprocess.run(cmd, cwd=REPO, env=_env(), capture_output=True, text=True, timeout=DEADLINE_S)
+    cmd, kw = _cli(args, capture_output=True, timeout=DEADLINE_S)
+    again = forkserver.run(cmd, **kw)
     assert again.returncode == 0, again.stderr
-    got = json.loads(again.stdout)
-    want = tuning.tune("pid", ["1"], **TUNE)
-    assert (got["gains"], got["rmse_per_case"], got["objective"]) == (want.gains, want.rmse_per_case, want.objective)
-    other = subprocess.run([*cmd[:-2], "--checkpoint", str(ck), "--seed", "4"], cwd=REPO, env=_env(),
-                           capture_output=True, text=True, timeout=DEADLINE_S)
+    if job == "tune":
+        got = json.loads(again.stdout)
+        want = tuning.tune("pid", ["1"], **TUNE)
+        assert (got["gains"], got["rmse_per_case"], got["objective"]) == (want.gains, want.rmse_per_case, want.objective)
+    else:
+        assert _study_json(again.stdout) == _whole_study()
+    cmd, kw = _cli([*args, "--seed", "4"], capture_output=True, timeout=DEADLINE_S)
+    other = forkserver.run(cmd, **kw)
     assert other.returncode == 2 and "is of another job (differs in: seed)" in other.stderr
     assert len(other.stderr.strip().splitlines()) == 1
+
+
+def test_a_lost_scheduler_stops_the_run_in_one_line_and_it_resumes(tmp_path):
+    _warm_cache()
+    lone = Cluster(tmp_path, workers=1)
+    ck = tmp_path / "study.npz"
+    try:
+        cmd, kw = _cli([*STUDY_ARGS, "--cluster", lone.address, "--checkpoint", str(ck)],
+                       stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+        first = forkserver.popen(cmd, **kw)
+        _wait("the first checkpoint", ck.exists)
+        lone.scheduler.send_signal(signal.SIGKILL)
+        _, err = first.communicate(timeout=DEADLINE_S)
+    finally:
+        lone.close()
+    assert first.returncode == 1, err
+    assert err.strip().splitlines() == [
+        next(x for x in err.splitlines() if "lost the scheduler mid-run" in x)]
+    assert "chunks kept in checkpoint" in err and "the same command resumes from them" in err
+    cmd, kw = _cli([*STUDY_ARGS, "--checkpoint", str(ck)], capture_output=True, timeout=DEADLINE_S)
+    again = forkserver.run(cmd, **kw)  # resumed here, without the cluster: the same bits
+    assert again.returncode == 0, again.stderr
+    assert _study_json(again.stdout) == _whole_study()
