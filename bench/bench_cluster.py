@@ -10,6 +10,7 @@ against the compute time the workers report), and a tune interrupted after a few
 resumed from its checkpoint on local:2 against the same tune uninterrupted in one process.
 
 Usage: python bench/bench_cluster.py [--cases 1,2,3,4] [--monte-carlo 1000] [--chunk-size 64]
+       python bench/bench_cluster.py --quick   (case 1, 60 draws, chunks of 16: shows it works)
        python bench/bench_cluster.py --estimate [--cluster ADDRESS|local:N] "tune bsmc ..." ...
 
 ``--estimate``: instead, measure the throughput of the engine (simulated seconds per second, on a
@@ -17,9 +18,13 @@ batch of Monte Carlo plants of case 1 after the warm-up) and print, for each quo
 tune`` / ``pneumatic robustness`` command, its runs, simulated seconds and the wall time they
 would take at that throughput (``scripts/make_results.sh --estimate`` uses it).
 
-Goals: >= 1.7x with 2 workers on a 2-core machine; engine overhead on 100 runs < 2 s; resumed
-tune = uninterrupted. Prints figures with the machine, commit and command; asserts nothing (not a
-test). Wall times are only meaningful on a machine nothing else loads (the load average is printed).
+Goals, each printed as a PASS or MISS line at the end: local:2 >= 1.7x the throughput of one
+process on the Monte Carlo study, with the identical result (judged twice: against one worker
+process, local:1, and against one process without ``--cluster``, whose numba already runs on
+every core, so on 2 cores only a poor numba scaling lets local:2 reach 1.7x of it); engine
+overhead on a 100-run job (start, warm-up and the job's wall beyond its compute) < 2 s; the
+resumed tune gives the same gains. Prints figures with the machine (CPU, cores, load
+average), command and commit; asserts nothing (not a test). Wall times are only meaningful on a machine nothing else loads (the load average is printed).
 """
 from __future__ import annotations
 
@@ -42,6 +47,25 @@ from pneumatic_control.core.scenarios import get_scenario  # noqa: E402
 
 ROOT = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..")
 TUNE = dict(samples=48, refine=16, latencies=(0.0,), seed=1)
+#: Goals (module docstring).
+SPEEDUP_GOAL = 1.7
+OVERHEAD_GOAL_S = 2.0
+GOALS: list[tuple[bool, str]] = []
+
+
+def goal(ok: bool, text: str) -> None:
+    GOALS.append((ok, text))
+
+
+def _cpu() -> str:
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
 
 
 def _commit() -> str:
@@ -53,7 +77,8 @@ def _commit() -> str:
 
 
 def _load() -> str:
-    return f"load average {os.getloadavg()[0]:.2f} (1 min)"
+    one, five, fifteen = os.getloadavg()
+    return f"load average {one:.2f} / {five:.2f} / {fifteen:.2f} (1 / 5 / 15 min)"
 
 
 def _same(a: rb.StudyResult, b: rb.StudyResult) -> bool:
@@ -88,6 +113,14 @@ def scaling(args: argparse.Namespace) -> None:
     for engine in (None, "local:1", "local:2"):
         res, wall, start = _study(args, engine)
         base = base or (res, wall)
+        if engine == "local:2":
+            same, x, xl = _same(res, base[0]), base[1] / wall, one / wall
+            goal(same and xl >= SPEEDUP_GOAL, f"local:2 {xl:.2f}x the throughput of one worker process (local:1) on "
+                 f"the Monte Carlo study ({runs} runs; goal >= {SPEEDUP_GOAL}x), identical to the bit: "
+                 f"{'yes' if same else 'NO'}")
+            goal(same and x >= SPEEDUP_GOAL, f"local:2 {x:.2f}x the throughput of 1 process without --cluster "
+                 f"(numba on all {os.cpu_count()} cores already) on the same study (goal >= {SPEEDUP_GOAL}x), "
+                 f"identical to the bit: {'yes' if same else 'NO'}")
         one = wall if engine == "local:1" else one
         x1 = f"{base[1] / wall:.2f}"
         xl = f"{one / wall:.2f}" if one else "-"
@@ -120,6 +153,10 @@ def overhead() -> None:
                     per_worker[task["worker"]] = per_worker.get(task["worker"], 0.0) + ss["stop"] - ss["start"]
         compute = max(per_worker.values())
     same = all(np.asarray(want[k]).tobytes() == np.asarray(got[k]).tobytes() for k in want)
+    cost = wall - compute
+    goal(same and start + cost < OVERHEAD_GOAL_S, f"engine overhead on a 100-run job {start + cost:.2f} s: start "
+         f"and warm-up {start:.2f} s + {cost:.2f} s of the job beyond its compute (goal < {OVERHEAD_GOAL_S:g} s), "
+         f"identical: {'yes' if same else 'NO'}")
     print(f"\n100-run job (case 1, bsmc, 20 s each), local:2 in 2 chunks of 50: engine start {start:.2f} s "
           f"(scheduler, 2 worker processes, numba warm-up per worker {', '.join(f'{s:.2f}' for s in r.warmup_s)} s); "
           f"job wall {wall:.2f} s of which the busiest worker computed {compute:.2f} s -> engine overhead "
@@ -154,6 +191,8 @@ def resumed_tune() -> None:
             got = tuning.tune("pid", ["1"], runner=r, **TUNE)
         resumed, computed = r.resumed, r.computed
     same = (got.gains, got.rmse_per_case, got.objective) == (want.gains, want.rmse_per_case, want.objective)
+    goal(same and resumed > 0, f"tune resumed from its checkpoint ({resumed} chunks kept, {computed} run) "
+         f"gives the gains of the uninterrupted run: {'yes' if same else 'NO'}")
     print(f"\ntune pid --cases 1 --samples 48 --refine 16 --latencies 0: interrupted after 5 chunks of 8 in 1 "
           f"process, resumed on local:2 from its checkpoint ({resumed} chunks kept, {computed} run): "
           f"gains identical to the uninterrupted run in 1 process: {'yes' if same else 'NO'}")
@@ -205,13 +244,18 @@ def main() -> int:
     ap.add_argument("--cases", default="1,2,3,4")
     ap.add_argument("--monte-carlo", type=int, default=1000, help="draws per case (default 1000)")
     ap.add_argument("--chunk-size", type=int, default=cluster.DEFAULT_CHUNK_SIZE)
+    ap.add_argument("--quick", action="store_true",
+                    help="a short run that shows the bench works: case 1, 60 draws, chunks of 16 (figures not the goals')")
     ap.add_argument("--estimate", action="store_true", help="estimate the wall time of COMMANDs instead")
     ap.add_argument("--cluster", default=None, help="with --estimate: the engine (as --cluster of the CLI)")
     ap.add_argument("commands", nargs="*", metavar="COMMAND", help="with --estimate: 'tune ...' / 'robustness ...'")
     args = ap.parse_args()
+    if args.quick:
+        args.cases, args.monte_carlo, args.chunk_size = "1", 60, 16
     print(f"command: python {' '.join(sys.argv)}")
-    print(f"machine: {platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}, "
-          f"{platform.platform()}; commit {_commit()}; {_load()} at the start")
+    print(f"machine: {_cpu()}, {os.cpu_count()} cores ({len(os.sched_getaffinity(0))} usable), "
+          f"{platform.machine()}, Python {platform.python_version()}, {platform.platform()}")
+    print(f"commit: {_commit()}; {_load()} at the start")
     rb.run_study(["1"], ["bsmc"], rb.DEFAULT_ENVELOPE, duration=0.05)  # numba's cache, for the workers too
     if args.estimate:
         estimate(args.cluster, args.commands)
@@ -219,6 +263,9 @@ def main() -> int:
     scaling(args)
     overhead()
     resumed_tune()
+    print(f"\n{_load()} at the end{' (--quick: a short run, its speed-up is not the goal' + chr(39) + 's measurement)' if args.quick else ''}")
+    for ok, text in GOALS:
+        print(f"{'PASS' if ok else 'MISS'} {text}")
     return 0
 
 

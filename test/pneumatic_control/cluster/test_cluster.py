@@ -5,7 +5,8 @@ or Monte Carlo study (Ctrl-C, the head process killed, the scheduler killed) res
 checkpoint with the same result; bad ``--cluster`` values are one line and exit 2.
 
 The tests assert no timing (deadlines only), so they run with the rest (``-m "not realtime"``);
-one cluster serves the module (its start is most of the cost), the lost-scheduler test has its own."""
+one cluster serves the module (its start is most of the cost), the lost-scheduler test has its own.
+The tests of real processes are marked ``slow``."""
 from __future__ import annotations
 
 import json
@@ -242,6 +243,7 @@ def _whole_study() -> tuple:
     return _WHOLE["tables"]
 
 
+@pytest.mark.slow
 def test_tune_and_monte_carlo_on_a_cluster_equal_one_process(dask_cluster):
     with Runner(dask_cluster.address, chunk_size=3) as r:
         study = rb.run_study(["1"], ["bsmc", "pid"], ENVELOPE, runner=r, **STUDY)
@@ -255,6 +257,7 @@ def test_tune_and_monte_carlo_on_a_cluster_equal_one_process(dask_cluster):
                   simulate_batch(sc, "pid", plants=plants, seed=2))
 
 
+@pytest.mark.slow
 def test_a_worker_killed_mid_run_costs_its_chunks_not_the_result(dask_cluster):
     want = rb.run_study(["1"], ["bsmc", "pid"], ENVELOPE, **STUDY)
     doomed = dask_cluster.add_worker()  # the module's two stay
@@ -275,6 +278,7 @@ def test_a_worker_killed_mid_run_costs_its_chunks_not_the_result(dask_cluster):
     assert _study_equal(out["res"], want)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("stop", [signal.SIGINT, signal.SIGKILL], ids=["ctrl-c", "head-lost"])
 @pytest.mark.parametrize("job", ["tune", "monte-carlo"])
 def test_an_interrupted_run_resumes_from_its_checkpoint_with_the_same_result(dask_cluster, tmp_path, job, stop):
@@ -304,6 +308,7 @@ def test_an_interrupted_run_resumes_from_its_checkpoint_with_the_same_result(das
     assert len(other.stderr.strip().splitlines()) == 1
 
 
+@pytest.mark.slow
 def test_a_lost_scheduler_stops_the_run_in_one_line_and_it_resumes(tmp_path):
     _warm_cache()
     lone = Cluster(tmp_path, workers=1)
