@@ -155,8 +155,10 @@ cat <<'CLUSTER'
 and run them in the command's own process (no `--cluster`: numba's threads on every core, the
 computation of before), on `--cluster local:N` (a Dask `LocalCluster` of N worker processes on
 this host) or on `--cluster tcp://HOST:PORT` (a Dask scheduler and its workers on other hosts).
-Module `pneumatic_control.cluster`; in Python, `Runner("local:2").simulate_batch(...)` (the
-signature of `simulate_batch`), `tune(..., runner=Runner(...))`, `run_study(..., runner=...)`.
+Module `pneumatic_control.cluster`; in Python, `simulate_batch(..., cluster="local:2")` (one
+call), `Runner("local:2").simulate_batch(...)` (several calls on one engine, a checkpoint),
+`tune(..., runner=Runner(...))`, `run_study(..., runner=...)`. A bad `--cluster` value, or an
+address where no scheduler answers within 30 s, is one line on stderr and exit status 2.
 
 * **Same answer anywhere.** A run's metrics depend only on its own parameters and the noise seed,
   which every run of a batch shares; the tuning candidates and the Monte Carlo plants are drawn in
@@ -165,11 +167,15 @@ signature of `simulate_batch`), `tune(..., runner=Runner(...))`, `run_study(...,
   the bit in one process, on N local workers and on a cluster
   (`test/pneumatic_control/cluster/test_cluster.py`).
 * **Long runs you can leave.** A progress bar (tqdm: runs done, runs/s, time left) on stderr
-  unless `--quiet`; `--checkpoint FILE` keeps every finished chunk (an `.npz` read without pickle,
+  unless `--quiet` (in a log, stderr not a terminal: one line every 30 s with the same figures); `--checkpoint FILE` keeps every finished chunk (an `.npz` read without pickle,
   rewritten atomically at most every 2 s, on Ctrl-C and at the end); the same command resumes
   from it with the same result, and a file of another job (other parameters, chunk size or
   kernel sources) is refused in one line naming what differs. A worker lost mid-run costs the
-  chunks it held: the scheduler runs them again on the others. A worker on other code (kernel
+  chunks it held: the scheduler runs them again on the others. A lost scheduler (or a chunk the
+  scheduler gives up after its workers died three times) stops the command with one line, exit
+  status 1, naming the checkpoint and the chunks it keeps; the same command, on any engine,
+  resumes from them. The tests kill a worker, the command's process and the scheduler mid-run and
+  interrupt tune and `robustness --monte-carlo` with Ctrl-C. A worker on other code (kernel
   sources) is refused when the command connects.
 * **Workers.** Each worker compiles the batch kernel once (or loads it from numba's cache) before
   its first chunk and runs one chunk at a time on its own threads (`dask worker --nthreads K`:
@@ -210,8 +216,9 @@ the scheduler has no authentication: keep it on a trusted network):
 docs/ROBUSTNESS.md) would take at the measured throughput. Scaling, 1 process against local
 workers, and the engine's cost (`bench/bench_cluster.py`; the goals: >= 1.7x with 2 workers on a
 2-core machine, engine overhead on a 100-run job < 2 s, a resumed tune equal to the uninterrupted
-one). On a 2-core machine "1 process" already runs numba on both cores, so the speed-up that
-measures the engine is the one against `local:1`:
+one; it ends with a PASS or MISS line per goal, the speed-up judged
+against `local:1` and against 1 process). On a 2-core machine "1 process" already runs numba on
+both cores, so the speed-up that measures the engine is the one against `local:1`:
 CLUSTER
 if [ "$nobench" = 0 ]; then run $PY bench/bench_cluster.py; fi
 cat <<'CONV'
