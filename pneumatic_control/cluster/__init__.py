@@ -33,6 +33,7 @@ from __future__ import annotations
 import logging
 import os
 import re
+import signal
 import sys
 import threading
 import time
@@ -209,8 +210,22 @@ class Runner:
         kind, what = self.engine
         try:
             if kind == "local":
-                self._local = LocalCluster(n_workers=int(what), threads_per_worker=1, processes=True, host="127.0.0.1",
-                                           dashboard_address=None, silence_logs=logging.ERROR)
+                # The worker processes ignore SIGINT (inherited through their exec): a Ctrl-C reaches
+                # the terminal's whole process group, and it is this process that stops the run and
+                # then the workers, in order, not each worker with a traceback of its own.
+                main = threading.current_thread() is threading.main_thread()
+                old = signal.signal(signal.SIGINT, signal.SIG_IGN) if main else None
+                try:
+                    self._local = LocalCluster(n_workers=int(what), threads_per_worker=1, processes=True,
+                                               host="127.0.0.1", dashboard_address=None,
+                                               # (no dashboard; its HTTP server, which the scheduler
+                                               # starts anyway, on a free port: not 8787's warning
+                                               # beside another cluster)
+                                               scheduler_kwargs={"dashboard_address": "127.0.0.1:0"},
+                                               silence_logs=logging.CRITICAL)  # (errors reach us as ours)
+                finally:
+                    if main:
+                        signal.signal(signal.SIGINT, old)
                 self._client = Client(self._local)
             else:
                 self._client = Client(str(what), timeout=CONNECT_TIMEOUT_S)
@@ -241,7 +256,9 @@ class Runner:
         """Write the checkpoint and stop the engine (a local cluster) or leave it (an address)."""
         if self.checkpoint is not None:
             self.checkpoint.flush()
-        for obj in (self._client, self._local):
+        # A local cluster first: its scheduler would otherwise tell a closed client of the results
+        # its stopping workers held (distributed logs that as CRITICAL after a Ctrl-C).
+        for obj in (self._local, self._client):
             if obj is not None:
                 obj.close()
         self._client = self._local = None
@@ -291,7 +308,7 @@ class Runner:
             if self.engine is None:
                 for i in todo:
                     finished(i, run_call(chunks[i][1]))
-            else:
+            elif todo:  # (all from the checkpoint: the engine is not even started)
                 self._run_on_cluster(chunks, todo, finished)
         except KeyboardInterrupt:
             if self.checkpoint is not None and self.log:
@@ -336,8 +353,8 @@ class Runner:
             raise ClusterError(f"--cluster {self.cluster}: a chunk's workers died too often, the scheduler "
                                f"gave it up ({type(exc).__name__})") from None
         finally:
-            try:
-                client.cancel([f for f in futures if not f.done()])
+            try:  # the finished ones too: their results are ours now, the cluster need not keep them
+                client.cancel(list(futures))
             except Exception:  # noqa: BLE001 - the scheduler may be gone; nothing left to cancel
                 pass
 

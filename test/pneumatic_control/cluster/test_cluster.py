@@ -37,9 +37,10 @@ ENVELOPE = rb.Envelope({"mass": (2.0,), "friction": (3.0,)}, dict(rb.DEFAULT_ENV
 STUDY = dict(n_monte_carlo=20, seed=4, duration=2.0)
 #: A small tune: 12 candidates + 4 refinements on case 1 on time (16 runs of 20 s).
 TUNE = dict(samples=12, refine=4, latencies=(0.0,), seed=3)
-#: The Monte Carlo study of the command line: 1 s of case 1, the default envelope's rows and 16
-#: draws, PID only, chunks of 2 runs.
-STUDY_ARGS = ("robustness", "--cases", "1", "--controllers", "pid", "--monte-carlo", "16", "--duration", "1",
+#: The Monte Carlo study of the command line: 2 s of case 1, the nominal plant, the default
+#: envelope's 15 rows and 40 draws, PID only, in 28 chunks of 2 runs (long enough to be stopped
+#: after its first chunk).
+STUDY_ARGS = ("robustness", "--cases", "1", "--controllers", "pid", "--monte-carlo", "40", "--duration", "2",
               "--seed", "2", "--json", "--quiet", "--chunk-size", "2")
 TUNE_ARGS = ("tune", "pid", "--cases", "1", "--samples", "12", "--refine", "4", "--latencies", "0",
              "--seed", "3", "--json", "--quiet", "--chunk-size", "2")
@@ -328,5 +329,25 @@ def test_a_lost_scheduler_stops_the_run_in_one_line_and_it_resumes(tmp_path):
     assert "chunks kept in checkpoint" in err and "the same command resumes from them" in err
     cmd, kw = _cli([*STUDY_ARGS, "--checkpoint", str(ck)], capture_output=True, timeout=DEADLINE_S)
     again = forkserver.run(cmd, **kw)  # resumed here, without the cluster: the same bits
+    assert again.returncode == 0, again.stderr
+    assert _study_json(again.stdout) == _whole_study()
+
+
+@pytest.mark.slow
+def test_ctrl_c_on_local_workers_stops_in_one_line_and_resumes(tmp_path):
+    """A terminal's Ctrl-C reaches the whole process group, the local workers too: the command
+    stops them itself (no worker's traceback), keeps its checkpoint, and the run resumes."""
+    _warm_cache()
+    ck = tmp_path / "study.npz"
+    cmd, kw = _cli([*STUDY_ARGS, "--cluster", "local:2", "--checkpoint", str(ck)],
+                   stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True)
+    first = forkserver.popen(cmd, **kw)
+    _wait("the first checkpoint", ck.exists)
+    os.killpg(first.pid, signal.SIGINT)
+    _, err = first.communicate(timeout=DEADLINE_S)
+    assert first.returncode == 130, err
+    assert err.strip().splitlines() == ["pneumatic robustness: interrupted"]  # --quiet: nothing else
+    cmd, kw = _cli([*STUDY_ARGS, "--checkpoint", str(ck)], capture_output=True, timeout=DEADLINE_S)
+    again = forkserver.run(cmd, **kw)
     assert again.returncode == 0, again.stderr
     assert _study_json(again.stdout) == _whole_study()
