@@ -1,6 +1,12 @@
 #!/usr/bin/env bash
 # Regenerates docs/RESULTS.md from the commands it quotes (run from the repository root after
-# `make install`).   Usage: scripts/make_results.sh [--no-tune]
+# `make install`).
+# Usage: scripts/make_results.sh [--no-tune] [--no-cluster-bench] [--cluster ADDRESS|local:N] [--estimate]
+#   --no-tune: skip the `pneumatic tune` blocks (hours); --no-cluster-bench: skip bench/bench_cluster.py
+#   --cluster: run every `pneumatic tune` block on that engine (same result to the bit, see
+#     docs/RESULTS.md "Sweeps on a cluster"; the block quotes the command without it)
+#   --estimate: run nothing; measure the engine's throughput and print how long each long block
+#     (the tune blocks here, the studies of docs/ROBUSTNESS.md) would take at it.
 # RESULTS_TUNE_CACHE=DIR: a `pneumatic tune` command whose output DIR holds (as written by an
 # earlier run of this script with the same DIR, at the same commit) is not run again; its saved
 # output is quoted (tuning depends on the code only, not on the presets; the robust runs take long).
@@ -9,6 +15,33 @@ cd "$(dirname "$0")/.."
 PN=.venv/bin/pneumatic
 PY=.venv/bin/python
 out=docs/RESULTS.md
+notune=0; nobench=0; estimate=0; cluster=()
+while [ $# -gt 0 ]; do
+  case "$1" in
+    --no-tune) notune=1 ;;
+    --no-cluster-bench) nobench=1 ;;
+    --estimate) estimate=1 ;;
+    --cluster) [ $# -ge 2 ] || { echo "make_results.sh: --cluster needs ADDRESS or local:N" >&2; exit 2; }
+               cluster=(--cluster "$2"); shift ;;
+    --cluster=*) cluster=(--cluster "${1#--cluster=}") ;;
+    *) echo "make_results.sh: unknown option $1 (see the header of the script)" >&2; exit 2 ;;
+  esac
+  shift
+done
+# The tune blocks, in the order quoted below.
+ROBUST_TUNES=("bsmc --cases 1,2,3,4 --robust --samples 300 --refine 100 --quiet"
+              "pid --cases 1,2,3,4 --robust --samples 300 --refine 100 --quiet")
+NOMINAL_TUNES=("bsmc --cases 1,2,3,4 --quiet" "pid --cases 1,2,3,4 --quiet" "bsmc --cases sim --quiet"
+               "pid --cases sim --quiet")
+ONTIME_TUNES=("bsmc --cases 1,2,3,4 --latencies 0 --quiet" "pid --cases 1,2,3,4 --latencies 0 --quiet")
+# The studies quoted in docs/ROBUSTNESS.md (run by hand; --estimate times them too).
+STUDIES=("robustness --monte-carlo 1000" "robustness --monte-carlo 1000 --adaptation"
+         "robustness --bsmc-preset 200hz-nominal --pid-preset 200hz-nominal --monte-carlo 1000")
+if [ "$estimate" = 1 ]; then
+  blocks=()
+  for a in "${ROBUST_TUNES[@]}" "${NOMINAL_TUNES[@]}" "${ONTIME_TUNES[@]}"; do blocks+=("tune $a"); done
+  exec $PY bench/bench_cluster.py --estimate ${cluster[@]+"${cluster[@]}"} "${blocks[@]}" "${STUDIES[@]}"
+fi
 tmp=$(mktemp)
 run() { echo '```'; echo "\$ $*"; "$@" 2>&1; echo '```'; }
 tune() {
@@ -19,10 +52,10 @@ tune() {
     echo '```'; echo "\$ $PN tune $*"; cat "$cache"; echo '```'
   elif [ -n "$cache" ]; then
     mkdir -p "$RESULTS_TUNE_CACHE"
-    $PN tune "$@" > "$cache" 2>&1
+    $PN tune "$@" ${cluster[@]+"${cluster[@]}"} > "$cache" 2>&1
     echo '```'; echo "\$ $PN tune $*"; cat "$cache"; echo '```'
   else
-    run $PN tune "$@"
+    echo '```'; echo "\$ $PN tune $*"; $PN tune "$@" ${cluster[@]+"${cluster[@]}"} 2>&1; echo '```'
   fi
 }
 {
@@ -76,8 +109,8 @@ jointly from it, with the design model nominal; the objective is 0.5 x the nomin
 the mean RMSE over those twelve plants (docs/ROBUSTNESS.md). Budget: 300 random candidates + 100
 refinements for each controller.
 MID
-if [ "${1:-}" != "--no-tune" ]; then
-  for c in bsmc pid; do tune $c --cases 1,2,3,4 --robust --samples 300 --refine 100 --quiet; done
+if [ "$notune" = 0 ]; then
+  for a in "${ROBUST_TUNES[@]}"; do tune $a; done
 fi
 cat <<'NOMINAL'
 
@@ -86,10 +119,8 @@ The objective is the mean RMSE on the nominal plant; budget 800 random candidate
 refinements for each controller. `200hz-nominal` is the contrast of docs/ROBUSTNESS.md: lower
 RMSE on the nominal plant, less robust.
 NOMINAL
-if [ "${1:-}" != "--no-tune" ]; then
-  for args in "bsmc --cases 1,2,3,4" "pid --cases 1,2,3,4" "bsmc --cases sim" "pid --cases sim"; do
-    tune $args --quiet
-  done
+if [ "$notune" = 0 ]; then
+  for a in "${NOMINAL_TUNES[@]}"; do tune $a; done
 fi
 cat <<'ONTIME'
 
@@ -98,8 +129,8 @@ The same search without the late-command runs: a lower RMSE on time (the "mean R
 mean over cases 1-4, so the reduction of the averages is 1 - BSMC mean / PID mean), and no delay
 margin (check one with `pneumatic simulate --case 1 --latency 0.005 --gain ...`).
 ONTIME
-if [ "${1:-}" != "--no-tune" ]; then
-  for c in bsmc pid; do tune $c --cases 1,2,3,4 --latencies 0 --quiet; done
+if [ "$notune" = 0 ]; then
+  for a in "${ONTIME_TUNES[@]}"; do tune $a; done
 fi
 cat <<'BW'
 
@@ -116,6 +147,80 @@ to each plant the controller knows the plant exactly, so that figure says nothin
 robustness. The mismatch study proper is `pneumatic robustness` (docs/ROBUSTNESS.md).
 SPEED
 run $PY bench/bench_sim.py
+cat <<'CLUSTER'
+
+## Sweeps on a cluster (`--cluster`, `--checkpoint`)
+`pneumatic tune` and `pneumatic robustness` cut their `simulate_batch` calls into chunks of
+`--chunk-size` runs (64 by default; each chunk is one vectorised batch, about a second of a core)
+and run them in the command's own process (no `--cluster`: numba's threads on every core, the
+computation of before), on `--cluster local:N` (a Dask `LocalCluster` of N worker processes on
+this host) or on `--cluster tcp://HOST:PORT` (a Dask scheduler and its workers on other hosts).
+Module `pneumatic_control.cluster`; in Python, `simulate_batch(..., cluster="local:2")` (one
+call), `Runner("local:2").simulate_batch(...)` (several calls on one engine, a checkpoint),
+`tune(..., runner=Runner(...))`, `run_study(..., runner=...)`. A bad `--cluster` value, or an
+address where no scheduler answers within 30 s, is one line on stderr and exit status 2.
+
+* **Same answer anywhere.** A run's metrics depend only on its own parameters and the noise seed,
+  which every run of a batch shares; the tuning candidates and the Monte Carlo plants are drawn in
+  the command's process before the chunks are cut, each chunk carries its seed, no worker draws
+  anything, and the chunks are gathered by index. The tuned gains and every table are the same to
+  the bit in one process, on N local workers and on a cluster
+  (`test/pneumatic_control/cluster/test_cluster.py`).
+* **Long runs you can leave.** A progress bar (tqdm: runs done, runs/s, time left) on stderr
+  unless `--quiet` (in a log, stderr not a terminal: one line every 30 s with the same figures); `--checkpoint FILE` keeps every finished chunk (an `.npz` read without pickle,
+  rewritten atomically at most every 2 s, on Ctrl-C and at the end); the same command resumes
+  from it with the same result, and a file of another job (other parameters, chunk size or
+  kernel sources) is refused in one line naming what differs. A worker lost mid-run costs the
+  chunks it held: the scheduler runs them again on the others. A lost scheduler (or a chunk the
+  scheduler gives up after its workers died three times) stops the command with one line, exit
+  status 1, naming the checkpoint and the chunks it keeps; the same command, on any engine,
+  resumes from them. The tests kill a worker, the command's process and the scheduler mid-run and
+  interrupt tune and `robustness --monte-carlo` with Ctrl-C. A worker on other code (kernel
+  sources) is refused when the command connects.
+* **Workers.** Each worker compiles the batch kernel once (or loads it from numba's cache) before
+  its first chunk and runs one chunk at a time on its own threads (`dask worker --nthreads K`:
+  numba on K threads). Warm-up measured here: 0.5-1.6 s per worker with the cache of this commit
+  on disk, about 18 s for a cold compile (the first call of a fresh checkout).
+
+The engine is Dask.distributed (`distributed` 2026.8.0, requirements.txt). Ray 2.60.0 and Dask
+were measured with the same job on this 2-core machine (a scratch script, commit fba32e9, two
+runs each, alternating; the machine was shared with other sessions, load average 2.1-2.9):
+
+| measured | Dask.distributed (LocalCluster, 2 processes) | Ray (`ray.init(num_cpus=2)`) |
+|---|---:|---:|
+| engine start | 1.30-1.38 s | 4.46-5.91 s |
+| first task on each worker (numba cache load) | 0.93-0.96 s | 2.11-3.84 s |
+| 100 no-op tasks | 310-348 ms | 118-154 ms |
+| 100-run job (2 chunks of 50), wall minus compute | 0.02-0.03 s | 0.01 s |
+| 1,024 runs of case 1 in chunks of 64, 2 workers | 54-76 runs/s | 47-107 runs/s |
+| installed size | 24 MB (dask + distributed) | 240 MB |
+
+Throughput was the load's, not the engine's (the spread within one engine exceeds the gap); with
+chunks of a second, Ray's lower cost per task is invisible. Dask starts within the 2 s goal where
+Ray takes 4-6 s, is a sixth of the install, and starts a cluster by hand with two commands.
+
+Starting a cluster by hand (every host with this repository at the same commit, `make install`;
+the scheduler has no authentication: keep it on a trusted network):
+
+```text
+# the scheduler, on the head host
+.venv/bin/dask scheduler --host 0.0.0.0 --port 8786 --no-dashboard
+# on each worker host: one process per core, numba on one thread each
+.venv/bin/dask worker tcp://HEAD:8786 --nworkers $(nproc) --nthreads 1
+# from any host that reaches the scheduler
+.venv/bin/pneumatic robustness --monte-carlo 1000 --cluster tcp://HEAD:8786 --checkpoint out/study.npz
+```
+
+`scripts/make_results.sh --cluster ADDRESS` runs the tune blocks of this file on a cluster;
+`--estimate` runs nothing and prints how long each long block (and the studies of
+docs/ROBUSTNESS.md) would take at the measured throughput. Scaling, 1 process against local
+workers, and the engine's cost (`bench/bench_cluster.py`; the goals: >= 1.7x with 2 workers on a
+2-core machine, engine overhead on a 100-run job < 2 s, a resumed tune equal to the uninterrupted
+one; it ends with a PASS or MISS line per goal, the speed-up judged
+against `local:1` and against 1 process). On a 2-core machine "1 process" already runs numba on
+both cores, so the speed-up that measures the engine is the one against `local:1`:
+CLUSTER
+if [ "$nobench" = 0 ]; then run $PY bench/bench_cluster.py; fi
 cat <<'CONV'
 
 ## Sub-step convergence
