@@ -70,8 +70,8 @@ BUGS = (
         "        if r.stamp_ns // 5_000_000 % 25 == 0:\n            return\n"
         "        self.pub_cmd.publish(cdr.encode(tp.VALVE_COMMAND", (GRAPH, LOCKSTEP)),
     Bug("eso_half_bandwidth", "eso_node at half its bandwidth",
-        "pneumatic_control/nodes/eso_node.py", 'bandwidth=p["bandwidth"], dt=dt)',
-        'bandwidth=p["bandwidth"] / 2, dt=dt)', (GRAPH, LOCKSTEP)),
+        "pneumatic_control/nodes/eso_node.py", 'dt=dt, bandwidth=p["bandwidth"],',
+        'dt=dt, bandwidth=p["bandwidth"] / 2,', (GRAPH, LOCKSTEP)),
     Bug("eso_three_substeps", "ESO: 3 RK4 sub-steps in the prediction instead of 4 (a mutant the "
         "fast unit tests miss)", "pneumatic_control/core/eso.py", "PREDICTION_SUBSTEPS = 4",
         "PREDICTION_SUBSTEPS = 3",
