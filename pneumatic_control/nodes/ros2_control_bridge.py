@@ -155,6 +155,10 @@ class Ros2ControlBridge(Node):
         self.params.on_change(self._changed)
         self.diag = dg.Updater(self, hardware_id=f"pneumatic cylinder {self.get_namespace()}")
         self.diag.add("bridge", self._report)
+        self.get_logger().info(
+            f"bridging {p['joint_states_topic']} ({p['joint_name']}) and "
+            f"{', '.join(topics[ch] for ch in self.assembler.channels)} -> {tp.MEASUREMENT.name}; "
+            f"{tp.VALVE_COMMAND.name} -> {p['command_topic']} (0 V while no command comes)")
 
     # --- inputs ----------------------------------------------------------------------------
     def on_pressure(self, channel: str, msg: Any) -> None:

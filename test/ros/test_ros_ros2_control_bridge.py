@@ -206,8 +206,10 @@ def test_the_executable_starts_with_the_doc_parameter_file_and_stops_cleanly(nod
     with open(log, "wb") as f:
         p = subprocess.Popen(cmd, env=node_env, stdout=f, stderr=subprocess.STDOUT)
     try:
-        time.sleep(1.0)  # running; a crash at start would have exited
-        assert p.poll() is None, log.read_text()
+        deadline = time.monotonic() + 60.0  # up: its start line (a crash at start would have exited)
+        while "bridging " not in log.read_text() and p.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert p.poll() is None and "bridging " in log.read_text(), log.read_text()
         p.send_signal(signal.SIGINT)
         assert p.wait(timeout=10.0) == 0, log.read_text()
     finally:
