@@ -168,7 +168,8 @@ def test_the_graph_tracks_case_1_through_the_twin(domain_id, tmp_path):
           f"late {dev.timing['late_fraction'] * 100:.2f} % / {sim.timing['late_fraction'] * 100:.2f} %; "
           f"load {load:.2f} per core; {twin_out.strip().splitlines()[-1]}")
     assert "plant/truth" not in dev.topics or dev.topics["plant/truth"].count == 0
-    assert dev.timing["missing_samples"] == 0 and "I/O fault" not in dev.plant_summary
+    # (no fault latched: the backend's account at the end of the plant's summary says 0)
+    assert dev.timing["missing_samples"] == 0 and "device: 0 I/O faults," in dev.plant_summary, dev.plant_summary
     held = [line for line in dev.overload if line.startswith("overloaded:")]
     if load < 0.5 and dev.timing["late_fraction"] < 0.01:  # a quiet machine: the figure itself
         assert d <= 1.25 * s
