@@ -10,9 +10,9 @@ and steps one backend per tick, chosen by its ``backend`` parameter:
 
 :class:`DeviceBackend` turns whatever goes wrong at the device into one
 :class:`~pneumatic_control.plant.contract.PlantIOError` (a driver's own, any other exception
-from it: ``protocol``, a step longer than the period: ``timeout``) after putting the valve in its
-safe state (the driver's ``safe()``: 0 V written), and latches it: every later ``step`` refuses
-until :meth:`DeviceBackend.reopen` has opened the device again. Thread-safe: ``safe()`` may come
+from it: ``protocol``, a step longer than ``io_timeout`` (default one period): ``timeout``)
+after putting the valve in its safe state (the driver's ``safe()``: 0 V written), and latches
+it: every later ``step`` refuses until :meth:`DeviceBackend.reopen` has opened the device again. Thread-safe: ``safe()`` may come
 from the watchdog or service thread while the sample loop steps.
 """
 from __future__ import annotations
@@ -88,7 +88,8 @@ class DeviceBackend:
                 took = time.perf_counter() - t0
                 if took > self.period:
                     raise PlantIOError("timeout", f"the device took {took * 1e3:.1f} ms for one sample, "
-                                                  f"longer than the {self.period * 1e3:.1f} ms period")
+                                                  f"longer than the {self.period * 1e3:.1f} ms a step may take "
+                                                  "(io_timeout; 0: one sample period)")
                 if not all(math.isfinite(v) for v in meas.core()):
                     raise PlantIOError("protocol", f"the driver returned a non-finite sample {tuple(meas)}")
             except PlantIOError as exc:
