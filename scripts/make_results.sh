@@ -6,7 +6,8 @@
 #   --cluster: run every `pneumatic tune` block on that engine (same result to the bit, see
 #     docs/RESULTS.md "Sweeps on a cluster"; the block quotes the command without it)
 #   --estimate: run nothing; measure the engine's throughput and print how long each long block
-#     (the tune blocks here, the studies of docs/ROBUSTNESS.md) would take at it.
+#     (the tune blocks here) would take at it. The studies of docs/ROBUSTNESS.md are
+#     scripts/make_robustness.sh's (it has its own --estimate and --cluster).
 # RESULTS_TUNE_CACHE=DIR: a `pneumatic tune` command whose output DIR holds (as written by an
 # earlier run of this script with the same DIR, at the same commit) is not run again; its saved
 # output is quoted (tuning depends on the code only, not on the presets; the robust runs take long).
@@ -34,13 +35,10 @@ ROBUST_TUNES=("bsmc --cases 1,2,3,4 --robust --samples 300 --refine 100 --quiet"
 NOMINAL_TUNES=("bsmc --cases 1,2,3,4 --quiet" "pid --cases 1,2,3,4 --quiet" "bsmc --cases sim --quiet"
                "pid --cases sim --quiet")
 ONTIME_TUNES=("bsmc --cases 1,2,3,4 --latencies 0 --quiet" "pid --cases 1,2,3,4 --latencies 0 --quiet")
-# The studies quoted in docs/ROBUSTNESS.md (run by hand; --estimate times them too).
-STUDIES=("robustness --monte-carlo 1000" "robustness --monte-carlo 1000 --adaptation"
-         "robustness --bsmc-preset 200hz-nominal --pid-preset 200hz-nominal --monte-carlo 1000")
 if [ "$estimate" = 1 ]; then
   blocks=()
   for a in "${ROBUST_TUNES[@]}" "${NOMINAL_TUNES[@]}" "${ONTIME_TUNES[@]}"; do blocks+=("tune $a"); done
-  exec $PY bench/bench_cluster.py --estimate ${cluster[@]+"${cluster[@]}"} "${blocks[@]}" "${STUDIES[@]}"
+  exec $PY bench/bench_cluster.py --estimate ${cluster[@]+"${cluster[@]}"} "${blocks[@]}"
 fi
 tmp=$(mktemp)
 run() { echo '```'; echo "\$ $*"; "$@" 2>&1; echo '```'; }
@@ -212,8 +210,8 @@ the scheduler has no authentication: keep it on a trusted network):
 ```
 
 `scripts/make_results.sh --cluster ADDRESS` runs the tune blocks of this file on a cluster;
-`--estimate` runs nothing and prints how long each long block (and the studies of
-docs/ROBUSTNESS.md) would take at the measured throughput. Scaling, 1 process against local
+`--estimate` runs nothing and prints how long each long block would take at the measured
+throughput; `scripts/make_robustness.sh` does the same for the studies of docs/ROBUSTNESS.md. Scaling, 1 process against local
 workers, and the engine's cost (`bench/bench_cluster.py`; the goals: >= 1.7x with 2 workers on a
 2-core machine, engine overhead on a 100-run job < 2 s, a resumed tune equal to the uninterrupted
 one; it ends with a PASS or MISS line per goal, the speed-up judged

@@ -1,0 +1,160 @@
+#!/usr/bin/env python3
+"""The online flow-gain estimate (``--adaptation``, core/adaptation.py) on the plants it is for.
+
+Usage: python bench/robust_adaptation.py [--cases 1,2,3,4] [--duration S] [--plot PNG] [--repeat N]
+
+Prints, with the machine and the command (asserts nothing; docs/ROBUSTNESS.md quotes it):
+
+1. per case, the BSMC (default preset, design model nominal, supply measured, seed 0) without and
+   with adaptation on the nominal plant, conductance x0.7 and x1.3 and the ``paper`` valve law
+   (a flow that goes as sqrt(dp) where the design model's ISO 6358 law is choked): RMSE, x the
+   BSMC's nominal RMSE without adaptation, BSMC / PID (PID on the same plant) and the estimate
+   at the end of the run;
+2. the estimator's other settings on the same plants: per metering edge (``rows: edges``), a
+   covariance floor (``covariance_min: 1``), change detection (``change_threshold: 0.1``), and,
+   for contrast, the design model set to the ``paper`` law itself (no adaptation);
+3. convergence on case 1 from conductance x0.7 and x1.3: the time at which the estimate enters
+   and stays within 10 % of the truth, and its end value (``--plot``: the estimate and the
+   tracking error against time);
+4. cost: ``simulate`` of case 1 (best of ``--repeat`` in this process) and ``simulate_batch`` of
+   100 plants (best of 3), without and with adaptation.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import sys
+import time
+
+import numpy as np
+
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
+
+from pneumatic_control.core import robustness as rb  # noqa: E402
+from pneumatic_control.core.model import DesignModel  # noqa: E402
+from pneumatic_control.core.scenarios import get_scenario  # noqa: E402
+from pneumatic_control.core.simulate import simulate, simulate_batch  # noqa: E402
+
+#: label -> change of the true plant (conductance: the study's factor; paper: the valve law).
+PLANTS = {"nominal": {}, "conductance x0.7": {"sonic_conductance": 0.7},
+          "conductance x1.3": {"sonic_conductance": 1.3}, "`paper` valve law": "paper"}
+#: label -> adaptation settings of the variants table (``simulate(adaptation=...)``).
+VARIANTS = {"default (one weighted row)": True, "per edge (`rows: edges`)": {"rows": "edges"},
+            "covariance floor (`covariance_min: 1`)": {"covariance_min": 1.0},
+            "change detection (`change_threshold: 0.1`)": {"change_threshold": 0.1}}
+
+
+def _plant(sc, change):
+    if change == "paper":
+        return sc.plant.replace(model="paper")
+    return rb.changed_plant(sc.plant, change, sc.duration)
+
+
+def _mm(r) -> float:
+    return r.metrics["rmse_m"] * 1e3
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--cases", default="1,2,3,4")
+    ap.add_argument("--duration", type=float, default=None, help="override every case's duration, s")
+    ap.add_argument("--plot", default=None, help="PNG of the convergence runs")
+    ap.add_argument("--repeat", type=int, default=15, help="runs timed per figure of the cost table")
+    args = ap.parse_args()
+    if args.duration is not None and not (np.isfinite(args.duration) and args.duration > 0):
+        ap.error("--duration must be a positive number of seconds")
+    if args.repeat < 1:
+        ap.error("--repeat must be >= 1")
+    cases = [c for c in args.cases.split(",") if c]
+    print(f"command: python {' '.join(sys.argv)}")
+    print(f"machine: {platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}")
+    d = args.duration
+
+    print("\n1. BSMC without and with adaptation (default preset, design model nominal, supply measured, seed 0)")
+    print("| case | true plant | RMSE mm without | x nominal | bsmc/pid | RMSE mm with | x nominal | bsmc/pid "
+          "| estimate at the end |")
+    print("|---|---|---:|---:|---:|---:|---:|---:|---:|")
+    for c in cases:
+        sc = get_scenario(c)
+        nom = None
+        for label, change in PLANTS.items():
+            plant = _plant(sc, change)
+            pid = _mm(simulate(sc, "pid", plant=plant, duration=d))
+            off = _mm(simulate(sc, "bsmc", plant=plant, duration=d))
+            r = simulate(sc, "bsmc", plant=plant, duration=d, adaptation=True)
+            nom = off if nom is None else nom
+            print(f"| {c} | {label} | {off:.3f} | {off / nom:.2f} | {off / pid:.2f} | {_mm(r):.3f} | "
+                  f"{_mm(r) / nom:.2f} | {_mm(r) / pid:.2f} | {r.metrics['flow_gain_final']:.3f} |", flush=True)
+
+    print("\n2. BSMC RMSE mm with the estimator's settings (x the nominal RMSE without adaptation), "
+          "and with the design model on the `paper` law")
+    heads = list(VARIANTS) + ["design model `paper` law, no adaptation"]
+    print("| case | true plant | " + " | ".join(heads) + " |")
+    print("|---|---|" + "---:|" * len(heads))
+    for c in cases:
+        sc = get_scenario(c)
+        nom = _mm(simulate(sc, "bsmc", duration=d))
+        for label, change in PLANTS.items():
+            plant = _plant(sc, change)
+            cells = [_mm(simulate(sc, "bsmc", plant=plant, duration=d, adaptation=a)) for a in VARIANTS.values()]
+            paper = (_mm(simulate(sc, "bsmc", plant=plant, duration=d, model=DesignModel(sc.plant.replace(model="paper"))))
+                     if change == "paper" else None)
+            cells.append(paper)
+            print(f"| {c} | {label} | " + " | ".join("-" if v is None else f"{v:.3f} ({v / nom:.2f}x)"
+                                                     for v in cells) + " |", flush=True)
+
+    print("\n3. Convergence, case 1, BSMC with adaptation (within 10 % of the truth from then on)")
+    print("| true plant | within 10 % after s | estimate at the end | RMSE mm |")
+    print("|---|---:|---:|---:|")
+    sc = get_scenario("1")
+    runs = {}
+    for f in (0.7, 1.3):
+        r = simulate(sc, "bsmc", plant=_plant(sc, {"sonic_conductance": f}), duration=d, adaptation=True)
+        t, g = r["t"], r["flow_gain"]
+        out = np.nonzero(np.abs(g / f - 1.0) > 0.1)[0]
+        t_in = float(t[out[-1] + 1]) if out.size and out[-1] + 1 < t.size else (float(t[0]) if not out.size else float("nan"))
+        runs[f] = r
+        print(f"| conductance x{f:g} | {t_in:.2f} | {g[-1]:.3f} | {_mm(r):.3f} |")
+    if args.plot:
+        import matplotlib
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+        fig, (a1, a2) = plt.subplots(2, 1, sharex=True, figsize=(8, 5.5))
+        for f, r in runs.items():
+            a1.plot(r["t"], r["flow_gain"], label=f"conductance x{f:g}")
+            a1.axhline(f, color="grey", lw=0.6, ls="--")
+            a2.plot(r["t"], (r["position"] - r["ref_position"]) * 1e3, lw=0.8, label=f"conductance x{f:g}")
+        a1.set_ylabel("flow-gain estimate (1)")
+        a1.legend()
+        a2.set_ylabel("tracking error (mm)")
+        a2.set_xlabel("time (s)")
+        a1.set_title("case 1, BSMC with --adaptation, design model nominal")
+        fig.tight_layout()
+        fig.savefig(args.plot, dpi=100)
+        print(f"figure: {args.plot}")
+
+    print(f"\n4. Cost, case 1, BSMC: simulate best of {args.repeat}, simulate_batch of 100 plants best of 3")
+    print("| adaptation | simulate ms | x real time | simulate_batch s | scenario-s per s |")
+    print("|---|---:|---:|---:|---:|")
+    dur = d if d is not None else sc.duration
+    rng = np.random.default_rng(0)
+    plants = [rb.changed_plant(sc.plant, {"mass": m}, sc.duration) for m in rng.uniform(0.5, 2.0, 100)]
+    for a in (False, True):
+        simulate(sc, "bsmc", duration=d, adaptation=a)  # compiled / cached before timing
+        simulate_batch(sc, "bsmc", plants=plants[:2], adaptation=a)
+        best = min(_timed(lambda: simulate(sc, "bsmc", duration=d, adaptation=a)) for _ in range(args.repeat))
+        batch = min(_timed(lambda: simulate_batch(sc, "bsmc", plants=plants, adaptation=a)) for _ in range(3))
+        print(f"| {'on' if a else 'off'} | {best * 1e3:.1f} | {dur / best:.0f} | {batch:.2f} | "
+              f"{100 * sc.duration / batch:.0f} |", flush=True)
+    return 0
+
+
+def _timed(fn) -> float:
+    t0 = time.perf_counter()
+    fn()
+    return time.perf_counter() - t0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
