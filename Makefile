@@ -11,7 +11,7 @@ export AMENT_PREFIX_PATH := $(abspath $(VENV))
 # Loopback-only network namespace for anything that starts ROS nodes (see scripts/isolated).
 ISOLATE := scripts/isolated
 
-.PHONY: soak install run test test-core bench bench-loop bench-record reference-bags compare results golden bugs docs mutate clean
+.PHONY: soak install run test test-core bench bench-loop bench-record reference-bags compare results robustness golden bugs docs mutate clean
 
 SOURCES := $(shell find pneumatic_control pneumatic_sim pneumatic_msgs_py -name '*.py' 2>/dev/null)
 
@@ -95,6 +95,11 @@ mutate: $(STAMP)
 # docs/RESULTS.md from the commands it quotes.
 results: $(STAMP)
 	scripts/make_results.sh
+
+# docs/ROBUSTNESS.md and its figures from the commands it quotes (`scripts/make_robustness.sh --quick`
+# checks the script in a few minutes without touching docs/).
+robustness: $(STAMP)
+	scripts/make_robustness.sh
 
 clean:
 	rm -rf $(VENV) build *.egg-info out .pytest_cache
