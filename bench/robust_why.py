@@ -71,12 +71,18 @@ def main() -> int:
     print(f"machine: {platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}")
     print(f"case {sc.name}, BSMC preset {args.preset or sc.controller_preset}, design model nominal "
           f"(supply {(sc.plant.supply_pressure - 101325.0) / 1e6:g} MPa gauge)")
-    print("| true plant | R3 ratio u>0 / u<0 | p > model supply % | xi RMS m/s^3 | e peak Hz "
-          "| pneumatic natural freq. Hz | RMSE mm | flags |")
-    print("|---|---:|---:|---:|---:|---:|---:|---|")
-    for change in ROWS:
-        print(_row(sc, args.preset, change), flush=True)
+    print(table(args.case, args.preset))
     return 0
+
+
+def table(case: str = "1", preset: str | None = None) -> str:
+    """The Markdown table of ``case`` with BSMC ``preset`` (None: the case's), one row per ROWS
+    entry (test/docs_check.py checks docs/ROBUSTNESS.md against it)."""
+    sc = get_scenario(case)
+    lines = ["| true plant | R3 ratio u>0 / u<0 | p > model supply % | xi RMS m/s^3 | e peak Hz "
+             "| pneumatic natural freq. Hz | RMSE mm | flags |", "|---|---:|---:|---:|---:|---:|---:|---|"]
+    lines += [_row(sc, preset, change) for change in ROWS]
+    return "\n".join(lines)
 
 
 if __name__ == "__main__":

@@ -39,10 +39,10 @@ else
   MC=1000; MEANS_MC=100; SHORT=(); IDENT_CASES=1,2,3,4; FAULT_S=20; REPEAT=15
 fi
 # The `pneumatic robustness` blocks, in the order quoted below (--estimate times them).
-STUDIES=("robustness --monte-carlo $MC ${SHORT[*]}"
-         "robustness --monte-carlo $MC --no-measured-supply --quiet ${SHORT[*]}"
-         "robustness --bsmc-preset 200hz-nominal --pid-preset 200hz-nominal --monte-carlo $MC ${SHORT[*]}"
-         "robustness --monte-carlo $MC --adaptation --quiet ${SHORT[*]}")
+STUDIES=("robustness --monte-carlo $MC${SHORT[*]:+ ${SHORT[*]}}"
+         "robustness --monte-carlo $MC --no-measured-supply --quiet${SHORT[*]:+ ${SHORT[*]}}"
+         "robustness --bsmc-preset 200hz-nominal --pid-preset 200hz-nominal --monte-carlo $MC${SHORT[*]:+ ${SHORT[*]}}"
+         "robustness --monte-carlo $MC --adaptation --quiet${SHORT[*]:+ ${SHORT[*]}}")
 if [ "$estimate" = 1 ]; then
   exec "${PY[@]}" bench/bench_cluster.py --estimate ${cluster[@]+"${cluster[@]}"} "${STUDIES[@]}"
 fi
@@ -70,6 +70,14 @@ block() {
 }
 run() { block 0 "$@"; }
 run_rc() { block 1 "$@"; }
+# A block of stdout only (the command's progress lines on stderr are dropped).
+run_stdout() {
+  local t0=$SECONDS
+  echo '```'; echo "\$ $* 2>/dev/null"
+  "$@" 2>/dev/null
+  echo '```'
+  echo "($((SECONDS - t0)) s wall)"
+}
 # A `pneumatic robustness` block: quoted without --cluster, run with it.
 study() {
   local t0=$SECONDS
@@ -262,12 +270,12 @@ what the supply sensor in `measurement` gives the nodes); the input gain overest
 1.5x (the valve conductance of the model scaled, so `R3` and the observer's `b0`: a conservative
 `b0` with the ESO absorbing `(b - b0) u`); and the true plant (matched: the bound that
 identification approaches). "targets met" counts the BSMC's robustness targets
-(`core.robustness.target_check`). Progress lines on stderr are part of the block. The presets
+(`core.robustness.target_check`). The presets
 tuned for the nominal plant, then the default (robust) ones:
 
 MEANS
-run "${PY[@]}" bench/robust_means.py --bsmc-preset 200hz-nominal --pid-preset 200hz-nominal --monte-carlo $MEANS_MC
-run "${PY[@]}" bench/robust_means.py --monte-carlo $MEANS_MC
+run_stdout "${PY[@]}" bench/robust_means.py --bsmc-preset 200hz-nominal --pid-preset 200hz-nominal --monte-carlo $MEANS_MC
+run_stdout "${PY[@]}" bench/robust_means.py --monte-carlo $MEANS_MC
 cat <<'MEANS2'
 
 What each means does (compare the rows):

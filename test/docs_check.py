@@ -165,6 +165,16 @@ def _case1_mass() -> dict[str, str]:
     return {"m": f"{e.value:.2f}", "s": f"{e.std:.2f}", "r": f"{100 * e.rel_std:.0f}"}
 
 
+def _why_table(case: str, preset: str | None) -> str:
+    """A table of `bench/robust_why.py [--case C] [--preset P]` (docs/ROBUSTNESS.md)."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("robust_why", REPO / "bench/robust_why.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod.table(case, preset)
+
+
 @dataclass(frozen=True)
 class Figure:
     path: str  #: the doc
@@ -240,6 +250,8 @@ FIGURES = (
     Figure("docs/ROBUSTNESS.md", "the mass from a case 1 recording",
            _sentence("gives {m} kg with a standard error of {s} kg ({r} %)", m=lambda: _case1_mass()["m"],
                      s=lambda: _case1_mass()["s"], r=lambda: _case1_mass()["r"])),
+    *(Figure("docs/ROBUSTNESS.md", f"bench/robust_why.py table, case {c}, BSMC preset {p or 'default'}",
+             functools.partial(_why_table, c, p)) for c, p in (("1", "200hz-nominal"), ("1", None), ("4", None))),
     Figure("docs/ROS.md", "offline RMSE of the bench case",
            _sentence("offline RMSE {v} mm", v=lambda: _mm(row("1", "bsmc")["metrics"]["rmse_m"]))),
 )
