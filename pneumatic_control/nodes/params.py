@@ -494,11 +494,60 @@ def run_node(factory: Callable[..., Any], prog: str, args: Sequence[str] | None 
         # destroying every entity on a live context). The stop handlers stay: a second signal
         # during the teardown is the same request, not a kill.
         context = nodes[0].context
-        context.try_shutdown()
-        for n in nodes:
-            n.destroy_node()
-        context.destroy()  # the DDS participant goes now, while a stop signal is still ours
+
+        def teardown() -> None:
+            context.try_shutdown()
+            for n in nodes:
+                n.destroy_node()
+            context.destroy()  # the DDS participant goes now, while a stop signal is still ours
+
+        bounded_teardown(prog, teardown)
     return 0
+
+
+#: s the ROS teardown of a stopped node may take before the process ends without it
+TEARDOWN_LIMIT_S = 10.0
+
+
+def bounded_teardown(prog: str, teardown: Callable[[], None], *, limit: float = TEARDOWN_LIMIT_S) -> None:
+    """Run ``teardown`` (the context's shutdown, the nodes', the DDS participant's destruction)
+    within ``limit`` s, or end the process.
+
+    By then the node has stopped: its valve is safe and its summary written. What is left is the
+    middleware's clean-up, which on a loaded machine has been seen to hang (a rare stop of the
+    stop test under CI load); a supervisor would SIGKILL the node for it. So the teardown runs in
+    a thread; if it has not finished within ``limit`` s, a warning line and every thread's stack
+    go to stderr (where it hung) and the process exits with status 0 at once. Should the hung
+    call hold the interpreter's lock, faulthandler's own watchdog writes the stacks after
+    ``2 * limit`` s and exits with status 1.
+    """
+    import faulthandler
+
+    done = threading.Event()
+    failed: list[BaseException] = []
+
+    def run() -> None:
+        try:
+            teardown()
+        except BaseException as exc:  # noqa: BLE001 - re-raised in the caller's thread
+            failed.append(exc)
+        finally:
+            done.set()
+
+    faulthandler.dump_traceback_later(2.0 * limit, exit=True)
+    try:
+        threading.Thread(target=run, name=f"{prog}-teardown", daemon=True).start()
+        if not done.wait(limit):
+            print(f"[{prog}] warning: the ROS teardown did not finish within {limit:g} s; the stacks "
+                  f"of its threads follow, then the process exits (status 0: the node had stopped)",
+                  file=sys.stderr, flush=True)
+            faulthandler.dump_traceback(file=sys.stderr, all_threads=True)
+            sys.stderr.flush()
+            os._exit(0)
+    finally:
+        faulthandler.cancel_dump_traceback_later()
+    if failed:
+        raise failed[0]
 
 
 def _warm_logging() -> None:

@@ -16,6 +16,10 @@ and, optionally,
 - ``device_paced: bool``: True when the device's clock drives the loop (the DS1104's sample
   interrupt, a microcontroller streaming frames): ``step`` then blocks until the device's next
   sample and ``dt`` is the nominal period; False or absent: the caller paces the loop;
+- ``write(u) -> None`` and ``read() -> Measurement`` (both or neither): the two halves of
+  ``step``, for a device whose valve can be written the moment the loop has the command and whose
+  sample is read at the sample instant (the plant node then writes each command as it comes,
+  instead of holding it to the next tick: one sample period less of delay);
 - ``safe() -> None``: put the valve in its safe state now (0 V, closed centre) without raising;
 - ``close() -> None``: release the device (the valve left safe).
 
@@ -63,6 +67,11 @@ class PlantInterface(Protocol):
 def is_device_paced(plant: object) -> bool:
     """True when ``plant``'s own clock paces the loop (its ``device_paced`` attribute)."""
     return bool(getattr(plant, "device_paced", False))
+
+
+def has_split_io(plant: object) -> bool:
+    """True when ``plant`` has the optional ``write(u)`` and ``read()`` (see the module docstring)."""
+    return callable(getattr(plant, "write", None)) and callable(getattr(plant, "read", None))
 
 
 def make_safe(plant: object) -> None:

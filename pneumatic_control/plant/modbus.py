@@ -207,6 +207,22 @@ class ModbusPlant:
         self.steps += 1
         return meas
 
+    def write(self, u: float) -> None:
+        """Write ``u`` V to the valve now (the split form of :meth:`step`: the command goes out when
+        the loop has it, the sample is read at the next sample instant by :meth:`read`)."""
+        if not math.isfinite(u):
+            raise ValueError(f"valve voltage must be finite, got {u!r}")
+        self._write(u)
+
+    def read(self) -> Measurement:
+        """Read the sample now; its ``applied_voltage`` is the voltage written last (held since)."""
+        t0 = time.perf_counter()
+        self.applied = self.written
+        meas = self._read()
+        self.io_times.append(time.perf_counter() - t0)
+        self.steps += 1
+        return meas
+
     def safe(self) -> None:
         """Write the valve's safe command (0 V plus the null offset); never raises. After a timeout
         or a protocol fault the connection is opened again first (a late reply must not be taken

@@ -4,13 +4,19 @@
 Modbus I/O module would: the same register map as the device file's ``modbus:`` section, raw
 values encoded with the device file's scaling (ADC counts of the 4-20 mA transmitters, a 32-bit
 encoder counter that wraps, a signed valve output register), so a driver talking to it goes
-through the whole path a bench has. Its own clock advances the plant one sample per period
-(``rate_hz``, 1 kHz by default: an I/O module refreshes its registers faster than the 200 Hz
-loop reads them) with the valve voltage held from the valve's register, whoever reads it and
-whenever; a client never paces it. With ``lockstep=True`` (``--lockstep``) there is no clock:
+through the whole path a bench has. The plant runs on the host's clock: every input read and
+every valve write first advances it to the present (steps of at most 5 ms) with the valve
+voltage held since the last write, so a read returns the sample of its own instant and
+a written voltage holds from its write on, whoever reads and writes and whenever; a client never
+paces it, and a busy twin process never loses plant time (the cylinder does not stop when its
+I/O module is slow to answer; a gap over ``MAX_CATCH_UP_S`` is skipped and counted as an
+overrun). Until the first non-zero valve command the cylinder stays parked at the case's
+initial state (where an offline run starts, however long the client took to come up). With
+``lockstep=True`` (``--lockstep``) there is no clock:
 each input read first advances the plant one period with the valve voltage held, so a client
 that writes and reads once per sample sees exactly the sampled plant of the offline simulator,
-at whatever pace the machine allows (the identification bench's deterministic path).
+at whatever pace the machine allows (the identification bench's deterministic path; the period
+is ``1 / rate_hz``, 1 ms by default).
 
 Faults (``--fault KIND@TIME[:DURATION]``, TIME in s after the first non-zero valve command,
 DURATION in s, default: to the end; or :meth:`ModbusTwin.inject` from Python):
@@ -49,6 +55,13 @@ BROKEN_MA = 2.0
 DEFAULT_STALL_S = 0.05
 #: The twin's own sample rate, Hz (its registers' refresh rate).
 DEFAULT_RATE_HZ = 1000.0
+#: The longest stretch of plant time one read or write catches up, s (an idle twin: a client
+#: that comes after minutes sees the cylinder as it settled, not minutes of steps)
+MAX_CATCH_UP_S = 1.0
+#: The longest plant step of a catch-up, s (the simulated plant node's sample period)
+MAX_STEP_S = 0.005
+#: s between two advances of an idle twin (no client reading)
+IDLE_STEP_S = 0.02
 
 
 @dataclass
@@ -81,7 +94,7 @@ class ModbusTwin:
     Args:
         cfg: a ``driver: modbus`` device file (its map and scaling; host/port are the twin's own).
         port: TCP port (0: any free one; :attr:`port` says which after :meth:`start`).
-        case: scenario whose plant is simulated. seed: pressure noise seed. rate_hz: its clock, Hz.
+        case: scenario whose plant is simulated. seed: pressure noise seed. rate_hz: 1 / the plant step of a lockstep read, Hz.
         faults: scheduled :class:`TwinFault` s.
     """
 
@@ -102,7 +115,9 @@ class ModbusTwin:
         self.lock = threading.Lock()
         self.voltage = 0.0  #: V held from the valve register
         self.samples = 0  #: samples advanced
-        self.overruns = 0  #: periods the twin's own clock missed (the machine was busy)
+        self.overruns = 0  #: gaps longer than MAX_CATCH_UP_S between two accesses (skipped)
+        self.t_plant: float | None = None  #: monotonic s the plant's state is at
+        self.plant_lock = threading.Lock()  #: the plant's state (the server's and the idle thread)
         self.reads = self.writes = 0
         #: (reads served so far, monotonic s) of each valve write that took the valve from
         #: non-zero to 0 V: how many samples a driver took to go safe
@@ -141,11 +156,12 @@ class ModbusTwin:
         ready.wait(10.0)
         if failed:
             raise UsageError(f"Modbus twin: cannot listen on {self.host}:{self.port} ({failed[0]})")
+        self.t_plant = time.monotonic()
         self._threads = [t]
         if not self.lockstep:
-            clock = threading.Thread(target=self._run_clock, name="modbus-twin-clock", daemon=True)
-            clock.start()
-            self._threads.append(clock)
+            idle = threading.Thread(target=self._keep_time, name="modbus-twin-time", daemon=True)
+            idle.start()
+            self._threads.append(idle)
         return self
 
     def stop(self) -> None:
@@ -198,12 +214,16 @@ class ModbusTwin:
                 await asyncio.sleep(stall)
             if self.lockstep:
                 self._advance()
+            else:
+                self._advance_to(time.monotonic())
             with self.lock:
                 self.reads += 1
                 for a, v in self.inputs.items():
                     regs[a - start] = v
         elif values is not None and address <= self.section.valve_register < address + len(values):
             v = self.cfg.valve.from_raw(s16(int(values[self.section.valve_register - address])))
+            if not self.lockstep:
+                self._advance_to(time.monotonic())  # (the old voltage held until now)
             with self.lock:
                 self.writes += 1
                 if "drop" in self.active:  # (a write that raced the drop: the link is gone, the output safe)
@@ -222,24 +242,41 @@ class ModbusTwin:
 
     # --- the clock ------------------------------------------------------------------------------
 
-    def _run_clock(self) -> None:
-        nxt = time.monotonic() + self.period
-        while not self._stop.is_set():
-            delay = nxt - time.monotonic()
-            if delay > 0:
-                time.sleep(delay)
-            self._advance()
-            nxt += self.period
-            if time.monotonic() - nxt > self.period:  # (a stall of this process: start the grid over)
-                self.overruns += 1
-                nxt = time.monotonic() + self.period
-        self.inputs = self._encode()
+    def _keep_time(self) -> None:
+        """Between clients' accesses too (every ``IDLE_STEP_S``): a first read after a pause finds
+        the plant close to the present (no long catch-up inside a client's request)."""
+        while not self._stop.wait(IDLE_STEP_S):
+            self._advance_to(time.monotonic())
 
-    def _advance(self) -> None:
-        """One period of the plant with the valve voltage held; the registers of its sample."""
+    def _advance_to(self, now: float) -> None:
+        """Advance the plant to ``now`` (monotonic s) with the valve voltage held, in steps of at
+        most :data:`MAX_STEP_S` (the simulated plant node's own sample step)."""
+        with self.plant_lock:
+            self._advance_locked(now)
+
+    def _advance_locked(self, now: float) -> None:
+        if self.started_at is None:  # (parked until the first non-zero valve command)
+            self.t_plant = now
+            return
+        if self.t_plant is None or now <= self.t_plant:
+            self.t_plant = now if self.t_plant is None else self.t_plant
+            return
+        left = now - self.t_plant
+        if left > MAX_CATCH_UP_S:
+            self.overruns += 1
+            left = MAX_CATCH_UP_S
+        self.t_plant = now
+        while left > 1e-9:
+            h = min(left, MAX_STEP_S)
+            self._advance(h)
+            left -= h
+
+    def _advance(self, dt: float | None = None) -> None:
+        """``dt`` s (default one period) of the plant with the valve voltage held; the registers of
+        its sample."""
         with self.lock:
             u = self.voltage
-        meas = self.plant.step(u, self.period)
+        meas = self.plant.step(u, self.period if dt is None else dt)
         self._schedule()
         with self.lock:
             self.meas, self.samples = meas, self.samples + 1
@@ -319,7 +356,8 @@ def register(twin_sub: Any) -> None:
                    help="device file: register map and scaling (default config/devices/modbus_twin.yaml)")
     p.add_argument("--seed", type=int, default=0, help="pressure-noise seed")
     p.add_argument("--rate", type=float, default=DEFAULT_RATE_HZ,
-                   help=f"the twin's own sample rate (its registers' refresh), Hz (default {DEFAULT_RATE_HZ:g})")
+                   help=f"with --lockstep: each input read advances the plant 1 / RATE s, Hz (default "
+                        f"{DEFAULT_RATE_HZ:g}; without it the plant follows the host's clock)")
     p.add_argument("--lockstep", action="store_true",
                    help="no clock: each input read advances the plant one period (1 / --rate s)")
     p.add_argument("--duration", type=float, default=0.0, help="stop after this long, s (0: run until interrupted)")
@@ -356,5 +394,5 @@ def run_twin(args: argparse.Namespace) -> int:
     finally:
         twin.stop()
         print(f"twin: {twin.samples} samples, {twin.reads} reads, {twin.writes} writes, "
-              f"{twin.overruns} clock overruns", flush=True)
+              f"{twin.overruns} gaps over {MAX_CATCH_UP_S:g} s skipped", flush=True)
     return 0

@@ -204,6 +204,25 @@ class SerialPlant:
         self._send(self.cfg.valve.to_raw(u), sf.CMD_ENABLE)
         return self._next_sample()
 
+    def write(self, u: float) -> None:
+        """Send the command ``u`` V now (saturated to ``valve.u_max_v``): the board applies it at its
+        next sample instant (the split form of :meth:`step`, with :meth:`read`).
+
+        Raises:
+            ValueError: ``u`` not finite. PlantIOError: see the module docstring.
+        """
+        if not math.isfinite(u):
+            raise ValueError(f"valve voltage must be finite, got {u}")
+        self._send(self.cfg.valve.to_raw(u), sf.CMD_ENABLE)
+
+    def read(self) -> Measurement:
+        """Block until the board's next sample frame (the newest, if several are waiting).
+
+        Raises:
+            PlantIOError: see the module docstring.
+        """
+        return self._next_sample()
+
     def safe(self) -> None:
         """Write a safe frame (valve 0 V) if the port is still writable; never raises."""
         try:

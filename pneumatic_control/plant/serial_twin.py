@@ -2,11 +2,19 @@
 
 ``pneumatic twin serial --device config/devices/serial_twin.yaml --pty /tmp/pneumatic_serial``
 opens a pseudo-terminal pair (``os.openpty``), prints the slave's path (and links ``--pty`` to
-it), and then behaves as the microcontroller board of :mod:`.serial_frame` would: its own 200 Hz
-clock sends one sample frame per period, and each period holds the valve at the last valid
-command received during it (:class:`pneumatic_sim.plant.Plant` of the chosen case integrates the
-period). Codes on the wire are made with the device file's channel scaling
+it), and then behaves as the microcontroller board of :mod:`.serial_frame` (and the reference
+firmware) does: at each tick of its own 200 Hz clock it samples the cylinder, applies the newest
+valid command received since the last tick to the valve, holds it for the period ahead
+(:class:`pneumatic_sim.plant.Plant` of the chosen case integrates the period) and sends the
+sample frame. A command computed from frame n therefore drives the valve from tick n + 1: one
+period of delay, as on the board. A twin process that falls behind its clock catches up period
+by period (the frames go out in a burst, as from a board whose link stalled); behind by more than
+:data:`MAX_LATE_PERIODS` periods it starts its grid over (an overrun). Codes on the wire are made with the device file's channel scaling
 (:mod:`pneumatic_control.plant.devices`), so :func:`.serial_link.open_device` on the slave reads the simulated cylinder in SI units.
+
+Until the host's first enabling command the cylinder stays parked at the case's initial state
+(the state an offline run starts from: a dry run through the twin starts where the simulated
+plant does, however long the host took to come up); from then on it moves.
 
 Like the firmware, the twin centres the valve (0 V, ``STATUS_SAFE``) when a command says
 ``CMD_SAFE``, before the first ``CMD_ENABLE``, and when no valid command came for
@@ -27,6 +35,7 @@ import sys
 import threading
 import time
 import tty
+from collections import deque
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -38,8 +47,11 @@ from pneumatic_control.plant.serial_link import check_device, read_device_file, 
 
 #: The faults the twin injects.
 FAULTS = ("unplug", "stall", "crc", "freeze", "wire_break_1", "wire_break_2", "wire_break_supply")
-#: Behind its clock by more than this many periods, the twin restarts its grid (counted as an overrun).
-MAX_LATE_PERIODS = 5
+#: Entries kept of each event history (safe_ticks, commands_at, valve_changes): 60 s at 200 Hz
+HISTORY = 12000
+#: Behind its clock by more than this many periods (1 s at 200 Hz), the twin restarts its grid
+#: (counted as an overrun); less, it catches up period by period.
+MAX_LATE_PERIODS = 200
 
 
 @dataclass(frozen=True)
@@ -92,7 +104,9 @@ class SerialTwin:
         safe_ticks: the ticks at which a command frame with CMD_SAFE arrived.
         commands_at: (tick, valve code) of every other command frame (one per host sample).
         valve_code: the valve code held over the newest period (0: safe).
-        valve_changes: (tick, code) each time the held valve code changed.
+        sample: the measurement (true, not quantised) of the newest frame.
+        valve_changes: (tick, code) each time the held valve code changed. (The three histories
+            keep their newest :data:`HISTORY` entries.)
     """
 
     def __init__(self, cfg: DeviceConfig, *, case: str = "1", seed: int = 0,
@@ -105,7 +119,8 @@ class SerialTwin:
         self.period = self.section.period
         self.plant = Plant(get_scenario(case).plant, seed=seed)
         self.plant.step(0.0, self.period)  # compile the kernel before the clock starts
-        self.plant.reset()
+        self.meas = self.plant.reset()  #: the cylinder's state at the coming tick
+        self.sample = self.meas  #: the measurement the newest frame carried
         self.link = link
         if link is not None and link.exists() and not link.is_symlink():
             raise UsageError(f"--pty {link}: exists and is not a symlink; choose another path")
@@ -115,6 +130,7 @@ class SerialTwin:
         self._cmd: sf.CommandFrame | None = None
         self._cmd_age = 0
         self._enabled = False
+        self.running = False  #: the cylinder moves (since the host's first enabling command)
         self._seq = 0
         self._tick = 0
         self._faults: dict[str, int] = {}  # kind -> last tick it is active on
@@ -128,10 +144,10 @@ class SerialTwin:
         self.overruns = 0
         self.write_drops = 0
         self.valve_code = 0  #: the valve code held over the newest period
-        self.valve_changes: list[tuple[int, int]] = []
+        self.valve_changes: deque[tuple[int, int]] = deque(maxlen=HISTORY)
         self.fault_ticks: dict[str, int] = {}
-        self.safe_ticks: list[int] = []
-        self.commands_at: list[tuple[int, int]] = []
+        self.safe_ticks: deque[int] = deque(maxlen=HISTORY)
+        self.commands_at: deque[tuple[int, int]] = deque(maxlen=HISTORY)
 
     # --- control --------------------------------------------------------------------------
     def start(self) -> "SerialTwin":
@@ -234,8 +250,11 @@ class SerialTwin:
             if code != self.valve_code:
                 self.valve_changes.append((self._tick, code))
             self.valve_code = code
-            m = self.plant.step(self.cfg.valve.from_raw(code), self.period)
-            frame = self._frame(m, code, status)
+            frame = self._frame(self.meas, code, status)  # sampled now, then the period ahead
+            self.sample = self.meas
+            self.running = self.running or self._enabled
+            if self.running:  # (parked at the case's initial state until the host first enables)
+                self.meas = self.plant.step(self.cfg.valve.from_raw(code), self.period)
         self._write(frame)
 
     def _valve(self) -> tuple[int, int]:

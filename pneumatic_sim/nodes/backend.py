@@ -23,7 +23,7 @@ import time
 from collections import deque
 from typing import Any, Callable
 
-from pneumatic_control.plant.contract import PlantIOError, make_safe
+from pneumatic_control.plant.contract import PlantIOError, has_split_io, is_device_paced, make_safe
 from pneumatic_control.plant.devices import DeviceConfig, load_device, open_device
 from pneumatic_msgs_py.samples import Measurement
 
@@ -64,6 +64,10 @@ class DeviceBackend:
         self.step_s: deque[float] = deque(maxlen=STEP_HISTORY)  #: s per step (write + read)
         self.device: Any = None
         self.device = self.opener(self.cfg)
+        #: the driver writes the valve and reads the sample in two calls (``write`` / ``read``)
+        self.split = has_split_io(self.device)
+        #: the device's clock paces the samples (``read`` waits for the device's next one)
+        self.device_paced = is_device_paced(self.device)
 
     @property
     def name(self) -> str:
@@ -75,10 +79,18 @@ class DeviceBackend:
     def step(self, u: float, dt: float) -> Measurement:
         return self._guarded(lambda: self.device.step(u, dt))
 
+    def write(self, u: float) -> None:
+        """Write ``u`` V to the valve now (a split driver only; a fault latched as for ``step``)."""
+        self._guarded(lambda: self.device.write(u), sample=False)
+
+    def read(self) -> Measurement:
+        """The device's sample now (a split driver only)."""
+        return self._guarded(lambda: self.device.read())
+
     def set_params(self, _params: Any) -> None:
         """(A bench's physics cannot be changed: the simulated plant's faults do nothing here.)"""
 
-    def _guarded(self, call: Callable[[], Measurement]) -> Measurement:
+    def _guarded(self, call: Callable[[], Any], *, sample: bool = True) -> Any:
         with self.lock:
             if self.fault is not None:
                 raise self.fault
@@ -87,9 +99,12 @@ class DeviceBackend:
                 meas = call()
                 took = time.perf_counter() - t0
                 if took > self.period:
-                    raise PlantIOError("timeout", f"the device took {took * 1e3:.1f} ms for one sample, "
-                                                  f"longer than the {self.period * 1e3:.1f} ms a step may take "
+                    raise PlantIOError("timeout", f"the device took {took * 1e3:.1f} ms for one "
+                                                  f"{'sample' if sample else 'valve write'}, longer than the "
+                                                  f"{self.period * 1e3:.1f} ms a step may take "
                                                   "(io_timeout; 0: one sample period)")
+                if not sample:
+                    return None
                 if not all(math.isfinite(v) for v in meas.core()):
                     raise PlantIOError("protocol", f"the driver returned a non-finite sample {tuple(meas)}")
             except PlantIOError as exc:

@@ -14,7 +14,22 @@ the command answering the previous one has come (or ``catch_up_wait`` s have pas
 had stopped answering before is not waited for), so a stall of the simulator is a pause of the
 simulated world, not a stretch of held commands the controller never had a chance to answer.
 ``hold`` integrates every missed sample at once with the held command (what a physical plant
-would do if its controller froze). Only the plant's own lateness triggers this.
+would do if its controller froze). Only the plant's own lateness triggers this. A ``device``
+backend (a real bench, or a twin) is read when a caught-up sample goes out: its sample is then
+later than its stamp by the tick's lateness (reported in ``plant/timing``).
+
+A ``device`` backend whose driver writes and reads in two calls (``write`` / ``read``, both
+drivers of the package) gets each valve command written the moment it is taken (not held to the
+next tick); the tick reads the sample. A device-paced driver (the serial board, which streams
+its samples on its own clock) has its sample 0 read before the grid starts, and the grid is
+put just before the board's frames: each tick then finds its frame in (or waits a fraction of a
+millisecond for it) instead of waiting up to a period. Each tick publishes one sample, the
+board's newest frame: a tick late by more than a period takes the newest of the frames waiting
+(the older ones count as lost in the driver's sequence gaps) and does not catch up; a tick that
+waited more than ``PHASE_SLIP_S`` for its frame (the ticks slipped ahead of the board's frames
+after a stall) restarts the sample timer from that frame. The board's
+clock and the host's drift apart slowly (crystals: tens of ppm); a tick that would stamp a frame
+before its sample's instant publishes nothing and the next tick takes the board's newer frame.
 
 Inputs are untrusted. A ``valve_command`` is applied only if it decodes, is finite and within
 ``+-u_max``, is stamped with one of the last ``command_timeout`` s of published samples, and comes
@@ -116,6 +131,13 @@ SAFETY_PARAMS = (
 #: Lockstep catch-up waits for the command of sample k - 1 only if one of the LOCKSTEP_WINDOW
 #: samples before it was answered (the loop is alive).
 LOCKSTEP_WINDOW = 3
+#: A device-paced backend (a board streaming its samples): the grid's sample 0 is stamped this
+#: long before the board's first frame was read, s (the ticks then run just after the board's
+#: frames, never before their sample's instant)
+PHASE_MARGIN_S = 0.0005
+#: ... and a tick that waited longer than this for its frame has slipped ahead of the board's
+#: frames (after a stall of the host or the board): the timer restarts from that frame, s
+PHASE_SLIP_S = 0.002
 #: Seconds between two log lines of the same dropped-input reason.
 DROP_LOG_PERIOD = 1.0
 
@@ -157,6 +179,9 @@ class PlantNode(Node):
         self.k = 0  # next sample to publish
         self._setup_safety(p)
         self.last_tick, self.ready_at = None, None
+        self.written = -1  # newest sample whose command is on the device's valve already (split I/O)
+        self.phase_resets = 0  # sample timer restarted on a board's frame
+        self.first_sample: Any = None  # a device-paced backend's sample 0, read before the grid
         self.lockstep = p["catch_up"] == "lockstep"
         self.wait_ns = int(p["catch_up_wait"] * 1e9)
         self.catch_up_published = 0
@@ -285,9 +310,16 @@ class PlantNode(Node):
             return
         self.destroy_timer(self.wait_timer)
         rate = self.cfg["rate_hz"]
-        # lockstep: sim time from 0; realtime: the node's clock, sample 0 one period from now
+        # lockstep: sim time from 0; realtime: the node's clock, sample 0 one period from now; a
+        # device-paced board: sample 0 is its next frame, read now (the ticks follow its frames)
         lockstep = self.sim_clock is not None
-        self.grid = SampleGrid(0 if lockstep else self.get_clock().now().nanoseconds + int(round(1e9 / rate)), rate)
+        t_first = self.get_clock().now().nanoseconds + int(round(1e9 / rate))
+        paced = self.device is not None and self.device.device_paced and not lockstep
+        if paced:  # (the timer at once: its ticks one period after this frame, just after the next)
+            self.first_sample = self._device_sample(0)
+            t_first = self.get_clock().now().nanoseconds - int(PHASE_MARGIN_S * 1e9)
+            self.timer = self.create_timer(1.0 / rate, self.on_tick, callback_group=self.hot)
+        self.grid = SampleGrid(0 if lockstep else t_first, rate)
         self.gate = PublishedSamples(self.grid, self.window)
         # (the stamp of sample 0 numbers the samples of the log lines for anyone reading the topics)
         self.get_logger().info(f"starting: {rate:g} Hz, {self.plant.params.supply_pressure:.4g} Pa supply, "
@@ -297,7 +329,10 @@ class PlantNode(Node):
                                            clock=Clock(clock_type=ClockType.STEADY_TIME))
             self._lockstep_next()
             return
-        self.timer = self.create_timer(self.grid.period, self.on_tick, callback_group=self.hot)
+        if not paced:
+            self.timer = self.create_timer(self.grid.period, self.on_tick, callback_group=self.hot)
+        if self.first_sample is not None:
+            self.on_tick()  # (sample 0 is in: publish it now)
 
     def on_tick(self) -> None:
         mono = time.monotonic_ns()
@@ -310,6 +345,10 @@ class PlantNode(Node):
         one whose previous command has not come yet (on_command resumes)."""
         now_ns = self.get_clock().now().nanoseconds + self.clock_offset_ns
         due = self.grid.due(now_ns)
+        if self.device is not None and self.device.device_paced and self.k > 0:
+            # the board paces: one sample a tick, its newest frame (never two reads in one tick: the
+            # second would wait a period for the board's next frame, and every later tick with it)
+            due = self.k if self.grid.stamp(self.k) <= now_ns else self.k - 1
         while self.k <= due:
             if self.n_samples is not None and self.k >= self.n_samples:
                 self._finish()
@@ -410,16 +449,41 @@ class PlantNode(Node):
         """Sample ``k`` from the device (its valve written with the interval's command), or None
         while an I/O fault is latched (the valve safe, commands refused, until ~/reset)."""
         dev = self.device
+        if k == 0 and self.first_sample is not None:
+            first, self.first_sample = self.first_sample, None
+            return first
         if dev.fault is not None:
-            self.valve.interval(k - 1)  # (the valve driver's bookkeeping; the device stays safe)
+            if self.written < k - 1:
+                self.valve.interval(k - 1)  # (the valve driver's bookkeeping; the device stays safe)
             return None
         try:
-            return dev.reset() if k == 0 else dev.step(self.valve.interval(k - 1), self.grid.period)
+            if k == 0:
+                return dev.reset()
+            if self.written == k - 1:  # (its command was written when it came)
+                t0 = time.monotonic()
+                meas = dev.read()
+                waited = time.monotonic() - t0
+                if dev.device_paced and waited > PHASE_SLIP_S and self.timer is not None:
+                    self.timer.reset()  # (the ticks had slipped ahead of the board's frames)
+                    self.phase_resets += 1
+                return meas
+            return dev.step(self.valve.interval(k - 1), self.grid.period)
         except PlantIOError as exc:
             self.valve.trip(f"I/O fault ({exc.reason})")
             self.get_logger().error(f"device I/O fault at sample {k}: {exc}: valve to 0 V, commands refused "
                                     f"until ~/reset")
             return None
+
+    def _device_write(self, k: int) -> None:
+        """Write the valve's voltage of interval ``k`` now (a split driver: the command of the
+        newest sample, the moment it is taken), not at the next tick."""
+        self.written = k
+        try:
+            self.device.write(self.valve.interval(k))
+        except PlantIOError as exc:
+            self.valve.trip(f"I/O fault ({exc.reason})")
+            self.get_logger().error(f"device I/O fault writing the command of sample {k}: {exc}: valve to "
+                                    f"0 V, commands refused until ~/reset")
 
     # --- valve commands --------------------------------------------------------------------
 
@@ -461,6 +525,8 @@ class PlantNode(Node):
             self.drops.drop(tp.VALVE_COMMAND.name, refused, f"{voltage!r} V for sample {k}")
         else:
             self.commander.commander_applied()
+            if self.device is not None and k == self.k - 1 and k > self.written and self.device.split:
+                self._device_write(k)
         self._publish_timing(self.tracker.received(k, received))
         if self.sim_clock is not None:
             was_answering = self.sim_clock.answering
@@ -470,7 +536,8 @@ class PlantNode(Node):
                                        f"for the newest sample's, lockstep resumes with it")
             if go:
                 self._lockstep_next()  # lockstep on sim time: the next sample now
-        elif self.lockstep and self.timer is not None and k == self.k - 1:
+        elif (self.lockstep and self.timer is not None and k == self.k - 1
+              and not (self.device is not None and self.device.device_paced)):  # (the board paces)
             self._publish_due(0.0)  # lockstep catch-up: the next missed sample can go now
 
     def _release_delayed(self) -> None:
@@ -585,7 +652,11 @@ class PlantNode(Node):
                 + self._clock_summary() + self._device_summary())
 
     def _device_summary(self) -> str:
-        return f"; {self.device.summary()}" if self.device is not None else ""
+        if self.device is None:
+            return ""
+        paced = (f", sample timer restarted on the board's frame {self.phase_resets} times"
+                 if self.device.device_paced else "")
+        return f"; {self.device.summary()}{paced}"
 
     def _clock_summary(self) -> str:
         if self.sim_clock is None:

@@ -172,7 +172,8 @@ def test_the_graph_tracks_case_1_through_the_twin(domain_id, tmp_path):
     assert dev.timing["missing_samples"] == 0 and "device: 0 I/O faults," in dev.plant_summary, dev.plant_summary
     held = [line for line in dev.overload if line.startswith("overloaded:")]
     # (the 1.25x goal against the simulated plant is a figure of bench/bench_hardware.py, not a
-    # test: 1.35x on a quiet machine here, 10x in the bench's 10 s run)
+    # test: the host-paced Modbus loop samples when its tick runs, so the machine's jitter is in
+    # the samples; 1.2x on a quiet machine)
     if held and dev.timing["late_fraction"] > 0.25:
         # The twin's write + read (two pymodbus round trips, 4-6 ms median on this 2-core VM
         # under load) took about the whole 5 ms period: the commands came late and the node did

@@ -11,6 +11,7 @@ them."""
 from __future__ import annotations
 
 import os
+import shutil
 import signal
 import subprocess
 import time
@@ -23,7 +24,8 @@ from rostest_helpers import node_cmd
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
-REPEATS = 50
+#: stops of the whole graph (PNEUMATIC_STOP_REPEATS: more, to hunt a rare hang)
+REPEATS = int(os.environ.get("PNEUMATIC_STOP_REPEATS", "50"))
 NODES = {
     "plant_node": ("pneumatic_sim.nodes.plant_node", "-p", "duration:=0.0"),
     "eso_node": ("pneumatic_control.nodes.eso_node",),
@@ -33,9 +35,26 @@ NODES = {
 WAYS = ("SIGINT", "SIGINT to the group", "SIGTERM")
 #: s a node may take to exit after the signal before the test kills it and fails (a hung stop
 #: fails the test instead of hanging the suite: seen once, a node spinning 8 min in
-#: rmw_destroy_node with a Fast DDS profile since withdrawn, docs/ROS.md)
+#: rmw_destroy_node with a Fast DDS profile since withdrawn, docs/ROS.md; run_node bounds its
+#: own teardown to 10 s now)
 STOP_TIMEOUT_S = 30.0
 BAD = ("Traceback", "RCLError", "Segmentation")
+#: what run_node prints when the ROS teardown of a stopped node overran its bound (the process
+#: then exits with status 0: reported by the test, with the stacks, not a failure)
+TEARDOWN_HUNG = "warning: the ROS teardown did not finish"
+
+
+def _native_stacks(pid: int) -> str:
+    """The threads' native stacks of a hung process (gdb, when installed): where the stop hangs."""
+    gdb = shutil.which("gdb")
+    if gdb is None:
+        return "(gdb not installed: no stacks)"
+    try:
+        out = subprocess.run([gdb, "-p", str(pid), "-batch", "-nx", "-ex", "thread apply all bt 25"],
+                             capture_output=True, text=True, timeout=60).stdout
+    except (OSError, subprocess.TimeoutExpired) as exc:
+        return f"(gdb failed: {exc})"
+    return "\n".join(line for line in out.splitlines() if line.startswith(("Thread", "#")))
 
 
 def _wait_publishing(ctx, alive, timeout=60.0) -> int:
@@ -83,7 +102,7 @@ def _fork_graph(env, logdir: Path, i: int) -> dict[int, tuple[object, Path]]:
 
 
 def test_every_node_stops_cleanly_many_times(ros_context, node_env, tmp_path):
-    failures = []
+    failures, hung = [], []
     for i in range(REPEATS):
         way = WAYS[i % len(WAYS)]
         graph = _fork_graph(node_env, tmp_path, i)
@@ -95,11 +114,18 @@ def test_every_node_stops_cleanly_many_times(ros_context, node_env, tmp_path):
             try:
                 code = p.wait(timeout=STOP_TIMEOUT_S)
             except subprocess.TimeoutExpired:
+                stacks = _native_stacks(pid)
+                (tmp_path / f"{i:02d}_{log.stem}.stacks.txt").write_text(stacks)
                 p.kill()
-                code = f"still running {STOP_TIMEOUT_S:g} s after the signal: killed ({p.wait(10)})"
+                code = (f"still running {STOP_TIMEOUT_S:g} s after the signal: killed ({p.wait(10)}); "
+                        f"its stacks: {stacks[:3000]}")
             text = log.read_text(errors="replace")
             if n < 40 or code != 0 or any(b in text for b in BAD):
                 failures.append((i, way, log.name, n, code, text[-1500:]))
+            elif TEARDOWN_HUNG in text:  # (stopped, exit 0, within the bound: where it hung, printed)
+                hung.append((i, way, log.name, text[text.index(TEARDOWN_HUNG):][:3000]))
+    for h in hung:
+        print("a bounded teardown (the middleware's clean-up hung):", h)
     assert not failures, failures[:3]
 
 

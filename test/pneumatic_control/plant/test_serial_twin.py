@@ -60,7 +60,7 @@ def test_the_driver_is_a_device_paced_plant(rig):
     # the command reaches the valve: the twin holds it, the samples report it and the piston extends
     assert ms[-1].applied_voltage == pytest.approx(4.0, abs=1e-3)
     assert ms[-1].position > m0.position + 0.01
-    assert ms[-1].pressure_1 == pytest.approx(twin.plant.measurement.pressure_1, abs=500.0)
+    assert ms[-1].pressure_1 == pytest.approx(twin.sample.pressure_1, abs=500.0)  # (the newest frame's)
     assert abs(ms[-1].position - twin.position) < 0.02
     assert plant.counters["samples"] == 61 and plant.bad_crc == 0
 
