@@ -4,11 +4,8 @@ over loopback): the graph tracks case 1 through the driver, and each I/O fault s
 on /diagnostics with the reason, refuses commands, and ``~/reset`` recovers without a restart."""
 from __future__ import annotations
 
-import os
-import re
 import socket
 import subprocess
-import sys
 import time
 from pathlib import Path
 
@@ -16,11 +13,10 @@ import pytest
 import yaml
 
 from plant_rig import PlantRig
-from pneumatic_control.harness import run_graph
 from pneumatic_control.plant.devices import bundled_device, load_device
 from pneumatic_control.plant.modbus_twin import ModbusTwin
 from pneumatic_msgs_py import topics as tp
-from rostest_helpers import REPO, child_env
+from twin_graph import assert_tracks_or_held, run_beside_sim
 
 pytestmark = pytest.mark.ros
 
@@ -146,40 +142,16 @@ def test_backend_device_refuses_a_missing_device_file(node_env):
 
 
 def test_the_graph_tracks_case_1_through_the_twin(domain_id, tmp_path):
-    """The composed graph on the twin against the same graph on the simulated plant, case 1."""
+    """The composed graph on the twin against the same graph on the simulated plant, case 1: it
+    tracks (within 3x, or 5 mm; 1.5x that on a busy machine) with no I/O fault and no truth
+    published, unless the machine overloaded the loop.
+    (The 1.25x goal is a figure of bench/bench_hardware.py, not a test: the host-paced Modbus
+    loop samples when its tick runs, so the machine's jitter is in the samples; 1.1x on a quiet
+    machine.)"""
     port = free_port()
     path = device_file(tmp_path, port)
-    twin = subprocess.Popen([sys.executable, "-m", "pneumatic_control.cli", "twin", "modbus", "--port", str(port),
-                             "--device", str(path)], env=child_env(domain_id), stdout=subprocess.PIPE,
-                            stderr=subprocess.STDOUT, text=True, cwd=REPO)
-    try:
-        assert "twin: case 1 on modbus tcp" in twin.stdout.readline()
-        dev = run_graph("1", "bsmc", duration=8.0, seed=0, composed=True, env=child_env(domain_id),
-                        log_dir=tmp_path / "device", params={"plant_node": {
-                            "backend": "device", "device_file": str(path), "io_timeout": IO_TIMEOUT}})
-    finally:
-        twin.terminate()
-        twin_out = twin.communicate(timeout=20)[0]
-    sim = run_graph("1", "bsmc", duration=8.0, seed=0, composed=True, env=child_env(domain_id),
-                    log_dir=tmp_path / "sim")
-    d, s = dev.metrics["rmse_m"], sim.metrics["rmse_m"]
-    load = os.getloadavg()[0] / (os.cpu_count() or 1)
-    print(f"case 1 RMSE: twin {d * 1e3:.3f} mm, simulated plant {s * 1e3:.3f} mm (ratio {d / s:.2f}); "
-          f"late {dev.timing['late_fraction'] * 100:.2f} % / {sim.timing['late_fraction'] * 100:.2f} %; "
-          f"load {load:.2f} per core; {twin_out.strip().splitlines()[-1]}")
+    dev, sim = run_beside_sim(domain_id, tmp_path, ["modbus", "--port", str(port), "--device", str(path)],
+                              "twin: case 1 on modbus tcp", path, IO_TIMEOUT)
     assert "plant/truth" not in dev.topics or dev.topics["plant/truth"].count == 0
-    # (no fault latched: the backend's account at the end of the plant's summary says 0)
-    assert dev.timing["missing_samples"] == 0 and "device: 0 I/O faults," in dev.plant_summary, dev.plant_summary
-    held = [line for line in dev.overload if line.startswith("overloaded:")]
-    # (the 1.25x goal against the simulated plant is a figure of bench/bench_hardware.py, not a
-    # test: the host-paced Modbus loop samples when its tick runs, so the machine's jitter is in
-    # the samples; 1.2x on a quiet machine)
-    if held and dev.timing["late_fraction"] > 0.25:
-        # The twin's write + read (two pymodbus round trips, 4-6 ms median on this 2-core VM
-        # under load) took about the whole 5 ms period: the commands came late and the node did
-        # what it must, held the valve safe (overload) rather than act on stale commands. No
-        # tracking figure from such a run; the sim graph beside it is the machine's reference.
-        print(f"twin graph overloaded ({held[0]}): the valve held, no tracking figure")
-        assert re.search(r"overloaded [1-9]\d* times", dev.plant_summary), dev.plant_summary
-    else:  # it tracks (the 200 mm sine within a few mm), as the sim graph does beside it
-        assert d < max(5e-3, 3 * s)
+    assert dev.timing["missing_samples"] == 0
+    assert_tracks_or_held(dev, sim, lambda s: max(5e-3, 3 * s))

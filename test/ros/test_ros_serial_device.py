@@ -8,10 +8,6 @@ The plant's samples are counted at the twin as the command frames it got (one pe
 as the twin's periods: a loaded machine that holds the plant's process up is then no failure."""
 from __future__ import annotations
 
-import os
-import re
-import subprocess
-import sys
 import time
 from pathlib import Path
 
@@ -19,12 +15,11 @@ import pytest
 import yaml
 
 from plant_rig import PlantRig
-from pneumatic_control.harness import run_graph
 from pneumatic_control.plant.devices import bundled_device
 from pneumatic_control.plant.serial_link import read_device_file
 from pneumatic_control.plant.serial_twin import SerialTwin
 from pneumatic_msgs_py import topics as tp
-from rostest_helpers import REPO, child_env
+from twin_graph import assert_tracks_or_held, run_beside_sim
 
 pytestmark = pytest.mark.ros
 
@@ -129,34 +124,12 @@ def test_an_io_fault_is_safe_latched_and_reset(ros_context, node_env, tmp_path, 
 
 def test_the_graph_tracks_case_1_through_the_serial_twin(domain_id, tmp_path):
     """The composed graph on the serial twin (the board paces the samples; each command written as
-    it comes) against the same graph on the simulated plant, case 1: within 2x its RMSE (the
-    board's one period of delay alone costs about 1.2x; holding each command to the next tick
-    and waiting in each tick for the board's frame cost 3.3x), unless the machine overloaded the
-    loop and the node held the valve safe."""
+    it comes) against the same graph on the simulated plant, case 1: within 2x its RMSE, 3x on a
+    busy machine (the board's one period of delay alone costs about 1.2x; holding each command to
+    the next tick and waiting in each tick for the board's frame cost 3.3x in the bench), unless
+    the machine overloaded the loop."""
     link = tmp_path / "pty"
     path = device_file(tmp_path, link)
-    twin = subprocess.Popen([sys.executable, "-m", "pneumatic_control.cli", "twin", "serial", "--device", str(path),
-                             "--pty", str(link)], env=child_env(domain_id), stdout=subprocess.PIPE,
-                            stderr=subprocess.STDOUT, text=True, cwd=REPO)
-    try:
-        assert "serial twin: case 1" in twin.stdout.readline()
-        dev = run_graph("1", "bsmc", duration=8.0, seed=0, composed=True, env=child_env(domain_id),
-                        log_dir=tmp_path / "device", params={"plant_node": {
-                            "backend": "device", "device_file": str(path), "io_timeout": 0.25}})
-    finally:
-        twin.terminate()
-        twin.communicate(timeout=20)
-    sim = run_graph("1", "bsmc", duration=8.0, seed=0, composed=True, env=child_env(domain_id),
-                    log_dir=tmp_path / "sim")
-    d, s = dev.metrics["rmse_m"], sim.metrics["rmse_m"]
-    load = os.getloadavg()[0] / (os.cpu_count() or 1)
-    print(f"case 1 RMSE: serial twin {d * 1e3:.3f} mm, simulated plant {s * 1e3:.3f} mm (ratio {d / s:.2f}); "
-          f"late {dev.timing['late_fraction'] * 100:.2f} % / {sim.timing['late_fraction'] * 100:.2f} %; "
-          f"load {load:.2f} per core; {dev.plant_summary.split('; device: ')[-1]}")
-    assert "device: 0 I/O faults," in dev.plant_summary, dev.plant_summary
-    held = [line for line in dev.overload if line.startswith("overloaded:")]
-    if held and dev.timing["late_fraction"] > 0.25:
-        print(f"twin graph overloaded ({held[0]}): the valve held, no tracking figure")
-        assert re.search(r"overloaded [1-9]\d* times", dev.plant_summary), dev.plant_summary
-    else:
-        assert d < 2.0 * s, (d, s, dev.plant_summary)
+    dev, sim = run_beside_sim(domain_id, tmp_path, ["serial", "--device", str(path), "--pty", str(link)],
+                              "serial twin: case 1", path, 0.25)
+    assert_tracks_or_held(dev, sim, lambda s: 2.0 * s)
