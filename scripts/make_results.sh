@@ -177,25 +177,15 @@ address where no scheduler answers within 30 s, is one line on stderr and exit s
   sources) is refused when the command connects.
 * **Workers.** Each worker compiles the batch kernel once (or loads it from numba's cache) before
   its first chunk and runs one chunk at a time on its own threads (`dask worker --nthreads K`:
-  numba on K threads). Warm-up measured here: 0.5-1.6 s per worker with the cache of this commit
-  on disk, about 18 s for a cold compile (the first call of a fresh checkout).
+  numba on K threads). `bench/bench_cluster.py` below prints each worker's warm-up with the
+  cache of this commit on disk; a cold compile (the first call of a fresh checkout) takes longer.
 
-The engine is Dask.distributed (`distributed` 2026.8.0, requirements.txt). Ray 2.60.0 and Dask
-were measured with the same job on this 2-core machine (a scratch script, commit fba32e9, two
-runs each, alternating; the machine was shared with other sessions, load average 2.1-2.9):
-
-| measured | Dask.distributed (LocalCluster, 2 processes) | Ray (`ray.init(num_cpus=2)`) |
-|---|---:|---:|
-| engine start | 1.30-1.38 s | 4.46-5.91 s |
-| first task on each worker (numba cache load) | 0.93-0.96 s | 2.11-3.84 s |
-| 100 no-op tasks | 310-348 ms | 118-154 ms |
-| 100-run job (2 chunks of 50), wall minus compute | 0.02-0.03 s | 0.01 s |
-| 1,024 runs of case 1 in chunks of 64, 2 workers | 54-76 runs/s | 47-107 runs/s |
-| installed size | 24 MB (dask + distributed) | 240 MB |
-
-Throughput was the load's, not the engine's (the spread within one engine exceeds the gap); with
-chunks of a second, Ray's lower cost per task is invisible. Dask starts within the 2 s goal where
-Ray takes 4-6 s, is a sixth of the install, and starts a cluster by hand with two commands.
+The engine is Dask.distributed (`distributed` 2026.8.0, requirements.txt). Ray was measured beside
+it when the engine was chosen, with the same job on this 2-core machine, and not taken: it took
+several times as long to start (beyond the 2 s goal), its install is ten times the size, and
+with chunks of a second of compute its lower cost per task does not show in the throughput.
+Dask also starts a cluster by hand with two commands (below). Those measurements, of an older
+commit and a scratch script, are in CHANGELOG.md (2026-12-24).
 
 Starting a cluster by hand (every host with this repository at the same commit, `make install`;
 the scheduler has no authentication: keep it on a trusted network):
