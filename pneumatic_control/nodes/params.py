@@ -511,15 +511,17 @@ TEARDOWN_LIMIT_S = 10.0
 
 def bounded_teardown(prog: str, teardown: Callable[[], None], *, limit: float = TEARDOWN_LIMIT_S) -> None:
     """Run ``teardown`` (the context's shutdown, the nodes', the DDS participant's destruction)
-    within ``limit`` s, or end the process.
+    within ``limit`` s, or end the process with status 0.
 
     By then the node has stopped: its valve is safe and its summary written. What is left is the
-    middleware's clean-up, which on a loaded machine has been seen to hang (a rare stop of the
-    stop test under CI load); a supervisor would SIGKILL the node for it. So the teardown runs in
-    a thread; if it has not finished within ``limit`` s, a warning line and every thread's stack
-    go to stderr (where it hung) and the process exits with status 0 at once. Should the hung
-    call hold the interpreter's lock, faulthandler's own watchdog writes the stacks after
-    ``2 * limit`` s and exits with status 1.
+    middleware's clean-up, which on a loaded machine has been seen to hang (rarely, inside
+    ``rcl_node_fini`` called from rclpy's ``destroy_node``, holding the interpreter's lock); a
+    supervisor would SIGKILL the node for it. So the teardown runs in a thread. Past ``limit``
+    s: if the interpreter is free, a warning line and every thread's stack go to stderr and the
+    process exits at once; if the hung call holds the interpreter's lock, faulthandler's own
+    thread writes the stacks (its ``Timeout`` header) after ``limit + 1`` s and a timer of the C
+    library (no interpreter needed) ends the process with status 0 after ``limit + 2`` s (where
+    that timer cannot be made, faulthandler ends it with status 1).
     """
     import faulthandler
 
@@ -534,7 +536,8 @@ def bounded_teardown(prog: str, teardown: Callable[[], None], *, limit: float = 
         finally:
             done.set()
 
-    faulthandler.dump_traceback_later(2.0 * limit, exit=True)
+    timer = _exit_timer(limit + 2.0)
+    faulthandler.dump_traceback_later(limit + 1.0, exit=timer is None)
     try:
         threading.Thread(target=run, name=f"{prog}-teardown", daemon=True).start()
         if not done.wait(limit):
@@ -546,8 +549,50 @@ def bounded_teardown(prog: str, teardown: Callable[[], None], *, limit: float = 
             os._exit(0)
     finally:
         faulthandler.cancel_dump_traceback_later()
+        if timer is not None:
+            timer()
     if failed:
         raise failed[0]
+
+
+def _exit_timer(after: float) -> Callable[[], None] | None:
+    """A POSIX timer that calls the C library's ``_exit(0)`` on a thread of its own after ``after``
+    s (``timer_create`` with ``SIGEV_THREAD``: it needs no interpreter lock); returns the function
+    that cancels it, or None where it cannot be made (not glibc on Linux x86_64/aarch64)."""
+    import ctypes
+    import ctypes.util
+
+    if not sys.platform.startswith("linux"):
+        return None
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
+        exit_fn = ctypes.cast(libc._exit, ctypes.c_void_p).value
+
+        class SigEvent(ctypes.Structure):  # struct sigevent (glibc, 64-bit): 64 bytes
+            _fields_ = [("sigev_value", ctypes.c_void_p), ("sigev_signo", ctypes.c_int),
+                        ("sigev_notify", ctypes.c_int), ("sigev_notify_function", ctypes.c_void_p),
+                        ("sigev_notify_attributes", ctypes.c_void_p), ("_pad", ctypes.c_int * 8)]
+
+        class TimeSpec(ctypes.Structure):
+            _fields_ = [("tv_sec", ctypes.c_long), ("tv_nsec", ctypes.c_long)]
+
+        class ITimerSpec(ctypes.Structure):
+            _fields_ = [("it_interval", TimeSpec), ("it_value", TimeSpec)]
+
+        if ctypes.sizeof(SigEvent) != 64 or ctypes.sizeof(ctypes.c_void_p) != 8:
+            return None
+        ev = SigEvent(sigev_value=None, sigev_notify=2, sigev_notify_function=exit_fn)  # SIGEV_THREAD
+        tid = ctypes.c_void_p()
+        if libc.timer_create(1, ctypes.byref(ev), ctypes.byref(tid)) != 0:  # CLOCK_MONOTONIC
+            return None
+        whole = int(after)
+        spec = ITimerSpec(TimeSpec(0, 0), TimeSpec(whole, int((after - whole) * 1e9)))
+        if libc.timer_settime(tid, 0, ctypes.byref(spec), None) != 0:
+            libc.timer_delete(tid)
+            return None
+    except (OSError, AttributeError, ValueError):
+        return None
+    return lambda: libc.timer_delete(tid)
 
 
 def _warm_logging() -> None:

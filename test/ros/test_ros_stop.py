@@ -39,9 +39,10 @@ WAYS = ("SIGINT", "SIGINT to the group", "SIGTERM")
 #: own teardown to 10 s now)
 STOP_TIMEOUT_S = 30.0
 BAD = ("Traceback", "RCLError", "Segmentation")
-#: what run_node prints when the ROS teardown of a stopped node overran its bound (the process
-#: then exits with status 0: reported by the test, with the stacks, not a failure)
-TEARDOWN_HUNG = "warning: the ROS teardown did not finish"
+#: what a stopped node's log shows when its ROS teardown overran its bound (run_node's warning,
+#: or faulthandler's header when the hung call held the interpreter); the process then exits
+#: with status 0: reported by the test, with the stacks, not a failure
+TEARDOWN_HUNG = ("warning: the ROS teardown did not finish", "Timeout (0:00:11)!")
 
 
 def _native_stacks(pid: int) -> str:
@@ -122,8 +123,9 @@ def test_every_node_stops_cleanly_many_times(ros_context, node_env, tmp_path):
             text = log.read_text(errors="replace")
             if n < 40 or code != 0 or any(b in text for b in BAD):
                 failures.append((i, way, log.name, n, code, text[-1500:]))
-            elif TEARDOWN_HUNG in text:  # (stopped, exit 0, within the bound: where it hung, printed)
-                hung.append((i, way, log.name, text[text.index(TEARDOWN_HUNG):][:3000]))
+            elif any(m in text for m in TEARDOWN_HUNG):  # (stopped, exit 0, within the bound)
+                at = min(text.index(m) for m in TEARDOWN_HUNG if m in text)
+                hung.append((i, way, log.name, text[at:][:3000]))
     for h in hung:
         print("a bounded teardown (the middleware's clean-up hung):", h)
     assert not failures, failures[:3]
