@@ -244,7 +244,7 @@ def record(args: argparse.Namespace) -> int:
     faulthandler.register(signal.SIGUSR1, all_threads=True)  # `kill -USR1 PID`: where is it?
 
     def on_signal(signum: int, _frame: Any) -> None:
-        stop.set()
+        stop.set()  # (nothing waits on `stop` in this thread: see the poll loop)
 
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     rclpy.init(args=getattr(args, "ros_args", None), signal_handler_options=SignalHandlerOptions.NO)
@@ -269,7 +269,10 @@ def record(args: argparse.Namespace) -> int:
                 if expect is not None and node.has_at_least(expect):
                     print(f"received {expect} messages on every topic", flush=True)
                     expect = None
-                stop.wait(interval)
+                # a sleep, not stop.wait(interval): the signal handler's stop.set() takes the event's
+                # lock, which a stop.wait of this same thread may hold at that instant (a recorder
+                # hung so at its stop, its bag left without a footer)
+                time.sleep(interval)
             t_drain = time.monotonic()  # take what DDS still holds, until it goes quiet
             node.poll()
             while (node.seconds_since_last_message() < _DRAIN_QUIET
