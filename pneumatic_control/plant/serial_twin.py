@@ -7,9 +7,10 @@ firmware) does: at each tick of its own 200 Hz clock it samples the cylinder, ap
 valid command received since the last tick to the valve, holds it for the period ahead
 (:class:`pneumatic_sim.plant.Plant` of the chosen case integrates the period) and sends the
 sample frame. A command computed from frame n therefore drives the valve from tick n + 1: one
-period of delay, as on the board. A twin process that falls behind its clock catches up period
-by period (the frames go out in a burst, as from a board whose link stalled); behind by more than
-:data:`MAX_LATE_PERIODS` periods it starts its grid over (an overrun). Codes on the wire are made with the device file's channel scaling
+period of delay, as on the board. A twin thread that falls a few periods behind its clock catches
+up period by period (the frames go out in a burst, as from a board whose link stalled); behind
+by more than :data:`MAX_LATE_PERIODS` periods it starts its grid over (an overrun: the simulated
+cylinder then loses that time, which a real one would not). Codes on the wire are made with the device file's channel scaling
 (:mod:`pneumatic_control.plant.devices`), so :func:`.serial_link.open_device` on the slave reads the simulated cylinder in SI units.
 
 Until the host's first enabling command the cylinder stays parked at the case's initial state
@@ -49,9 +50,11 @@ from pneumatic_control.plant.serial_link import check_device, read_device_file, 
 FAULTS = ("unplug", "stall", "crc", "freeze", "wire_break_1", "wire_break_2", "wire_break_supply")
 #: Entries kept of each event history (safe_ticks, commands_at, valve_changes): 60 s at 200 Hz
 HISTORY = 12000
-#: Behind its clock by more than this many periods (1 s at 200 Hz), the twin restarts its grid
-#: (counted as an overrun); less, it catches up period by period.
-MAX_LATE_PERIODS = 200
+#: Behind its clock by more than this many periods, the twin restarts its grid (counted as an
+#: overrun); less, it catches up period by period. (A longer catch-up, tried with 200 periods,
+#: starved a test's own loop in the same process under load: its frames came in bursts that held
+#: the interpreter, the commands came late and the plant node held the valve for good.)
+MAX_LATE_PERIODS = 5
 
 
 @dataclass(frozen=True)
