@@ -122,6 +122,7 @@ def test_an_io_fault_is_safe_latched_and_reset(ros_context, node_env, tmp_path, 
     assert "device I/O fault at sample" in out and "Traceback" not in out, out
 
 
+@pytest.mark.realtime  # (a real-time tracking figure: run with the others of its kind, a rerun allowed)
 def test_the_graph_tracks_case_1_through_the_serial_twin(domain_id, tmp_path):
     """The composed graph on the serial twin (the board paces the samples; each command written as
     it comes) against the same graph on the simulated plant, case 1: within 2x its RMSE, 3x on a
