@@ -36,15 +36,16 @@ compare: $(STAMP)
 # Whole test suite (real rclpy + Fast DDS, inside a loopback-only network namespace when root), in
 # three parts (docs/TESTING.md): every test that may share the machine, on two workers; the
 # real-time ones (marker `realtime`, test/conftest.py) two at a time, each worker and its
-# processes on a core of its own; last the ones that need the whole machine (`exclusive`) one at a
-# time. A failed real-time test runs again up to twice (this VM stops processes for tens of ms;
+# processes on a core of its own; last the real-time runs of a whole graph, which need the whole
+# machine (`exclusive`), one at a time. A failed real-time test runs again up to twice (this VM stops processes for tens of ms;
 # reruns are listed). Fails if any part fails or collects nothing.
 test: $(STAMP)
 	@rc=0; \
-	$(ISOLATE) $(PY) -m pytest -q -n 2 -m "not realtime" || rc=$$?; \
+	$(ISOLATE) $(PY) -m pytest -q -n 2 -m "not realtime" --durations=10 || rc=$$?; \
 	PNEUMATIC_PIN_WORKERS=1 $(ISOLATE) $(PY) -m pytest -q -n 2 -rfER -m "realtime and not exclusive" \
-	  --reruns 2 --reruns-delay 1 || rc=$$(( rc ? rc : $$? )); \
-	$(ISOLATE) $(PY) -m pytest -q -rfER -m exclusive --reruns 2 --reruns-delay 1 || rc=$$(( rc ? rc : $$? )); \
+	  --reruns 2 --reruns-delay 1 --durations=10 || rc=$$(( rc ? rc : $$? )); \
+	$(ISOLATE) $(PY) -m pytest -q -rfER -m exclusive --reruns 2 --reruns-delay 1 --durations=10 \
+	  || rc=$$(( rc ? rc : $$? )); \
 	exit $$rc
 
 test-core: $(STAMP)

@@ -24,16 +24,19 @@ from pneumatic_control.nodes.env import DOMAIN_RANGE, RANGE_VARIABLE, pick_domai
 #: modules marked ``load_tolerant``, a lockstep case), two at a time with a core each
 #: (``PNEUMATIC_PIN_WORKERS=1``: the test and every process it starts on that core).
 REALTIME_MODULES = frozenset({
-    "test_ros_bumpless.py", "test_ros_diagnostics.py", "test_ros_guards.py", "test_ros_plant.py",
+    "test_ros_bumpless.py", "test_ros_diagnostics.py", "test_ros_plant.py",
     "test_ros_plant_inputs.py", "test_ros_pure.py", "test_bag_analyze.py", "test_bag_ident_live.py",
     "test_bag_replay.py", "test_ros_device.py",
 })
-#: Real-time modules whose figures are the graph's own on this machine (a topic's rate within 2 %,
-#: latency, a graph across two network namespaces, the installed executables): run last, one at
-#: a time, with the whole machine (marker ``exclusive``; a graph on one core had its rate 2.5 %
-#: off, docs/TESTING.md).
+#: Real-time modules that run a whole graph (a topic's rate within 2 %, latency, a graph across
+#: two network namespaces, the installed executables, the bumpless resume after an outage): run
+#: last, one at a time, with the whole machine (marker ``exclusive``, also set on single tests of
+#: other modules; four node processes and the test's monitor take most of a core of this VM: a
+#: graph on one core had its rate 2.5 % off, and two side by side ran so late that the plant held
+#: its valve for overload, docs/TESTING.md).
 EXCLUSIVE_MODULES = frozenset({
     "test_ros_graph.py", "test_ros_composed.py", "test_ros_two_hosts.py", "test_ros_run_install.py",
+    "test_ros_bumpless.py",
 })
 
 
@@ -67,10 +70,12 @@ _pin_worker()
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
     for item in items:
         name = item.path.name
-        if name in REALTIME_MODULES | EXCLUSIVE_MODULES and item.get_closest_marker("load_tolerant") is None:
+        if item.get_closest_marker("load_tolerant") is not None:
+            continue
+        if name in EXCLUSIVE_MODULES:
+            item.add_marker(pytest.mark.exclusive)
+        if name in REALTIME_MODULES or item.get_closest_marker("exclusive") is not None:
             item.add_marker(pytest.mark.realtime)
-            if name in EXCLUSIVE_MODULES:
-                item.add_marker(pytest.mark.exclusive)
 
 
 @pytest.fixture(scope="session", autouse=True)

@@ -141,21 +141,27 @@ def _never_called(_msg: Any) -> None:  # the monitor takes messages itself (Moni
 
 
 def decode_raw(topic: tp.Topic, raw: Sequence[tuple[int, bytes]]) -> tuple[list[tuple[int, Any]], list[int]]:
-    """``([(stamp_ns, row)], [receive time ns])`` of the messages that are well formed (a rogue
-    or malformed message on the graph's topics is left out, as the nodes' input guards drop it)."""
+    """``([(stamp_ns, row)], [receive time ns])`` of the messages that are well formed, the
+    first of each stamp only (a rogue, malformed or stale copy on the graph's topics is left out,
+    as the nodes' input guards drop it: a second message of a stamp already received is a
+    duplicate or a stale one from another publisher)."""
     from rclpy.serialization import deserialize_message
 
     from pneumatic_control.nodes.guard import check_message
 
     fields = topic.fields if topic.row is not None else None
     nan_ok = topic is tp.TIMING or topic.row is None  # (NaN = "no command" / free labels)
-    rows, rx = [], []
+    rows, rx, seen = [], [], set()
     for t_rx, data in raw:
         msg = deserialize_message(data, topic.msg_type)
         st = msg.header.stamp
         if check_message(fields, st.sec, st.nanosec, msg.name, msg.position, allow_non_finite=nan_ok,
                          optional=topic.optional, legacy=topic.legacy):
             continue
-        rows.append(tp.decode(topic, msg))
+        row = tp.decode(topic, msg)
+        if row[0] in seen:
+            continue
+        seen.add(row[0])
+        rows.append(row)
         rx.append(t_rx)
     return rows, rx

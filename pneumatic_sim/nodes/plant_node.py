@@ -482,8 +482,8 @@ class PlantNode(Node):
             self.device.write(self.valve.interval(k))
         except PlantIOError as exc:
             self.valve.trip(f"I/O fault ({exc.reason})")
-            self.get_logger().error(f"device I/O fault writing the command of sample {k}: {exc}: valve to "
-                                    f"0 V, commands refused until ~/reset")
+            self.get_logger().error(f"device I/O fault at sample {k} (writing its command): {exc}: valve "
+                                    f"to 0 V, commands refused until ~/reset")
 
     # --- valve commands --------------------------------------------------------------------
 

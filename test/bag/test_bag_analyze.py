@@ -159,6 +159,7 @@ def live_run(tmp_path_factory):
 
 @pytest.mark.ros
 @pytest.mark.slow
+@pytest.mark.exclusive  # (a live run of the whole graph and the recorder)
 def test_live_10s_round_trip_two_independent_readers(live_run):
     res, out = live_run
     rec = next(n for n in res.nodes if n.name == "recorder")
@@ -190,6 +191,7 @@ def test_live_10s_round_trip_two_independent_readers(live_run):
 
 @pytest.mark.ros
 @pytest.mark.slow
+@pytest.mark.exclusive  # (a live run of the whole graph and the recorder)
 def test_live_10s_analyze_equals_live_and_observer_reruns(live_run):
     res, out = live_run
     bag = open_bag(out)

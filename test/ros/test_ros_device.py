@@ -141,8 +141,9 @@ def test_backend_device_refuses_a_missing_device_file(node_env):
     assert r.returncode == 2 and "backend device needs device_file" in r.stderr + r.stdout, r.stderr
 
 
+@pytest.mark.exclusive  # (a real-time tracking figure: alone on the machine, a rerun allowed)
 def test_the_graph_tracks_case_1_through_the_twin(domain_id, tmp_path):
-    """The composed graph on the twin against the same graph on the simulated plant, case 1: it
+    """The composed graph on the twin against the same loop offline on the simulated plant, case 1: it
     tracks (within 3x, or 5 mm; 1.5x that on a busy machine) with no I/O fault and no truth
     published, unless the machine overloaded the loop.
     (The 1.25x goal is a figure of bench/bench_hardware.py, not a test: the host-paced Modbus
@@ -150,8 +151,8 @@ def test_the_graph_tracks_case_1_through_the_twin(domain_id, tmp_path):
     machine.)"""
     port = free_port()
     path = device_file(tmp_path, port)
-    dev, sim = run_beside_sim(domain_id, tmp_path, ["modbus", "--port", str(port), "--device", str(path)],
-                              "twin: case 1 on modbus tcp", path, IO_TIMEOUT)
+    dev, offline = run_beside_sim(domain_id, tmp_path, ["modbus", "--port", str(port), "--device", str(path)],
+                                  "twin: case 1 on modbus tcp", path, IO_TIMEOUT)
     assert "plant/truth" not in dev.topics or dev.topics["plant/truth"].count == 0
     assert dev.timing["missing_samples"] == 0
-    assert_tracks_or_held(dev, sim, lambda s: max(5e-3, 3 * s))
+    assert_tracks_or_held(dev, offline, lambda s: max(5e-3, 3 * s))

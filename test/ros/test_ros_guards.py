@@ -1,7 +1,10 @@
 """Rogue inputs over real DDS (issue 7, the attacks on eso_node, controller_node and
 reference_node): malformed, non-finite, future- and past-stamped messages on ``measurement``,
 ``estimate`` and ``reference`` during a run, and a bogus first measurement before the plant
-starts. Every node keeps running, drops and counts them, stops cleanly; the loop tracks."""
+starts. Every node keeps running, drops and counts them, stops cleanly; the loop tracks.
+The graph runs on lockstep (simulated time): what is checked is what the guards do, which the
+machine's load must not change (in real time, a loaded CI machine held the valve for overload
+and no tracking was left to check)."""
 from __future__ import annotations
 
 import math
@@ -46,7 +49,9 @@ def _attacks(last: int) -> list[tuple[tp.Topic, object]]:
             (t, _msg(last + P, t.fields, [math.inf] + ok[1:])),  # non-finite, next sample
             (t, _msg(last + 10**6 * P, t.fields, [0.05] + ok[1:])),  # 1e6 samples ahead, on the grid
             (t, _msg(last + P + 1234, t.fields, [0.05] + ok[1:])),  # off the grid
-            (t, _msg(last - HOUR, t.fields, [0.05] + ok[1:])),  # an hour in the past
+            (t, _msg(last - 100 * P, t.fields, [0.05] + ok[1:])),  # stale: 100 samples back
+            # an hour back (on sim time, which starts at 0: a negative stamp)
+            (t, _msg(last - HOUR, t.fields, [0.05] + ok[1:])),
         ]
     return out
 
@@ -110,13 +115,13 @@ def _check(res, controller):
 @pytest.mark.parametrize("controller", ["bsmc", "pid"])
 def test_rogue_messages_mid_run_are_dropped_and_counted(ros_context, domain_id, controller, tmp_path):
     out: dict = {}
-    thread = _run_in_thread(domain_id, controller, out, tmp_path)
+    thread = _run_in_thread(domain_id, controller, out, tmp_path, lockstep=True)
     rogue = Rogue(ros_context)  # (with the graph's processes: Fast DDS connects them at once)
     try:
         assert rogue.spin_until(lambda: len(rogue.stamps) >= 200 or "res" in out, 120), out
-        # three rounds 0.2 s apart: the nodes' subscriptions are best effort in real time, so a
-        # message reaches a node only once *its* reader has matched our writer (matching is
-        # asymmetric; on a loaded machine that can lag behind our writer's side)
+        # three rounds 40 samples apart: a message reaches a node only once *its* reader has
+        # matched our writer (matching is asymmetric; on a loaded machine that can lag behind our
+        # writer's side)
         for _ in range(3):
             for topic, msg in _attacks(rogue.stamps[-1]):
                 rogue.pubs[topic.name].publish(msg)

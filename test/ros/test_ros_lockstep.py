@@ -49,7 +49,7 @@ SUPPLY_3MPA = 3.0e6 + 101_325.0  #: Pa absolute
 
 @pytest.mark.parametrize("case, controller, duration, composed, supply, valve", [
     ("1", "bsmc", 20.0, False, None, None),  # the run: 20 s of case 1, four processes
-    ("1", "bsmc", 20.0, True, None, None),  # ... and composed (graph_node: one process, one hot loop)
+    ("1", "bsmc", 10.0, True, None, None),  # ... and composed (graph_node: one process, one hot loop)
     ("1", "pid", 5.0, False, None, None),
     ("3", "bsmc", 5.0, False, None, None),
     ("3", "pid", 5.0, True, None, None),

@@ -122,15 +122,15 @@ def test_an_io_fault_is_safe_latched_and_reset(ros_context, node_env, tmp_path, 
     assert "device I/O fault at sample" in out and "Traceback" not in out, out
 
 
-@pytest.mark.realtime  # (a real-time tracking figure: run with the others of its kind, a rerun allowed)
+@pytest.mark.exclusive  # (a real-time tracking figure: alone on the machine, a rerun allowed)
 def test_the_graph_tracks_case_1_through_the_serial_twin(domain_id, tmp_path):
     """The composed graph on the serial twin (the board paces the samples; each command written as
-    it comes) against the same graph on the simulated plant, case 1: within 2x its RMSE, 3x on a
+    it comes) against the same loop offline on the simulated plant, case 1: within 2x its RMSE, 3x on a
     busy machine (the board's one period of delay alone costs about 1.2x; holding each command to
     the next tick and waiting in each tick for the board's frame cost 3.3x in the bench), unless
     the machine overloaded the loop."""
     link = tmp_path / "pty"
     path = device_file(tmp_path, link)
-    dev, sim = run_beside_sim(domain_id, tmp_path, ["serial", "--device", str(path), "--pty", str(link)],
-                              "serial twin: case 1", path, 0.25)
-    assert_tracks_or_held(dev, sim, lambda s: 2.0 * s)
+    dev, offline = run_beside_sim(domain_id, tmp_path, ["serial", "--device", str(path), "--pty", str(link)],
+                                  "serial twin: case 1", path, 0.25)
+    assert_tracks_or_held(dev, offline, lambda s: 2.0 * s)

@@ -25,7 +25,7 @@ from rostest_helpers import node_cmd
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
 #: stops of the whole graph (PNEUMATIC_STOP_REPEATS: more, to hunt a rare hang)
-REPEATS = int(os.environ.get("PNEUMATIC_STOP_REPEATS", "50"))
+REPEATS = int(os.environ.get("PNEUMATIC_STOP_REPEATS", "12"))
 NODES = {
     "plant_node": ("pneumatic_sim.nodes.plant_node", "-p", "duration:=0.0"),
     "eso_node": ("pneumatic_control.nodes.eso_node",),

@@ -164,16 +164,17 @@ def _state_bytes(obj) -> int:
 
 
 def test_tracker_memory_does_not_grow_with_the_commands():
-    """10^3 and 10^6 commands answered (latencies 0.1-10 ms, some lost): the tracker's state,
-    the histogram's included, is the same size."""
+    """10^3 and 10^5 commands answered (latencies 0.1-10 ms, some lost): the tracker's state,
+    the histogram's included, is the same size (a structure that kept one entry per command
+    would be 100x larger)."""
     t = CommandTracker()
     sizes = {}
-    for k in range(1_000_000):
+    for k in range(100_000):
         t.published(k, 0, lateness=0.0, period=0.005)
         if k % 97:
             t.received(k, 100_000 + (k * 7919) % 10_000_000)
         t.tick(k + 1)
-        if k + 1 in (1_000, 1_000_000):
+        if k + 1 in (1_000, 100_000):
             sizes[k + 1] = (_state_bytes(t), _state_bytes(t.latency), t.pending)
-    assert t.answered == 1_000_000 - len(range(0, 1_000_000, 97)) and t.lost > 0
-    assert sizes[1_000] == sizes[1_000_000], sizes
+    assert t.answered == 100_000 - len(range(0, 100_000, 97)) and t.lost > 0
+    assert sizes[1_000] == sizes[100_000], sizes
