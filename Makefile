@@ -41,8 +41,8 @@ compare: $(STAMP)
 # reruns are listed). Fails if any part fails or collects nothing.
 test: $(STAMP)
 	@rc=0; \
-	$(ISOLATE) $(PY) -m pytest -q -n 2 -m "not realtime" --durations=10 || rc=$$?; \
-	PNEUMATIC_PIN_WORKERS=1 $(ISOLATE) $(PY) -m pytest -q -n 2 -rfER -m "realtime and not exclusive" \
+	$(ISOLATE) $(PY) -m pytest -q -n 2 --dist worksteal -m "not realtime" --durations=10 || rc=$$?; \
+	PNEUMATIC_PIN_WORKERS=1 $(ISOLATE) $(PY) -m pytest -q -n 2 --dist worksteal -rfER -m "realtime and not exclusive" \
 	  --reruns 2 --reruns-delay 1 --durations=10 || rc=$$(( rc ? rc : $$? )); \
 	$(ISOLATE) $(PY) -m pytest -q -rfER -m exclusive --reruns 2 --reruns-delay 1 --durations=10 \
 	  || rc=$$(( rc ? rc : $$? )); \

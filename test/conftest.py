@@ -68,6 +68,11 @@ _pin_worker()
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """Set the ``realtime`` / ``exclusive`` markers from the module lists; then put the ``slow``
+    tests first, last-collected first (the longest, the tutorial's, is collected last), the rest
+    in collection order. pytest-xdist's load scheduler deals the first quarter of the tests out
+    in order, so the long ones start at once on both workers instead of at the end on one of
+    them (the tutorial's minute, collected last, left the other worker idle for about as long)."""
     for item in items:
         name = item.path.name
         if item.get_closest_marker("load_tolerant") is not None:
@@ -76,6 +81,9 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
             item.add_marker(pytest.mark.exclusive)
         if name in REALTIME_MODULES or item.get_closest_marker("exclusive") is not None:
             item.add_marker(pytest.mark.realtime)
+    slow = [item for item in items if item.get_closest_marker("slow") is not None]
+    rest = [item for item in items if item.get_closest_marker("slow") is None]
+    items[:] = slow[::-1] + rest
 
 
 @pytest.fixture(scope="session", autouse=True)

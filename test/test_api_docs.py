@@ -6,9 +6,12 @@ from __future__ import annotations
 import subprocess
 import sys
 
+import pytest
+
 from test.docs_check import REPO
 
 
+@pytest.mark.slow
 def test_api_reference_builds_without_warnings(tmp_path):
     r = subprocess.run([sys.executable, "-m", "test.api_docs", str(tmp_path / "api")], cwd=REPO,
                        capture_output=True, text=True, timeout=300)

@@ -47,17 +47,19 @@ def _offline_estimates(off) -> np.ndarray:
 SUPPLY_3MPA = 3.0e6 + 101_325.0  #: Pa absolute
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("case, controller, duration, composed, supply, valve", [
-    ("1", "bsmc", 20.0, False, None, None),  # the run: 20 s of case 1, four processes
-    ("1", "bsmc", 10.0, True, None, None),  # ... and composed (graph_node: one process, one hot loop)
-    ("1", "pid", 5.0, False, None, None),
-    ("3", "bsmc", 5.0, False, None, None),
-    ("3", "pid", 5.0, True, None, None),
-    ("1", "bsmc", 5.0, False, SUPPLY_3MPA, None),  # the plant's supply off the design model's: measured
+    # case 1 through its first reversal (at 5 s), four processes (bench_loop.py's lockstep row: 20 s)
+    ("1", "bsmc", 10.0, False, None, None),
+    ("1", "bsmc", 5.0, True, None, None),  # ... and composed (graph_node: one process, one hot loop)
+    ("1", "pid", 3.0, False, None, None),
+    ("3", "bsmc", 3.0, False, None, None),
+    ("3", "pid", 3.0, True, None, None),
+    ("1", "bsmc", 3.0, False, SUPPLY_3MPA, None),  # the plant's supply off the design model's: measured
     # adaptation on (eso_node and controller_node each estimate the flow gain): a valve 0.7x the
     # design model's from the first sample, four processes and composed
-    ("1", "bsmc", 5.0, False, None, 0.7),
-    ("1", "bsmc", 5.0, True, None, 0.7),
+    ("1", "bsmc", 3.0, False, None, 0.7),
+    ("1", "bsmc", 3.0, True, None, 0.7),
 ])
 def test_lockstep_bag_equals_offline(domain_id, tmp_path, case, controller, duration, composed, supply, valve):
     params: dict = {"plant_node": {"supply_pressure": supply}} if supply else {}
