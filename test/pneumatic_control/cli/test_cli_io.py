@@ -21,11 +21,11 @@ REPO = Path(__file__).resolve().parents[3]
 ZERO_ERROR = 30000
 
 
-def device_text(port: int, *, zero_shift: int = 0) -> str:
-    """The bundled twin device file (comments and all) on ``port``, a 50 ms reply timeout."""
+def device_text(port: int, *, zero_shift: int = 0, timeout_s: float = 0.05) -> str:
+    """The bundled twin device file (comments and all) on ``port``, a reply timeout of ``timeout_s``."""
     text = bundled_device("modbus_twin.yaml").read_text()
     text = re.sub(r"port: \d+", f"port: {port}", text, count=1)
-    text = re.sub(r"timeout_s: [0-9.]+ ", "timeout_s: 0.05  ", text, count=1)
+    text = re.sub(r"timeout_s: [0-9.]+ ", f"timeout_s: {timeout_s:g}  ", text, count=1)
     zero = load_device(bundled_device("modbus_twin.yaml")).encoder.zero_count
     return re.sub(r"zero_count: -?\d+", f"zero_count: {zero + zero_shift}", text, count=1)
 
@@ -122,8 +122,9 @@ def test_jog_leaves_the_valve_safe(twin: ModbusTwin, dev: Path, stop: str) -> No
 
 def test_home_puts_mid_stroke_at_zero(twin: ModbusTwin, tmp_path: Path) -> None:
     path = tmp_path / "bench.yaml"
-    path.write_text(device_text(twin.port, zero_shift=ZERO_ERROR))
-    # (--still 1 s: the in-process twin's counter stands still while this loaded machine stalls its thread)
+    # (a 1 s reply timeout and --still 1 s: the in-process twin's server thread and counter stand
+    # still while a loaded machine stalls its thread; 50 ms timed out once under the suite's load)
+    path.write_text(device_text(twin.port, zero_shift=ZERO_ERROR, timeout_s=1.0))
     rc, out, err = finish(cli("home", str(path), "--volts", "2.5", "--still", "1.0"), 180)
     assert rc == 0, out + err
     cfg = load_device(path)

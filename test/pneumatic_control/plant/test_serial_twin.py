@@ -83,6 +83,7 @@ def test_each_fault_gives_its_reason(rig, fault, reason):
     assert info.value.reason == reason, str(info.value)
 
 
+@pytest.mark.realtime  # (its 3 periods are 15 ms: the twin's thread stalled that long under the suite's load)
 @pytest.mark.parametrize("rig", [{}], indirect=True)  # the device file's 3 periods
 def test_a_stalled_board_is_a_timeout_and_reset_recovers(rig):
     twin, plant = rig
