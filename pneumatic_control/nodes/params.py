@@ -761,8 +761,8 @@ def _spin_quietly(executor: Any, done: threading.Event, profiler: Any = None) ->
 
     start = time.thread_time_ns()
     try:
-        while not done.is_set() and executor.context.ok():
-            executor.spin_once(timeout_sec=0.1)
+        while not done.is_set() and executor.context.ok():  # (woken to stop: spin_node wakes it;
+            executor.spin_once(timeout_sec=1.0)  # each wake-up builds a wait set of ~100 entities)
     except (ExternalShutdownException, KeyboardInterrupt):
         pass
     except RuntimeError:  # the context shut down while the executor built its wait set

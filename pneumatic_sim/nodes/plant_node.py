@@ -313,11 +313,11 @@ class PlantNode(Node):
         # lockstep: sim time from 0; realtime: the node's clock, sample 0 one period from now; a
         # device-paced board: sample 0 is its next frame, read now (the ticks follow its frames)
         lockstep = self.sim_clock is not None
-        t_first = self.get_clock().now().nanoseconds + int(round(1e9 / rate))
+        t_first = self._now_ns() + int(round(1e9 / rate))
         paced = self.device is not None and self.device.device_paced and not lockstep
         if paced:  # (the timer at once: its ticks one period after this frame, just after the next)
             self.first_sample = self._device_sample(0)
-            t_first = self.get_clock().now().nanoseconds - int(PHASE_MARGIN_S * 1e9)
+            t_first = self._now_ns() - int(PHASE_MARGIN_S * 1e9)
             self.timer = self.create_timer(1.0 / rate, self.on_tick, callback_group=self.hot)
         self.grid = SampleGrid(0 if lockstep else t_first, rate)
         self.gate = PublishedSamples(self.grid, self.window)
@@ -334,6 +334,14 @@ class PlantNode(Node):
         if self.first_sample is not None:
             self.on_tick()  # (sample 0 is in: publish it now)
 
+    @staticmethod
+    def _now_ns() -> int:
+        """The node's ROS time, ns: the system clock (the plant refuses ``use_sim_time``, and rcl's
+        ROS time without an override reads CLOCK_REALTIME, as ``time.time_ns`` does). Not
+        rclpy's ``Clock.now``: it releases the GIL, and the executor thread's Python then ran
+        inside the tick (49 us a call in the composed graph, against 0.06 us)."""
+        return time.time_ns()
+
     def on_tick(self) -> None:
         mono = time.monotonic_ns()
         period = (mono - self.last_tick) / 1e9 if self.last_tick is not None else self.grid.period
@@ -343,7 +351,7 @@ class PlantNode(Node):
     def _publish_due(self, period: float) -> None:
         """Publish every sample whose instant has passed; in lockstep catch-up, stop at the first
         one whose previous command has not come yet (on_command resumes)."""
-        now_ns = self.get_clock().now().nanoseconds + self.clock_offset_ns
+        now_ns = self._now_ns() + self.clock_offset_ns
         due = self.grid.due(now_ns)
         if self.device is not None and self.device.device_paced and self.k > 0:
             # the board paces: one sample a tick, its newest frame (never two reads in one tick: the
