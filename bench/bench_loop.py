@@ -142,14 +142,17 @@ def fmt_row(label: str, r: dict[str, Any]) -> str:
 
 def run_side_by_side(graphs: int, a: argparse.Namespace, composed: bool, lockstep: bool = False, *,
                      domain: int | None = None, record: bool = False, rt_priority: int | None = None,
-                     first: tuple[float, float] | None = None) -> list[Any]:
+                     first: tuple[float, float] | None = None, ends: list[int] | None = None) -> list[Any]:
     """``graphs`` runs at once, namespaces /cyl_1 ... on one domain; their RunResults.
 
     ``record``: each with a recorder (bags in a temporary directory); ``rt_priority``: instead of
     ``--rt-priority``; ``first = (duration, head start)``: graph 1 runs that long and the others
-    start that many s after it (a load that comes and goes)."""
+    start that many s after it (a load that comes and goes; each of them gives up if it has no
+    measurement within 3x its duration, 60 s at least); ``ends``: filled with the system clock
+    (ns) at which each graph's processes were stopped, run or not."""
     domain = pick_domain_id() if domain is None else domain
     out: list[Any] = [None] * graphs
+    stopped = [0] * graphs
     tmp = tempfile.TemporaryDirectory(prefix="bench_loop_bags_") if record else None
     prio = a.rt_priority if rt_priority is None else rt_priority
 
@@ -162,10 +165,12 @@ def run_side_by_side(graphs: int, a: argparse.Namespace, composed: bool, lockste
                                lockstep=lockstep, namespace=f"/cyl_{i + 1}" if graphs > 1 else "/",
                                domain_id=domain, rt_priority=prio or None, cpu_affinity=a.cpu_affinity,
                                record_dir=Path(tmp.name) / f"cyl_{i + 1}" if tmp is not None else None,
-                               start_timeout=180.0 if first is not None else 60.0,
+                               start_timeout=(180.0 if i == 0 else max(60.0, 3 * a.duration)) if first is not None else 60.0,
                                params={"plant_node": {"catch_up": a.catch_up}})
         except BaseException as exc:  # printed by the caller
             out[i] = exc
+        finally:
+            stopped[i] = time.time_ns()
 
     threads = [threading.Thread(target=one, args=(i,)) for i in range(graphs)]
     try:
@@ -176,6 +181,8 @@ def run_side_by_side(graphs: int, a: argparse.Namespace, composed: bool, lockste
     finally:
         if tmp is not None:
             tmp.cleanup()
+    if ends is not None:
+        ends[:] = stopped
     for i, r in enumerate(out):
         if isinstance(r, BaseException):
             if first is None or i == 0:
@@ -304,25 +311,37 @@ def real_time(a: argparse.Namespace, offline_rmse: float) -> dict[str, Any]:
     return out
 
 
+#: s after the last load graph stopped before graph 1's recovery is judged (the overload guard's
+#: 200-sample leave window and the slew-limited resume)
+SETTLE_S = 3.0
+
+
 def overload(a: argparse.Namespace, offline_rmse: float) -> dict[str, Any]:
-    """Graph 1 (four processes and a recorder) runs ``5 * duration`` s; ``--overload-graphs - 1``
+    """Graph 1 (four processes and a recorder) runs ``7 * duration`` s; ``--overload-graphs - 1``
     more like it start ``duration`` s after it and run ``duration`` s (their start-up, under the
-    load, takes seconds more): the load comes and goes; graph 1's last ``duration`` s are after it."""
-    long = 5 * a.duration
+    load, takes seconds more): the load comes and goes. Graph 1's recovery is its RMSE from
+    ``SETTLE_S`` after the last of the others stopped (their processes gone) to its end."""
+    long = 7 * a.duration
     print(f"overload: {a.overload_graphs} graphs of four processes with a recorder each; graph 1 runs "
           f"{long:g} s, the others start {a.duration:g} s after it and run {a.duration:g} s:")
-    results = run_side_by_side(a.overload_graphs, a, False, record=True, first=(long, a.duration))
+    ends: list[int] = []
+    results = run_side_by_side(a.overload_graphs, a, False, record=True, first=(long, a.duration), ends=ends)
     rows = [row_of(r, offline_rmse) for r in results]
-    arr = results[0].arrays  # graph 1's last duration s, after the load: its RMSE
-    tail = arr["t"] > arr["t"][-1] - a.duration
-    after = float(np.sqrt(np.mean((arr["position"][tail] - arr["reference"][tail]) ** 2)))
+    arr = results[0].arrays
+    quiet_from = max(ends[1:], default=0) + int(SETTLE_S * 1e9)
+    tail = arr["stamp_ns"] > quiet_from
+    window = float(tail.sum()) / 200.0 if tail.any() else 0.0  # (samples with a command, at 200 Hz)
+    after = (float(np.sqrt(np.mean((arr["position"][tail] - arr["reference"][tail]) ** 2)))
+             if tail.sum() >= 200 else float("nan"))
     for r in rows:
         print("  " + fmt_row(f"overload, {r['namespace']}", r), flush=True)
         print(f"    end-stop margin {1e3 * r['stop_margin_m']:.1f} mm; plant said: "
               + (" | ".join(r["overload"]) or "nothing"), flush=True)
-    print(f"  graph 1 over its last {a.duration:g} s (the load gone): RMSE {1e3 * after:.4f} mm = "
-          f"{after / offline_rmse:.2f}x the offline RMSE of the case", flush=True)
-    return {"rows": rows, "after_load_rmse_m": after, "after_load_ratio": after / offline_rmse}
+    print(f"  graph 1 from {SETTLE_S:g} s after the last load graph stopped to its end ({window:.1f} s of "
+          f"answered samples): RMSE {1e3 * after:.4f} mm = {after / offline_rmse:.2f}x the offline RMSE "
+          f"of the case" + (" (under 1 s: no load-free window)" if window < 1.0 else ""), flush=True)
+    return {"rows": rows, "after_load_rmse_m": after, "after_load_ratio": after / offline_rmse,
+            "after_load_window_s": window}
 
 
 def lockstep(a: argparse.Namespace, offline_rmse: float) -> dict[str, Any]:
@@ -395,7 +414,8 @@ def goals(a: argparse.Namespace, base: dict | None, rt: dict, ls: dict) -> list[
         back = any(x.startswith("no longer overloaded") for x in rows[0]["overload"])
         ratio = rt["overload"]["after_load_ratio"]
         out.append(("overload: graph 1 tracks again after the load (< 2x offline)", back and ratio < 2.0,
-                    f"{ratio:.2f}x offline RMSE over its last {a.duration:g} s; said the load went: {back}"))
+                    f"{ratio:.2f}x offline RMSE over the {rt['overload']['after_load_window_s']:.1f} s "
+                    f"after the load; said the load went: {back}"))
     return out
 
 
