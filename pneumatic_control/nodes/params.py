@@ -22,6 +22,7 @@ while it publishes at 200 Hz exits 0 without a traceback (see its docstring).
 """
 from __future__ import annotations
 
+import gc
 import math
 import os
 import signal
@@ -475,7 +476,8 @@ def run_node(factory: Callable[..., Any], prog: str, args: Sequence[str] | None 
         for n in nodes:
             n.destroy_node()
         return EXIT_USAGE
-    try:
+    gc.freeze()  # (the start-up's objects, imports and nodes, out of the collector: a full
+    try:  # collection over them is a stall of tens of ms in the 200 Hz loop)
         if not stop.requested:
             spin_node(nodes, prog, stop, profiler=prof)
     finally:

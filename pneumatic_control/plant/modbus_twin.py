@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import gc
 import math
 import re
 import signal
@@ -382,6 +383,7 @@ def run_twin(args: argparse.Namespace) -> int:
     twin = ModbusTwin(load_device(args.device), port=args.port, host=args.host, case=args.case,
                       seed=args.seed, rate_hz=args.rate, faults=faults, lockstep=args.lockstep)
     signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))  # (stop as on ^C)
+    gc.freeze()  # (the start-up's objects out of the collector: a full pass over them is a stall)
     twin.start()
     print(f"twin: case {args.case} on modbus tcp {twin.host}:{twin.port} at {args.rate:g} Hz "
           f"({args.device})", flush=True)

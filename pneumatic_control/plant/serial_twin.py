@@ -30,6 +30,7 @@ while the cylinder keeps moving (timeout), ``crc`` corrupts the CRC of every fra
 from __future__ import annotations
 
 import argparse
+import gc
 import math
 import os
 import sys
@@ -375,7 +376,8 @@ def run_cli(args: argparse.Namespace) -> int:
     print(f"serial twin: case {args.case}, {twin.section.rate_hz:g} Hz, slave {twin.slave_path}"
           + (f" (linked from {link})" if link else ""), flush=True)
     t0 = time.monotonic()
-    try:
+    gc.freeze()  # (the start-up's objects out of the collector: a full collection of them held the
+    try:  # frame thread for over 50 ms, 5 s into each run, and the host timed out)
         with twin:
             while args.duration == 0 or time.monotonic() - t0 < args.duration:
                 time.sleep(min(5.0, args.duration or 5.0))
