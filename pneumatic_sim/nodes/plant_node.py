@@ -338,8 +338,8 @@ class PlantNode(Node):
     def _now_ns() -> int:
         """The node's ROS time, ns: the system clock (the plant refuses ``use_sim_time``, and rcl's
         ROS time without an override reads CLOCK_REALTIME, as ``time.time_ns`` does). Not
-        rclpy's ``Clock.now``: it releases the GIL, and the executor thread's Python then ran
-        inside the tick (49 us a call in the composed graph, against 0.06 us)."""
+        rclpy's ``Clock.now``: 49 us a call inside the composed graph's tick (line profile),
+        2.4 us in a loop of its own; ``time.time_ns`` 0.06 us."""
         return time.time_ns()
 
     def on_tick(self) -> None:

@@ -16,7 +16,7 @@ from plant_rig import PlantRig
 from pneumatic_control.plant.devices import bundled_device, load_device
 from pneumatic_control.plant.modbus_twin import ModbusTwin
 from pneumatic_msgs_py import topics as tp
-from twin_graph import assert_tracks_or_held, run_beside_sim
+from twin_graph import assert_tracks_or_held, run_on_twin
 
 pytestmark = pytest.mark.ros
 
@@ -151,7 +151,7 @@ def test_the_graph_tracks_case_1_through_the_twin(domain_id, tmp_path):
     machine.)"""
     port = free_port()
     path = device_file(tmp_path, port)
-    dev, offline = run_beside_sim(domain_id, tmp_path, ["modbus", "--port", str(port), "--device", str(path)],
+    dev, offline = run_on_twin(domain_id, tmp_path, ["modbus", "--port", str(port), "--device", str(path)],
                                   "twin: case 1 on modbus tcp", path, IO_TIMEOUT)
     assert "plant/truth" not in dev.topics or dev.topics["plant/truth"].count == 0
     assert dev.timing["missing_samples"] == 0

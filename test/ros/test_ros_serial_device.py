@@ -19,7 +19,7 @@ from pneumatic_control.plant.devices import bundled_device
 from pneumatic_control.plant.serial_link import read_device_file
 from pneumatic_control.plant.serial_twin import SerialTwin
 from pneumatic_msgs_py import topics as tp
-from twin_graph import assert_tracks_or_held, run_beside_sim
+from twin_graph import assert_tracks_or_held, run_on_twin
 
 pytestmark = pytest.mark.ros
 
@@ -131,6 +131,6 @@ def test_the_graph_tracks_case_1_through_the_serial_twin(domain_id, tmp_path):
     the machine overloaded the loop."""
     link = tmp_path / "pty"
     path = device_file(tmp_path, link)
-    dev, offline = run_beside_sim(domain_id, tmp_path, ["serial", "--device", str(path), "--pty", str(link)],
+    dev, offline = run_on_twin(domain_id, tmp_path, ["serial", "--device", str(path), "--pty", str(link)],
                                   "serial twin: case 1", path, 0.25)
     assert_tracks_or_held(dev, offline, lambda s: 2.0 * s)

@@ -18,8 +18,8 @@ from rostest_helpers import REPO, child_env
 DURATION = 8.0
 
 
-def run_beside_sim(domain_id: int, tmp_path: Path, twin_args: Sequence[str], ready: str, device_file: Path,
-                   io_timeout: float) -> tuple[Any, float]:
+def run_on_twin(domain_id: int, tmp_path: Path, twin_args: Sequence[str], ready: str, device_file: Path,
+                io_timeout: float) -> tuple[Any, float]:
     """``pneumatic twin TWIN_ARGS`` (its first line contains ``ready``), the graph on it with
     ``backend: device``; (the device run, the RMSE of the same case offline, m)."""
     twin = subprocess.Popen([sys.executable, "-m", "pneumatic_control.cli", "twin", *twin_args],
