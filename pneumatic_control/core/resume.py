@@ -6,16 +6,33 @@ outage. A controller that resumes on the live reference sees that whole error at
 then drives the valve to its limit and its catch-up overshoots into the end stop (measured: the
 -250 mm stop at 1.6 m/s).
 
-:class:`ResumeBlend` gives the controller, for ``duration`` s after the resume, the reference
+:class:`ResumeBlend` gives the controller, for ``duration`` s after the resume at ``t_r``, a
+reference that starts at the measured position ``y(t_r)`` and ends on the live reference
+``r(t)``; ``x = (t - t_r) / duration`` and S is the septic smoothstep of
+:mod:`pneumatic_control.core.trajectories` (S, S', S'', S''' vanish at x = 0 and S', S'', S'''
+at x = 1, so the blend meets both ends with its velocity, acceleration and jerk):
 
-    r_b(t) = r(t) + d (1 - S(x)),   x = (t - t_r) / duration,   d = y(t_r) - r(t_r),
+* after the valve's safe state (the resume's measurement reports exactly 0 V applied: a watchdog
+  trip, a hold, an emergency stop; the piston was left unpowered and stands), *from rest*:
 
-with S the septic smoothstep of :mod:`pneumatic_control.core.trajectories` (and its derivatives,
-which the BSMC uses: r_b' = r' - d S'(x) / duration, and so on). At the resume r_b equals the
-measured position, so the error starts at 0; after ``duration`` it is the reference itself. The
-peak speed the blend adds is ``2.1875 |d| / duration`` (S' peaks at 35/16).
+      r_b(t) = y(t_r) + S(x) (r(t) - y(t_r)),
 
-A blend starts only if ``|d|`` exceeds ``min_offset``: at the start of a nominal run (the piston at
+  a weighted mean of the standing piston and the reference, so it never leaves the range they
+  span (always inside the stroke) and starts with zero velocity, as the piston does; its
+  derivatives are r_b' = S' g / T + S r', r_b'' = S'' g / T^2 + 2 S' r' / T + S r'',
+  r_b''' = S''' g / T^3 + 3 S'' r' / T^2 + 3 S' r'' / T + S r''' with g = r - y(t_r), T the
+  duration. (An offset carried along the moving reference instead, r + d (1 - S(x)), leads
+  the reference of a piston that stood at 169 mm while case 1's sine came round to 50 mm,
+  rising, to 214 mm, 14 mm past the sine's crest: with the stale commands of an overload the
+  piston went on into its end stop.)
+* after a short gap with the valve still applying the last command (the piston moving on),
+  *with the reference*: r_b(t) = r(t) + d (1 - S(x)), d = y(t_r) - r(t_r): it starts with the
+  reference's velocity, and the offset fades (the peak speed it adds is ``2.1875 |d| /
+  duration``, S' peaking at 35/16).
+
+After ``duration`` the reference is the live one itself.
+
+A blend starts only if ``|y(t_r) - r(t_r)|`` exceeds ``min_offset``: at the start of a nominal run (the piston at
 the reference) nothing changes, so a lockstep graph run still equals the offline loop exactly.
 """
 from __future__ import annotations
@@ -56,23 +73,27 @@ class ResumeBlend:
         """No blend in progress."""
         self._t0: float | None = None
         self._offset = 0.0
+        self._anchor: float | None = None  # the standing piston's position (from rest), m
 
     @property
     def active(self) -> bool:
         return self._t0 is not None
 
-    def start(self, t: float, position: float, ref: Reference, *, count: bool = True) -> bool:
+    def start(self, t: float, position: float, ref: Reference, *, count: bool = True,
+              at_rest: bool = False) -> bool:
         """At a resume (time ``t``, s; measured ``position``, m): start a blend if the piston is
         more than ``min_offset`` from ``ref``; returns whether one started (counted in
         :attr:`blends` unless ``count`` is false: a blend anchored again while the valve is
-        held, :class:`ValveHold`)."""
+        held, :class:`ValveHold`). ``at_rest``: the valve was in its safe state (0 V applied), so
+        the blend starts from rest and stays between the piston and the reference (module
+        docstring); otherwise it carries the offset along the reference."""
         offset = float(position) - float(ref.position)
         if not (math.isfinite(t) and math.isfinite(offset)):
             raise ValueError(f"resume time and offset must be finite, got t={t}, offset={offset}")
         self.reset()
         if self.duration <= 0.0 or abs(offset) <= self.min_offset:
             return False
-        self._t0, self._offset = float(t), offset
+        self._t0, self._offset, self._anchor = float(t), offset, float(position) if at_rest else None
         self.blends += bool(count)
         return True
 
@@ -86,6 +107,12 @@ class ResumeBlend:
             self.reset()
             return ref
         s0, s1, s2, s3 = smoothstep(x)
+        if self._anchor is not None:  # from rest: y0 + S (r - y0)
+            g = ref.position - self._anchor
+            return Reference(self._anchor + s0 * g, s1 * g / T + s0 * ref.velocity,
+                             s2 * g / T ** 2 + 2.0 * s1 * ref.velocity / T + s0 * ref.acceleration,
+                             s3 * g / T ** 3 + 3.0 * s2 * ref.velocity / T ** 2
+                             + 3.0 * s1 * ref.acceleration / T + s0 * ref.jerk)
         d = self._offset
         return Reference(ref.position + d * (1.0 - s0), ref.velocity - d * s1 / T,
                          ref.acceleration - d * s2 / T ** 2, ref.jerk - d * s3 / T ** 3)

@@ -196,7 +196,8 @@ class ControllerNode(Node):
         if outage or held:  # (held: anchored at the measured position again every sample)
             self.ctl.resume()
             self.resumes += outage and gap is not None
-            self.blend.start(r.stamp_ns * 1e-9, r.measurement.position, r.reference, count=not held)
+            self.blend.start(r.stamp_ns * 1e-9, r.measurement.position, r.reference, count=not held,
+                             at_rest=r.measurement.applied_voltage == 0.0)  # (valve safe: from rest)
         dt = self.dt if outage else gap / 1e9  # (as the offline loop: lockstep runs equal it)
         try:  # (new interval of the flow-gain estimate: not one period on, as eso_node's gate)
             out = self.half.control(self.blend.apply(r.stamp_ns * 1e-9, r.reference), r.measurement,

@@ -84,9 +84,10 @@ class Overload:
     them: a controller acting on states tens of ms old drives the piston into its stops) and says
     why, until the commands are on time again.
 
-    Fed with the outcome of each sample whose command came (``late``: after the next tick); a
-    command that never came is an outage (a dead or stopped controller), which the valve's
-    watchdog handles, not a loop running behind.
+    Fed with the outcome of each sample whose command came (``late``: after the next tick), and
+    of each sample the controller skipped within ``command_timeout`` before one it answered (late:
+    it runs behind, answering only its newest); a command that never came otherwise is an outage
+    (a dead or stopped controller), which the valve's watchdog handles, not a loop running behind.
     Overloaded once at least ``enter_fraction`` of the last ``window`` samples were late (at
     200 Hz, 50 % of 200: late commands for a second, or a stall of 0.5 s; a shorter stall is the
     valve watchdog's to bridge); no longer once, from then on, at most ``leave_fraction`` of

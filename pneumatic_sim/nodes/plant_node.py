@@ -53,6 +53,7 @@ valve's wall-clock watchdog is ``lockstep_timeout``'s. The plant is the clock so
 """
 from __future__ import annotations
 
+import math
 import time
 from typing import Any, Mapping
 
@@ -431,17 +432,25 @@ class PlantNode(Node):
         if self.pub_truth is not None and self.pub_truth.wanted():  # (evaluation topics: built only while someone listens)
             self.pub_truth.publish(cdr.encode(tp.TRUTH, self.plant.truth, stamp))
 
-    def _publish_timing(self, rows: list) -> None:
+    def _publish_timing(self, rows: list, *, answered: bool = False) -> None:
         """The settled samples' timing rows: to ``plant/timing`` (if someone listens) and, in real
-        time, to the overload check (which holds the valve safe while commands come late)."""
+        time, to the overload check (which holds the valve safe while commands come late).
+
+        ``answered``: the rows end with the sample a command just answered (the ones before it
+        were skipped). A skipped sample within ``command_timeout`` of that answer counts as late
+        there: the controller runs behind and answers only the newest of its samples (a controller
+        starved of the CPU answered 4 % of them, and the check, fed those alone, never filled). One given up on (no answer within ``max_wait``
+        samples) or skipped further back is an outage, the valve watchdog's, not a loop running
+        behind: a controller stopped or restarted for a second, then on time again."""
         if not rows:
             return
         if self.pub_timing.wanted():
             for j, row in rows:
                 self.pub_timing.publish(cdr.encode(tp.TIMING, row, self.grid.stamp(j)))
-        if self.sim_clock is None:  # (commands that came, late or not: one that never came is an
-            for _, row in rows:  # outage, the watchdog's, not a loop running behind)
-                if row.command_latency != row.command_latency:  # NaN: lost
+        if self.sim_clock is None:
+            near = rows[-1][0] - self.window if answered else math.inf
+            for j, row in rows:
+                if row.command_latency != row.command_latency and j < near:  # NaN: lost
                     continue
                 change = self.overload.sample(row.command_late)
                 if change == "enter":
@@ -535,7 +544,7 @@ class PlantNode(Node):
             self.commander.commander_applied()
             if self.device is not None and k == self.k - 1 and k > self.written and self.device.split:
                 self._device_write(k)
-        self._publish_timing(self.tracker.received(k, received))
+        self._publish_timing(self.tracker.received(k, received), answered=True)
         if self.sim_clock is not None:
             was_answering = self.sim_clock.answering
             go = self.timer is not None and self.sim_clock.answered(k)

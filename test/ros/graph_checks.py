@@ -130,7 +130,7 @@ def command_error(res) -> float:
         for ref in _candidates(refs, stamps, s):
             b = copy.deepcopy(blend)
             if outage or held:
-                b.start(s * 1e-9, m.position, ref, count=not held)
+                b.start(s * 1e-9, m.position, ref, count=not held, at_rest=m.applied_voltage == 0.0)
             r = b.apply(s * 1e-9, ref)
             if res.controller == "bsmc":
                 u = ctl.step(r, m, ests[s], 1.0 / res.rate_hz).voltage

@@ -276,6 +276,26 @@ def test_lockstep_timeout_takes_the_safe_path(ros_context, node_env):
     assert trips(out) == 1 and "(lockstep timeout)" in out, out
 
 
+@pytest.mark.parametrize("what, answer, overloaded", [
+    # answers the newest sample only, on time, skipping the 4 before it: runs behind
+    ("every 5th sample answered", lambda k: 1.0 if k % 5 == 0 else None, True),
+    # an outage (a controller stopped for a second), then every sample on time: the watchdog's
+    ("1 s unanswered, then every sample", lambda k: None if 100 <= k < 300 else 1.0, False),
+])
+def test_skipped_samples_count_for_the_overload_check_only_near_an_answer(ros_context, node_env, what,
+                                                                          answer, overloaded):
+    """A controller that skips samples to answer the newest one is running behind: the skipped
+    samples count as late, and the plant says it is overloaded; a second without any answer
+    (stopped, restarted) is an outage, not an overload."""
+    with PlantRig(ros_context, node_env, {"duration": "3.0"}, answer) as rig:
+        rig.wait_sample(550)
+        time.sleep(0.3)
+    out = rig.output
+    assert ("]: overloaded: " in out) is overloaded, (what, out)
+    if overloaded:  # the valve held at 0 V for it (its commands refused while overloaded)
+        assert re.search(r"inputs dropped \([^)]*overloaded \d+", out), out
+
+
 def test_persistently_late_commands_are_reported_as_overload_and_its_end_too(domain_id, tmp_path):
     """Every command applied 8 ms after it came (a fault standing in for a starved loop) for
     3.5 s: the plant says it is overloaded (ERROR, logged with the cause; `pneumatic run` prints

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from pneumatic_control.core.resume import ResumeBlend, ValveHold
+from pneumatic_control.core.scenarios import get_scenario
 from pneumatic_msgs_py.samples import Reference
 
 T = 0.5
@@ -31,15 +32,38 @@ def test_the_blend_starts_at_the_measurement_and_ends_on_the_reference():
     assert b.apply(2.0 + T, _ref(2.0 + T)) == _ref(2.0 + T) and not b.active  # exactly the reference
 
 
-def test_the_blended_derivatives_are_the_derivatives_of_the_blended_position():
+@pytest.mark.parametrize("at_rest", [False, True])
+def test_the_blended_derivatives_are_the_derivatives_of_the_blended_position(at_rest):
     b = ResumeBlend(duration=T)
-    b.start(0.0, 0.12, _ref(0.0))
+    b.start(0.0, 0.12, _ref(0.0), at_rest=at_rest)
     h = 1e-4
     t = np.arange(0.0, T, h)
     out = np.array([b.apply(x, _ref(x)) for x in t])
     for k in range(3):  # velocity, acceleration, jerk from finite differences of the column before
         num = np.gradient(out[:, k], h)[5:-5]
         assert np.allclose(num, out[5:-5, k + 1], rtol=1e-3, atol=2e-3 * np.max(np.abs(out[:, k + 1]))), k
+
+
+def test_from_rest_the_blend_starts_standing_at_the_measurement_and_ends_on_the_reference():
+    b = ResumeBlend(duration=T)
+    assert b.start(2.0, -0.15, _ref(2.0), at_rest=True) and b.blends == 1
+    at = b.apply(2.0, _ref(2.0))  # the standing piston: its position, no velocity, no acceleration
+    assert at == pytest.approx((-0.15, 0.0, 0.0, 0.0), abs=1e-12)
+    assert b.apply(2.0 + T, _ref(2.0 + T)) == _ref(2.0 + T) and not b.active
+
+
+@pytest.mark.parametrize("at_rest", [True, False])
+def test_a_piston_standing_above_a_rising_reference_is_not_led_past_its_crest(at_rest):
+    """Case 1 (a 0.2 m sine): the piston stood at 169 mm while the reference came round to 49 mm,
+    rising at 0.3 m/s (an overload: commands lost for 0.85 s). From rest the blend stays between
+    the two, under the crest (0.2 m); the offset carried along the reference (for a piston still
+    moving) leads it more than 10 mm past the crest, towards the 0.25 m end stop."""
+    ref = get_scenario("1").reference
+    t_r = 16.16  # (case 1's reference at 49.7 mm, rising at 0.304 m/s)
+    b = ResumeBlend(duration=0.7)
+    b.start(t_r, 0.169, ref.sample(t_r), at_rest=at_rest)
+    top = max(b.apply(t, ref.sample(t)).position for t in np.arange(t_r, t_r + 0.7, 0.001))
+    assert (top <= 0.2) if at_rest else (top > 0.21), top
 
 
 def test_the_speed_it_adds_is_bounded_by_the_smoothstep_peak():
