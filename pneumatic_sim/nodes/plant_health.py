@@ -89,8 +89,8 @@ class Overload:
     it runs behind, answering only its newest); a command that never came otherwise is an outage
     (a dead or stopped controller), which the valve's watchdog handles, not a loop running behind.
     Overloaded once at least ``enter_fraction`` of the last ``window`` samples were late (at
-    200 Hz, 50 % of 200: late commands for a second, or a stall of 0.5 s; a shorter stall is the
-    valve watchdog's to bridge); no longer once, from then on, at most ``leave_fraction`` of
+    200 Hz, 50 % of 200: late or skipped samples for a second; a stall with no answer in it is
+    the valve watchdog's to bridge); no longer once, from then on, at most ``leave_fraction`` of
     ``clear_window`` samples in a row were late (at 200 Hz a second with at most a quarter late:
     a loop that ran with some late commands before the load, as four processes beside a recorder
     on a slow host do, gets its valve back once the load goes; a 2 % bar kept such a graph held
