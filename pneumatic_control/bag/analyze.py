@@ -211,6 +211,21 @@ def _plant_params(run: Mapping[str, str]) -> tuple[Any, str]:
     return None, "nothing (no case or plant parameters in the bag)"
 
 
+def _flag(run: Mapping[str, str], key: str, *, default: bool = False) -> bool:
+    """A true/false entry of the run description. A bag without ``adaptation`` was recorded
+    before the key was written, when the nodes did not estimate the flow gain (the default
+    then); one without ``measured_supply`` had the supply measured (the default since the
+    parameter exists)."""
+    text = run.get(key)
+    if text is None or text == "":
+        return default
+    if text.lower() in ("true", "1"):
+        return True
+    if text.lower() in ("false", "0"):
+        return False
+    raise BagError(f"run description {key}={text!r} is not true or false")
+
+
 def _bandwidth(run: Mapping[str, str]) -> float:
     """Observer bandwidth of the run, rad/s: ``eso_bandwidth``, else the preset's (eso_node's rule)."""
     from pneumatic_control.core.controllers import ESO_BANDWIDTH_PRESETS
@@ -254,8 +269,10 @@ def rerun_eso(bag: Bag, namespace: str | None = None) -> ObserverComparison:
     bw = _bandwidth(bag.run_info)
     rate = _rate(bag.run_info) or tp.RATE_HZ
     dt = 1.0 / rate
-    # eso_node's observer half with its defaults (measured supply on, divergence guard on)
-    stream = ObserverStream.build(DesignModel.from_plant(plant), dt=dt, bandwidth=bw)
+    # eso_node's observer half as the run describes it (divergence guard on)
+    stream = ObserverStream.build(DesignModel.from_plant(plant), dt=dt, bandwidth=bw,
+                                  adaptation=_flag(bag.run_info, "adaptation"),
+                                  measured_supply=_flag(bag.run_info, "measured_supply", default=True))
     gate = StampGate(int(round(1e9 / rate)))
     recorded = ((int(s), Measurement(*row)) for s, row in zip(meas.stamp_ns, meas.values))
     stamps, offline = [], []

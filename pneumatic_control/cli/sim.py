@@ -115,7 +115,9 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     if args.record is not None:
         from pneumatic_control.bag.simulated import write_simulated_bag
 
-        extra = {"model_file": str(args.model_file)} if args.model_file else None
+        extra = {"measured_supply": str(bool(args.measured_supply)).lower()}
+        if args.model_file:
+            extra["model_file"] = str(args.model_file)
         write_simulated_bag(args.record, res, sc, latency=args.latency, force=args.force, extra_info=extra,
                             progress=None if args.json else _stderr)
     if args.plot:
@@ -194,9 +196,12 @@ def add_measured_supply_argument(p: argparse.ArgumentParser) -> None:
 
 def add_adaptation_argument(p: argparse.ArgumentParser) -> None:
     """``--adaptation`` / ``--no-adaptation`` (the online flow-gain estimate, BSMC only)."""
-    p.add_argument("--adaptation", action=argparse.BooleanOptionalAction, default=False,
+    from pneumatic_control.core.adaptation import DEFAULT
+
+    p.add_argument("--adaptation", action=argparse.BooleanOptionalAction, default=DEFAULT,
                    help="the BSMC's design model takes the online estimate of the valve's flow "
-                        "gain each sample (core/adaptation.py); default --no-adaptation")
+                        "gain each sample (core/adaptation.py; default); --no-adaptation: the "
+                        "model's own flow gain")
 
 
 def add_model_file_argument(p: argparse.ArgumentParser) -> None:

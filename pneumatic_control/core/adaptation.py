@@ -105,8 +105,12 @@ CHANGE_FORGETTING = 0.95
 CHANGE_MIN_INFO = 0.2
 #: Largest change of the estimate, 1/s (0.015 per sample at 200 Hz).
 RATE_MAX = 3.0
-#: Mean spool opening (fraction of full) below which the valve counts as closed.
-OPENING_MIN = 0.05
+#: Mean spool opening (fraction of full) below which the valve counts as closed. At 0.05 nothing
+#: was learnt in the first 0.3 s of case 1 (the reference starts slowly, the valve barely opens)
+#: while a x0.7 valve's error grew to 2.5 mm: 1.58x the nominal RMSE over the run; 0.02 starts
+#: learning earlier (1.22x; x1.3 1.51 -> 1.13x; case 4 1.55 -> 1.26x), the nominal and the
+#: ``paper`` valve law rows within 2 % of 0.05's (sweep 0.01-0.05, cases 1-4).
+OPENING_MIN = 0.02
 #: Distance from an end stop (m) within which nothing is learnt.
 END_STOP_MARGIN = 0.005
 #: A chamber row whose model flow is below this fraction of the full-open flow is left out.
@@ -130,8 +134,13 @@ SPOOL_SUBSTEPS = 4
 ADAPTATION_HELP = ("the design model's valve flow gain is estimated online from the measurements "
                    "(recursive least squares, core/adaptation.py; eso_node and controller_node run "
                    "the same rule on the same measurements); false: the model's own")
-#: Whether the nodes estimate the flow gain unless told (``adaptation`` parameter).
-NODE_DEFAULT = False
+#: Whether the flow gain is estimated unless told: the nodes' ``adaptation`` parameter, ``simulate``,
+#: ``simulate_batch``, the control stack, the robustness study and the CLI (``--no-adaptation``).
+#: On: with the friction feedforward of the default gains the loop is sensitive to the input gain
+#: (case 1: 0.143 mm on the exact model, 0.217 mm with the valve 2 % off it, 0.367 mm 4 % off),
+#: and no bench knows its valve within a few per cent; the estimate holds case 1 at 0.16-0.17 mm
+#: from x0.9 to x1.1 and costs 0.02 mm on the exact model (docs/ROBUSTNESS.md).
+DEFAULT = True
 
 #: Reason codes of the last sample (state entry ``S_REASON``); 0 = the estimate was updated.
 REASONS = ("updated", "off", "zero_voltage", "valve_closed", "saturated", "end_stop",

@@ -17,6 +17,21 @@ Control law (Eq. 25), which is ``ds/dt = -k3 s``::
 consistent. ``u`` is then saturated to the valve range. There is no switching term (the paper's
 Eq. 25 has none): the "sliding mode" part is the reaching law ``-k3 s``.
 
+Friction feedforward (not in the paper; gain ``friction_velocity`` ``v_s``, m/s, 0 = off). The
+design model's Coulomb friction ``F_c`` flips with the velocity, so at each reversal the jerk
+chain of Eq. (10) takes a disturbance ``xi_f = -(F_c/m) d/dt sign(v)``, an impulse that the ESO
+can only follow after the fact, with its bandwidth, while the piston sticks. The law adds the
+impulse it can predict from the reference, with the sign smoothed over ``v_s``, to the ESO's
+disturbance estimate::
+
+    xi_f = -(F_c / m) (1 - tanh(dz1d / v_s)^2) ddz1d / v_s       (d/dt of -(F_c/m) tanh(dz1d/v_s))
+    u = -(... + z4 + xi_f - ...) / R3
+
+so the valve starts swinging the chamber pressures by ``2 F_c`` before the reversal instead of
+after it. The ESO itself is unchanged (it sees the commands as they were held). ``F_c`` is the
+design model's (``coulomb_friction``: the datasheet value, or an identified one from ``pneumatic
+identify``). Measured in docs/RESULTS.md and docs/ROBUSTNESS.md.
+
 Closed loop (exact model and estimates): ``s = e1'' + a1 e1' + a0 e1`` with ``a1 = k1 + k2 + c2``,
 ``a0 = c1 + 1 + k1 (k2 + c2)``, so the error poles are the roots of
 ``(l + k3)(l^2 + a1 l + a0)``. :func:`bsmc_gains_for_bandwidth` puts all three at ``-lambda``.
@@ -47,13 +62,26 @@ from pneumatic_sim._jit import jit
 from pneumatic_control.errors import UsageError
 from pneumatic_control.core.model import DesignModel, r_terms
 from pneumatic_msgs_py.samples import Estimate, Measurement, Reference
+from pneumatic_sim.params import IDX
+
+_FC = IDX["coulomb_friction"]
+_M = IDX["mass"]
 
 
 CONTROLLER_NAMES = ("bsmc", "pid")
-BSMC_GAIN_NAMES = ("k1", "k2", "k3", "c1", "c2")
+BSMC_GAIN_NAMES = ("k1", "k2", "k3", "c1", "c2", "friction_velocity")
+#: Gains that may be left out of a gain set, and the value they then take (off).
+OPTIONAL_GAINS = {"friction_velocity": 0.0}
+#: ``friction_velocity`` of the tuned presets (m/s): the reference velocity over which the friction
+#: feedforward's sign goes from -1 to +1 (tanh). Chosen by a sweep of 0.001-0.05 m/s over cases
+#: 1-4 with the ``200hz`` gains, on time and one sample late: 0.002-0.005 m/s give case 1 0.14 mm
+#: (0.32 without), case 4 0.15-0.16 mm (0.36); case 2, whose valve hardly opens, moves between
+#: 0.272 and 0.286 mm (0.269 without) with no trend, and 0.003 m/s is the value of that range
+#: within 2 % of it (docs/RESULTS.md).
+FRICTION_VELOCITY = 0.003
 PID_GAIN_NAMES = ("kp", "ki", "kd", "derivative_filter", "tracking_time")
 GAIN_UNITS = {
-    "k1": "1/s", "k2": "1/s", "k3": "1/s", "c1": "1/s^2", "c2": "1/s",
+    "k1": "1/s", "k2": "1/s", "k3": "1/s", "c1": "1/s^2", "c2": "1/s", "friction_velocity": "m/s",
     "kp": "V/m", "ki": "V/(m s)", "kd": "V s/m", "derivative_filter": "s", "tracking_time": "s",
 }
 
@@ -66,7 +94,8 @@ def bsmc_gains_for_bandwidth(bandwidth: float) -> dict[str, float]:
     lam = float(bandwidth)
     if not (math.isfinite(lam) and lam > 2.0):
         raise UsageError(f"BSMC bandwidth must be finite and > 2 rad/s, got {bandwidth}")
-    return {"k1": lam / 2.0, "k2": lam / 2.0, "k3": lam, "c1": lam * lam / 4.0 - 1.0, "c2": lam}
+    return {"k1": lam / 2.0, "k2": lam / 2.0, "k3": lam, "c1": lam * lam / 4.0 - 1.0, "c2": lam,
+            "friction_velocity": 0.0}
 
 
 def bsmc_poles(g: Mapping[str, float]) -> np.ndarray:
@@ -92,12 +121,19 @@ def bsmc_poles(g: Mapping[str, float]) -> np.ndarray:
 #: * ``200hz-sim`` (the simulation plant): ``pneumatic tune bsmc --cases sim``.
 #: * ``bandwidth-100``: all three poles at -100 rad/s (``bsmc_gains_for_bandwidth``), the simple
 #:   one-number design.
+#:
+#: ``200hz`` and ``200hz-nominal`` carry the friction feedforward (``friction_velocity`` =
+#: :data:`FRICTION_VELOCITY`; the k and c gains were tuned without it); the paper's presets,
+#: ``200hz-sim`` (no better with it on the simulation plant) and ``bandwidth-100`` have it off.
 _BSMC: dict[str, dict[str, float]] = {
-    "paper-sim": {"k1": 10.0, "k2": 10.0, "k3": 1.0e3, "c1": 1.0e2, "c2": 1.0e3},
-    "paper-experiment": {"k1": 50.0, "k2": 50.0, "k3": 1.0e3, "c1": 5.0e2, "c2": 1.0e3},
-    "200hz": {"k1": 20.8, "k2": 5.07, "k3": 98.8, "c1": 3.81e3, "c2": 66.9},
-    "200hz-nominal": {"k1": 38.0, "k2": 50.3, "k3": 53.8, "c1": 1.21e4, "c2": 25.7},
-    "200hz-sim": {"k1": 72.1, "k2": 37.7, "k3": 26.9, "c1": 2.19e4, "c2": 37.1},
+    "paper-sim": {"k1": 10.0, "k2": 10.0, "k3": 1.0e3, "c1": 1.0e2, "c2": 1.0e3, "friction_velocity": 0.0},
+    "paper-experiment": {"k1": 50.0, "k2": 50.0, "k3": 1.0e3, "c1": 5.0e2, "c2": 1.0e3,
+                         "friction_velocity": 0.0},
+    "200hz": {"k1": 20.8, "k2": 5.07, "k3": 98.8, "c1": 3.81e3, "c2": 66.9,
+              "friction_velocity": FRICTION_VELOCITY},
+    "200hz-nominal": {"k1": 38.0, "k2": 50.3, "k3": 53.8, "c1": 1.21e4, "c2": 25.7,
+                      "friction_velocity": FRICTION_VELOCITY},
+    "200hz-sim": {"k1": 72.1, "k2": 37.7, "k3": 26.9, "c1": 2.19e4, "c2": 37.1, "friction_velocity": 0.0},
     "bandwidth-100": bsmc_gains_for_bandwidth(100.0),
 }
 #: PID presets. ``paper-sim`` / ``paper-experiment``: Tables 2 / 5 read as V/mm. ``200hz``,
@@ -168,8 +204,9 @@ class ControlOutput(NamedTuple):
 def bsmc_law(P: np.ndarray, g: np.ndarray, y: float, p1: float, p2: float,
              z2: float, z3: float, z4: float,
              r0: float, r1d: float, r2d: float, r3d: float, u_max: float) -> tuple:
-    """Eq. (25). ``g = (k1, k2, k3, c1, c2)``; ``y`` measured position (m), ``z2..z4`` the ESO
-    estimate; ``r0..r3d`` the reference and its three derivatives.
+    """Eq. (25) with the friction feedforward (module docstring). ``g = (k1, k2, k3, c1, c2,
+    friction_velocity)``; ``y`` measured position (m), ``z2..z4`` the ESO estimate; ``r0..r3d``
+    the reference and its three derivatives.
 
     Returns:
         (u_sat V, u V, e1 m, e2 m/s, e3 m/s^2, s m/s^2)
@@ -186,6 +223,10 @@ def bsmc_law(P: np.ndarray, g: np.ndarray, y: float, p1: float, p2: float,
     dde1 = z3 - r2d
     ddz2d = -k1 * dde1 + r3d
     dz3d = -k2 * de2 + ddz2d - de1
+    vs = g[5] if g.shape[0] > 5 else 0.0  # (the five gains of Eq. 25 alone: no feedforward)
+    if vs > 0.0:  # the Coulomb friction's jerk at a reversal of the reference (module docstring)
+        th = math.tanh(r1d / vs)
+        z4 = z4 - P[_FC] / P[_M] * (1.0 - th * th) * r2d / vs
     num = c1 * de1 + c2 * de2 + R1 * z2 + R2 * z3 + z4 - dz3d + k3 * s
     r3 = r3n if num > 0.0 else r3p     # sign(u) = -sign(num)
     u = -num / r3
@@ -222,9 +263,12 @@ def _validate_gains(name: str, gains: Mapping[str, float], names: Sequence[str])
     unknown = set(gains) - set(names)
     if unknown:
         raise UsageError(f"unknown {name} gain(s) {sorted(unknown)}; known: {list(names)}")
+    missing = [n for n in names if n not in gains and n not in OPTIONAL_GAINS]
+    if missing:
+        raise UsageError(f"missing {name} gain(s) {missing}")
     out = []
     for n in names:
-        v = float(gains[n])
+        v = float(gains.get(n, OPTIONAL_GAINS.get(n, 0.0)))
         if not math.isfinite(v):
             raise UsageError(f"{name} gain {n} must be finite, got {v}")
         if v < 0.0 or (v == 0.0 and n in ("k3", "derivative_filter", "tracking_time")):
@@ -370,4 +414,4 @@ class ControllerSpec:
 
     def array(self) -> np.ndarray:
         names = BSMC_GAIN_NAMES if self.name == "bsmc" else PID_GAIN_NAMES
-        return np.array([self.gains[n] for n in names], dtype=np.float64)
+        return np.array([self.gains.get(n, OPTIONAL_GAINS.get(n, 0.0)) for n in names], dtype=np.float64)

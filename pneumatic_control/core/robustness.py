@@ -37,6 +37,7 @@ from typing import Any, Callable, Mapping, Sequence
 import numpy as np
 
 from pneumatic_control.cluster import BatchCall, Runner
+from pneumatic_control.core import adaptation as _adapt
 from pneumatic_control.core.scenarios import Scenario, get_scenario
 from pneumatic_control.core.simulate import NOMINAL, OSCILLATION_AMPLITUDE, ModelChoice
 from pneumatic_control.errors import UsageError
@@ -288,7 +289,7 @@ def run_study(cases: Sequence[str], controllers: Sequence[str], envelope: Envelo
               n_monte_carlo: int = 0, seed: int = 0, presets: Mapping[str, str] | None = None,
               model: ModelChoice | ModelRule = NOMINAL, latency: float = 0.0,
               duration: float | None = None, measured_supply: bool = True,
-              adaptation: bool = False, progress: Callable[[str], None] | None = None,
+              adaptation: bool = _adapt.DEFAULT, progress: Callable[[str], None] | None = None,
               runner: Runner | None = None) -> StudyResult:
     """Run the study: per case and controller one batch of the nominal, one-at-a-time and Monte
     Carlo plants (the same draws for every case), noise seed ``seed``.

@@ -396,7 +396,7 @@ def simulate(scenario: Scenario, controller: str = "bsmc", *, preset: str | None
              seed: int = 0, duration: float | None = None, model: ModelChoice = NOMINAL,
              substeps: int = DEFAULT_SUBSTEPS, plant: PlantParams | PlantInterface | None = None,
              latency: float = 0.0, measured_supply: bool = True,
-             adaptation: bool | Mapping[str, float] = False) -> SimResult:
+             adaptation: bool | Mapping[str, float] = _adapt.DEFAULT) -> SimResult:
     """Run one scenario in closed loop.
 
     With ``plant`` a :class:`~pneumatic_sim.params.PlantParams` (or None) the run is the compiled
@@ -485,7 +485,7 @@ def _object_model(choice: ModelChoice, scenario: Scenario, plant: Any) -> Design
 
 def run_plant(scenario: Scenario, plant: PlantInterface, spec: ControllerSpec, *, preset: str,
               eso_bandwidth: float, model: ModelChoice = NOMINAL, latency: float = 0.0,
-              measured_supply: bool = True, adaptation: bool | Mapping[str, float] = False) -> SimResult:
+              measured_supply: bool = True, adaptation: bool | Mapping[str, float] = _adapt.DEFAULT) -> SimResult:
     """:func:`simulate` against a plant object: ``plant.reset()``, then per sample
     :meth:`ControlStack.step <pneumatic_control.core.stack.ControlStack.step>` and
     ``plant.step(command.voltage, dt)`` (Python, one sample at a time). The measured supply is
@@ -547,7 +547,7 @@ def simulate_batch(scenario: Scenario, controller: str, *, plants: Sequence[Plan
                    models: Sequence[DesignModel] | Literal["nominal", "matched"] = NOMINAL,
                    preset: str | None = None, seed: int = 0, substeps: int = DEFAULT_SUBSTEPS,
                    latency: float = 0.0, measured_supply: bool = True,
-                   adaptation: bool | Mapping[str, float] = False, cluster: str | None = None,
+                   adaptation: bool | Mapping[str, float] = _adapt.DEFAULT, cluster: str | None = None,
                    chunk_size: int | None = None) -> dict[str, np.ndarray]:
     """Run many parameter sets of one scenario in parallel (numba threads), metrics only.
 

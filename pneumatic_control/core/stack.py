@@ -37,7 +37,7 @@ from __future__ import annotations
 import math
 from typing import Mapping
 
-from pneumatic_control.core.adaptation import FlowGainEstimator
+from pneumatic_control.core.adaptation import DEFAULT as ADAPTATION_DEFAULT, FlowGainEstimator
 from pneumatic_control.core.controllers import (
     CONTROLLER_NAMES, ControlOutput, make_controller, preset_eso_bandwidth)
 from pneumatic_control.core.eso import DIVERGENCE_SAMPLES, DIVERGENCE_THRESHOLD, ESO, DivergenceGuard
@@ -105,11 +105,11 @@ class ObserverHalf:
 
     @classmethod
     def build(cls, model: DesignModel, *, dt: float, bandwidth: float | None = None,
-              measured_supply: bool = True, adaptation: Adaptation = False,
+              measured_supply: bool = True, adaptation: Adaptation = ADAPTATION_DEFAULT,
               divergence: bool = True, divergence_threshold: float = DIVERGENCE_THRESHOLD,
               divergence_samples: int = DIVERGENCE_SAMPLES) -> "ObserverHalf":
         """The observer half on a copy of ``model``: bandwidth (rad/s, default the default
-        preset's), measured supply, flow-gain estimate (off by default, as in the nodes) and
+        preset's), measured supply, flow-gain estimate (on by default, as in the nodes) and
         divergence guard (threshold m, samples) as ``eso_node``'s parameters of the same names.
         The kernels are compiled here, not on the first sample."""
         own = model.copy()
@@ -199,7 +199,7 @@ class ControllerHalf:
     """
 
     def __init__(self, name: str, model: DesignModel, gains: Mapping[str, float], *, dt: float,
-                 measured_supply: bool = True, adaptation: Adaptation = False) -> None:
+                 measured_supply: bool = True, adaptation: Adaptation = ADAPTATION_DEFAULT) -> None:
         if name not in CONTROLLER_NAMES:
             raise UsageError(f"unknown controller {name!r}; choose one of {list(CONTROLLER_NAMES)}")
         self.name = name
@@ -273,7 +273,7 @@ class ControlStack:
             ``eso_node``).
         dt: nominal sample period, s.
         measured_supply: ``Measurement.supply_pressure`` goes into the models (default).
-        adaptation: the flow-gain estimate (off by default, as the nodes; a mapping: on, with
+        adaptation: the flow-gain estimate (on by default, as in the nodes; a mapping: on, with
             these settings).
         divergence: the observer's divergence guard (default on, as ``eso_node``).
     """
@@ -281,7 +281,7 @@ class ControlStack:
     def __init__(self, model: DesignModel, controller: str = "bsmc", *, dt: float,
                  preset: str | None = None, gains: Mapping[str, float] | None = None,
                  eso_bandwidth: float | None = None, measured_supply: bool = True,
-                 adaptation: Adaptation = False, divergence: bool = True,
+                 adaptation: Adaptation = ADAPTATION_DEFAULT, divergence: bool = True,
                  divergence_threshold: float = DIVERGENCE_THRESHOLD,
                  divergence_samples: int = DIVERGENCE_SAMPLES) -> None:
         from pneumatic_control.core.controllers import resolve_gains

@@ -113,6 +113,8 @@ class RunResult:
     #: the plant's overload lines (``overloaded: ...`` and ``no longer overloaded ...``), in order
     overload: list[str] = field(default_factory=list)
     plant_summary: str = ""  #: the plant's summary line at its stop (samples, commands, watchdog)
+    #: eso_node (and a BSMC's controller_node) estimated the flow gain (their ``adaptation``)
+    adaptation: bool = True
     arrays: dict[str, Any] = field(default_factory=dict, repr=False)
     samples: dict[str, list] = field(default_factory=dict, repr=False)  #: topic -> [(stamp, row)]
 
@@ -355,7 +357,9 @@ def _start_recorder(plan: _Plan, record_dir: str | Path, force: bool, logs: Path
     meta = {"case": plan.case, "controller": plan.controller, "preset": plan.preset, "seed": plan.seed,
             "duration": plan.duration, "dt": 1.0 / plan.rate_hz, "rate_hz": plan.rate_hz,
             "eso_bandwidth": plan.node_params["eso_node"].get("bandwidth",
-                                                              ESO_BANDWIDTH_PRESETS.get(plan.preset))}
+                                                              ESO_BANDWIDTH_PRESETS.get(plan.preset)),
+            "adaptation": str(_adaptation(plan)).lower(),
+            "measured_supply": str(bool(plan.node_params["eso_node"].get("measured_supply", True))).lower()}
     model_file = plan.node_params["eso_node"].get("model_file")
     if model_file:  # the design model the observer ran with (analyze --rerun-observer uses it)
         from pneumatic_control.core.model_file import load_model_file
@@ -594,7 +598,15 @@ def _result(plan: _Plan, monitor: Monitor, info: Mapping[str, tuple[str, list[st
                      domain_id=plan.domain_id, metrics=metrics, timing=timing, topics=topics, nodes=nodes,
                      wall_s=wall, loop_s=loop, lockstep=plan.lockstep, composed=plan.composed,
                      bag=str(record_dir) if record_dir is not None else None,
-                     overload=overload, plant_summary=summary, arrays=arrays, samples=samples)
+                     overload=overload, plant_summary=summary, arrays=arrays, samples=samples,
+                     adaptation=_adaptation(plan))
+
+
+def _adaptation(plan: _Plan) -> bool:
+    """eso_node's ``adaptation`` parameter in this run (the nodes' default unless given)."""
+    from pneumatic_control.core.adaptation import DEFAULT
+
+    return bool(plan.node_params["eso_node"].get("adaptation", DEFAULT))
 
 
 def plant_lines(nodes: list[NodeExit]) -> tuple[list[str], str]:

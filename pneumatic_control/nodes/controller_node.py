@@ -50,14 +50,14 @@ from pneumatic_control.nodes.params import ParameterTable, ParamSpec, exit_proce
 from pneumatic_control.core.scenarios import SCENARIO_NAMES, get_scenario
 from pneumatic_control.core.stack import ControllerHalf
 from pneumatic_control.core.supply import MEASURED_SUPPLY_HELP
-from pneumatic_control.core.adaptation import ADAPTATION_HELP, NODE_DEFAULT
+from pneumatic_control.core.adaptation import ADAPTATION_HELP, DEFAULT as ADAPTATION_DEFAULT
 from pneumatic_msgs_py import cdr
 from pneumatic_msgs_py import topics as tp
 
 
 #: Allowed range of each gain (the unit is controllers.GAIN_UNITS[name]).
 GAIN_RANGES = {"k1": (0.0, 1e4), "k2": (0.0, 1e4), "k3": (1e-3, 1e4), "c1": (0.0, 1e8),
-               "c2": (0.0, 1e4), "kp": (0.0, 1e6), "ki": (0.0, 1e7), "kd": (0.0, 1e5),
+               "c2": (0.0, 1e4), "friction_velocity": (0.0, 1.0), "kp": (0.0, 1e6), "ki": (0.0, 1e7), "kd": (0.0, 1e5),
                "derivative_filter": (1e-5, 10.0), "tracking_time": (1e-4, 100.0)}
 ALL_PRESETS = tuple(sorted(set(PRESETS["bsmc"]) | set(PRESETS["pid"])))
 
@@ -86,7 +86,7 @@ class ControllerNode(Node):
                       "state) while the newest command was not 0 V, after which the controller "
                       "holds the piston where it is until the valve applies a voltage again", 1, 1000),
             ParamSpec("measured_supply", True, MEASURED_SUPPLY_HELP),
-            ParamSpec("adaptation", NODE_DEFAULT, ADAPTATION_HELP + " (bsmc only)"),
+            ParamSpec("adaptation", ADAPTATION_DEFAULT, ADAPTATION_HELP + " (bsmc only)"),
             ParamSpec("stale_after", 20, "samples of a backlog more than this many periods older "
                       "than its newest are not answered (20 = 0.1 s, the plant's command_timeout)",
                       0, 100000)])

@@ -3,10 +3,12 @@ core: what each node published must be what the core computes from the node's in
 sample, whatever the timing was.
 
 * reference: the case's trajectory at each measurement's time (stamp - first stamp);
-* estimate: a fresh :class:`~pneumatic_control.core.eso.ESO` (the case's model, the preset's
-  bandwidth) fed the recorded measurements with eso_node's rules (reset on the first one, and
+* estimate: a fresh observer half (:class:`~pneumatic_control.core.stack.ObserverHalf`: the
+  case's model, the preset's bandwidth, the measured supply, the flow-gain estimate when the run
+  had it) fed the recorded measurements with eso_node's rules (reset on the first one, and
   where the node restarted after a gap);
-* valve_command: the control law (the case's preset) on the measurement and estimate of each
+* valve_command: the control law (the case's preset, on a model that takes the measured supply
+  and the flow-gain estimate as controller_node's does) on the measurement and estimate of each
   answered stamp and the reference the controller held (its own, or an earlier one carried to
   the stamp: the controller does not wait for a late reference).
 
@@ -22,7 +24,7 @@ import math
 import numpy as np
 
 from pneumatic_control.core.controllers import ESO_BANDWIDTH_PRESETS, ControllerSpec, make_controller, pid_law
-from pneumatic_control.core.eso import ESO
+from pneumatic_control.core.stack import ControllerHalf, ObserverHalf
 from pneumatic_control.core.model import DesignModel
 from pneumatic_control.core.resume import HOLD_AFTER, RESUME_AFTER, RESUME_BLEND_S, ResumeBlend, ValveHold
 from pneumatic_control.core.scenarios import get_scenario
@@ -61,13 +63,15 @@ def _close(a, b, scale) -> bool:
 def estimate_check(res) -> tuple[int, float]:
     """Re-run the observer on the measurements: ``(restarts, worst relative error)``.
 
-    Each published estimate must be the update of the offline ESO from the previous sample, or
+    Each published estimate must be the update of the offline observer half (eso_node's rules:
+    measured supply, and the flow-gain estimate when the run had it) from the previous sample, or
     a reset at that measurement (eso_node restarts after a gap in its input): the first is the
     normal case, the second is counted. The error is relative to the field's scale over the run.
     """
     sc = get_scenario(res.case)
     dt = 1.0 / res.rate_hz
-    eso = ESO(DesignModel.from_plant(sc.plant), bandwidth=ESO_BANDWIDTH_PRESETS[res.preset], dt=dt)
+    half = ObserverHalf.build(DesignModel.from_plant(sc.plant), dt=dt, bandwidth=ESO_BANDWIDTH_PRESETS[res.preset],
+                              adaptation=getattr(res, "adaptation", False), divergence=False)
     published = _by_stamp(res.samples["estimate"])
     scale = np.abs(np.array([tuple(e)[:4] for e in published.values()])).max(axis=0)
     restarts, worst, started = 0, 0.0, False
@@ -75,9 +79,14 @@ def estimate_check(res) -> tuple[int, float]:
         if int(s) not in published:
             continue  # the node never saw it: its next sample is a reset (a gap)
         got = tuple(published[int(s)])[:4]
-        upd = tuple(eso.update(m, dt))[:4] if started else None
+        upd = None
+        if started:
+            before = copy.deepcopy(half)  # (an update that does not match is taken back)
+            upd = tuple(half.observe(m)[0])[:4]
         if upd is None or not _close(got, upd, scale):
-            rst = tuple(eso.reset(m))[:4]
+            if upd is not None:
+                half = before
+            rst = tuple(half.observe(m, restart=True)[0])[:4]
             restarts += 1
             if not _close(got, rst, scale):
                 err = upd if upd is not None else rst
@@ -107,6 +116,13 @@ def command_error(res) -> float:
     sc = get_scenario(res.case)
     model = DesignModel.from_plant(sc.plant)
     ctl = make_controller(res.controller, model=model, preset=res.preset)
+    # a BSMC's own model takes the measured supply and (when the run had it) the flow-gain
+    # estimate, sample by sample, as controller_node's half does; they depend on the
+    # measurements only, so they are applied once per stamp, before the candidates
+    half = ControllerHalf(res.controller, model, ctl.gains, dt=1.0 / res.rate_hz,
+                          adaptation=getattr(res, "adaptation", False))
+    if res.controller == "bsmc":
+        ctl = half.ctl
     refs, meas = _by_stamp(res.samples["reference"]), _by_stamp(res.samples["measurement"])
     ests = _by_stamp(res.samples["estimate"])
     stamps = sorted(refs)
@@ -126,6 +142,11 @@ def command_error(res) -> float:
             state = state.copy()
             state[1:] = 0.0  # PID.resume: the integral kept, the derivative restarted
         dt = 1.0 / res.rate_hz if outage else gap / 1e9  # as the node: from the stamps
+        half.supply.update(m.supply_pressure)
+        if half.adaptation is not None:
+            if outage or gap != round(period):
+                half.adaptation.restart()
+            half.adaptation.update(m.position, m.pressure_1, m.pressure_2, m.applied_voltage, 1.0 / res.rate_hz)
         best, best_state, best_blend = math.inf, state, blend
         for ref in _candidates(refs, stamps, s):
             b = copy.deepcopy(blend)

@@ -169,14 +169,19 @@ def test_the_class_replays_the_compiled_loop_exactly():
 
 
 @pytest.mark.parametrize("case", ["1", "3"])
-def test_adaptation_off_is_the_plain_loop_and_on_keeps_the_nominal_rmse(case):
+def test_adaptation_is_the_default_and_costs_little_on_the_exact_model(case):
+    """On by default; off is the plain loop. On the plant the model describes exactly the
+    estimate's wander costs at most 20 % (case 1: 0.165 against 0.143 mm), and the default loop
+    stays within 2 % of the loop with neither the estimate nor the friction feedforward."""
     sc = get_scenario(case)
-    plain = simulate(sc, "bsmc")
+    default = simulate(sc, "bsmc")
     off = simulate(sc, "bsmc", adaptation=False)
     on = simulate(sc, "bsmc", adaptation=True)
-    assert np.array_equal(plain.data, off.data)
-    assert np.all(off["flow_gain"] == 1.0)
-    assert on.metrics["rmse_m"] <= 1.02 * plain.metrics["rmse_m"]
+    bare = simulate(sc, "bsmc", adaptation=False, gains={"friction_velocity": 0.0})
+    assert np.array_equal(default.data, on.data) and default.adaptation
+    assert np.all(off["flow_gain"] == 1.0) and not np.all(on["flow_gain"] == 1.0)
+    assert on.metrics["rmse_m"] <= 1.2 * off.metrics["rmse_m"]
+    assert on.metrics["rmse_m"] <= 1.02 * bare.metrics["rmse_m"]
     assert on.model.flow_gain == 1.0  # the run's model is not the one it changed
 
 
@@ -187,7 +192,7 @@ def test_adaptation_keeps_a_mismatched_valve_near_nominal(case, factor):
     sc, plant = _plant(case, factor)
     nominal = simulate(sc, "bsmc").metrics["rmse_m"]
     on = simulate(sc, "bsmc", plant=plant, adaptation=True).metrics["rmse_m"]
-    off = simulate(sc, "bsmc", plant=plant).metrics["rmse_m"]
+    off = simulate(sc, "bsmc", plant=plant, adaptation=False).metrics["rmse_m"]
     pid = simulate(sc, "pid", plant=plant).metrics["rmse_m"]
     assert on <= 1.5 * nominal and on < pid and on < off
 

@@ -6,7 +6,7 @@ import operator
 import numpy as np
 import pytest
 
-from pneumatic_control.core.controllers import (BSMC_GAIN_NAMES, BSMC_PRESETS, ESO_BANDWIDTH_PRESETS, PID, PID_PRESETS, PRESETS,
+from pneumatic_control.core.controllers import (BSMC, BSMC_GAIN_NAMES, BSMC_PRESETS, ESO_BANDWIDTH_PRESETS, PID, PID_PRESETS, PRESETS,
                                            bsmc_gains_for_bandwidth, bsmc_law,
                                            bsmc_poles, make_controller, resolve_gains)
 from pneumatic_control.errors import UsageError
@@ -302,7 +302,8 @@ def test_bsmc_gain_change_is_the_law_with_the_new_gains():
     new = {"k1": 20.0, "k2": 15.0, "k3": 40.0, "c1": 3.0e3, "c2": 25.0}
     ctl.set_gains(new)
     got = ctl.step(ref, meas, est, 0.005)
-    want = bsmc_law(MODEL.array, np.array([new[k] for k in ("k1", "k2", "k3", "c1", "c2")]),
+    assert ctl.gains["friction_velocity"] > 0.0  # (kept from the preset: the law's feedforward on)
+    want = bsmc_law(MODEL.array, np.array([ctl.gains[k] for k in BSMC_GAIN_NAMES]),
                     meas.position, meas.pressure_1, meas.pressure_2, est.velocity, est.acceleration,
                     est.disturbance, *ref, MODEL.u_max)
     assert (got.voltage, got.unsaturated_voltage) == want[:2]
@@ -471,7 +472,8 @@ def test_bandwidth_design_is_a_triple_pole_at_minus_lambda(lam):
 
 def test_bandwidth_100_gains():
     """The module docstring's formula at L = 100 rad/s: k1 = k2 = L/2, k3 = c2 = L, c1 = L^2/4 - 1."""
-    assert bsmc_gains_for_bandwidth(100.0) == {"k1": 50.0, "k2": 50.0, "k3": 100.0, "c1": 2499.0, "c2": 100.0}
+    assert bsmc_gains_for_bandwidth(100.0) == {"k1": 50.0, "k2": 50.0, "k3": 100.0, "c1": 2499.0, "c2": 100.0,
+                                               "friction_velocity": 0.0}
 
 
 #: Presets that have no row in the golden table (test_golden.py pins those: paper-sim,
@@ -480,11 +482,14 @@ def test_bandwidth_100_gains():
 #: same commit.
 PINNED_HERE = {
     # `pneumatic tune bsmc|pid --cases 1,2,3,4` on the nominal plant (docs/RESULTS.md), 3 digits
-    ("bsmc", "200hz-nominal"): {"k1": 38.0, "k2": 50.3, "k3": 53.8, "c1": 1.21e4, "c2": 25.7},
+    # with the friction feedforward of the tuned presets (controllers.FRICTION_VELOCITY, m/s)
+    ("bsmc", "200hz-nominal"): {"k1": 38.0, "k2": 50.3, "k3": 53.8, "c1": 1.21e4, "c2": 25.7,
+                                "friction_velocity": 0.003},
     ("pid", "200hz-nominal"): {"kp": 92.5, "ki": 2180.0, "kd": 0.0, "derivative_filter": 0.0307,
                                "tracking_time": 0.0621},
     # all three poles at -100 rad/s (test_bandwidth_100_gains); a PID asked for it gets 200hz
-    ("bsmc", "bandwidth-100"): {"k1": 50.0, "k2": 50.0, "k3": 100.0, "c1": 2499.0, "c2": 100.0},
+    ("bsmc", "bandwidth-100"): {"k1": 50.0, "k2": 50.0, "k3": 100.0, "c1": 2499.0, "c2": 100.0,
+                                "friction_velocity": 0.0},
     ("pid", "bandwidth-100"): "200hz",
     # the identification run: proportional only, 40 V/m; the BSMC names its 200hz design
     ("pid", "ident"): {"kp": 40.0, "ki": 0.0, "kd": 0.0, "derivative_filter": 0.01, "tracking_time": 0.1},
@@ -558,3 +563,82 @@ def test_resolved_gains_are_a_copy():
     g = resolve_gains("bsmc", "200hz")
     g["k1"] = 1.0
     assert BSMC_PRESETS["200hz"]["k1"] == 20.8 and resolve_gains("bsmc", "200hz")["k1"] == 20.8
+
+
+# --- the friction feedforward (gain friction_velocity; module docstring) ------------------------
+
+FF_STATE = dict(y=0.012, p1=3.69e6, p2=1.23e6, z2=0.03, z3=-0.4, z4=35.0)
+
+
+def _law(g: np.ndarray, z4: float, r1d: float, r2d: float) -> tuple:
+    st = FF_STATE
+    return bsmc_law(MODEL.array, g, st["y"], st["p1"], st["p2"], st["z2"], st["z3"], z4,
+                    0.01, r1d, r2d, 1.5, 1e9)
+
+
+@pytest.mark.parametrize("vs, r1d, r2d", [(0.003, 0.0, 0.5), (0.003, 0.002, -0.3), (0.01, -0.004, 0.8),
+                                          (0.003, 0.2, 0.5)])  # (far from a reversal: almost nothing)
+def test_friction_feedforward_is_the_predicted_friction_jerk_added_to_z4(vs, r1d, r2d):
+    """With friction_velocity v_s the law is Eq. (25) with z4 + xi_f, xi_f = -(F_c/m)
+    (1 - tanh(dz1d/v_s)^2) ddz1d / v_s (F_c and m of the design model)."""
+    g0 = np.array([40.0, 30.0, 60.0, 9.0e3, 35.0, 0.0])
+    g = g0.copy()
+    g[5] = vs
+    p = MODEL.params
+    xi_f = -(p.coulomb_friction / p.mass) * (1.0 - np.tanh(r1d / vs) ** 2) * r2d / vs
+    np.testing.assert_allclose(_law(g, 35.0, r1d, r2d), _law(g0, 35.0 + xi_f, r1d, r2d), rtol=1e-12, atol=1e-15)
+
+
+def test_friction_feedforward_off_is_eq25_and_five_gains_mean_off():
+    g5 = np.array([40.0, 30.0, 60.0, 9.0e3, 35.0])
+    g6 = np.append(g5, 0.0)
+    assert _law(g5, 35.0, 0.0, 0.5) == _law(g6, 35.0, 0.0, 0.5)
+    on = np.append(g5, 0.003)
+    assert _law(on, 35.0, 0.0, 0.5)[1] != _law(g6, 35.0, 0.0, 0.5)[1]  # (at a reversal it acts)
+
+
+def test_friction_feedforward_scales_with_the_models_coulomb_friction():
+    """A design model without Coulomb friction has nothing to feed forward."""
+    frictionless = DesignModel.from_plant(PlantParams(coulomb_friction=0.0, static_friction=0.0))
+    g5 = np.array([40.0, 30.0, 60.0, 9.0e3, 35.0])
+    st = FF_STATE
+    args = (st["y"], st["p1"], st["p2"], st["z2"], st["z3"], 35.0, 0.01, 0.0, 0.5, 1.5, 1e9)
+    assert bsmc_law(frictionless.array, np.append(g5, 0.003), *args) == bsmc_law(frictionless.array, g5, *args)
+
+
+@pytest.mark.parametrize("value, match", [(-0.001, "friction_velocity must be > 0 m/s"),
+                                          (float("nan"), "friction_velocity must be finite")])
+def test_friction_velocity_rejects_bad_values(value, match):
+    with pytest.raises(UsageError, match=match):
+        resolve_gains("bsmc", "200hz", {"friction_velocity": value})
+
+
+def test_a_gain_set_without_friction_velocity_has_the_feedforward_off():
+    ctl = BSMC(MODEL, {"k1": 20.0, "k2": 15.0, "k3": 40.0, "c1": 3.0e3, "c2": 25.0})
+    assert ctl._g[5] == 0.0
+    with pytest.raises(UsageError, match=r"missing bsmc gain\(s\) \['c2'\]"):
+        BSMC(MODEL, {"k1": 20.0, "k2": 15.0, "k3": 40.0, "c1": 3.0e3})
+
+
+@pytest.mark.parametrize("case", ["1", "4"])
+def test_friction_feedforward_cuts_the_sine_cases_error(case):
+    """On the sine cases the piston sticks at every reversal without it: the feedforward (the
+    default presets') cuts the RMSE by more than 40 %, on time and with every command one sample
+    late."""
+    from pneumatic_control.core.scenarios import get_scenario
+    from pneumatic_control.core.simulate import simulate
+
+    sc = get_scenario(case).with_duration(8.0)
+    for latency in (0.0, sc.dt):
+        on = simulate(sc, "bsmc", latency=latency, adaptation=False).metrics["rmse_m"]
+        off = simulate(sc, "bsmc", latency=latency, adaptation=False,
+                       gains={"friction_velocity": 0.0}).metrics["rmse_m"]
+        assert on < 0.6 * off, (latency, on, off)
+
+
+@pytest.mark.parametrize("preset", sorted(BSMC_PRESETS))
+def test_every_bsmc_preset_names_its_friction_velocity(preset):
+    """Gains merged onto a preset keep that preset's feedforward (a preset without the entry
+    would take the default preset's when its gains are given to another call)."""
+    assert set(BSMC_PRESETS[preset]) == set(BSMC_GAIN_NAMES)
+    assert resolve_gains("bsmc", None, dict(BSMC_PRESETS[preset])) == dict(BSMC_PRESETS[preset])

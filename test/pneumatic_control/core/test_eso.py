@@ -97,7 +97,7 @@ def test_disturbance_estimate_follows_xi(case):
 def test_class_matches_compiled_loop():
     """Plant + ESO + BSMC objects step by step give the offline simulator's numbers exactly."""
     sc = get_scenario("1").with_duration(2.0)
-    off = simulate(sc, "bsmc", seed=3)
+    off = simulate(sc, "bsmc", seed=3, adaptation=False)  # (the bare classes: no flow-gain estimate)
     model = DesignModel.from_plant(sc.plant)
     plant = Plant(sc.plant, seed=3)
     from pneumatic_control.core.controllers import ESO_BANDWIDTH_PRESETS

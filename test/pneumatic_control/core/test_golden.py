@@ -57,7 +57,8 @@ def _cli_json(*args: str) -> dict:
     (("--case", "2", "--gain", "k3=80", "--eso-bandwidth", "120", "--duration", "6"),
      dict(case="2", controller="bsmc", gains={"k3": 80.0}, eso_bandwidth=120.0, duration=6.0)),
     (("--case", "1", "--adaptation", "--duration", "4"), dict(case="1", adaptation=True, duration=4.0)),
-    (("--case", "1", "--no-adaptation", "--duration", "4"), dict(case="1", duration=4.0)),
+    (("--case", "1", "--no-adaptation", "--duration", "4"), dict(case="1", adaptation=False, duration=4.0)),
+    (("--case", "1", "--duration", "4"), dict(case="1", duration=4.0)),  # (the default: adaptation on)
 ])
 def test_simulate_json_equals_the_api_to_the_last_bit(args, kw):
     out = _cli_json("simulate", "--json", *args)
@@ -94,4 +95,4 @@ def test_presets_are_the_ones_the_golden_table_was_made_with():
         elif key == "eso_bandwidth_rad_s" and ctl == "bsmc":
             assert ESO_BANDWIDTH_PRESETS[preset] == float(value), line
             seen += 1
-    assert seen == 5 * (6 + 5) * 2  # 5 cases x (BSMC: 5 gains + bandwidth; PID: 5 gains) x 2 presets
+    assert seen == 5 * (7 + 5) * 2  # 5 cases x (BSMC: 6 gains + bandwidth; PID: 5 gains) x 2 presets

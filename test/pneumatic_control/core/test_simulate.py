@@ -155,10 +155,13 @@ def test_design_model_choice_errors(model, match):
 
 @pytest.mark.parametrize("ctl", ["bsmc", "pid"])
 def test_latency_is_continuous_at_both_ends(ctl):
-    """A latency of a few ns is the instantaneous loop; one just under a sample is a late command."""
+    """A latency of a few ns is the instantaneous loop; one just under a sample is a late command.
+    (The flow-gain estimate is off: its gates are thresholds, so a last-bit change can move one
+    sample across a gate and the estimate by a little; with it, the runs differ by up to 0.3 mm.)"""
     sc = get_scenario("1").with_duration(3.0)
-    r0, r_eps = simulate(sc, ctl, latency=0.0), simulate(sc, ctl, latency=1e-9)
-    r_dt, r_dt_eps = simulate(sc, ctl, latency=sc.dt), simulate(sc, ctl, latency=sc.dt - 1e-9)
+    kw = dict(adaptation=False)
+    r0, r_eps = simulate(sc, ctl, latency=0.0, **kw), simulate(sc, ctl, latency=1e-9, **kw)
+    r_dt, r_dt_eps = simulate(sc, ctl, latency=sc.dt, **kw), simulate(sc, ctl, latency=sc.dt - 1e-9, **kw)
     # (the first split sub-step is 1 of 8, and one encoder line flipped by that moves the loop a
     # little: 0.03 mm for the PID, 0.0002 mm for the BSMC; a late command moves it 1-9 mm)
     np.testing.assert_allclose(r_eps["true_position"], r0["true_position"], atol=5e-5)

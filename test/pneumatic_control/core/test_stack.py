@@ -60,12 +60,12 @@ def test_stack_against_the_plant_is_simulate_to_the_bit(case, controller, adapta
 
 def test_defaults_are_the_graphs():
     """From a scenario: its controller and preset, the preset's observer bandwidth (40 rad/s for
-    ``200hz``, not Table 2's 100), the divergence guard on, adaptation off, measured supply on."""
+    ``200hz``, not Table 2's 100), the divergence guard on, adaptation on, measured supply on."""
     st = ControlStack.from_scenario(get_scenario("1"))
     assert st.name == "bsmc" and st.eso_bandwidth == ESO_BANDWIDTH_PRESETS["200hz"] == 40.0
     assert st.observer.eso.bandwidth == 40.0 and st.observer.divergence is not None
     assert st.gains == resolve_gains("bsmc", "200hz")
-    assert st.controller.adaptation is None and st.observer.adaptation is None
+    assert st.controller.adaptation is not None and st.observer.adaptation is not None
     assert st.controller.supply.enabled and st.observer.supply.enabled
     assert ControlStack.from_scenario(get_scenario("ident")).observer is None  # the PID needs none
 

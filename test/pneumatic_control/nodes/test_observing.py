@@ -36,7 +36,7 @@ def _measurements(res):
 @pytest.mark.parametrize("case", SCENARIO_NAMES)
 @pytest.mark.parametrize("controller", ["bsmc", "pid"])
 def test_the_divergence_guard_never_fires_in_a_nominal_run(case, controller):
-    res = simulate(get_scenario(case), controller)
+    res = simulate(get_scenario(case), controller, adaptation=False)  # (the stream has no estimator)
     stream = _stream(case)
     out = list(rerun(stream, StampGate(P), _measurements(res)))
     assert len(out) == len(res["t"])
