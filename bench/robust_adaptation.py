@@ -77,15 +77,16 @@ def main() -> int:
     print("|---|---|---:|---:|---:|---:|---:|---:|---:|")
     for c in cases:
         sc = get_scenario(c)
-        nom = None
+        nom = nom_on = None
         for label, change in PLANTS.items():
             plant = _plant(sc, change)
             pid = _mm(simulate(sc, "pid", plant=plant, duration=d))
-            off = _mm(simulate(sc, "bsmc", plant=plant, duration=d))
+            off = _mm(simulate(sc, "bsmc", plant=plant, duration=d, adaptation=False))
             r = simulate(sc, "bsmc", plant=plant, duration=d, adaptation=True)
             nom = off if nom is None else nom
+            nom_on = _mm(r) if nom_on is None else nom_on  # (each column's x nominal: its own nominal row)
             print(f"| {c} | {label} | {off:.3f} | {off / nom:.2f} | {off / pid:.2f} | {_mm(r):.3f} | "
-                  f"{_mm(r) / nom:.2f} | {_mm(r) / pid:.2f} | {r.metrics['flow_gain_final']:.3f} |", flush=True)
+                  f"{_mm(r) / nom_on:.2f} | {_mm(r) / pid:.2f} | {r.metrics['flow_gain_final']:.3f} |", flush=True)
 
     print("\n2. BSMC RMSE mm with the estimator's settings (x the nominal RMSE without adaptation), "
           "and with the design model on the `paper` law")
@@ -94,11 +95,11 @@ def main() -> int:
     print("|---|---|" + "---:|" * len(heads))
     for c in cases:
         sc = get_scenario(c)
-        nom = _mm(simulate(sc, "bsmc", duration=d))
+        nom = _mm(simulate(sc, "bsmc", duration=d, adaptation=False))
         for label, change in PLANTS.items():
             plant = _plant(sc, change)
             cells = [_mm(simulate(sc, "bsmc", plant=plant, duration=d, adaptation=a)) for a in VARIANTS.values()]
-            paper = (_mm(simulate(sc, "bsmc", plant=plant, duration=d, model=DesignModel(sc.plant.replace(model="paper"))))
+            paper = (_mm(simulate(sc, "bsmc", plant=plant, duration=d, model=DesignModel(sc.plant.replace(model="paper")), adaptation=False))
                      if change == "paper" else None)
             cells.append(paper)
             print(f"| {c} | {label} | " + " | ".join("-" if v is None else f"{v:.3f} ({v / nom:.2f}x)"

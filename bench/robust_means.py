@@ -38,12 +38,14 @@ def _conservative(factor: float) -> rb.ModelRule:
 
 
 #: label -> (design model, the supply measured: ``measured_supply`` of the study).
-MODELS: dict[str, tuple[object, bool]] = {
-    "nominal": (NOMINAL, False),
-    "supply measured": (NOMINAL, True),
-    "input gain x1.25": (_conservative(1.25), False),
-    "input gain x1.5": (_conservative(1.5), False),
-    "matched": (MATCHED, False),
+#: label -> (design model, supply measured, flow gain estimated online)
+MODELS: dict[str, tuple[object, bool, bool]] = {
+    "nominal": (NOMINAL, False, False),
+    "supply measured": (NOMINAL, True, False),
+    "supply measured, flow gain estimated (the default)": (NOMINAL, True, True),
+    "input gain x1.25": (_conservative(1.25), False, False),
+    "input gain x1.5": (_conservative(1.5), False, False),
+    "matched": (MATCHED, False, False),
 }
 #: The study's rows that the targets name, and the stress row.
 ENVELOPE = rb.Envelope({"mass": (0.5, 2.0, 4.0), "supply_pressure": (3.0, 5.0), "sonic_conductance": (0.7, 1.3),
@@ -65,10 +67,10 @@ def main() -> int:
           f"Monte Carlo {args.monte_carlo} plants (seed 0)")
     print("| design model | nominal RMSE mm, cases 1/2/3/4 | mean | targets met | not met |")
     print("|---|---|---:|---:|---|")
-    for label, (model, measured) in MODELS.items():
+    for label, (model, measured, adapt) in MODELS.items():
         t0 = time.perf_counter()
         res = rb.run_study(["1", "2", "3", "4"], ["bsmc", "pid"], ENVELOPE, n_monte_carlo=args.monte_carlo,
-                           presets=presets, model=model, measured_supply=measured)
+                           presets=presets, model=model, measured_supply=measured, adaptation=adapt)
         checks = rb.target_check(res)
         nom = [res.runs[c]["bsmc"]["rmse_m"][0] * 1e3 for c in res.cases]
         missed = "; ".join(f"{c['case']}: {c['target'].split(':')[0]} ({c['measured']})"

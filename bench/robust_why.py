@@ -42,7 +42,8 @@ ROWS = [{}, {"supply_pressure": 5.0}, {"supply_pressure": 3.0}, {"sonic_conducta
 
 def _row(sc, preset, change: dict) -> str:
     plant = rb.changed_plant(sc.plant, change, sc.duration)
-    r = simulate(sc, "bsmc", plant=plant, preset=preset, measured_supply=False)  # (the supply assumed)
+    # (the supply assumed, the flow gain the model's: the input-gain error as the ESO meets it)
+    r = simulate(sc, "bsmc", plant=plant, preset=preset, measured_supply=False, adaptation=False)
     p1, p2 = float(np.median(r["pressure_1"])), float(np.median(r["pressure_2"]))
     _, _, mp, mn = DesignModel(sc.plant).r_terms(0.0, p1, p2)
     r1t, _, tp, tn = DesignModel(plant).r_terms(0.0, p1, p2)

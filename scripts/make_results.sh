@@ -9,8 +9,9 @@
 #     (the tune blocks here) would take at it. The studies of docs/ROBUSTNESS.md are
 #     scripts/make_robustness.sh's (it has its own --estimate and --cluster).
 # RESULTS_TUNE_CACHE=DIR: a `pneumatic tune` command whose output DIR holds (as written by an
-# earlier run of this script with the same DIR, at the same commit) is not run again; its saved
-# output is quoted (tuning depends on the code only, not on the presets; the robust runs take long).
+# earlier run of this script with the same DIR) is not run again; its saved output is quoted
+# (the robust runs take long). DIR/COMMIT, if there, names the commit the saved outputs were made
+# at; when it is not this commit each quoted block says so.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PN=.venv/bin/pneumatic
@@ -48,6 +49,11 @@ tune() {
   cache=${RESULTS_TUNE_CACHE:+$RESULTS_TUNE_CACHE/$key.txt}
   if [ -n "$cache" ] && [ -f "$cache" ]; then
     echo '```'; echo "\$ $PN tune $*"; cat "$cache"; echo '```'
+    local made
+    made=$(cat "$RESULTS_TUNE_CACHE/COMMIT" 2>/dev/null || true)
+    if [ -n "$made" ] && [ "$made" != "$(git rev-parse --short HEAD)" ]; then
+      echo "(the saved output of this command at commit $made, not re-run at this commit)"
+    fi
   elif [ -n "$cache" ]; then
     mkdir -p "$RESULTS_TUNE_CACHE"
     $PN tune "$@" ${cluster[@]+"${cluster[@]}"} > "$cache" 2>&1
@@ -84,7 +90,9 @@ one sample late (last column); the reduction of the average RMSE over cases
 1-4 (the paper's way of computing its 77.04 %) is in the table. The `200hz` presets of both
 controllers are tuned for the nominal plant and for the robustness envelope of changed plants at once
 (next section; docs/ROBUSTNESS.md): the BSMC's nominal RMSE is a little higher than the
-`200hz-nominal` design's, and it stays stable from half to four times the payload. The `paper-*` rows run Table 2 /
+`200hz-nominal` design's, and it stays stable from half to four times the payload. Every BSMC row
+runs with the online flow-gain estimate, those of the tuned presets also with the friction
+feedforward (the defaults; the PID has neither: it has no model to take them from). The `paper-*` rows run Table 2 /
 Table 5 gains at 200 Hz: two of the three BSMC poles of those gains
 (Table 2: -10.1, -1000, -1009.9 rad/s; Table 5: -50.5, -1000, -1049.5 rad/s) lie beyond the
 628 rad/s Nyquist frequency of a 5 ms loop, and the valve is saturated in >90 % of the samples.
@@ -98,7 +106,11 @@ plant). Every objective averages the runs with every command on time and with ev
 then, and gains tuned on time only lose their delay margin (the first presets tuned that way gave
 case 1 0.174 mm on time but 11.3 mm with every command late, and oscillated over ROS when a few
 commands were late). The presets in `pneumatic_control/core/controllers.py` are these results
-rounded to three digits.
+rounded to three digits. The k and c gains were tuned before the BSMC had its friction
+feedforward and before the flow-gain estimate was on by default (the blocks below are the saved
+outputs of that commit: a rerun takes hours); the feedforward's one parameter,
+`friction_velocity`, was then chosen by the sweep at the end of this section, with those gains.
+A retune of the gains with both on has not been run.
 
 ### `200hz` (cases 1-4): tuned for the nominal plant and the envelope (`--robust`)
 Each candidate also runs on nine one-at-a-time plants of the robustness envelope (mass x0.5, x2, x4,
@@ -130,6 +142,19 @@ ONTIME
 if [ "$notune" = 0 ]; then
   for a in "${ONTIME_TUNES[@]}"; do tune $a; done
 fi
+cat <<'FRICTION'
+
+### The friction feedforward (`friction_velocity`, BSMC)
+The BSMC adds to the ESO's disturbance estimate the jerk that the design model's Coulomb
+friction will give at the next reversal of the reference: `-(F_c/m) d/dt tanh(v_ref / v_s)`
+(`pneumatic_control/core/controllers.py`), so the valve starts swinging the chamber pressures by
+`2 F_c` before the piston reverses instead of after it sticks. `v_s` is the gain
+`friction_velocity` (m/s; 0 = off). The sweep (table 1) picks it; table 2 runs plants whose
+friction is not the model's (x0: the feedforward pushes against friction that is not there);
+table 3 shows why the flow-gain estimate is on by default with it: the loop with the
+feedforward is more sensitive to a valve that is a few per cent off the model.
+FRICTION
+run $PY bench/friction_sweep.py
 cat <<'BW'
 
 ## The one-number design (`bandwidth-100`: all three BSMC poles at -100 rad/s, w_o = 100 rad/s)

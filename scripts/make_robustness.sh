@@ -42,7 +42,7 @@ fi
 STUDIES=("robustness --monte-carlo $MC${SHORT[*]:+ ${SHORT[*]}}"
          "robustness --monte-carlo $MC --no-measured-supply --quiet${SHORT[*]:+ ${SHORT[*]}}"
          "robustness --bsmc-preset 200hz-nominal --pid-preset 200hz-nominal --monte-carlo $MC${SHORT[*]:+ ${SHORT[*]}}"
-         "robustness --monte-carlo $MC --adaptation --quiet${SHORT[*]:+ ${SHORT[*]}}")
+         "robustness --monte-carlo $MC --no-adaptation --quiet${SHORT[*]:+ ${SHORT[*]}}")
 if [ "$estimate" = 1 ]; then
   exec "${PY[@]}" bench/bench_cluster.py --estimate ${cluster[@]+"${cluster[@]}"} "${STUDIES[@]}"
 fi
@@ -133,7 +133,8 @@ without a supply sensor).
   ones not met.
 * `--model-file plant.yaml` (a model file, e.g. from `pneumatic identify`) is the design model of
   every case, so the study measures robustness around an identified model.
-* `--adaptation` gives the BSMC the online flow-gain estimate (below); `--cluster`,
+* The BSMC's design model takes the online flow-gain estimate (below; on by default, as in the
+  nodes; `--no-adaptation`: the model's own flow gain); `--cluster`,
   `--checkpoint` and `--chunk-size` run the sweep on a Dask cluster and resume it
   (docs/RESULTS.md, "Sweeps on a cluster"; the same result to the bit).
 * Progress goes to stderr (`--quiet` drops it); `--json` has every figure, the draws and every
@@ -184,10 +185,12 @@ monte_carlo:
   friction: [1, 2]
 ```
 
-## The default presets, the supply measured
+## The defaults: the supply measured, the flow gain estimated
 
 The `200hz` presets of both controllers (tuned for the nominal plant and the envelope together,
-below), the design model nominal with its supply measured:
+below; the BSMC's with its friction feedforward, docs/RESULTS.md), the design model nominal with
+its supply measured and, for the BSMC, its flow gain estimated online (the defaults of the nodes
+and of the study):
 
 FLAGS
 study --monte-carlo $MC ${SHORT[@]+"${SHORT[@]}"} --plot $figdir/robustness_default.png
@@ -199,8 +202,12 @@ How to read it: "x nominal" is the price of the changed plant for that controlle
 whether the BSMC is still the better of the two on it. The ESO lumps additive forces well (load
 step, viscous friction, a slower valve, a coarser encoder, pressure noise): those rows stay near
 the nominal RMSE. What it lumps badly is an error in the input gain \`R3\` of Eq. (10), the valve's
-flow gain above all (the conductance rows), and the friction impulses at each reversal (friction
-x3); the next sections measure why. The PID of case 3 is flagged \`osc\` even on the nominal plant:
+flow gain above all (the conductance rows: the online estimate takes most of it out, the last
+section compares the study without it), and friction that is not the design model's: the
+friction feedforward pushes with the model's Coulomb friction at each reversal, so a plant with 2
+or 3 times as much is left with the rest of each impulse. The BSMC's nominal RMSE is low (cases 1
+and 4: the feedforward), so these ratios are larger than the millimetres alone would suggest:
+compare the RMSE columns with the PID's. The PID of case 3 is flagged \`osc\` even on the nominal plant:
 it hunts on each plateau, stick-slip against its integrator
 (\`test_robustness.py::test_flags_of_real_runs\`).
 
@@ -221,7 +228,7 @@ cat <<'WHY'
 
 `bench/robust_why.py` runs one case once per row with the design model nominal, its supply assumed
 (`measured_supply=False`: a model without a supply sensor, so that the supply rows are input-gain
-errors), and prints what the observer is up against: the true plant's `R3` over the model's (both
+errors) and its flow gain its own (no online estimate: the error as the ESO alone meets it), and prints what the observer is up against: the true plant's `R3` over the model's (both
 branches of the valve), the share of samples with a chamber above the model's supply, the RMS of
 the lumped disturbance the ESO must follow, the peak of the error's spectrum next to the true
 plant's pneumatic natural frequency, and the RMSE and flags. With the `200hz-nominal` gains
@@ -265,11 +272,12 @@ cat <<'MEANS'
 
 Each row of `bench/robust_means.py` is the mismatch study (the rows the targets name and a Monte
 Carlo of joint draws) with a different design model, for one pair of gain presets: the model as
-designed, its supply assumed (`measured_supply=False`); the supply measured (the study's default,
-what the supply sensor in `measurement` gives the nodes); the input gain overestimated by 1.25x or
+designed, its supply assumed (`measured_supply=False`); the supply measured (what the supply
+sensor in `measurement` gives the nodes); the supply measured and the flow gain estimated online
+(the study's and the nodes' default); the input gain overestimated by 1.25x or
 1.5x (the valve conductance of the model scaled, so `R3` and the observer's `b0`: a conservative
 `b0` with the ESO absorbing `(b - b0) u`); and the true plant (matched: the bound that
-identification approaches). "targets met" counts the BSMC's robustness targets
+identification approaches). Every row but the default's runs without the online estimate. "targets met" counts the BSMC's robustness targets
 (`core.robustness.target_check`). The presets
 tuned for the nominal plant, then the default (robust) ones:
 
@@ -348,15 +356,15 @@ targets that the default presets can miss:
 
 | target | measured reason | what removes it |
 |---|---|---|
-| conductance x0.7 / x1.3 | the command-proportional disturbance of an input-gain error (\`robust_why.py\`); no sensor sees the valve's flow gain | identification, or the online flow-gain estimate (\`--adaptation\`, below) |
-| friction x3 (x2 in some cases) | 3x larger friction impulses at every reversal, followed at the observer's bandwidth | nothing here: it stays above 2x with the matched model too (\`robust_means.py\`) |
+| conductance x0.7 / x1.3 | the command-proportional disturbance of an input-gain error (\`robust_why.py\`); no sensor sees the valve's flow gain | the online flow-gain estimate (on by default, below) or identification; what is left is the first second, before the estimate has converged |
+| friction x2, x3 | 2x or 3x larger friction impulses at every reversal than the feedforward expects, the rest followed at the observer's bandwidth | an identified Coulomb friction (matched model: \`robust_means.py\`; docs/RESULTS.md, the feedforward's table 2) |
 | mass x4 (\`osc\` or \`stop\`) | the heavier plant's pneumatic resonance, lowest at case 4's 3 MPa (\`robust_why.py --case 4\`) | an identified mass (matched model) |
 | Monte Carlo p95 <= 2x nominal | the joint draws combine flow-gain errors with sensor and friction changes that raise the RMSE even for a model that knows the plant | only in part: compare the matched row of \`robust_means.py\` |
 
 The nominal goal (the reduction of the average RMSE over cases 1-4 against the PID, and the
 BSMC ahead with every command one sample late) is \`pneumatic compare\`'s, in docs/RESULTS.md.
 
-## Online flow-gain estimation (\`--adaptation\`)
+## Online flow-gain estimation (on by default; \`--no-adaptation\`)
 
 The valve's flow gain is the parameter a bench knows least, and it is the input gain \`R3\` of
 Eq. (10) (the conductance rows above). \`pneumatic_control/core/adaptation.py\` estimates a factor
@@ -389,7 +397,7 @@ estimate sample for sample (test_adaptation.py).
 
 ### Without and with, its settings, convergence, cost
 
-\`bench/robust_adaptation.py\` runs the BSMC without and with \`--adaptation\` on the plants it is
+\`bench/robust_adaptation.py\` runs the BSMC without and with the estimate on the plants it is
 for (the conductance rows and the \`paper\` valve law: a flow that goes as \`sqrt(dp)\` where the
 model's ISO 6358 law is choked), then the estimator's other settings, the convergence on case 1
 (the plot), and what it costs:
@@ -403,9 +411,12 @@ cat <<ADAPT
 How to read it:
 
 * conductance x0.7 and x1.3: the estimate ends near the true factor, and the BSMC is back near its
-  nominal RMSE and below the PID;
-* nominal: the estimate stays near 1 on the plant the model describes, and the RMSE with it is
-  the RMSE without;
+  nominal RMSE and below the PID; most of what is left is the first second, before the estimate
+  has converged;
+* nominal: the estimate stays within a few per cent of 1 on the plant the model describes; with
+  the friction feedforward the loop is sensitive to the input gain (docs/RESULTS.md, the
+  feedforward's table 3), so that wander costs a little on the exact model (cases 1 and 4) and
+  the estimate pays for itself as soon as the valve is a few per cent off;
 * case 2 (two slow ramps: the valve hardly opens) learns little or nothing: almost every sample is
   gated as a closed valve or 0 V;
 * the \`paper\` valve law improves but stays well above nominal: a single factor cannot turn one
@@ -423,21 +434,21 @@ How to read it:
   table gives the share on one run and on a batch.
 
 Held at mid-stroke for 60 s on a x0.7 valve the estimate hardly moves (test_adaptation.py: the
-valve stays under \`OPENING_MIN\` open and nothing is learnt). The Monte Carlo of the default
-envelope with adaptation (compare with the first study block):
+valve stays under \`OPENING_MIN\` open and nothing is learnt). The study of the first block
+without the estimate (\`--no-adaptation\`; compare row by row):
 
 ADAPT
-study --monte-carlo $MC --adaptation --quiet ${SHORT[@]+"${SHORT[@]}"}
+study --monte-carlo $MC --no-adaptation --quiet ${SHORT[@]+"${SHORT[@]}"}
 cat <<'NODES'
 
-The last line names what is still above 2x nominal with the estimate; the reasons are those of
-the targets table above (friction is x1-3 in the envelope, and in case 2 the valve hardly opens,
-so little is learnt).
+Without the estimate the conductance rows and the Monte Carlo's tail are several times worse;
+with it (first block) what stays above 2x nominal has the reasons of the targets table above
+(friction is x1-3 in the envelope, and in case 2 the valve hardly opens, so little is learnt).
 
 ### The nodes and a valve that changes while running
 
-`eso_node` and `controller_node` take a parameter `adaptation` (default false; `pneumatic run
---adaptation` sets both). Each holds its own design model and runs the same rule on the same
+`eso_node` and `controller_node` take a parameter `adaptation` (default true; `pneumatic run
+--no-adaptation` clears both). Each holds its own design model and runs the same rule on the same
 measurements: `eso_node` after the observer update, `controller_node` before the BSMC, both from
 the interval that ended at the measurement, so both models carry the same estimate. A first
 sample, a gap or a restart (for `controller_node`: any answered sample not one period after the
@@ -446,7 +457,7 @@ leaves it (the controller cannot see that reset). The tasks `observer` and `cont
 `/diagnostics` report the estimate, what the last sample did (updated, or which gate froze it),
 the updates, the frozen samples and the covariance. Every `controller/diagnostics` message of a
 BSMC with adaptation on ends with the label `flow_gain` (no unit): the factor the command of that
-sample used, so a recording (and `pneumatic simulate --adaptation --record`) carries the estimate
+sample used, so a recording (and `pneumatic simulate --record`) carries the estimate
 sample for sample, and `pneumatic analyze BAG --plot FILE` draws it over the valve voltage (right
 axis). Lockstep with adaptation on equals the offline loop: test_ros_lockstep.py runs a valve 0.7x
 the model's (plant fault `flow_gain@0:0.7`) for 5 s of case 1, four processes and composed; RMSE
@@ -455,12 +466,12 @@ estimate within 1e-9.
 
 The plant fault `flow_gain@TIME:FACTOR` scales the valve's conductance (and the `paper` law's
 gain) from `TIME` on, a filter clogging. The ROS graph on simulated time (`--lockstep`, so the run
-is as deterministic as the offline loop and as fast as the machine allows), without and with
-adaptation:
+is as deterministic as the offline loop and as fast as the machine allows), without the estimate
+and with it (the default):
 
 NODES
+run scripts/isolated "${PN[@]}" run --case 1 --duration $FAULT_S --fault flow_gain@5:0.7 --lockstep --no-adaptation
 run scripts/isolated "${PN[@]}" run --case 1 --duration $FAULT_S --fault flow_gain@5:0.7 --lockstep
-run scripts/isolated "${PN[@]}" run --case 1 --duration $FAULT_S --fault flow_gain@5:0.7 --lockstep --adaptation
 cat <<'IDENT'
 
 After the step the estimate follows at the pace the forgetting sets (a memory of

@@ -314,7 +314,14 @@ class BSMC:
         self.model = model
         self.gains = dict(gains)
         self._g = _validate_gains("bsmc", gains, BSMC_GAIN_NAMES)
+        self._g_no_ff = self._without_feedforward(self._g)
         self.u_max = model.u_max
+
+    @staticmethod
+    def _without_feedforward(g: np.ndarray) -> np.ndarray:
+        out = g.copy()
+        out[5] = 0.0
+        return out
 
     def reset(self) -> None:
         """Stateless: nothing to reset."""
@@ -326,19 +333,25 @@ class BSMC:
         """Replace some or all gains (validated together first; on error nothing changes)."""
         merged = {**self.gains, **gains}
         self._g = _validate_gains("bsmc", merged, BSMC_GAIN_NAMES)
+        self._g_no_ff = self._without_feedforward(self._g)
         self.gains = merged
 
-    def step(self, ref: Reference, meas: Measurement, est: Estimate | None, dt: float) -> ControlOutput:
+    def step(self, ref: Reference, meas: Measurement, est: Estimate | None, dt: float, *,
+             friction_feedforward: bool = True) -> ControlOutput:
         """Eq. (25) at one sample. ``meas.supply_pressure`` is not read: the model's supply is
         what its vector holds (:class:`~pneumatic_control.core.stack.ControllerHalf` writes the
-        measured one into its own model first)."""
+        measured one into its own model first). ``friction_feedforward=False``: this sample
+        without the friction feedforward whatever ``friction_velocity`` is (controller_node while
+        its resume blend runs: the blend's reference starts from the standing piston, and the
+        feedforward's pulse there would be a step of several volts)."""
         _check_dt(dt)
         if est is None:
             raise ValueError("bsmc needs the ESO estimate")
         _check_finite("reference", ref)
         _check_finite("measurement", meas[:4])  # (the supply may be NaN)
         _check_finite("estimate", est[:4])
-        us, u, e1, e2, e3, s = bsmc_law(self.model.array, self._g, meas.position, meas.pressure_1,
+        g = self._g if friction_feedforward else self._g_no_ff
+        us, u, e1, e2, e3, s = bsmc_law(self.model.array, g, meas.position, meas.pressure_1,
                                         meas.pressure_2, est.velocity, est.acceleration, est.disturbance,
                                         ref.position, ref.velocity, ref.acceleration, ref.jerk, self.u_max)
         return ControlOutput(us, u, (e1, e2, e3, s, u, float(us != u)))

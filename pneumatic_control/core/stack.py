@@ -221,12 +221,14 @@ class ControllerHalf:
         return self.ctl.needs_estimate
 
     def control(self, ref: Reference, meas: Measurement, est: Estimate | None, dt: float, *,
-                new_interval: bool = False) -> ControlOutput:
+                new_interval: bool = False, friction_feedforward: bool = True) -> ControlOutput:
         """The command for ``meas``: supply and flow-gain rules into the own model, then the law.
 
         ``dt`` is the controller's sample time (s; the PID integrates over it). ``new_interval``:
         the flow-gain estimate starts a new interval at this measurement (after an outage or a
         stamp step other than one period, as ``eso_node``'s gate; the first sample always does).
+        ``friction_feedforward=False``: the BSMC's friction feedforward off for this sample
+        (:meth:`pneumatic_control.core.controllers.BSMC.step`; the PID has none).
 
         Raises:
             ValueError: non-finite input, ``dt <= 0``, or a BSMC without an estimate (the model
@@ -242,7 +244,10 @@ class ControllerHalf:
             self.adaptation.update(meas.position, meas.pressure_1, meas.pressure_2,
                                    meas.applied_voltage, self.dt)
         self._fresh = False
-        self.output = self.ctl.step(ref, meas, est, dt)
+        if self.name == "bsmc":
+            self.output = self.ctl.step(ref, meas, est, dt, friction_feedforward=friction_feedforward)
+        else:
+            self.output = self.ctl.step(ref, meas, est, dt)
         return self.output
 
     def resume(self) -> None:

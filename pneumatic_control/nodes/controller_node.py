@@ -199,9 +199,11 @@ class ControllerNode(Node):
             self.blend.start(r.stamp_ns * 1e-9, r.measurement.position, r.reference, count=not held,
                              at_rest=r.measurement.applied_voltage == 0.0)  # (valve safe: from rest)
         dt = self.dt if outage else gap / 1e9  # (as the offline loop: lockstep runs equal it)
-        try:  # (new interval of the flow-gain estimate: not one period on, as eso_node's gate)
-            out = self.half.control(self.blend.apply(r.stamp_ns * 1e-9, r.reference), r.measurement,
-                                    r.estimate, dt, new_interval=outage or gap != self.period_ns)
+        ref = self.blend.apply(r.stamp_ns * 1e-9, r.reference)
+        try:  # (new interval of the flow-gain estimate: not one period on, as eso_node's gate; no
+            # friction feedforward while the blend runs: from the standing piston it is a step)
+            out = self.half.control(ref, r.measurement, r.estimate, dt, new_interval=outage or gap != self.period_ns,
+                                    friction_feedforward=not self.blend.active)
         except ValueError as exc:  # non-finite input (the guards make this unlikely)
             out = None
             self.failed += 1

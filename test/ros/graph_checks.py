@@ -106,6 +106,12 @@ def _candidates(refs: dict, stamps: list[int], s: int, depth: int = 64):
         yield extrapolate(refs[k], (s - k) * 1e-9)
 
 
+def _controller_half(res, model: DesignModel, gains) -> ControllerHalf:
+    """controller_node's half as a fresh process of the run starts it."""
+    return ControllerHalf(res.controller, model, gains, dt=1.0 / res.rate_hz,
+                          adaptation=getattr(res, "adaptation", False))
+
+
 def command_error(res) -> float:
     """max over the answered stamps of |published command - the law on its inputs|, V, for the
     best of the references the controller could have held (see :func:`_candidates`), with the
@@ -119,10 +125,7 @@ def command_error(res) -> float:
     # a BSMC's own model takes the measured supply and (when the run had it) the flow-gain
     # estimate, sample by sample, as controller_node's half does; they depend on the
     # measurements only, so they are applied once per stamp, before the candidates
-    half = ControllerHalf(res.controller, model, ctl.gains, dt=1.0 / res.rate_hz,
-                          adaptation=getattr(res, "adaptation", False))
-    if res.controller == "bsmc":
-        ctl = half.ctl
+    half = _controller_half(res, model, ctl.gains)
     refs, meas = _by_stamp(res.samples["reference"]), _by_stamp(res.samples["measurement"])
     ests = _by_stamp(res.samples["estimate"])
     stamps = sorted(refs)
@@ -142,27 +145,32 @@ def command_error(res) -> float:
             state = state.copy()
             state[1:] = 0.0  # PID.resume: the integral kept, the derivative restarted
         dt = 1.0 / res.rate_hz if outage else gap / 1e9  # as the node: from the stamps
-        half.supply.update(m.supply_pressure)
-        if half.adaptation is not None:
-            if outage or gap != round(period):
-                half.adaptation.restart()
-            half.adaptation.update(m.position, m.pressure_1, m.pressure_2, m.applied_voltage, 1.0 / res.rate_hz)
-        best, best_state, best_blend = math.inf, state, blend
-        for ref in _candidates(refs, stamps, s):
+        # after an outage the node may be a restarted process, whose model starts again from the
+        # design model (flow gain 1): both are tried, as the references are
+        halves = [half] + ([_controller_half(res, model, ctl.gains)] if outage and gap is not None
+                           and half.adaptation is not None else [])
+        for h in halves:
+            h.supply.update(m.supply_pressure)
+            if h.adaptation is not None:
+                if outage or gap != round(period):
+                    h.adaptation.restart()
+                h.adaptation.update(m.position, m.pressure_1, m.pressure_2, m.applied_voltage, 1.0 / res.rate_hz)
+        best, best_state, best_blend, best_half = math.inf, state, blend, half
+        for h, ref in ((h, ref) for h in halves for ref in _candidates(refs, stamps, s)):
             b = copy.deepcopy(blend)
             if outage or held:
                 b.start(s * 1e-9, m.position, ref, count=not held, at_rest=m.applied_voltage == 0.0)
             r = b.apply(s * 1e-9, ref)
-            if res.controller == "bsmc":
-                u = ctl.step(r, m, ests[s], 1.0 / res.rate_hz).voltage
+            if res.controller == "bsmc":  # (no friction feedforward while the blend runs)
+                u = h.ctl.step(r, m, ests[s], 1.0 / res.rate_hz, friction_feedforward=not b.active).voltage
                 st = state
             else:
                 st = state.copy()
                 u = pid_law(st, g, r.position - m.position, dt, model.u_max)[0]
             if abs(u - cmd.voltage) < best:
-                best, best_state, best_blend = abs(u - cmd.voltage), st, b
+                best, best_state, best_blend, best_half = abs(u - cmd.voltage), st, b, h
             if best == 0.0:
                 break
-        state, blend, last_voltage = best_state, best_blend, cmd.voltage
+        state, blend, last_voltage, half = best_state, best_blend, cmd.voltage, best_half
         worst = max(worst, best)
     return worst

@@ -15,7 +15,7 @@ import pytest
 from pneumatic_control.bag.analyze import analyze_bag
 from pneumatic_control.bag.reader import open_bag
 from pneumatic_control.core.controllers import ESO_BANDWIDTH_PRESETS
-from pneumatic_control.core.eso import ESO
+from pneumatic_control.core.stack import ObserverHalf
 from pneumatic_control.core.model import DesignModel
 from pneumatic_control.core.scenarios import get_scenario
 from pneumatic_control.core.simulate import simulate
@@ -31,16 +31,17 @@ RMSE_TOL = 1e-9  #: m
 
 
 def _offline_estimates(off) -> np.ndarray:
-    """The observer over the offline loop's measurements, as eso_node runs it (the offline PID loop
-    does not run the ESO; the graph's eso_node does, whatever the controller)."""
+    """The observer half over the offline loop's measurements, as eso_node runs it (the offline PID
+    loop does not run the ESO; the graph's eso_node does, whatever the controller, with its
+    defaults: measured supply and the flow-gain estimate on)."""
     sc = get_scenario(off.scenario)
-    eso = ESO(DesignModel(off.model.params), bandwidth=ESO_BANDWIDTH_PRESETS[off.preset], dt=sc.dt)
+    half = ObserverHalf.build(DesignModel(off.model.params), dt=sc.dt, bandwidth=ESO_BANDWIDTH_PRESETS[off.preset])
     applied = np.concatenate([[0.0], off["voltage"][:-1]])
     rows = []
     for k in range(len(off.data)):
         m = Measurement(off["position"][k], off["pressure_1"][k], off["pressure_2"][k], applied[k],
                         off.plant.supply_pressure)
-        rows.append(tuple(eso.reset(m) if k == 0 else eso.update(m, sc.dt))[:4])
+        rows.append(tuple(half.observe(m, restart=k == 0)[0])[:4])
     return np.asarray(rows)
 
 
@@ -79,8 +80,8 @@ def test_lockstep_bag_equals_offline(domain_id, tmp_path, case, controller, dura
     if valve is not None:
         plant = sc.plant.replace(sonic_conductance=valve * sc.plant.sonic_conductance,
                                  paper_flow_gain=valve * sc.plant.paper_flow_gain)
-    off = simulate(sc, controller, seed=7, duration=duration, plant=plant,  # (supply measured: the default)
-                   adaptation=valve is not None)
+    # (supply measured and the flow gain estimated: the defaults, as the nodes')
+    off = simulate(sc, controller, seed=7, duration=duration, plant=plant)
     if valve is not None:  # the estimate moved: the check below is of an adapting loop
         assert abs(off["flow_gain"][-1] - valve) < 0.05
     assert off.model.params.supply_pressure == (supply or sc.plant.supply_pressure)
@@ -102,9 +103,9 @@ def test_lockstep_bag_equals_offline(domain_id, tmp_path, case, controller, dura
     np.testing.assert_allclose(cmd.column("voltage"), off["voltage"], rtol=0, atol=TOL)
     np.testing.assert_allclose(cmd.column("unsaturated_voltage"), off["unsaturated_voltage"], rtol=0, atol=TOL)
     diag = bag.samples("controller/diagnostics")
-    if valve is not None:  # the flow-gain factor each command used, recorded: the offline estimate
+    if controller == "bsmc":  # the flow-gain factor each command used, recorded: the offline estimate
         np.testing.assert_allclose(diag.column(tp.FLOW_GAIN_FIELD[0]), off["flow_gain"], rtol=0, atol=1e-9)
-    else:
+    else:  # (the PID has no model, so no flow gain)
         assert tp.FLOW_GAIN_FIELD[0] not in diag.fields
     z = _offline_estimates(off) if controller == "pid" else np.column_stack(
         [off[c] for c in ("est_position", "est_velocity", "est_acceleration", "est_disturbance")])

@@ -642,3 +642,15 @@ def test_every_bsmc_preset_names_its_friction_velocity(preset):
     would take the default preset's when its gains are given to another call)."""
     assert set(BSMC_PRESETS[preset]) == set(BSMC_GAIN_NAMES)
     assert resolve_gains("bsmc", None, dict(BSMC_PRESETS[preset])) == dict(BSMC_PRESETS[preset])
+
+
+def test_bsmc_step_without_the_feedforward_for_one_sample():
+    """``friction_feedforward=False`` (controller_node during its resume blend) is the law with
+    friction_velocity 0 for that sample only; the gains keep theirs."""
+    ctl = make_controller("bsmc", model=MODEL)  # 200hz: the feedforward on
+    ref, meas = Reference(0.01, 0.0, 0.5, 0.3), Measurement(0.004, 4e5, 3e5, 1.0)  # at a reversal
+    est = Estimate(0.004, 0.01, 0.2, 15.0, 0.0)
+    off = make_controller("bsmc", model=MODEL, gains={"friction_velocity": 0.0})
+    assert ctl.step(ref, meas, est, 0.005, friction_feedforward=False) == off.step(ref, meas, est, 0.005)
+    assert ctl.step(ref, meas, est, 0.005).voltage != off.step(ref, meas, est, 0.005).voltage
+    assert ctl.gains["friction_velocity"] > 0.0
