@@ -103,25 +103,16 @@ def _poles(preset: str, sep: str = ", ") -> str:
 
 
 def _on_time_only() -> dict[str, str]:
-    """The first presets (tuned on time only) of docs/ROS.md, on time and one sample late."""
+    """The first presets (tuned on time only) of docs/ROS.md, on time and one sample late, as the
+    loop of their time ran them (no friction feedforward, no flow-gain estimate)."""
     from pneumatic_control.core.scenarios import get_scenario
     from pneumatic_control.core.simulate import simulate
 
-    g = {"k1": 43.8, "k2": 29.8, "k3": 74.9, "c1": 2.26e4, "c2": 131.0}
+    g = {"k1": 43.8, "k2": 29.8, "k3": 74.9, "c1": 2.26e4, "c2": 131.0, "friction_velocity": 0.0}
     sc = get_scenario("1")
-    on = simulate(sc, "bsmc", gains=g, eso_bandwidth=74.7).metrics["rmse_m"]
-    late = simulate(sc, "bsmc", gains=g, eso_bandwidth=74.7, latency=0.005).metrics["rmse_m"]
+    on = simulate(sc, "bsmc", gains=g, eso_bandwidth=74.7, adaptation=False).metrics["rmse_m"]
+    late = simulate(sc, "bsmc", gains=g, eso_bandwidth=74.7, latency=0.005, adaptation=False).metrics["rmse_m"]
     return {"on": _mm(on), "late": _mm(late, 2)}
-
-
-def _tuned_on_time_reduction() -> str:
-    """1 - BSMC mean / PID mean of the `--latencies 0` tuning runs quoted in docs/RESULTS.md."""
-    text = (REPO / "docs/RESULTS.md").read_text()
-    means = {}
-    for ctl in ("bsmc", "pid"):
-        block_ = text.split(f"$ .venv/bin/pneumatic tune {ctl} --cases 1,2,3,4 --latencies 0 --quiet", 1)[1]
-        means[ctl] = float(re.search(r"mean RMSE ([0-9.]+) mm", block_).group(1))
-    return f"{100.0 * (1.0 - means['bsmc'] / means['pid']):.1f}"
 
 
 def _bandwidth_100(case: str) -> str:
@@ -208,8 +199,6 @@ FIGURES = (
     Figure("README.md", "average RMSE reduction, cases 1-4",
            _sentence("| average RMSE over cases 1-4, reduction by BSMC+ESO (goal 90 %) | {r} % | | 77.04 % |",
                      r=_average_reduction)),
-    Figure("README.md", "reduction with gains tuned on time only (docs/RESULTS.md)",
-           _sentence("reached ({r} %) by gains tuned for on-time commands only", r=_tuned_on_time_reduction)),
     Figure("README.md", "Eq. 34 of the simulation case, both controllers",
            _sentence('| simulation case, the paper\'s Eq. 34 "RMSE" | {b} mm | {p} mm |',
                      b=lambda: _mm(row("sim", "bsmc")["metrics"]["paper_rmse_m"]),
