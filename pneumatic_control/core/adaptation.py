@@ -41,7 +41,7 @@ say nothing about the valve's flow (:data:`REASONS`): the held voltage exactly 0
 trip, an e-stop, a valve hold), the spool near its closed centre (the leakage, not in the model,
 dominates) or crossing it within the interval, the command saturated, the piston within
 :data:`END_STOP_MARGIN` of an end stop (the impact is not in the model), pressures implausible
-(non-finite, below half the exhaust or above 1.2x the supply). A chamber row whose model flow is
+(non-finite, below half the exhaust or above :data:`PRESSURE_MAX` times the model's supply). A chamber row whose model flow is
 under :data:`ROW_MIN` of the full-open flow (a chamber at its supply or exhaust pressure) is
 left out.
 
@@ -111,6 +111,16 @@ RATE_MAX = 3.0
 #: learning earlier (1.22x; x1.3 1.51 -> 1.13x; case 4 1.55 -> 1.26x), the nominal and the
 #: ``paper`` valve law rows within 2 % of 0.05's (sweep 0.01-0.05, cases 1-4).
 OPENING_MIN = 0.02
+#: A chamber pressure above this factor times the design model's supply is implausible and nothing
+#: is learnt: the model's supply is not the plant's (a bench without a supply sensor, its regulator
+#: set above the datasheet), so the fill edge's flow cannot be fitted, or the sensor is wrong. At
+#: 1.2 a 5 MPa supply under a 4 MPa model (supply not measured) taught case 1 a factor that made
+#: it 6x worse than without the estimate (0.42 -> 2.61 mm); at 1.02 (2 % for sensor noise) 0.78
+#: mm, still above the 0.42 mm without it: below the bound the fill edge's flow is still that of
+#: the higher supply (1.0 and 0.98 gave 0.83 and 0.90 mm). With the supply measured (the
+#: default) no chamber comes near the bound and nothing changes (cases 1-4, the conductance and
+#: supply rows).
+PRESSURE_MAX = 1.02
 #: Distance from an end stop (m) within which nothing is learnt.
 END_STOP_MARGIN = 0.005
 #: A chamber row whose model flow is below this fraction of the full-open flow is left out.
@@ -305,7 +315,7 @@ def flow_gain_update(state: np.ndarray, cfg: np.ndarray, P: np.ndarray,
     h = P[_HALF]
     ok_p = True
     for p in (p1a, p2a, p1b, p2b):
-        if not (math.isfinite(p) and 0.5 * pr <= p <= 1.2 * ps):
+        if not (math.isfinite(p) and 0.5 * pr <= p <= PRESSURE_MAX * ps):
             ok_p = False
     if u == 0.0:
         reason = R_ZERO

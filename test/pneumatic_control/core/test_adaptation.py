@@ -80,6 +80,8 @@ _GOOD = (0.0, 1.0e6, 1.0e6, 1.0e-3, 1.05e6, 0.98e6, 5.0)
     ({4: math.nan}, "implausible_pressure"),
     ({4: 9.0e6}, "implausible_pressure"),
     ({1: 1.0e4}, "implausible_pressure"),
+    # a chamber 3 % above the model's supply: the supply is not the model's (not measured)
+    ({5: 1.03 * get_scenario("1").plant.supply_pressure}, "implausible_pressure"),
 ])
 def test_gating(change, reason):
     """Each gate freezes the estimate and the covariance and says why; a good interval updates."""
