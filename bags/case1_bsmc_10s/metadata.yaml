@@ -4,9 +4,9 @@ rosbag2_bagfile_information:
   relative_file_paths:
   - case1_bsmc_10s_0.mcap
   duration:
-    nanoseconds: 9995646422
+    nanoseconds: 9995384135
   starting_time:
-    nanoseconds_since_epoch: 1797641593908605216
+    nanoseconds_since_epoch: 1798109240202091521
   message_count: 14000
   topics_with_message_count:
   - topic_metadata:
@@ -168,9 +168,9 @@ rosbag2_bagfile_information:
   files:
   - path: case1_bsmc_10s_0.mcap
     starting_time:
-      nanoseconds_since_epoch: 1797641593908605216
+      nanoseconds_since_epoch: 1798109240202091521
     duration:
-      nanoseconds: 9995646422
+      nanoseconds: 9995384135
     message_count: 14000
   custom_data:
     pneumatic_control.namespace: /
@@ -182,4 +182,6 @@ rosbag2_bagfile_information:
     pneumatic_control.dt: '0.005'
     pneumatic_control.rate_hz: '200.0'
     pneumatic_control.eso_bandwidth: '40.0'
+    pneumatic_control.adaptation: 'true'
+    pneumatic_control.measured_supply: 'true'
   ros_distro: jazzy

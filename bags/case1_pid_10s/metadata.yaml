@@ -4,9 +4,9 @@ rosbag2_bagfile_information:
   relative_file_paths:
   - case1_pid_10s_0.mcap
   duration:
-    nanoseconds: 9994970056
+    nanoseconds: 9994760419
   starting_time:
-    nanoseconds_since_epoch: 1797641611056141766
+    nanoseconds_since_epoch: 1798109256234616462
   message_count: 14000
   topics_with_message_count:
   - topic_metadata:
@@ -168,9 +168,9 @@ rosbag2_bagfile_information:
   files:
   - path: case1_pid_10s_0.mcap
     starting_time:
-      nanoseconds_since_epoch: 1797641611056141766
+      nanoseconds_since_epoch: 1798109256234616462
     duration:
-      nanoseconds: 9994970056
+      nanoseconds: 9994760419
     message_count: 14000
   custom_data:
     pneumatic_control.namespace: /
@@ -182,4 +182,6 @@ rosbag2_bagfile_information:
     pneumatic_control.dt: '0.005'
     pneumatic_control.rate_hz: '200.0'
     pneumatic_control.eso_bandwidth: '40.0'
+    pneumatic_control.adaptation: 'true'
+    pneumatic_control.measured_supply: 'true'
   ros_distro: jazzy

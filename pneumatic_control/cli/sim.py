@@ -115,9 +115,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     if args.record is not None:
         from pneumatic_control.bag.simulated import write_simulated_bag
 
-        extra = {"measured_supply": str(bool(args.measured_supply)).lower()}
-        if args.model_file:
-            extra["model_file"] = str(args.model_file)
+        extra = {"model_file": str(args.model_file)} if args.model_file else None
         write_simulated_bag(args.record, res, sc, latency=args.latency, force=args.force, extra_info=extra,
                             progress=None if args.json else _stderr)
     if args.plot:

@@ -331,6 +331,8 @@ class SimResult:
     plant_object: Any = None
     #: the BSMC ran with the online flow-gain estimate (column ``flow_gain`` moves)
     adaptation: bool = False
+    #: the design model's supply pressure was the measured one (``simulate(measured_supply=...)``)
+    measured_supply: bool = True
 
     @property
     def gains_label(self) -> str:
@@ -458,6 +460,7 @@ def simulate(scenario: Scenario, controller: str = "bsmc", *, preset: str | None
                 _adapt_config(model, adaptation))
     res = SimResult(scenario.name, controller, preset, spec.gains, float(eso_bandwidth), int(seed), out,
                     plant_p, model)
+    res.measured_supply = bool(measured_supply)
     return _with_metrics(res, scenario.dt, adaptation)
 
 
@@ -527,7 +530,8 @@ def run_plant(scenario: Scenario, plant: PlantInterface, spec: ControllerSpec, *
     params = getattr(plant, "params", None)
     res = SimResult(scenario.name, spec.name, preset, spec.gains, float(eso_bandwidth),
                     int(getattr(plant, "seed", -1)), out,
-                    params if isinstance(params, PlantParams) else used.params, used, plant_object=plant)
+                    params if isinstance(params, PlantParams) else used.params, used, plant_object=plant,
+                    measured_supply=bool(measured_supply))
     return _with_metrics(res, dt, adaptation)
 
 
