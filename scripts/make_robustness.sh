@@ -294,13 +294,17 @@ What each means does (compare the rows):
   where an assumed higher supply had overestimated `R3`, lowered the loop gain and damped
   stick-slip hunting; a few Monte Carlo plants with a low supply and high friction then end in a
   friction limit cycle of about +-1 mm, flagged `osc`.
+* **The online flow-gain estimate** (the default row): removes most of the conductance rows'
+  input-gain error (compare it with the row above it); on the nominal plant it costs 0.01-0.02 mm
+  in cases 1 and 4, whose loop with the friction feedforward is sensitive to the input gain.
 * **A conservative input gain** (`b0` = 1.25 or 1.5 `R3`): removes oscillations at mass x0.5 and
   mass x4 with the nominal presets, at a multiple of the nominal RMSE; the BSMC then loses to the
   PID in rows it had won. Not used.
 * **Robust tuning** (`pneumatic tune --robust`: the `200hz` presets): the gains and the observer
   bandwidth chosen for the nominal plant and the envelope together (below). It damps the mass
   rows and the unstable Monte Carlo runs, and makes the command-proportional disturbance worse.
-* **Knowing the plant** (matched): friction x3 stays above 2x even then: the error is made at the
+* **Knowing the plant** (matched): friction x3 stays above 2x even then, although the matched
+  model's Coulomb friction is what the feedforward pushes with: the error is made at the
   friction reversals, 3x larger impulses that the observer follows with its bandwidth, a
   disturbance and not a model error; the Monte Carlo's joint draws include a coarser encoder,
   more pressure noise, higher friction and load steps, which raise the RMSE whatever the model
@@ -345,7 +349,7 @@ nominal design oscillates (mass x0.5) or hits the end stops (mass x4), and more 
 runs are unstable (compare the two studies above). The robust design's price is accuracy when the
 valve's flow gain is off (valve size, conductance x0.7 or x1.3). A wrong payload can break
 hardware; a wrong flow gain costs millimetres, and commissioning (\`pneumatic identify\`, or the
-online estimate below) removes it; the supply regulator's setting is measured. The
+online estimate below, on by default) removes most of it; the supply regulator's setting is measured. The
 one-sample-late margin is kept (docs/RESULTS.md, last column of the comparison).
 
 ## The robustness targets: what is met, what is not, and why
