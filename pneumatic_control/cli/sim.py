@@ -152,7 +152,9 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         print("design model: the case's plant (nominal; --model-file to give one)")
     print(f"controller {args.controller}, preset {res.preset}: {res.gains_label}")
     if args.controller == "bsmc":
-        print(f"observer bandwidth {res.eso_bandwidth:g} rad/s")
+        print(f"observer bandwidth {res.eso_bandwidth:g} rad/s; flow gain "
+              + (f"estimated online (at the end {res.metrics['flow_gain_final']:.3f} x the model's; "
+                 "--no-adaptation: the model's own)" if res.adaptation else "the model's own (--no-adaptation)"))
     print(f"{sc.duration:g} s at {1.0 / sc.dt:g} Hz, seed {args.seed}, command latency "
           f"{1e3 * args.latency:g} ms, simulated in {wall * 1e3:.0f} ms wall")
     print(metrics_table(res.metrics))

@@ -30,6 +30,14 @@ def test_simulate_table_has_units():
     assert "RMSE (usual)" in r.stdout and " mm" in r.stdout and "% of samples" in r.stdout
 
 
+@pytest.mark.parametrize("flag, says", [
+    ((), "flow gain estimated online (at the end"), (("--no-adaptation",), "flow gain the model's own")])
+def test_simulate_says_whether_the_flow_gain_is_estimated(flag, says):
+    r = run("simulate", "--case", "1", "--duration", "1", *flag)
+    assert r.returncode == 0, r.stderr
+    assert says in r.stdout and "friction_velocity = 0.003 m/s" in r.stdout
+
+
 @pytest.mark.parametrize("args, message", [
     (("simulate", "--case", "9"), "unknown case"),
     (("simulate", "--controller", "lqr"), "invalid choice"),
