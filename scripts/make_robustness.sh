@@ -360,7 +360,7 @@ targets that the default presets can miss:
 
 | target | measured reason | what removes it |
 |---|---|---|
-| conductance x0.7 / x1.3 | the command-proportional disturbance of an input-gain error (\`robust_why.py\`); no sensor sees the valve's flow gain | the online flow-gain estimate (on by default, below) or identification; what is left is the first second, before the estimate has converged |
+| conductance x0.7 / x1.3 | the command-proportional disturbance of an input-gain error (\`robust_why.py\`); no sensor sees the valve's flow gain | the online flow-gain estimate (on by default, below) or identification; the RMSE with it includes the start, before the estimate is within 10 % of the truth (0.4 s in case 1, below) |
 | friction x2, x3 | 2x or 3x larger friction impulses at every reversal than the feedforward expects, the rest followed at the observer's bandwidth | an identified Coulomb friction (matched model: \`robust_means.py\`; docs/RESULTS.md, the feedforward's table 2) |
 | mass x4 (\`osc\` or \`stop\`) | the heavier plant's pneumatic resonance, lowest at case 4's 3 MPa (\`robust_why.py --case 4\`) | an identified mass (matched model) |
 | Monte Carlo p95 <= 2x nominal | the joint draws combine flow-gain errors with sensor and friction changes that raise the RMSE even for a model that knows the plant | only in part: compare the matched row of \`robust_means.py\` |
@@ -415,8 +415,8 @@ cat <<ADAPT
 How to read it:
 
 * conductance x0.7 and x1.3: the estimate ends near the true factor, and the BSMC is back near its
-  nominal RMSE and below the PID; most of what is left is the first second, before the estimate
-  has converged;
+  nominal RMSE and below the PID; the RMSE includes the start, before the estimate is within
+  10 % of the truth (table 3);
 * nominal: the estimate stays within a few per cent of 1 on the plant the model describes; with
   the friction feedforward the loop is sensitive to the input gain (docs/RESULTS.md, the
   feedforward's table 3), so that wander costs a little on the exact model (cases 1 and 4) and

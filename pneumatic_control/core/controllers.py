@@ -126,14 +126,16 @@ def bsmc_poles(g: Mapping[str, float]) -> np.ndarray:
 #: :data:`FRICTION_VELOCITY`; the k and c gains were tuned without it); the paper's presets,
 #: ``200hz-sim`` (no better with it on the simulation plant) and ``bandwidth-100`` have it off.
 _BSMC: dict[str, dict[str, float]] = {
-    "paper-sim": {"k1": 10.0, "k2": 10.0, "k3": 1.0e3, "c1": 1.0e2, "c2": 1.0e3, "friction_velocity": 0.0},
+    "paper-sim": {"k1": 10.0, "k2": 10.0, "k3": 1.0e3, "c1": 1.0e2, "c2": 1.0e3,
+                  "friction_velocity": 0.0},
     "paper-experiment": {"k1": 50.0, "k2": 50.0, "k3": 1.0e3, "c1": 5.0e2, "c2": 1.0e3,
                          "friction_velocity": 0.0},
     "200hz": {"k1": 20.8, "k2": 5.07, "k3": 98.8, "c1": 3.81e3, "c2": 66.9,
               "friction_velocity": FRICTION_VELOCITY},
     "200hz-nominal": {"k1": 38.0, "k2": 50.3, "k3": 53.8, "c1": 1.21e4, "c2": 25.7,
                       "friction_velocity": FRICTION_VELOCITY},
-    "200hz-sim": {"k1": 72.1, "k2": 37.7, "k3": 26.9, "c1": 2.19e4, "c2": 37.1, "friction_velocity": 0.0},
+    "200hz-sim": {"k1": 72.1, "k2": 37.7, "k3": 26.9, "c1": 2.19e4, "c2": 37.1,
+                  "friction_velocity": 0.0},
     "bandwidth-100": bsmc_gains_for_bandwidth(100.0),
 }
 #: PID presets. ``paper-sim`` / ``paper-experiment``: Tables 2 / 5 read as V/mm. ``200hz``,
@@ -259,6 +261,11 @@ def pid_law(state: np.ndarray, g: np.ndarray, e: float, dt: float, u_max: float)
     return us, u, p, i, d
 
 
+def _gain(gains: Mapping[str, float], name: str) -> float:
+    """``gains[name]``, or an optional gain's off value when left out (:data:`OPTIONAL_GAINS`)."""
+    return gains[name] if name in gains else OPTIONAL_GAINS[name]
+
+
 def _validate_gains(name: str, gains: Mapping[str, float], names: Sequence[str]) -> np.ndarray:
     unknown = set(gains) - set(names)
     if unknown:
@@ -268,7 +275,7 @@ def _validate_gains(name: str, gains: Mapping[str, float], names: Sequence[str])
         raise UsageError(f"missing {name} gain(s) {missing}")
     out = []
     for n in names:
-        v = float(gains.get(n, OPTIONAL_GAINS.get(n, 0.0)))
+        v = float(_gain(gains, n))
         if not math.isfinite(v):
             raise UsageError(f"{name} gain {n} must be finite, got {v}")
         if v < 0.0 or (v == 0.0 and n in ("k3", "derivative_filter", "tracking_time")):
@@ -427,4 +434,4 @@ class ControllerSpec:
 
     def array(self) -> np.ndarray:
         names = BSMC_GAIN_NAMES if self.name == "bsmc" else PID_GAIN_NAMES
-        return np.array([self.gains.get(n, OPTIONAL_GAINS.get(n, 0.0)) for n in names], dtype=np.float64)
+        return np.array([_gain(self.gains, n) for n in names], dtype=np.float64)

@@ -459,8 +459,7 @@ def simulate(scenario: Scenario, controller: str = "bsmc", *, preset: str | None
                 noise_stream(seed, n + 1), n, scenario.dt, int(substeps), out, True, float(latency),
                 _adapt_config(model, adaptation))
     res = SimResult(scenario.name, controller, preset, spec.gains, float(eso_bandwidth), int(seed), out,
-                    plant_p, model)
-    res.measured_supply = bool(measured_supply)
+                    plant_p, model, measured_supply=bool(measured_supply))
     return _with_metrics(res, scenario.dt, adaptation)
 
 

@@ -113,7 +113,8 @@ class RunResult:
     #: the plant's overload lines (``overloaded: ...`` and ``no longer overloaded ...``), in order
     overload: list[str] = field(default_factory=list)
     plant_summary: str = ""  #: the plant's summary line at its stop (samples, commands, watchdog)
-    #: eso_node (and a BSMC's controller_node) estimated the flow gain (their ``adaptation``)
+    #: eso_node (and a BSMC's controller_node) estimated the flow gain (their ``adaptation``; the
+    #: default is ``core.adaptation.DEFAULT``, not imported here: the harness loads no numba)
     adaptation: bool = True
     arrays: dict[str, Any] = field(default_factory=dict, repr=False)
     samples: dict[str, list] = field(default_factory=dict, repr=False)  #: topic -> [(stamp, row)]

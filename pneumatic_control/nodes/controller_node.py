@@ -57,7 +57,8 @@ from pneumatic_msgs_py import topics as tp
 
 #: Allowed range of each gain (the unit is controllers.GAIN_UNITS[name]).
 GAIN_RANGES = {"k1": (0.0, 1e4), "k2": (0.0, 1e4), "k3": (1e-3, 1e4), "c1": (0.0, 1e8),
-               "c2": (0.0, 1e4), "friction_velocity": (0.0, 1.0), "kp": (0.0, 1e6), "ki": (0.0, 1e7), "kd": (0.0, 1e5),
+               "c2": (0.0, 1e4), "friction_velocity": (0.0, 1.0),
+               "kp": (0.0, 1e6), "ki": (0.0, 1e7), "kd": (0.0, 1e5),
                "derivative_filter": (1e-5, 10.0), "tracking_time": (1e-4, 100.0)}
 ALL_PRESETS = tuple(sorted(set(PRESETS["bsmc"]) | set(PRESETS["pid"])))
 
@@ -202,7 +203,8 @@ class ControllerNode(Node):
         ref = self.blend.apply(r.stamp_ns * 1e-9, r.reference)
         try:  # (new interval of the flow-gain estimate: not one period on, as eso_node's gate; no
             # friction feedforward while the blend runs: from the standing piston it is a step)
-            out = self.half.control(ref, r.measurement, r.estimate, dt, new_interval=outage or gap != self.period_ns,
+            out = self.half.control(ref, r.measurement, r.estimate, dt,
+                                    new_interval=outage or gap != self.period_ns,
                                     friction_feedforward=not self.blend.active)
         except ValueError as exc:  # non-finite input (the guards make this unlikely)
             out = None

@@ -439,9 +439,10 @@ class PlantNode(Node):
         ``answered``: the rows end with the sample a command just answered (the ones before it
         were skipped). A skipped sample within ``command_timeout`` of that answer counts as late
         there: the controller runs behind and answers only the newest of its samples (a controller
-        starved of the CPU answered 4 % of them, and the check, fed those alone, never filled). One given up on (no answer within ``max_wait``
-        samples) or skipped further back is an outage, the valve watchdog's, not a loop running
-        behind: a controller stopped or restarted for a second, then on time again."""
+        starved of the CPU answered 4 % of them, and the check, fed those alone, never filled).
+        One given up on (no answer within ``max_wait`` samples) or skipped further back is an
+        outage, the valve watchdog's, not a loop running behind: a controller stopped or
+        restarted for a second, then on time again."""
         if not rows:
             return
         if self.pub_timing.wanted():

@@ -126,6 +126,13 @@ def test_analyze_bag_without_needed_topics(synthetic_bag, topics, match):
         analyze_bag(bag)
 
 
+@pytest.mark.parametrize("key, value", [("adaptation", "maybe"), ("measured_supply", "2")])
+def test_rerun_refuses_a_run_description_flag_that_is_not_true_or_false(synthetic_bag, key, value):
+    bag = open_bag(synthetic_bag(ticks=20, run_info={"controller": "bsmc", "case": "1", key: value}))
+    with pytest.raises(BagError, match=rf"run description {key}='{value}' is not true or false"):
+        rerun_eso(bag)
+
+
 def test_rerun_needs_a_model(synthetic_bag):
     bag = open_bag(synthetic_bag(ticks=20, run_info={"controller": "bsmc"}))
     with pytest.raises(BagError, match=r"cannot rebuild the observer: the bag stores nothing"):

@@ -44,6 +44,8 @@ def test_every_parameter_has_a_description_and_numbers_a_range(ros_context, kind
 @pytest.mark.parametrize("cls, overrides, match", [
     (ControllerNode, {"controller": "lqr"}, r"controller = 'lqr' is not one of: bsmc, pid"),
     (ControllerNode, {"bsmc.k3": -5.0}, r"bsmc\.k3.*out of range"),
+    (ControllerNode, {"bsmc.friction_velocity": -0.001}, r"bsmc\.friction_velocity.*out of range"),
+    (ControllerNode, {"bsmc.friction_velocity": 5.0}, r"bsmc\.friction_velocity.*out of range"),
     (ControllerNode, {"controller": "pid", "pid.kp": 1e9}, r"pid\.kp.*out of range"),
     (ControllerNode, {"preset": "nope"}, r"preset = 'nope' is not one of"),
     (ControllerNode, {"bsmc.k1": "fast"}, r"bsmc\.k1 must be a float"),
