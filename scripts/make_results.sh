@@ -54,8 +54,8 @@ tune() {
   fi
   if [ -n "$made" ] && [ "$made" != "$(git rev-parse --short HEAD)" ]; then
     echo '```'; echo "\$ $PN tune $*"; echo '```'
-    echo "(not re-run at this commit: the presets were rounded from its result on earlier code, before"
-    echo "the friction feedforward and the flow-gain estimate; a run takes up to 10 minutes of 2 cores)"
+    echo "(not re-run at this commit; its output on earlier code, before the friction feedforward and"
+    echo "the flow-gain estimate, is in CHANGELOG.md; a run takes up to 10 minutes of 2 cores)"
   elif [ -n "$cache" ] && [ -f "$cache" ]; then
     echo '```'; echo "\$ $PN tune $*"; cat "$cache"; echo '```'
   elif [ -n "$cache" ]; then
@@ -141,7 +141,7 @@ fi
 cat <<'ONTIME'
 
 ### Tuned for on-time commands only (`--latencies 0`)
-The same search without the late-command runs: a lower RMSE on time (the "mean RMSE" line is the
+The same search without the late-command runs: a lower RMSE on time (its "mean RMSE" line is the
 mean over cases 1-4, so the reduction of the averages is 1 - BSMC mean / PID mean), and no delay
 margin (check one with `pneumatic simulate --case 1 --latency 0.005 --gain ...`).
 ONTIME
