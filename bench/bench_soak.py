@@ -16,6 +16,10 @@ Prints the machine, the command, and for the run:
   line fit through the windows after the first (goal: a rise < 10 %; a soak looks for a loop
   that slows down, so a fall is printed, not failed; the last against the first window is
   printed too);
+* the host's speed per window: a fixed piece of pure-Python work (pack, unpack, a dict, float
+  arithmetic: what the nodes do per sample) timed every 10 s in a separate process, the median ms
+  of each window (lower is faster; no bar: it tells a host that slowed from a loop that did), and
+  the latency drift of the p50 over that time (INFO);
 * lost commands and missing samples (goal 0);
 * the late commands (% of commands that missed the next plant tick) beside the bare
   ``time.sleep`` loop's late wake-ups (% more than 2.5 ms late, bench_loop.sleep_baseline, run
@@ -32,6 +36,7 @@ from __future__ import annotations
 import argparse
 import math
 import os
+import subprocess
 import sys
 import threading
 import time
@@ -54,6 +59,33 @@ from pneumatic_control.harness.graph import COMPOSED_MODULE, NODE_MODULES  # noq
 RSS_SLOPE_GOAL_MB_H, DRIFT_GOAL, LATE_RATIO_GOAL = 1.0, 0.10, 1.5
 #: Fewest VmRSS samples after the warm-up the slope is fitted to.
 MIN_FIT_POINTS = 3
+#: s between two timings of the speed probe.
+PROBE_PERIOD = 10.0
+#: The speed probe's child process: times :func:`work` every ``argv[1]`` s and prints one line
+#: ``<s since its start> <ms>`` per timing.
+_PROBE = r"""
+import struct, sys, time
+
+
+def work():
+    d, acc = {}, 0.0
+    for i in range(2000):
+        x = struct.unpack("<dddd", struct.pack("<dddd", i * 0.1, 2.0, 3.0, 4.0))
+        d[i & 63] = x
+        acc += x[0] * 1.0001 + x[1] / (x[2] + 1.0)
+    return acc
+
+
+period = float(sys.argv[1])
+t0 = time.monotonic()
+k = 0
+while True:
+    s = time.perf_counter()
+    work()
+    print(f"{time.monotonic() - t0:.3f} {1e3 * (time.perf_counter() - s):.4f}", flush=True)
+    k += 1
+    time.sleep(max(0.0, t0 + k * period - time.monotonic()))
+"""
 
 
 def _children() -> dict[str, int]:
@@ -100,6 +132,43 @@ class RssSampler(threading.Thread):
         while not self.stop.wait(self.period):
             for name, pid in _children().items():
                 self.samples.setdefault(name, []).append((time.monotonic() - t0, _rss_mb(pid)))
+
+
+class SpeedProbe:
+    """The host's speed while the run goes: :data:`_PROBE` in a child process, one timing every
+    ``period`` s; :attr:`rows` holds ``(s since the start, ms)``."""
+
+    def __init__(self, period: float = PROBE_PERIOD) -> None:
+        self.rows: list[tuple[float, float]] = []
+        self._proc = subprocess.Popen([sys.executable, "-c", _PROBE, repr(float(period))],
+                                      stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+        self._reader = threading.Thread(target=self._read, daemon=True)
+        self._reader.start()
+
+    def _read(self) -> None:
+        for line in self._proc.stdout:
+            t, ms = line.split()
+            self.rows.append((float(t), float(ms)))
+
+    def stop(self) -> None:
+        self._proc.terminate()
+        try:
+            self._proc.wait(timeout=5.0)
+        except subprocess.TimeoutExpired:
+            self._proc.kill()
+            self._proc.wait()
+        self._reader.join(timeout=5.0)
+
+
+def probe_windows(rows: Sequence[tuple[float, float]], duration: float, windows: int) -> list[float]:
+    """Median probe time (ms) in each of ``windows`` equal parts of ``[0, duration]`` s (NaN for a
+    part without a timing; timings after ``duration`` go to the last part)."""
+    if not (duration > 0 and windows >= 1):
+        raise ValueError(f"need duration > 0 s and windows >= 1, got {duration}, {windows}")
+    parts: list[list[float]] = [[] for _ in range(windows)]
+    for t, ms in rows:
+        parts[min(windows - 1, max(0, int(t / duration * windows)))].append(ms)
+    return [float(np.median(p)) if p else float("nan") for p in parts]
 
 
 def _latency_windows(res, windows: int) -> list[float]:
@@ -215,6 +284,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"machine: {machine()}")
     print(f"command: {' '.join([Path(sys.executable).name, *sys.argv])}")
     sampler = RssSampler(a.rss_period)
+    probe = SpeedProbe()
     base: dict = {}
     bare = threading.Thread(target=lambda: base.update(sleep_baseline(a.duration)), daemon=True)
     sampler.start()
@@ -222,6 +292,7 @@ def main(argv: list[str] | None = None) -> int:
     bare.start()
     res = run_graph(a.case, a.controller, duration=a.duration, seed=0, composed=a.layout == "composed")
     sampler.stop.set()
+    probe.stop()
     bare.join(timeout=5.0)
     print(f"run: case {a.case}, {a.controller}, {a.layout}, {a.duration:g} s of plant time, {time.monotonic() - t0:.0f} s wall, "
           f"clean stop {res.clean_stop}")
@@ -253,6 +324,12 @@ def main(argv: list[str] | None = None) -> int:
     print(f"latency p50 per {a.duration / windows:g} s window (ms): " + ", ".join(f"{v:.3f}" for v in p50))
     print(f"latency p50 drift: trend over the windows after the first {100 * drift:+.1f} % of their mean "
           f"(goal: a rise < {100 * DRIFT_GOAL:g} %); last vs first window {100 * last_first:+.1f} %")
+    speed = probe_windows(probe.rows, a.duration, windows)
+    print(f"host speed per window (ms for the same Python work in a separate process, every "
+          f"{PROBE_PERIOD:g} s, median; lower is faster): " + ", ".join(f"{v:.3f}" for v in speed))
+    ratio_drift, _ = latency_drift([p / v if v > 0 else float("nan") for p, v in zip(p50, speed)])
+    print(f"INFO latency p50 over the host's time per window: trend {100 * ratio_drift:+.1f} % (the "
+          f"drift with the host's speed taken out)")
     lost, missing = res.timing.get("lost_commands", float("nan")), res.timing.get("missing_samples", float("nan"))
     if not (lost == 0 and missing == 0):
         fails.append(f"{lost:g} lost commands, {missing:g} missing samples")

@@ -132,3 +132,37 @@ def test_late_ratio_refuses_bad_input(soak, graph, bare, wakeups, match):
                                   ["--rss-period", "-5"]])
 def test_bad_arguments_exit_2_before_any_run(soak, argv, capsys):
     assert soak.main(argv) == 2 and "error" in capsys.readouterr().err
+
+
+# --- the host's speed per window ----------------------------------------------------------------
+@pytest.mark.parametrize("rows, duration, windows, want", [
+    ([(1.0, 2.0), (2.0, 4.0), (6.0, 5.0)], 10.0, 2, [3.0, 5.0]),  # median per half
+    ([(1.0, 2.0)], 10.0, 2, [2.0, math.nan]),  # a window without a timing
+    ([(12.0, 3.0)], 10.0, 2, [math.nan, 3.0]),  # after the run: the last window
+    ([], 10.0, 1, [math.nan]),
+])
+def test_probe_windows(soak, rows, duration, windows, want):
+    got = soak.probe_windows(rows, duration, windows)
+    assert len(got) == len(want)
+    assert all((math.isnan(g) and math.isnan(w)) or g == w for g, w in zip(got, want))
+
+
+@pytest.mark.parametrize("duration, windows", [(0.0, 2), (-1.0, 2), (10.0, 0)])
+def test_probe_windows_refuses_bad_input(soak, duration, windows):
+    with pytest.raises(ValueError, match="need duration > 0 s and windows >= 1"):
+        soak.probe_windows([], duration, windows)
+
+
+def test_speed_probe_times_its_work_in_a_child_process(soak):
+    import time
+    probe = soak.SpeedProbe(period=0.05)
+    try:
+        deadline = time.monotonic() + 30.0
+        while len(probe.rows) < 3 and time.monotonic() < deadline:
+            time.sleep(0.02)
+    finally:
+        probe.stop()
+    assert len(probe.rows) >= 3
+    times = [t for t, _ in probe.rows]
+    assert times == sorted(times) and all(ms > 0.0 for _, ms in probe.rows)
+    assert probe._proc.poll() is not None  # stopped
