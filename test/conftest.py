@@ -57,7 +57,8 @@ def _worker_domain_range() -> None:
     worker = os.environ.get("PYTEST_XDIST_WORKER", "")
     if not worker.startswith("gw") or RANGE_VARIABLE in os.environ:
         return
-    k, n = int(worker[2:]), max(1, int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1")))
+    n = max(1, int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1")))
+    k = int(worker[2:]) % n  # (a worker that replaces a crashed one, gw2 of two, takes its slice)
     lo, hi = DOMAIN_RANGE
     size = (hi - lo + 1) // n
     os.environ[RANGE_VARIABLE] = f"{lo + k * size}-{lo + (k + 1) * size - 1}"
@@ -109,8 +110,12 @@ def ros_context(domain_id: int) -> Iterator[object]:
     import rclpy
     from rclpy.context import Context
 
+    # rclpy.init(context=ctx) without its logging set-up (a context other than the default one
+    # installs no signal handlers either): with it, the teardown's try_shutdown hung once in CI
+    # inside rclpy_logging_fini (2026-12-24, a realtime test on one worker, every thread of the
+    # worker idle). Node loggers still print to the console through rcutils.
     ctx = Context()
-    rclpy.init(context=ctx, domain_id=domain_id)
+    ctx.init(domain_id=domain_id, initialize_logging=False)
     try:
         yield ctx
     finally:
