@@ -152,7 +152,12 @@ def test_the_twin_goes_safe_without_commands(rig):
     plant.reset()
     ms = _run(plant, 5, lambda k: 5.0)
     assert ms[-1].applied_voltage == pytest.approx(5.0, abs=1e-3)
-    time.sleep(10 * DT)  # the host stops answering: the board's watchdog centres the valve
+    # the host stops answering: the board's watchdog centres the valve (waited for, not slept
+    # for: a 50 ms sleep was too short for the twin's thread on a loaded CI machine), and one more
+    # period passes, so the frame of the period it went safe in has been written
+    assert _wait(lambda: twin.valve_code == 0)
+    tick = twin._tick
+    assert _wait(lambda: twin._tick > tick)
     m = plant.step(5.0, DT)  # (the newest sample was made before this command arrived)
     assert m.applied_voltage == 0.0 and plant.counters["board_timeouts"] >= 1
 
