@@ -210,6 +210,9 @@ DIAGNOSTIC_FIELDS: dict[str, tuple[tuple[str, str], ...]] = {
 #: The label a BSMC with adaptation on appends to ``controller/diagnostics``: the flow-gain factor
 #: its design model uses at that sample (1 = the model's own valve; online estimate).
 FLOW_GAIN_FIELD: tuple[str, str] = ("flow_gain", "1")
+#: The label appended after :data:`FLOW_GAIN_FIELD`: the Coulomb friction its design model uses at
+#: that sample (the friction feedforward's magnitude; the online estimate, or the model's own).
+FRICTION_FIELD: tuple[str, str] = ("coulomb_friction", "N")
 
 #: Every topic of one cylinder's graph, in a stable order.
 TOPICS: tuple[Topic, ...] = (
@@ -374,7 +377,8 @@ def markdown_table() -> str:
         if t.row is None:
             f = "; ".join(f"{c}: " + ", ".join(f"{n} ({u})" for n, u in fl)
                           for c, fl in DIAGNOSTIC_FIELDS.items())
-            f += f"; bsmc with adaptation: then {FLOW_GAIN_FIELD[0]} ({FLOW_GAIN_FIELD[1]})"
+            f += (f"; bsmc with adaptation: then {FLOW_GAIN_FIELD[0]} ({FLOW_GAIN_FIELD[1]}), "
+                  f"{FRICTION_FIELD[0]} ({FRICTION_FIELD[1]})")
         else:
             f = ", ".join(f"{n} ({u}{', NaN = not measured' if n in t.optional else ''})"
                           for n, u in zip(t.fields, t.units))

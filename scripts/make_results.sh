@@ -55,7 +55,7 @@ tune() {
   if [ -n "$made" ] && [ "$made" != "$(git rev-parse --short HEAD)" ]; then
     echo '```'; echo "\$ $PN tune $*"; echo '```'
     echo "(not re-run at this commit; its output on earlier code, before the friction feedforward and"
-    echo "the flow-gain estimate, is in CHANGELOG.md; a run takes up to 10 minutes of 2 cores)"
+    echo "the online estimates, is in CHANGELOG.md; a run takes up to 10 minutes of 2 cores)"
   elif [ -n "$cache" ] && [ -f "$cache" ]; then
     echo '```'; echo "\$ $PN tune $*"; cat "$cache"; echo '```'
   elif [ -n "$cache" ]; then

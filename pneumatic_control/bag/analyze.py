@@ -323,7 +323,8 @@ def plot_bag(bag: Bag, path: str | Path, *, namespace: str | None = None,
 def plot_signals(bag: Bag, ns: str) -> tuple[np.ndarray, dict[str, np.ndarray]]:
     """Time (s) and the signals :func:`plot_bag` draws, one value per measurement (SI units; NaN
     where a topic has no sample): ``position``, ``ref_position``, ``voltage``, ``est_*``,
-    ``true_*`` and, from ``controller/diagnostics`` with adaptation on, ``flow_gain`` (1)."""
+    ``true_*`` and, from ``controller/diagnostics`` with adaptation on, ``flow_gain`` (1) and
+    ``coulomb_friction`` (N)."""
     arrays = run_arrays(bag, ns)
     stamps = arrays["stamp_ns"]
     signals: dict[str, np.ndarray] = {"position": arrays["position"],
@@ -345,9 +346,10 @@ def plot_signals(bag: Bag, ns: str) -> tuple[np.ndarray, dict[str, np.ndarray]]:
             col[i] = s.column(src)[j]
             signals[prefix + dst] = col
     diag = _optional(bag, tp.CONTROLLER_DIAGNOSTICS.name, ns)
-    if diag is not None and len(diag) and tp.FLOW_GAIN_FIELD[0] in diag.fields:  # (adaptation on)
-        i, j = match_by_stamp(stamps, diag.stamp_ns)
-        col = np.full(len(stamps), np.nan)
-        col[i] = diag.column(tp.FLOW_GAIN_FIELD[0])[j]
-        signals["flow_gain"] = col
+    for field in (tp.FLOW_GAIN_FIELD[0], tp.FRICTION_FIELD[0]):  # (adaptation on)
+        if diag is not None and len(diag) and field in diag.fields:
+            i, j = match_by_stamp(stamps, diag.stamp_ns)
+            col = np.full(len(stamps), np.nan)
+            col[i] = diag.column(field)[j]
+            signals[field] = col
     return arrays["t"], signals

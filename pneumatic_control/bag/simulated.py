@@ -75,6 +75,7 @@ def run_info(res: Any, scenario: Any, *, plant: Any, model: Any, latency: float,
             "preset": res.preset, "seed": res.seed, "duration": scenario.duration, "dt": scenario.dt,
             "rate_hz": 1.0 / scenario.dt, "eso_bandwidth": res.eso_bandwidth,
             "adaptation": str(bool(res.adaptation)).lower(),
+            "friction_adaptation": str(bool(getattr(res, "friction_adaptation", False))).lower(),
             "measured_supply": str(bool(res.measured_supply)).lower(),
             "source": "pneumatic simulate (offline closed loop)", "latency": latency,
             "gains": json.dumps(res.gains, sort_keys=True),
@@ -140,7 +141,7 @@ def sample_rows(res: Any, model: Any, *, latency: float, substeps: int) -> dict[
         "controller/diagnostics": np.column_stack(
             [res[f"diag_{i}"] for i in range(4)] + [res["unsaturated_voltage"],
                                                     (u != res["unsaturated_voltage"]).astype(float)]
-            + ([res["flow_gain"]] if getattr(res, "adaptation", False) else [])),
+            + ([res["flow_gain"], res["coulomb_friction"]] if getattr(res, "adaptation", False) else [])),
     }
 
 
@@ -166,7 +167,8 @@ def write_simulated_bag(path: str | Path, res: Any, scenario: Any, *, latency: f
     order = [t.name for t in tp.TOPICS]
     after_command = {"valve_command", "controller/diagnostics", "plant/timing"}
     diag_fields = tp.DIAGNOSTIC_FIELDS[res.controller]
-    labels = tuple(f for f, _ in diag_fields) + ((tp.FLOW_GAIN_FIELD[0],) if getattr(res, "adaptation", False) else ())
+    labels = tuple(f for f, _ in diag_fields) + ((tp.FLOW_GAIN_FIELD[0], tp.FRICTION_FIELD[0])
+                                                 if getattr(res, "adaptation", False) else ())
     t0 = (int(time.time()) * NS_PER_S) if start_ns is None else int(start_ns)
     dt_ns = int(round(scenario.dt * NS_PER_S))
     lat_ns = int(round(latency * NS_PER_S))

@@ -58,6 +58,7 @@ def plot_run(path: str | Path, t: np.ndarray, signals: Mapping[str, np.ndarray],
         line(a, f"est_{key}", "ESO", sc, color="C1", ls="--")
         a.set_title(ttl)
         a.set_ylabel(unit)
+    line(ax[6], "coulomb_friction", "Coulomb friction in use (estimate)", color="C4")
     for a in ax:
         a.grid(alpha=0.3)
         if a.get_legend_handles_labels()[0]:

@@ -101,7 +101,8 @@ def _model_text(args: argparse.Namespace, res: Any) -> str:
         text = {"nominal": "nominal (each case's plant)", "matched": "matched (each true plant)"}[res.model]
     return (text + (", supply pressure measured (each true plant's)" if res.measured_supply
                     else ", supply pressure the model's (not measured)")
-            + (", flow gain estimated online (BSMC)" if res.adaptation else ""))
+            + ((", flow gain and Coulomb friction estimated online (BSMC)" if res.friction_adaptation
+                else ", flow gain estimated online (BSMC)") if res.adaptation else ""))
 
 
 def _header(args: argparse.Namespace, res: Any) -> list[str]:
@@ -112,7 +113,8 @@ def _header(args: argparse.Namespace, res: Any) -> list[str]:
         f"pneumatic robustness --cases {','.join(res.cases)} --controllers {','.join(res.controllers)} "
         f"--monte-carlo {args.monte_carlo} --seed {args.seed}"
         f"{'' if res.measured_supply else ' --no-measured-supply'}"
-        f"{' --adaptation' if res.adaptation else ''}   ({machine()})",
+        f"{' --adaptation' if res.adaptation else ''}"
+        f"{' --no-friction-adaptation' if res.adaptation and not res.friction_adaptation else ''}   ({machine()})",
         f"design model: {_model_text(args, res)}; "
         f"gains: {presets}; command latency {1e3 * res.latency:g} ms; seed {res.seed} "
         f"(noise and draws); {res.wall_time_s:.1f} s wall, load average {res.load_average:.2f} (1 min) "
@@ -143,7 +145,8 @@ def study_json(res: Any) -> dict[str, Any]:
                    for ctl, m in per.items()} for case, per in res.runs.items()}
     return {"cases": list(res.cases), "controllers": list(res.controllers), "presets": res.presets,
             "design_model": res.model, "model_file": res.model_file,
-            "measured_supply": res.measured_supply, "adaptation": res.adaptation, "seed": res.seed, "latency_s": res.latency,
+            "measured_supply": res.measured_supply, "adaptation": res.adaptation,
+            "friction_adaptation": res.friction_adaptation, "seed": res.seed, "latency_s": res.latency,
             "duration_s": res.duration, "envelope": res.envelope.to_dict(),
             "thresholds": {"oscillation_amplitude_m": rb.OSCILLATION_AMPLITUDE,
                            "oscillation_flag_hz": rb.OSCILLATION_FLAG_HZ,
@@ -168,6 +171,7 @@ def _design_model(args: argparse.Namespace) -> Any:
 
 
 def cmd_robustness(args: argparse.Namespace) -> int:
+    from pneumatic_control.cli.sim import adaptation_choice
     from pneumatic_control.core import robustness as rb
     from pneumatic_control.core.controllers import CONTROLLER_NAMES
 
@@ -182,7 +186,7 @@ def cmd_robustness(args: argparse.Namespace) -> int:
         res = rb.run_study(cases, controllers, envelope, n_monte_carlo=args.monte_carlo, seed=args.seed,
                            presets=presets, model=_design_model(args), latency=args.latency,
                            duration=args.duration, measured_supply=args.measured_supply,
-                           adaptation=args.adaptation, progress=log, runner=runner)
+                           adaptation=adaptation_choice(args), progress=log, runner=runner)
     res.model_file = str(args.model_file) if args.model_file else None
     if args.plot:
         from pneumatic_control.cli.plotting import plot_robustness

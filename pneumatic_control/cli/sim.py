@@ -110,7 +110,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     res = simulate(sc, args.controller, preset=args.preset, gains=parse_gains(args.gain),
                    eso_bandwidth=args.eso_bandwidth, seed=args.seed, latency=args.latency,
                    plant=plant, model=model, measured_supply=args.measured_supply,
-                   adaptation=args.adaptation)
+                   adaptation=adaptation_choice(args))
     wall = time.perf_counter() - t0
     if args.record is not None:
         from pneumatic_control.bag.simulated import write_simulated_bag
@@ -127,6 +127,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         sig = {k: res[k] for k in keys}
         if res.adaptation:
             sig["flow_gain"] = res["flow_gain"]
+            sig["coulomb_friction"] = res["coulomb_friction"]
         if args.controller != "bsmc":
             for k in keys:
                 if k.startswith("est_"):
@@ -155,6 +156,12 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         print(f"observer bandwidth {res.eso_bandwidth:g} rad/s; flow gain "
               + (f"estimated online (at the end {res.metrics['flow_gain_final']:.3f} x the model's; "
                  "--no-adaptation: the model's own)" if res.adaptation else "the model's own (--no-adaptation)"))
+        if res.adaptation:
+            fc0 = res.model.params.coulomb_friction
+            print(f"Coulomb friction at the end {res.metrics['coulomb_friction_final_n']:.1f} N "
+                  f"(the model's {fc0:g} N; "
+                  + ("estimated online, --no-friction-adaptation: the model's own)"
+                     if args.friction_adaptation and fc0 > 0.0 else "not estimated)"))
     print(f"{sc.duration:g} s at {1.0 / sc.dt:g} Hz, seed {args.seed}, command latency "
           f"{1e3 * args.latency:g} ms, simulated in {wall * 1e3:.0f} ms wall")
     print(metrics_table(res.metrics))
@@ -198,10 +205,24 @@ def add_adaptation_argument(p: argparse.ArgumentParser) -> None:
     """``--adaptation`` / ``--no-adaptation`` (the online flow-gain estimate, BSMC only)."""
     from pneumatic_control.core.adaptation import DEFAULT
 
+    from pneumatic_control.core.adaptation import FRICTION_DEFAULT
+
     p.add_argument("--adaptation", action=argparse.BooleanOptionalAction, default=DEFAULT,
-                   help="the BSMC's design model takes the online estimate of the valve's flow "
-                        "gain each sample (core/adaptation.py; default); --no-adaptation: the "
-                        "model's own flow gain")
+                   help="the BSMC's design model takes the online estimates of the valve's flow "
+                        "gain and of the Coulomb friction each sample (core/adaptation.py; "
+                        "default); --no-adaptation: the model's own")
+    p.add_argument("--friction-adaptation", action=argparse.BooleanOptionalAction,
+                   default=FRICTION_DEFAULT,
+                   help="with --adaptation, the Coulomb friction (the friction feedforward's "
+                        "magnitude) is estimated too (default); --no-friction-adaptation: the "
+                        "flow gain alone")
+
+
+def adaptation_choice(args: argparse.Namespace) -> "bool | dict":
+    """The ``adaptation=`` value of ``--adaptation`` and ``--friction-adaptation``."""
+    from pneumatic_control.core.adaptation import choice
+
+    return choice(args.adaptation, args.friction_adaptation)
 
 
 def add_model_file_argument(p: argparse.ArgumentParser) -> None:

@@ -45,13 +45,42 @@ dominates) or crossing it within the interval, the command saturated, the piston
 under :data:`ROW_MIN` of the full-open flow (a chamber at its supply or exhaust pressure) is
 left out.
 
-The same rule runs offline (:func:`flow_gain_update` inside the compiled loop) and in the nodes
-(:class:`FlowGainEstimator`, the same kernel), so eso_node and controller_node, fed the same
-measurements, hold the same estimate.
+Friction (:func:`friction_update`). The BSMC's friction feedforward pushes with the design
+model's Coulomb friction ``F_c`` at each reversal of the reference (``controllers``); seals that
+rub twice as hard leave the rest of each impulse to the observer (case 1, friction x2: 2.6x the
+nominal RMSE). The force balance of Eq. (1) with the observer's velocity and acceleration and the
+measured pressures gives the lumped force (``model.lumped_force``, the estimate's
+``disturbance_force``)::
+
+    F_L = p1 A1 - p2 A2 - m a_hat - b v_hat  ~  F_c sign(v) + F_0     (F_0: load, anything constant)
+
+The estimate keeps one forgetting mean of ``F_L`` per direction of motion (:data:`FRICTION_FORGETTING`),
+each updated only while the piston moves that way, so ``F_c = (mean_out - mean_in) / 2`` and
+``F_0 = (mean_out + mean_in) / 2``; a single least-squares fit of ``F_c sign(v) + F_0`` cannot tell
+the two apart during a long stroke one way (case 2's 10 s ramps), and its forgetting lets them
+drift. Until each direction has :data:`FRICTION_SAMPLES_MIN` samples the model's value stays. A
+sample is used only when the force balance describes sliding friction: a voltage applied (not a
+watchdog trip, e-stop or hold), plausible pressures, the piston away from the end stops, the
+observer's speed at least :data:`FRICTION_VELOCITY_MIN` (above the Stribeck region of the bench
+model, 0.02 m/s) and the encoder's displacement over the last :data:`FRICTION_WINDOW` samples in
+the same direction and at least that speed (a sticking piston's force is anywhere within its
+static friction while the observer's velocity lags), and the observer's acceleration at most
+:data:`FRICTION_ACCELERATION_MAX` (its lag and any mass error enter as ``m (a - a_hat)``). The
+estimate is projected onto :data:`FRICTION_BOUNDS` times the model's value, moves at most
+:data:`FRICTION_RATE_MAX` times it per second, and is written into the model's
+``coulomb_friction`` (:meth:`DesignModel.set_coulomb_friction`), the magnitude the feedforward uses;
+nothing else of the model reads it. A viscous friction unlike the model's biases it (the means
+then differ by ``2 (b_true - b) mean|v|``).
+
+The same rule runs offline (:func:`flow_gain_update` then :func:`friction_update` inside the
+compiled loop, after each observer update) and in the nodes (:class:`FlowGainEstimator`, the same
+kernels), so eso_node and controller_node, fed the same measurements and estimates, hold the same
+estimates.
 """
 from __future__ import annotations
 
 import math
+from typing import Mapping
 
 import numpy as np
 
@@ -59,7 +88,7 @@ from pneumatic_sim._jit import jit
 from pneumatic_sim.dynamics import chamber_volumes, iso6358_flow, sqrt_reg, valve_opening
 from pneumatic_sim.params import IDX
 
-from pneumatic_control.core.model import EDGE, N_EDGES, DesignModel
+from pneumatic_control.core.model import EDGE, N_EDGES, DesignModel, lumped_force
 
 _MODEL = IDX["model"]
 _MODULUS = IDX["modulus"]
@@ -140,6 +169,41 @@ ROWS = "force"
 #: RK4 sub-steps of the spool model per sample.
 SPOOL_SUBSTEPS = 4
 
+#: Coulomb friction estimate (the friction feedforward's magnitude, ``coulomb_friction`` of the
+#: design model; module docstring, "Friction"). Forgetting per sample: memory about 1000 samples,
+#: 5 s at 200 Hz, a few reversals of the cases' references.
+FRICTION_FORGETTING = 0.999
+#: Smallest |observer velocity| (m/s) at which the lumped force is used: below it the piston may
+#: stick (static friction, the Stribeck curve) and the observer's velocity sign may be wrong.
+FRICTION_VELOCITY_MIN = 0.03
+#: Samples over which the measured position must have moved by at least ``FRICTION_VELOCITY_MIN``
+#: times their time, in the observer velocity's direction (the encoder sees the motion): a
+#: sticking piston (stick-slip) has a lumped force anywhere within its static friction while
+#: the observer's velocity lags behind it; 10 samples (50 ms) give at least 4 encoder lines at
+#: 10 mm/s.
+FRICTION_WINDOW = 10
+#: Largest |observer acceleration| (m/s^2) at which the lumped force is used: the force balance
+#: carries ``m (a - a_hat)`` of the observer's lag and any mass error, which grow with it.
+FRICTION_ACCELERATION_MAX = 1.0
+#: Projection bounds of the estimate, x the design model's Coulomb friction.
+FRICTION_BOUNDS = (0.25, 5.0)
+#: Weight (samples, discounted by the forgetting) each direction of motion needs before the
+#: estimate moves from the model's value.
+FRICTION_SAMPLES_MIN = 20.0
+#: Largest change of the estimate per second, x the design model's Coulomb friction.
+FRICTION_RATE_MAX = 5.0
+#: Whether the Coulomb friction is estimated unless told (``adaptation={"friction": False}``,
+#: the nodes' ``friction_adaptation``, ``--no-friction-adaptation``).
+FRICTION_DEFAULT = True
+#: Description of the nodes' ``friction_adaptation`` parameter.
+FRICTION_HELP = ("with adaptation, the design model's Coulomb friction (the BSMC's friction "
+                 "feedforward) is estimated online from the observer's lumped force "
+                 "(core/adaptation.py); false: the model's own")
+#: Reason codes of the friction estimate's last sample (state entry ``S_FREASON``).
+FRICTION_REASONS = ("updated", "off", "zero_voltage", "implausible_pressure", "end_stop", "slow",
+                    "not_moving", "accelerating")
+F_UPDATED, F_OFF, F_ZERO, F_PRESSURE, F_STOP, F_SLOW, F_STILL, F_ACCEL = range(len(FRICTION_REASONS))
+
 #: Description of the nodes' ``adaptation`` parameter.
 ADAPTATION_HELP = ("the design model's valve flow gain is estimated online from the measurements "
                    "(recursive least squares, core/adaptation.py; eso_node and controller_node run "
@@ -159,14 +223,23 @@ R_UPDATED, R_OFF, R_ZERO, R_CLOSED, R_SAT, R_STOP, R_PRESSURE, R_NOFLOW = range(
 
 # configuration vector (cfg) and state vector (state) layouts
 C_ENABLED, C_LAMBDA, C_PMAX, C_LO, C_HI, C_RATE, C_OPEN, C_MARGIN, C_ROW, C_BASE_C, C_BASE_G, C_FORCE, C_P0, C_PMIN, C_CHANGE = range(15)
-N_CFG = 15
+#: friction estimate: enabled, forgetting, velocity min m/s, acceleration max m/s^2, bounds N,
+#: rate N/s, weight (samples) each direction needs, the design model's Coulomb friction N
+C_FRIC, C_FLAMBDA, C_FVMIN, C_FAMAX, C_FLO, C_FHI, C_FRATE, C_FWMIN, C_FC0 = range(15, 24)
+N_CFG = 24
 S_THETA, S_COV, S_XV, S_DXV, S_REASON, S_UPDATES, S_FROZEN = range(7)
 S_EDGE = 7  #: ``edges`` mode: the four edge factors (order of ``model.EDGE``), then their covariances
 S_EDGE_COV = 11
 S_DNUM, S_DDEN, S_CHANGES = 15, 16, 17  #: change detector: short-memory sums, resets so far
-N_STATE = 18
+#: friction estimate: Coulomb friction N, constant force N, the weight and the mean lumped force
+#: (N) moving out (v > 0) and in (v < 0), reason, updates
+S_FC, S_F0, S_FWP, S_FMP, S_FWN, S_FMN, S_FREASON, S_FUPDATES = range(18, 26)
+#: friction estimate: positions seen (m, a ring of :data:`FRICTION_WINDOW`), how many so far
+S_FRING, S_FSEEN = 26, 26 + 10
+N_STATE = 26 + 10 + 1
 _C = IDX["sonic_conductance"]
 _G = IDX["paper_flow_gain"]
+_FC = IDX["coulomb_friction"]
 
 
 def config(model: DesignModel, *, enabled: bool = True, forgetting: float = FORGETTING,
@@ -174,8 +247,17 @@ def config(model: DesignModel, *, enabled: bool = True, forgetting: float = FORG
            rate_max: float = RATE_MAX, opening_min: float = OPENING_MIN,
            end_stop_margin: float = END_STOP_MARGIN, row_min: float = ROW_MIN,
            rows: str = ROWS, covariance_init: float = COVARIANCE_INIT,
-           covariance_min: float = COVARIANCE_MIN, change_threshold: float = CHANGE_THRESHOLD) -> np.ndarray:
-    """The configuration vector of :func:`flow_gain_update` for ``model`` (validated)."""
+           covariance_min: float = COVARIANCE_MIN, change_threshold: float = CHANGE_THRESHOLD,
+           friction: bool = FRICTION_DEFAULT, friction_forgetting: float = FRICTION_FORGETTING,
+           friction_velocity_min: float = FRICTION_VELOCITY_MIN,
+           friction_acceleration_max: float = FRICTION_ACCELERATION_MAX,
+           friction_bounds: tuple[float, float] = FRICTION_BOUNDS,
+           friction_rate_max: float = FRICTION_RATE_MAX,
+           friction_samples_min: float = FRICTION_SAMPLES_MIN) -> np.ndarray:
+    """The configuration vector of :func:`flow_gain_update` and :func:`friction_update` for
+    ``model`` (validated). ``enabled``: the flow-gain estimate; ``friction``: the Coulomb friction
+    estimate (off whatever is asked when the design model has no Coulomb friction: its bounds are
+    factors on it)."""
     lo, hi = (float(b) for b in bounds)
     checks = ((0.0 < forgetting <= 1.0, f"forgetting must be in (0, 1], got {forgetting}"),
               (covariance_max > 0.0, f"covariance_max must be > 0, got {covariance_max}"),
@@ -198,9 +280,70 @@ def config(model: DesignModel, *, enabled: bool = True, forgetting: float = FORG
     if rows not in ROW_MODES:
         raise ValueError(f"rows must be one of {list(ROW_MODES)}, got {rows!r}")
     p = model.params
-    return np.array([1.0 if enabled else 0.0, forgetting, covariance_max, lo, hi, rate_max,
-                     opening_min, end_stop_margin, row_min, p.sonic_conductance, p.paper_flow_gain,
-                     float(ROW_MODES.index(rows)), covariance_init, covariance_min, change_threshold])
+    flow = [1.0 if enabled else 0.0, forgetting, covariance_max, lo, hi, rate_max,
+            opening_min, end_stop_margin, row_min, p.sonic_conductance, p.paper_flow_gain,
+            float(ROW_MODES.index(rows)), covariance_init, covariance_min, change_threshold]
+    return np.array(flow + _friction_config(p.coulomb_friction, friction, friction_forgetting,
+                                            friction_velocity_min, friction_acceleration_max,
+                                            friction_bounds, friction_rate_max,
+                                            friction_samples_min))
+
+
+def _friction_config(fc: float, enabled: bool, forgetting: float, velocity_min: float,
+                     acceleration_max: float, bounds: tuple[float, float], rate_max: float,
+                     samples_min: float) -> list[float]:
+    """The friction part of :func:`config` (validated; bounds and rate in N from factors)."""
+    lo, hi = (float(b) for b in bounds)
+    values = (forgetting, velocity_min, acceleration_max, lo, hi, rate_max, samples_min)
+    checks = ((0.0 < forgetting <= 1.0, f"friction_forgetting must be in (0, 1], got {forgetting}"),
+              (velocity_min > 0.0, f"friction_velocity_min must be > 0 m/s, got {velocity_min}"),
+              (acceleration_max > 0.0,
+               f"friction_acceleration_max must be > 0 m/s^2, got {acceleration_max}"),
+              (0.0 <= lo <= 1.0 <= hi, f"friction_bounds must satisfy 0 <= lo <= 1 <= hi, got {bounds}"),
+              (rate_max > 0.0, f"friction_rate_max must be > 0 (x the model's per s), got {rate_max}"),
+              (samples_min >= 1.0, f"friction_samples_min must be >= 1, got {samples_min}"))
+    for ok, msg in checks:
+        if not all(math.isfinite(v) for v in values):
+            raise ValueError("friction adaptation settings must be finite")
+        if not ok:
+            raise ValueError(msg)
+    on = bool(enabled) and fc > 0.0
+    return [1.0 if on else 0.0, forgetting, velocity_min, acceleration_max, lo * fc, hi * fc,
+            rate_max * fc, samples_min, fc]
+
+
+def settings(adaptation: "bool | None | Mapping[str, float]") -> dict | None:
+    """An ``adaptation=`` value as keywords of :func:`config`: None when off (False or None),
+    ``{}`` (the defaults) for True, the mapping's items for a mapping (adaptation on with these
+    settings: ``{"friction": False}`` estimates the flow gain alone, ``{"enabled": False}`` the
+    Coulomb friction alone)."""
+    if adaptation is None or adaptation is False:
+        return None
+    if isinstance(adaptation, Mapping):
+        return dict(adaptation)
+    return {}
+
+
+def choice(adaptation: bool, friction: bool = FRICTION_DEFAULT) -> "bool | dict":
+    """The ``adaptation=`` value of the two switches the nodes and the CLI have: ``adaptation``
+    (both estimates; False: neither) and, under it, ``friction`` (the Coulomb friction
+    estimate)."""
+    if not adaptation:
+        return False
+    return True if bool(friction) == FRICTION_DEFAULT else {"friction": bool(friction)}
+
+
+def friction_on(adaptation: "bool | None | Mapping[str, float]") -> bool:
+    """Whether an ``adaptation=`` value estimates the Coulomb friction (for a design model that
+    has some)."""
+    s = settings(adaptation)
+    return s is not None and bool(s.get("friction", FRICTION_DEFAULT))
+
+
+def config_for(model: DesignModel, adaptation: "bool | None | Mapping[str, float]") -> np.ndarray:
+    """:func:`config` of an ``adaptation=`` value (:func:`settings`; off: both estimates off)."""
+    s = settings(adaptation)
+    return config(model, enabled=False, friction=False) if s is None else config(model, **s)
 
 
 @jit
@@ -214,6 +357,8 @@ def initial_state(cfg: np.ndarray) -> np.ndarray:
     for i in range(N_EDGES):
         s[S_EDGE + i] = 1.0
         s[S_EDGE_COV + i] = cfg[C_P0]
+    s[S_FC] = cfg[C_FC0]
+    s[S_FREASON] = float(F_OFF)
     return s
 
 
@@ -427,6 +572,63 @@ def flow_gain_update(state: np.ndarray, cfg: np.ndarray, P: np.ndarray,
     return t
 
 
+@jit
+def friction_update(state: np.ndarray, cfg: np.ndarray, P: np.ndarray, y: float, p1: float,
+                    p2: float, velocity: float, acceleration: float, u: float, dt: float) -> float:
+    """One sample of the Coulomb friction estimate in place (module docstring, "Friction"): the
+    measurement ``y`` (m), ``p1, p2`` (Pa) and the observer's ``velocity`` (m/s) and
+    ``acceleration`` (m/s^2) for it, ``u`` the voltage held over the ``dt`` s that ended at it.
+    Writes the estimate into ``P``'s ``coulomb_friction`` and returns it (N)."""
+    fc = state[S_FC]
+    if cfg[C_FRIC] == 0.0:
+        state[S_FREASON] = F_OFF
+        return fc
+    seen = int(state[S_FSEEN])
+    slot = S_FRING + seen % FRICTION_WINDOW
+    moved = y - state[slot] if seen >= FRICTION_WINDOW else 0.0  # over FRICTION_WINDOW samples
+    state[slot] = y
+    state[S_FSEEN] = seen + 1.0
+    reason = F_UPDATED
+    pr = P[_PR]
+    ok = math.isfinite(y) and math.isfinite(velocity) and math.isfinite(acceleration)
+    for p in (p1, p2):
+        if not (math.isfinite(p) and 0.5 * pr <= p <= PRESSURE_MAX * P[_PS]):
+            ok = False
+    if u == 0.0:
+        reason = F_ZERO
+    elif not ok:
+        reason = F_PRESSURE
+    elif abs(y) > P[_HALF] - cfg[C_MARGIN]:
+        reason = F_STOP
+    elif abs(velocity) < cfg[C_FVMIN]:
+        reason = F_SLOW
+    elif moved * velocity <= 0.0 or abs(moved) < cfg[C_FVMIN] * FRICTION_WINDOW * dt:
+        reason = F_STILL
+    elif abs(acceleration) > cfg[C_FAMAX]:
+        reason = F_ACCEL
+    if reason != F_UPDATED:
+        state[S_FREASON] = reason
+        return fc
+    force = lumped_force(P, p1, p2, velocity, acceleration)
+    lam = cfg[C_FLAMBDA]
+    iw, im = (S_FWP, S_FMP) if velocity > 0.0 else (S_FWN, S_FMN)
+    w = lam * state[iw] + 1.0  # the direction's forgetting mean (the other's kept as it is)
+    state[im] += (force - state[im]) / w
+    state[iw] = w
+    state[S_FREASON] = F_UPDATED
+    state[S_FUPDATES] += 1.0
+    if state[S_FWP] < cfg[C_FWMIN] or state[S_FWN] < cfg[C_FWMIN]:
+        return fc  # not both directions seen yet: the model's value stays
+    new = 0.5 * (state[S_FMP] - state[S_FMN])
+    state[S_F0] = 0.5 * (state[S_FMP] + state[S_FMN])
+    step = cfg[C_FRATE] * dt
+    new = min(max(new, fc - step), fc + step)
+    new = min(max(new, cfg[C_FLO]), cfg[C_FHI])
+    state[S_FC] = new
+    P[_FC] = new
+    return new
+
+
 class FlowGainEstimator:
     """The flow-gain estimate of one design model, updated from consecutive measurements.
 
@@ -441,6 +643,7 @@ class FlowGainEstimator:
         self.cfg = config(model, enabled=enabled, **settings)
         self.state = initial_state(self.cfg)
         self._last: tuple[float, float, float] | None = None
+        self._interval = False  # update() has just taken an interval (update_friction may run)
         self.reset()
 
     @property
@@ -465,26 +668,55 @@ class FlowGainEstimator:
     def frozen(self) -> int:
         return int(self.state[S_FROZEN])
 
+    @property
+    def friction_enabled(self) -> bool:
+        return bool(self.cfg[C_FRIC])
+
+    @property
+    def friction(self) -> float:
+        """The Coulomb friction in use, N (the design model's until both directions are seen)."""
+        return float(self.state[S_FC])
+
+    @property
+    def friction_reason(self) -> str:
+        """What the friction estimate's last sample did (:data:`FRICTION_REASONS`)."""
+        return FRICTION_REASONS[int(self.state[S_FREASON])]
+
+    @property
+    def friction_updates(self) -> int:
+        return int(self.state[S_FUPDATES])
+
     def reset(self) -> None:
-        """Back to the design model's valve (theta 1), covariance and spool model reset; the next
-        measurement only starts a new interval."""
+        """Back to the design model's valve (theta 1) and Coulomb friction, covariance, friction
+        means and spool model reset; the next measurement only starts a new interval."""
         self.state[:] = initial_state(self.cfg)
         self._last = None
+        self._interval = False
         self.model.set_flow_gain(1.0)
         self.model.set_edge_gains((1.0,) * N_EDGES)
+        self.model.set_coulomb_friction(self.model.params.coulomb_friction)
 
     def restart(self) -> None:
-        """Keep the estimate, forget the last measurement (after a gap or an observer reset: the
-        next interval starts at the next measurement); the spool model restarts at rest."""
+        """Keep the estimates, forget the last measurement (after a gap or an observer reset: the
+        next interval starts at the next measurement, the friction estimate's window of positions
+        fills again); the spool model restarts at rest."""
         self._last = None
+        self._interval = False
         self.state[S_XV] = 0.0
         self.state[S_DXV] = 0.0
+        self.state[S_FSEEN] = 0.0
 
     def status(self) -> dict[str, float | int | str]:
         """Key figures for ``/diagnostics``."""
-        return {"flow gain estimate (x the model's)": self.value, "flow gain last sample": self.reason,
-                "flow gain updates": self.updates, "flow gain frozen samples": self.frozen,
-                "flow gain covariance (1)": float(self.state[S_COV])}
+        out: dict[str, float | int | str] = {
+            "flow gain estimate (x the model's)": self.value, "flow gain last sample": self.reason,
+            "flow gain updates": self.updates, "flow gain frozen samples": self.frozen,
+            "flow gain covariance (1)": float(self.state[S_COV])}
+        if self.friction_enabled:
+            out.update({"coulomb friction estimate (N)": self.friction,
+                        "coulomb friction last sample": self.friction_reason,
+                        "coulomb friction updates": self.friction_updates})
+        return out
 
     def update(self, position: float, pressure_1: float, pressure_2: float, applied_voltage: float,
                dt: float) -> float:
@@ -492,9 +724,25 @@ class FlowGainEstimator:
         it. Returns the estimate in use from now on."""
         if self._last is None:
             self._last = (float(position), float(pressure_1), float(pressure_2))
+            self._interval = False
             return self.value
         ya, p1a, p2a = self._last
         flow_gain_update(self.state, self.cfg, self.model.array, ya, p1a, p2a, float(position),
                          float(pressure_1), float(pressure_2), float(applied_voltage), float(dt))
         self._last = (float(position), float(pressure_1), float(pressure_2))
+        self._interval = True
         return self.value
+
+    def update_friction(self, position: float, pressure_1: float, pressure_2: float,
+                        velocity: float, acceleration: float, applied_voltage: float,
+                        dt: float) -> float:
+        """The Coulomb friction estimate for the measurement just given to :meth:`update` and the
+        observer's ``velocity`` (m/s) and ``acceleration`` (m/s^2) for it (the offline loop's
+        order: flow gain, then friction). Nothing on the measurement that only started an
+        interval. Returns the Coulomb friction in use from now on, N."""
+        if self._interval:
+            self._interval = False
+            friction_update(self.state, self.cfg, self.model.array, float(position),
+                            float(pressure_1), float(pressure_2), float(velocity),
+                            float(acceleration), float(applied_voltage), float(dt))
+        return self.friction

@@ -54,6 +54,7 @@ _G = IDX["paper_flow_gain"]
 _R = IDX["gas_constant"]
 _T = IDX["temperature"]
 _PA = IDX["ambient_pressure"]
+_FC = IDX["coulomb_friction"]
 
 #: A design model's packed vector is the plant's (``PlantParams.to_array``) followed by four
 #: factors on the valve's metering edges (1 = the law as written), in this order: supply -> 1
@@ -145,12 +146,13 @@ def r1_lower_bound(params: PlantParams, *, stroke_fraction: float = 1.0) -> floa
 class DesignModel:
     """The controller's model of the plant (nominal parameters).
 
-    :attr:`array` is the packed vector the compiled kernels read. Two of its entries may change
+    :attr:`array` is the packed vector the compiled kernels read. Some of its entries may change
     after construction (``params`` keeps the design values): the supply pressure (a
     :class:`~pneumatic_control.core.supply.MeasuredSupply` writes the measured supply into it;
     the :class:`~pneumatic_control.core.stack.ControlStack` halves each do so on their own
     :meth:`copy`)
-    and the valve's flow gain (:meth:`set_flow_gain`, written each sample by
+    and the valve's flow gain and the Coulomb friction (:meth:`set_flow_gain`,
+    :meth:`set_coulomb_friction`, written each sample by
     :class:`~pneumatic_control.core.adaptation.FlowGainEstimator`)."""
 
     params: PlantParams
@@ -191,6 +193,19 @@ class DesignModel:
             raise ValueError(f"flow-gain factor must be finite and > 0, got {theta}")
         self.array[_C] = self.params.sonic_conductance * theta
         self.array[_G] = self.params.paper_flow_gain * theta
+
+    @property
+    def coulomb_friction(self) -> float:
+        """The Coulomb friction in use, N (the friction feedforward's magnitude; the design value
+        unless :class:`~pneumatic_control.core.adaptation.FlowGainEstimator` estimates it)."""
+        return float(self.array[_FC])
+
+    def set_coulomb_friction(self, value: float) -> None:
+        """Set the Coulomb friction in use (finite, >= 0 N)."""
+        value = float(value)
+        if not (math.isfinite(value) and value >= 0.0):
+            raise ValueError(f"Coulomb friction must be finite and >= 0 N, got {value}")
+        self.array[_FC] = value
 
     @property
     def edge_gains(self) -> tuple[float, ...]:

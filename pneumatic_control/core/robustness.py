@@ -260,6 +260,7 @@ class StudyResult:
     model_file: str | None = None  #: the model file of ``model`` (set by the CLI), if any
     measured_supply: bool = True  #: the design model's supply is each true plant's (a supply sensor)
     adaptation: bool = False  #: the BSMC's design model takes the online flow-gain estimate
+    friction_adaptation: bool = False  #: ... and the online Coulomb friction estimate
 
     @property
     def n_rows(self) -> int:
@@ -289,7 +290,7 @@ def run_study(cases: Sequence[str], controllers: Sequence[str], envelope: Envelo
               n_monte_carlo: int = 0, seed: int = 0, presets: Mapping[str, str] | None = None,
               model: ModelChoice | ModelRule = NOMINAL, latency: float = 0.0,
               duration: float | None = None, measured_supply: bool = True,
-              adaptation: bool = _adapt.DEFAULT, progress: Callable[[str], None] | None = None,
+              adaptation: bool | Mapping[str, float] = _adapt.DEFAULT, progress: Callable[[str], None] | None = None,
               runner: Runner | None = None) -> StudyResult:
     """Run the study: per case and controller one batch of the nominal, one-at-a-time and Monte
     Carlo plants (the same draws for every case), noise seed ``seed``.
@@ -302,7 +303,8 @@ def run_study(cases: Sequence[str], controllers: Sequence[str], envelope: Envelo
         duration: run length override, s.
         measured_supply: the design model's supply pressure is each true plant's, as the nodes take
             it from the measurement (default; ``simulate_batch``); False: the model's own.
-        adaptation: the BSMC rows take the online flow-gain estimate (``simulate_batch``).
+        adaptation: the BSMC rows take the online flow-gain and Coulomb friction estimates
+            (``simulate_batch``; a mapping: on with these settings, ``adaptation.config``).
         runner: where the batches run, in chunks (:class:`~pneumatic_control.cluster.Runner`: this
             process by default, or a cluster; its checkpoint resumes this job). The draws are made
             here, so the result is the same to the bit on any runner.
@@ -313,7 +315,8 @@ def run_study(cases: Sequence[str], controllers: Sequence[str], envelope: Envelo
     label = model if isinstance(model, str) else ("rule" if callable(model) else "model file")
     res = StudyResult(tuple(cases), tuple(controllers), envelope, draws, dict(presets or {}), seed,
                       latency, duration, label, measured_supply=bool(measured_supply),
-                      adaptation=bool(adaptation))
+                      adaptation=bool(adaptation),
+                      friction_adaptation=_adapt.friction_on(adaptation))
     res.load_average = os.getloadavg()[0]
     t0 = time.perf_counter()
     runner = runner or Runner()

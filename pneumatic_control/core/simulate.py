@@ -59,7 +59,7 @@ COLUMNS = (
     "est_position", "est_velocity", "est_acceleration", "est_disturbance", "est_force",
     "true_position", "true_velocity", "true_acceleration", "true_pressure_1", "true_pressure_2",
     "true_spool", "true_friction", "true_load", "true_jerk", "true_disturbance", "true_force",
-    "diag_0", "diag_1", "diag_2", "diag_3", "flow_gain",
+    "diag_0", "diag_1", "diag_2", "diag_3", "flow_gain", "coulomb_friction",
 )
 COL = {name: i for i, name in enumerate(COLUMNS)}
 N_COLS = len(COLUMNS)
@@ -72,6 +72,7 @@ _Y0 = IDX["initial_position"]
 _A1 = IDX["_area_1"]
 _A2 = IDX["_area_2"]
 _HALF = IDX["_half_stroke"]
+_FC = IDX["coulomb_friction"]
 #: ``model=`` / ``models=`` value: the design model is the scenario's plant (the default).
 NOMINAL = "nominal"
 #: ``model=`` / ``models=`` value: the design model is the simulated plant itself.
@@ -116,7 +117,9 @@ def closed_loop(P: np.ndarray, PM: np.ndarray, ref_kind: int, ref_p: np.ndarray,
     only): when enabled, ``PM`` (which the run changes: pass a copy) takes the estimate after
     each observer update, so the ESO's prediction over an interval and the controller at its end
     use the estimate of the measurements so far, as eso_node and controller_node do. Column
-    ``flow_gain`` is the estimate in force at each sample (1 without adaptation).
+    ``flow_gain`` is the estimate in force at each sample (1 without adaptation); after it the
+    Coulomb friction estimate (:func:`adaptation.friction_update`, on the observer's new estimate
+    and the new measurement), column ``coulomb_friction`` (N; the design model's without it).
     """
     x = np.zeros(dyn.N_STATES)
     work = np.zeros((6, dyn.N_STATES))
@@ -137,7 +140,7 @@ def closed_loop(P: np.ndarray, PM: np.ndarray, ref_kind: int, ref_p: np.ndarray,
     z[0] = ym
     u_prev = 0.0
     astate = _adapt.initial_state(adapt)
-    adapting = ctrl == CTRL_BSMC and adapt[_adapt.C_ENABLED] != 0.0
+    adapting = ctrl == CTRL_BSMC and (adapt[_adapt.C_ENABLED] != 0.0 or adapt[_adapt.C_FRIC] != 0.0)
     m1 = 0
     if latency > 0.0:
         m1 = min(substeps, max(1, int(round(substeps * latency / dt))))
@@ -190,6 +193,7 @@ def closed_loop(P: np.ndarray, PM: np.ndarray, ref_kind: int, ref_p: np.ndarray,
         row[28] = d2
         row[29] = d3
         row[30] = astate[_adapt.S_THETA]
+        row[31] = PM[_FC]
         # plant over [t_k, t_k+1], then the measurement at k+1 and the observer update
         if latency <= 0.0:
             u_held = us
@@ -211,6 +215,7 @@ def closed_loop(P: np.ndarray, PM: np.ndarray, ref_kind: int, ref_p: np.ndarray,
             eso_mod.eso_update(z, ym, bu, r1m, r2m, L, dt, eso_mod.PREDICTION_SUBSTEPS)
             if adapting:
                 _adapt.flow_gain_update(astate, adapt, PM, ya, p1a, p2a, ym, p1m, p2m, u_held, dt)
+                _adapt.friction_update(astate, adapt, PM, ym, p1m, p2m, z[1], z[2], u_held, dt)
 
 
 #: Tracking-error amplitude (m) an oscillation must exceed on both sides to count
@@ -331,6 +336,8 @@ class SimResult:
     plant_object: Any = None
     #: the BSMC ran with the online flow-gain estimate (column ``flow_gain`` moves)
     adaptation: bool = False
+    #: ... and with the online Coulomb friction estimate (column ``coulomb_friction`` moves)
+    friction_adaptation: bool = False
     #: the design model's supply pressure was the measured one (``simulate(measured_supply=...)``)
     measured_supply: bool = True
 
@@ -385,12 +392,10 @@ def _chosen_model(choice: ModelChoice, scenario: Scenario, plant: PlantParams) -
 
 
 def _adapt_config(model: DesignModel, adaptation: bool | Mapping[str, float]) -> np.ndarray:
-    if isinstance(adaptation, Mapping):
-        try:
-            return _adapt.config(model, enabled=True, **adaptation)
-        except (TypeError, ValueError) as e:
-            raise UsageError(f"adaptation settings: {e}") from None
-    return _adapt.config(model, enabled=bool(adaptation))
+    try:
+        return _adapt.config_for(model, adaptation)
+    except (TypeError, ValueError) as e:
+        raise UsageError(f"adaptation settings: {e}") from None
 
 
 def simulate(scenario: Scenario, controller: str = "bsmc", *, preset: str | None = None,
@@ -472,8 +477,10 @@ def _with_metrics(res: SimResult, dt: float, adaptation: bool | Mapping[str, flo
                                                      OSCILLATION_WINDOW)
     res.metrics["end_stop_margin_m"] = end_stop_margin(out, n, res.plant.half_stroke)
     res.adaptation = bool(adaptation) and res.controller == "bsmc"
+    res.friction_adaptation = res.adaptation and _adapt.friction_on(adaptation)
     if res.adaptation:
         res.metrics["flow_gain_final"] = float(out[-1, COL["flow_gain"]])
+        res.metrics["coulomb_friction_final_n"] = float(out[-1, COL["coulomb_friction"]])
     return res
 
 
@@ -521,6 +528,7 @@ def run_plant(scenario: Scenario, plant: PlantInterface, spec: ControllerSpec, *
                 out[k, 10:15] = est
             out[k, 26:30] = diag[:4]
             out[k, 30] = stack.flow_gain
+            out[k, 31] = stack.coulomb_friction
             meas = plant.step(cmd.voltage, dt)
     except BaseException:
         make_safe(plant)

@@ -38,6 +38,7 @@ import math
 from typing import Mapping
 
 from pneumatic_control.core.adaptation import DEFAULT as ADAPTATION_DEFAULT, FlowGainEstimator
+from pneumatic_control.core.adaptation import settings as adaptation_settings
 from pneumatic_control.core.controllers import (
     CONTROLLER_NAMES, ControlOutput, make_controller, preset_eso_bandwidth)
 from pneumatic_control.core.eso import DIVERGENCE_SAMPLES, DIVERGENCE_THRESHOLD, ESO, DivergenceGuard
@@ -54,11 +55,12 @@ Adaptation = bool | Mapping[str, float]
 
 def _estimator(model: DesignModel, adaptation: Adaptation, dt: float) -> FlowGainEstimator | None:
     """The flow-gain estimator of ``model`` (None when off), its kernels compiled now."""
-    if adaptation is False or adaptation is None:
+    settings = adaptation_settings(adaptation)
+    if settings is None:
         return None
-    settings = dict(adaptation) if isinstance(adaptation, Mapping) else {}
     est = FlowGainEstimator(model, **settings)
     est.update(0.0, 3e5, 3e5, 0.0, dt), est.update(0.0, 3e5, 3e5, 0.0, dt)  # compile, not at sample 1
+    est.update_friction(0.0, 3e5, 3e5, 0.0, 0.0, 0.0, dt)
     est.reset()
     return est
 
@@ -156,6 +158,10 @@ class ObserverHalf:
             self.divergence_resets += 1
             residual = meas.position - est.position
             diverged = True
+        if self.adaptation is not None:  # (the estimate published, as the controller half gets it)
+            self.adaptation.update_friction(meas.position, meas.pressure_1, meas.pressure_2,
+                                            est.velocity, est.acceleration, meas.applied_voltage,
+                                            self.eso.dt)
         self.residual = residual
         if not math.isfinite(residual) or abs(residual) > self.residual_max:
             self.residual_max = abs(residual)
@@ -243,6 +249,10 @@ class ControllerHalf:
                 self.adaptation.restart()
             self.adaptation.update(meas.position, meas.pressure_1, meas.pressure_2,
                                    meas.applied_voltage, self.dt)
+            if est is not None:
+                self.adaptation.update_friction(meas.position, meas.pressure_1, meas.pressure_2,
+                                                est.velocity, est.acceleration,
+                                                meas.applied_voltage, self.dt)
         self._fresh = False
         if self.name == "bsmc":
             self.output = self.ctl.step(ref, meas, est, dt, friction_feedforward=friction_feedforward)
@@ -335,6 +345,12 @@ class ControlStack:
         """The flow-gain factor the controller's model uses now (1 without adaptation)."""
         a = self.controller.adaptation
         return 1.0 if a is None else a.value
+
+    @property
+    def coulomb_friction(self) -> float:
+        """The Coulomb friction the controller's model uses now, N (the design model's without
+        the friction estimate)."""
+        return self.controller.model.coulomb_friction
 
     def step(self, ref: Reference, meas: Measurement, dt: float) -> Command:
         """The valve command for measurement ``meas`` (``applied_voltage``: the voltage held over

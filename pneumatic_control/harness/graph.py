@@ -113,9 +113,10 @@ class RunResult:
     #: the plant's overload lines (``overloaded: ...`` and ``no longer overloaded ...``), in order
     overload: list[str] = field(default_factory=list)
     plant_summary: str = ""  #: the plant's summary line at its stop (samples, commands, watchdog)
-    #: eso_node (and a BSMC's controller_node) estimated the flow gain (their ``adaptation``; the
-    #: default is ``core.adaptation.DEFAULT``, not imported here: the harness loads no numba)
-    adaptation: bool = True
+    #: eso_node (and a BSMC's controller_node) estimated the flow gain and the Coulomb friction:
+    #: the ``adaptation=`` value of their ``adaptation`` and ``friction_adaptation`` parameters
+    #: (``core.adaptation.choice``: True = both, the defaults; a mapping; False = neither)
+    adaptation: Any = True
     arrays: dict[str, Any] = field(default_factory=dict, repr=False)
     samples: dict[str, list] = field(default_factory=dict, repr=False)  #: topic -> [(stamp, row)]
 
@@ -359,7 +360,8 @@ def _start_recorder(plan: _Plan, record_dir: str | Path, force: bool, logs: Path
             "duration": plan.duration, "dt": 1.0 / plan.rate_hz, "rate_hz": plan.rate_hz,
             "eso_bandwidth": plan.node_params["eso_node"].get("bandwidth",
                                                               ESO_BANDWIDTH_PRESETS.get(plan.preset)),
-            "adaptation": str(_adaptation(plan)).lower(),
+            "adaptation": str(bool(_adaptation(plan))).lower(),
+            "friction_adaptation": str(_friction_on(_adaptation(plan))).lower(),
             "measured_supply": str(bool(plan.node_params["eso_node"].get("measured_supply", True))).lower()}
     model_file = plan.node_params["eso_node"].get("model_file")
     if model_file:  # the design model the observer ran with (analyze --rerun-observer uses it)
@@ -603,11 +605,19 @@ def _result(plan: _Plan, monitor: Monitor, info: Mapping[str, tuple[str, list[st
                      adaptation=_adaptation(plan))
 
 
-def _adaptation(plan: _Plan) -> bool:
-    """eso_node's ``adaptation`` parameter in this run (the nodes' default unless given)."""
-    from pneumatic_control.core.adaptation import DEFAULT
+def _adaptation(plan: _Plan) -> Any:
+    """The ``adaptation=`` value of eso_node's ``adaptation`` and ``friction_adaptation``
+    parameters in this run (the nodes' defaults unless given)."""
+    from pneumatic_control.core.adaptation import DEFAULT, FRICTION_DEFAULT, choice
 
-    return bool(plan.node_params["eso_node"].get("adaptation", DEFAULT))
+    p = plan.node_params["eso_node"]
+    return choice(bool(p.get("adaptation", DEFAULT)), bool(p.get("friction_adaptation", FRICTION_DEFAULT)))
+
+
+def _friction_on(adaptation: Any) -> bool:
+    from pneumatic_control.core.adaptation import friction_on
+
+    return friction_on(adaptation)
 
 
 def plant_lines(nodes: list[NodeExit]) -> tuple[list[str], str]:

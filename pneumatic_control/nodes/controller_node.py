@@ -51,6 +51,7 @@ from pneumatic_control.core.scenarios import SCENARIO_NAMES, get_scenario
 from pneumatic_control.core.stack import ControllerHalf
 from pneumatic_control.core.supply import MEASURED_SUPPLY_HELP
 from pneumatic_control.core.adaptation import ADAPTATION_HELP, DEFAULT as ADAPTATION_DEFAULT
+from pneumatic_control.core.adaptation import FRICTION_DEFAULT, FRICTION_HELP, choice as adaptation_choice
 from pneumatic_msgs_py import cdr
 from pneumatic_msgs_py import topics as tp
 
@@ -88,6 +89,7 @@ class ControllerNode(Node):
                       "holds the piston where it is until the valve applies a voltage again", 1, 1000),
             ParamSpec("measured_supply", True, MEASURED_SUPPLY_HELP),
             ParamSpec("adaptation", ADAPTATION_DEFAULT, ADAPTATION_HELP + " (bsmc only)"),
+            ParamSpec("friction_adaptation", FRICTION_DEFAULT, FRICTION_HELP),
             ParamSpec("stale_after", 20, "samples of a backlog more than this many periods older "
                       "than its newest are not answered (20 = 0.1 s, the plant's command_timeout)",
                       0, 100000)])
@@ -102,7 +104,7 @@ class ControllerNode(Node):
         # same measurements), then the law
         self.half = ControllerHalf(self.name_, design_model(sc, p["model_file"]), self._gains(values),
                                    dt=1.0 / p["rate_hz"], measured_supply=p["measured_supply"],
-                                   adaptation=p["adaptation"])
+                                   adaptation=adaptation_choice(p["adaptation"], p["friction_adaptation"]))
         self.model, self.supply, self.adaptation = self.half.model, self.half.supply, self.half.adaptation
         self.ctl = self.half.ctl
         self.params.on_change(self._apply_gains)
@@ -222,7 +224,8 @@ class ControllerNode(Node):
         if self.pub_diag.wanted():  # (with adaptation: the flow-gain factor this command used)
             values, fields = out.diagnostics, self.ctl.diagnostic_fields
             if self.adaptation is not None:
-                values, fields = (*values, self.adaptation.value), (*fields, tp.FLOW_GAIN_FIELD[0])
+                values = (*values, self.adaptation.value, self.model.coulomb_friction)
+                fields = (*fields, tp.FLOW_GAIN_FIELD[0], tp.FRICTION_FIELD[0])
             self.pub_diag.publish(cdr.encode(tp.CONTROLLER_DIAGNOSTICS, values, r.stamp_ns, fields=fields))
 
     def _control_status(self, st: dg.Status) -> None:

@@ -194,7 +194,7 @@ def test_reference_bags_carry_the_measured_supply():
     ("bsmc", False, False),  # no adaptation: the contract's six labels only
     ("pid", True, False),  # the PID has no model to adapt
 ])
-def test_the_flow_gain_estimate_is_recorded_and_plotted(tmp_path, controller, adaptation, has_estimate):
+def test_the_estimates_are_recorded_and_plotted(tmp_path, controller, adaptation, has_estimate):
     from pneumatic_control.bag.analyze import plot_bag, plot_signals
 
     sc = get_scenario("1").with_duration(3.0)
@@ -210,4 +210,9 @@ def test_the_flow_gain_estimate_is_recorded_and_plotted(tmp_path, controller, ad
         assert np.array_equal(diag.column("flow_gain"), res["flow_gain"])
         assert np.array_equal(signals["flow_gain"], res["flow_gain"])
         assert abs(signals["flow_gain"][-1] - 0.7) < 0.1  # (it moved toward the valve's 0.7)
+        # ... and the Coulomb friction the feedforward used (N), the estimate moved off the model's
+        assert np.array_equal(diag.column(tp.FRICTION_FIELD[0]), res["coulomb_friction"])
+        assert np.array_equal(signals["coulomb_friction"], res["coulomb_friction"])
+        assert signals["coulomb_friction"][-1] != sc.plant.coulomb_friction
+    assert (tp.FRICTION_FIELD[0] in diag.fields) == has_estimate
     assert plot_bag(bag, tmp_path / "run.png").stat().st_size > 10_000

@@ -122,9 +122,9 @@ def command_error(res) -> float:
     sc = get_scenario(res.case)
     model = DesignModel.from_plant(sc.plant)
     ctl = make_controller(res.controller, model=model, preset=res.preset)
-    # a BSMC's own model takes the measured supply and (when the run had it) the flow-gain
-    # estimate, sample by sample, as controller_node's half does; they depend on the
-    # measurements only, so they are applied once per stamp, before the candidates
+    # a BSMC's own model takes the measured supply and (when the run had them) the flow-gain and
+    # Coulomb friction estimates, sample by sample, as controller_node's half does; they depend on
+    # the measurements and estimates only, so they are applied once per stamp, before the candidates
     half = _controller_half(res, model, ctl.gains)
     refs, meas = _by_stamp(res.samples["reference"]), _by_stamp(res.samples["measurement"])
     ests = _by_stamp(res.samples["estimate"])
@@ -155,6 +155,9 @@ def command_error(res) -> float:
                 if outage or gap != round(period):
                     h.adaptation.restart()
                 h.adaptation.update(m.position, m.pressure_1, m.pressure_2, m.applied_voltage, 1.0 / res.rate_hz)
+                if s in ests:  # the Coulomb friction estimate, on the estimate the node got
+                    h.adaptation.update_friction(m.position, m.pressure_1, m.pressure_2, ests[s].velocity,
+                                                 ests[s].acceleration, m.applied_voltage, 1.0 / res.rate_hz)
         best, best_state, best_blend, best_half = math.inf, state, blend, half
         for h, ref in ((h, ref) for h in halves for ref in _candidates(refs, stamps, s)):
             b = copy.deepcopy(blend)

@@ -9,7 +9,7 @@ import time
 
 import pytest
 
-from pneumatic_control.core.adaptation import REASONS
+from pneumatic_control.core.adaptation import FRICTION_REASONS, REASONS
 from pneumatic_control.core.eso import DIVERGENCE_THRESHOLD
 
 from pneumatic_control.harness import forkserver
@@ -135,3 +135,5 @@ def test_both_nodes_report_the_flow_gain_estimate(ros_context, node_env):
         assert v.get("adaptation") == "true", (n, v)
         assert abs(float(v[key]) / 0.7 - 1.0) < 0.1, (n, v)
         assert int(v["flow gain updates"]) > 0 and v["flow gain last sample"] in REASONS, (n, v)
+        assert float(v["coulomb friction estimate (N)"]) > 0.0, (n, v)  # (friction_adaptation: default)
+        assert v["coulomb friction last sample"] in FRICTION_REASONS, (n, v)

@@ -54,7 +54,8 @@ def _check_run(res, controller: str, n: int) -> None:
     assert res.timing["latency_p50_ms"] < 5.0, res.timing
     assert res.timing["late_fraction"] < 0.05, res.timing
     diag = res.samples["controller/diagnostics"]
-    flow_gain = (tp.FLOW_GAIN_FIELD[0],) if controller == "bsmc" and res.adaptation else ()  # (the default)
+    flow_gain = ((tp.FLOW_GAIN_FIELD[0], tp.FRICTION_FIELD[0])  # (the default)
+                 if controller == "bsmc" and res.adaptation else ())
     assert tuple(diag[0][1]) == tuple(f for f, _ in tp.DIAGNOSTIC_FIELDS[controller]) + flow_gain
     # values, whatever the timing: each node published what the core computes from its inputs
     assert reference_error(res) <= TOL, "reference is not the case's trajectory at the measurement's time"

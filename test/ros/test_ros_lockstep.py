@@ -3,7 +3,7 @@
 ``run_graph(lockstep=True)`` (plant ``clock:=lockstep``, the other nodes on ``use_sim_time``) is
 recorded to a bag; the bag, read back, must equal ``pneumatic simulate`` for the same case,
 controller and seed: RMSE within 1e-9 m, and every sample's position, pressures, applied voltage,
-command and estimate within 1e-6 (SI units). The loop time is printed, not asserted (the
+command, estimate, flow-gain factor and Coulomb friction within 1e-6 (SI units). The loop time is printed, not asserted (the
 benchmark, ``bench/bench_loop.py --lockstep``, reports it); how fast a lockstep run goes never
 changes what it computes.
 """
@@ -103,10 +103,14 @@ def test_lockstep_bag_equals_offline(domain_id, tmp_path, case, controller, dura
     np.testing.assert_allclose(cmd.column("voltage"), off["voltage"], rtol=0, atol=TOL)
     np.testing.assert_allclose(cmd.column("unsaturated_voltage"), off["unsaturated_voltage"], rtol=0, atol=TOL)
     diag = bag.samples("controller/diagnostics")
-    if controller == "bsmc":  # the flow-gain factor each command used, recorded: the offline estimate
+    if controller == "bsmc":  # the flow-gain factor and the Coulomb friction each command used,
+        # recorded: the offline estimates (the friction's moves once both directions are seen)
         np.testing.assert_allclose(diag.column(tp.FLOW_GAIN_FIELD[0]), off["flow_gain"], rtol=0, atol=1e-9)
+        np.testing.assert_allclose(diag.column(tp.FRICTION_FIELD[0]), off["coulomb_friction"], rtol=0, atol=TOL)
+        if case == "1" and duration >= 3.0:
+            assert off["coulomb_friction"][-1] != sc.plant.coulomb_friction
     else:  # (the PID has no model, so no flow gain)
-        assert tp.FLOW_GAIN_FIELD[0] not in diag.fields
+        assert tp.FLOW_GAIN_FIELD[0] not in diag.fields and tp.FRICTION_FIELD[0] not in diag.fields
     z = _offline_estimates(off) if controller == "pid" else np.column_stack(
         [off[c] for c in ("est_position", "est_velocity", "est_acceleration", "est_disturbance")])
     for i, label in enumerate(("position", "velocity", "acceleration", "disturbance")):

@@ -150,7 +150,24 @@ def test_robustness_with_adaptation_says_so_and_cuts_the_conductance_rows(capsys
         assert main(["robustness", "--cases", "1", "--controllers", "bsmc", "--monte-carlo", "0",
                      "--quiet", flag]) == 0
         text = capsys.readouterr().out
-        assert ("flow gain estimated online" in text) == (flag == "--adaptation")
+        assert ("flow gain and Coulomb friction estimated online" in text) == (flag == "--adaptation")
         line = next(l for l in text.splitlines() if l.startswith("| 1 | conductance x0.7 |"))
         rows[flag] = float(line.split("|")[4])
     assert rows["--no-adaptation"] > 5.0 and rows["--adaptation"] < 1.5
+
+
+def test_friction_adaptation_says_so_and_cuts_the_friction_rows(capsys):
+    """``--no-friction-adaptation``: the header says so (the flow gain alone) and the BSMC's
+    friction x2 row of case 1 is worse than with the default (both estimates)."""
+    from pneumatic_control.cli.main import main
+
+    rows = {}
+    for flag in ("--no-friction-adaptation", "--friction-adaptation"):
+        assert main(["robustness", "--cases", "1", "--controllers", "bsmc", "--monte-carlo", "0",
+                     "--quiet", flag]) == 0
+        text = capsys.readouterr().out
+        assert ("--no-friction-adaptation" in text) == (flag == "--no-friction-adaptation")
+        assert ("and Coulomb friction estimated" in text) == (flag == "--friction-adaptation")
+        line = next(l for l in text.splitlines() if l.startswith("| 1 | friction x2 |"))
+        rows[flag] = float(line.split("|")[3])
+    assert rows["--friction-adaptation"] < 0.9 * rows["--no-friction-adaptation"]
