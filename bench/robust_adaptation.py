@@ -17,7 +17,10 @@ Prints, with the machine and the command (asserts nothing; docs/ROBUSTNESS.md qu
    and stays within 10 % of the truth, and its end value (``--plot``: the estimate and the
    tracking error against time);
 4. cost: ``simulate`` of case 1 (best of ``--repeat`` in this process) and ``simulate_batch`` of
-   100 plants (best of 3), without and with adaptation.
+   100 plants (best of 3), without adaptation, with the flow gain estimated alone and with both
+   estimates (the default).
+
+"With adaptation" in tables 1-3 is the default: the flow gain and the Coulomb friction estimated.
 """
 from __future__ import annotations
 
@@ -138,15 +141,17 @@ def main() -> int:
     print(f"\n4. Cost, case 1, BSMC: simulate best of {args.repeat}, simulate_batch of 100 plants best of 3")
     print("| adaptation | simulate ms | x real time | simulate_batch s | scenario-s per s |")
     print("|---|---:|---:|---:|---:|")
+    labels = {False: "off", "flow": "flow gain only", True: "flow gain and friction (default)"}
     dur = d if d is not None else sc.duration
     rng = np.random.default_rng(0)
     plants = [rb.changed_plant(sc.plant, {"mass": m}, sc.duration) for m in rng.uniform(0.5, 2.0, 100)]
-    for a in (False, True):
+    for key in (False, "flow", True):
+        a = {"friction": False} if key == "flow" else key
         simulate(sc, "bsmc", duration=d, adaptation=a)  # compiled / cached before timing
         simulate_batch(sc, "bsmc", plants=plants[:2], adaptation=a)
         best = min(_timed(lambda: simulate(sc, "bsmc", duration=d, adaptation=a)) for _ in range(args.repeat))
         batch = min(_timed(lambda: simulate_batch(sc, "bsmc", plants=plants, adaptation=a)) for _ in range(3))
-        print(f"| {'on' if a else 'off'} | {best * 1e3:.1f} | {dur / best:.0f} | {batch:.2f} | "
+        print(f"| {labels[key]} | {best * 1e3:.1f} | {dur / best:.0f} | {batch:.2f} | "
               f"{100 * sc.duration / batch:.0f} |", flush=True)
     return 0
 

@@ -42,7 +42,8 @@ fi
 STUDIES=("robustness --monte-carlo $MC${SHORT[*]:+ ${SHORT[*]}}"
          "robustness --monte-carlo $MC --no-measured-supply --quiet${SHORT[*]:+ ${SHORT[*]}}"
          "robustness --bsmc-preset 200hz-nominal --pid-preset 200hz-nominal --monte-carlo $MC${SHORT[*]:+ ${SHORT[*]}}"
-         "robustness --monte-carlo $MC --no-adaptation --quiet${SHORT[*]:+ ${SHORT[*]}}")
+         "robustness --monte-carlo $MC --no-adaptation --quiet${SHORT[*]:+ ${SHORT[*]}}"
+         "robustness --monte-carlo $MC --no-friction-adaptation --quiet${SHORT[*]:+ ${SHORT[*]}}")
 if [ "$estimate" = 1 ]; then
   exec "${PY[@]}" bench/bench_cluster.py --estimate ${cluster[@]+"${cluster[@]}"} "${STUDIES[@]}"
 fi
@@ -95,7 +96,7 @@ cat <<'HEAD'
 A real cylinder never matches its design model: the payload, the supply regulator, the valve and
 the seals all differ from the datasheet. This page measures what that does to BSMC+ESO and to the
 PID baseline, why, what the presets and the design model do about it, and how a drive is
-commissioned on its own cylinder (identification, online flow-gain estimation). It is generated
+commissioned on its own cylinder (identification, online flow-gain and friction estimation). It is generated
 by `scripts/make_robustness.sh`: every block is the output of the command printed in it, at the
 commit below, with its wall time under the block (timings vary with the machine's load; the
 tables are deterministic for a seed). Run the commands from the repository root after `make
@@ -133,8 +134,9 @@ without a supply sensor).
   ones not met.
 * `--model-file plant.yaml` (a model file, e.g. from `pneumatic identify`) is the design model of
   every case, so the study measures robustness around an identified model.
-* The BSMC's design model takes the online flow-gain estimate (below; on by default, as in the
-  nodes; `--no-adaptation`: the model's own flow gain); `--cluster`,
+* The BSMC's design model takes the online flow-gain and Coulomb friction estimates (below; on by
+  default, as in the nodes; `--no-friction-adaptation`: the flow gain alone; `--no-adaptation`:
+  neither, the model's own values); `--cluster`,
   `--checkpoint` and `--chunk-size` run the sweep on a Dask cluster and resume it
   (docs/RESULTS.md, "Sweeps on a cluster"; the same result to the bit).
 * Progress goes to stderr (`--quiet` drops it); `--json` has every figure, the draws and every
@@ -185,12 +187,12 @@ monte_carlo:
   friction: [1, 2]
 ```
 
-## The defaults: the supply measured, the flow gain estimated
+## The defaults: the supply measured, the flow gain and the friction estimated
 
 The `200hz` presets of both controllers (tuned for the nominal plant and the envelope together,
 below; the BSMC's with its friction feedforward, docs/RESULTS.md), the design model nominal with
-its supply measured and, for the BSMC, its flow gain estimated online (the defaults of the nodes
-and of the study):
+its supply measured and, for the BSMC, its flow gain and Coulomb friction estimated online (the
+defaults of the nodes and of the study):
 
 FLAGS
 study --monte-carlo $MC ${SHORT[@]+"${SHORT[@]}"} --plot $figdir/robustness_default.png
@@ -204,8 +206,10 @@ step, viscous friction, a slower valve, a coarser encoder, pressure noise): thos
 the nominal RMSE. What it lumps badly is an error in the input gain \`R3\` of Eq. (10), the valve's
 flow gain above all (the conductance rows: the online estimate takes most of it out, the last
 section compares the study without it), and friction that is not the design model's: the
-friction feedforward pushes with the model's Coulomb friction at each reversal, so a plant with 2
-or 3 times as much is left with the rest of each impulse. The BSMC's nominal RMSE is low (cases 1
+friction feedforward pushes with the Coulomb friction of the model at each reversal, so a plant
+with 2 or 3 times as much is left with the rest of each impulse (the online friction estimate,
+below, brings cases 1 and 4 to what a model told the true friction gives, and learns nothing in
+cases 2 and 3, whose motion is too slow or too brief for it). The BSMC's nominal RMSE is low (cases 1
 and 4: the feedforward), so these ratios are larger than the millimetres alone would suggest:
 compare the RMSE columns with the PID's. The PID of case 3 is flagged \`osc\` even on the nominal plant:
 it hunts on each plateau, stick-slip against its integrator
@@ -361,7 +365,7 @@ targets that the default presets can miss:
 | target | measured reason | what removes it |
 |---|---|---|
 | conductance x0.7 / x1.3 | the command-proportional disturbance of an input-gain error (\`robust_why.py\`); no sensor sees the valve's flow gain | the online flow-gain estimate (on by default, below) or identification; the RMSE with it includes the start, before the estimate is within 10 % of the truth (0.4 s in case 1, below) |
-| friction x2, x3 | 2x or 3x larger friction impulses at every reversal than the feedforward expects, the rest followed at the observer's bandwidth | an identified Coulomb friction (matched model: \`robust_means.py\`; docs/RESULTS.md, the feedforward's table 2) |
+| friction x2, x3 | 2x or 3x larger friction impulses at every reversal than the feedforward expects, the rest followed at the observer's bandwidth; even with the true friction in the model the impulses are 2x or 3x larger, and so is what the observer must follow | the online Coulomb friction estimate (on by default, below) brings cases 1 and 4 within 12 % of the RMSE with the true friction in the model, which is itself above 2x nominal at x2 and x3 (\`bench/robust_friction.py\`); cases 2 and 3 move too slowly or too briefly for it |
 | mass x4 (\`osc\` or \`stop\`) | the heavier plant's pneumatic resonance, lowest at case 4's 3 MPa (\`robust_why.py --case 4\`) | an identified mass (matched model) |
 | Monte Carlo p95 <= 2x nominal | the joint draws combine flow-gain errors with sensor and friction changes that raise the RMSE even for a model that knows the plant | only in part: compare the matched row of \`robust_means.py\` |
 
@@ -438,8 +442,9 @@ How to read it:
   table gives the share on one run and on a batch.
 
 Held at mid-stroke for 60 s on a x0.7 valve the estimate hardly moves (test_adaptation.py: the
-valve stays under \`OPENING_MIN\` open and nothing is learnt). The study of the first block
-without the estimate (\`--no-adaptation\`; compare row by row):
+valve stays under \`OPENING_MIN\` open and nothing is learnt). In these tables "with" is the
+default, both estimates; the friction estimate alone is the next section's. The study of the
+first block without either estimate (\`--no-adaptation\`; compare row by row):
 
 ADAPT
 study --monte-carlo $MC --no-adaptation --quiet ${SHORT[@]+"${SHORT[@]}"}
@@ -460,13 +465,14 @@ previous one) keeps the estimate and starts a new interval; the observer's diver
 leaves it (the controller cannot see that reset). The tasks `observer` and `control` on
 `/diagnostics` report the estimate, what the last sample did (updated, or which gate froze it),
 the updates, the frozen samples and the covariance. Every `controller/diagnostics` message of a
-BSMC with adaptation on ends with the label `flow_gain` (no unit): the factor the command of that
-sample used, so a recording (and `pneumatic simulate --record`) carries the estimate
-sample for sample, and `pneumatic analyze BAG --plot FILE` draws it over the valve voltage (right
-axis). Lockstep with adaptation on equals the offline loop: test_ros_lockstep.py runs a valve 0.7x
-the model's (plant fault `flow_gain@0:0.7`) for 5 s of case 1, four processes and composed; RMSE
-within 1e-9 m, every sample within 1e-6, and the recorded `flow_gain` equal to the offline
-estimate within 1e-9.
+BSMC with adaptation on ends with the labels `flow_gain` (no unit) and `coulomb_friction` (N):
+the flow-gain factor and the Coulomb friction the command of that sample used, so a recording
+(and `pneumatic simulate --record`) carries both estimates sample for sample, and `pneumatic
+analyze BAG --plot FILE` draws the first over the valve voltage (right axis) and the second in
+the force panel. Lockstep with adaptation on equals the offline loop: test_ros_lockstep.py runs a
+valve 0.7x the model's (plant fault `flow_gain@0:0.7`) for 3 s of case 1, four processes and
+composed; RMSE within 1e-9 m, every sample within 1e-6, the recorded `flow_gain` equal to the
+offline estimate within 1e-9 and `coulomb_friction` within 1e-6 N.
 
 The plant fault `flow_gain@TIME:FACTOR` scales the valve's conductance (and the `paper` law's
 gain) from `TIME` on, a filter clogging. The ROS graph on simulated time (`--lockstep`, so the run
@@ -481,6 +487,65 @@ cat <<'IDENT'
 After the step the estimate follows at the pace the forgetting sets (a memory of
 `1 / (1 - FORGETTING)` samples), since the covariance has shrunk over the converged data before
 it; the covariance floor or change detection (above) follows faster at their costs.
+
+## Online Coulomb friction estimation (on by default with adaptation; `--no-friction-adaptation`)
+
+The BSMC's friction feedforward pushes with the design model's Coulomb friction at each reversal
+of the reference (docs/RESULTS.md, the feedforward's section); seals that rub harder or softer
+than the datasheet's leave the difference to the observer. `pneumatic_control/core/adaptation.py`
+(`friction_update`, the same kernel offline and in both nodes) estimates that Coulomb friction
+from the force balance of Eq. (1), with the measured pressures and the observer's velocity and
+acceleration: the lumped force `F_L = p1 A1 - p2 A2 - m a_hat - b v_hat` (the estimate's
+`disturbance_force`) is the friction, `F_c sign(v)`, plus whatever is constant (the load).
+
+* One forgetting mean of `F_L` per direction of motion (`FRICTION_FORGETTING` per sample, a
+  memory of 1000 samples), each updated only while the piston moves that way;
+  `F_c = (mean_out - mean_in) / 2`. One least-squares fit of `F_c sign(v) + F_0` cannot tell
+  friction from load during a long stroke one way, and its forgetting lets the two drift apart;
+  the two means keep each direction until the piston comes back. Until each direction has
+  `FRICTION_SAMPLES_MIN` samples the model's value stays.
+* A sample counts only while the piston slides: a voltage applied (no watchdog trip, e-stop or
+  hold), plausible pressures, away from the end stops, the observer's speed at least
+  `FRICTION_VELOCITY_MIN` = 0.03 m/s (above the Stribeck region, where the friction is between
+  the static and the Coulomb value: at 0.01 m/s case 2's 20 mm/s ramps taught a value 3 % high and
+  cost its nominal RMSE 4 %), the encoder's displacement over the last `FRICTION_WINDOW` samples
+  in the same direction and at least that fast (a sticking piston's force is anywhere within its
+  static friction while the observer's velocity lags: without this gate case 2 with friction x3
+  learnt 28 N of the true 120 N), and the observer's acceleration at most
+  `FRICTION_ACCELERATION_MAX` (its lag and any mass error enter as `m (a - a_hat)`).
+* The estimate is projected onto `FRICTION_BOUNDS` (0.25-5x the model's value) and moves at most
+  `FRICTION_RATE_MAX` times the model's value per second. Only the feedforward reads it; the
+  observer does not. A viscous friction unlike the model's biases it (the means then differ by
+  twice the viscous error times the mean speed): case 1 viscous x2 costs 1.27x nominal with it,
+  1.16x without (first and last blocks).
+
+`bench/robust_friction.py` runs the BSMC without the friction estimate, with it (the default)
+and with the true friction written into the design model, on plants whose Coulomb and static
+friction are scaled together, and plots the estimate on case 1:
+
+IDENT
+run "${PY[@]}" bench/robust_friction.py ${SHORT[@]+"${SHORT[@]}"} --plot $figdir/friction_convergence.png
+cat <<FRICTION
+
+![Coulomb friction estimate and tracking error, case 1](${fig}/friction_convergence.png)
+
+How to read it: in cases 1 and 4 (0.25 Hz sine) the estimate is within 10 % of the truth about
+1.5 s after the start (both directions seen once) and ends within 1 %; the RMSE is then within
+12 % of the run with the true friction in the model, which is the most an estimate of the
+friction can give. What stays above nominal at x2 and x3 is that run's own price: twice or three
+times the friction impulse at each reversal. At x0.5 the feedforward without the estimate pushes
+against friction that is not there. Case 2's ramps (20 mm/s) stay under the velocity gate and
+case 3's steps are too brief and accelerate too hard: the estimate never moves there, so those
+rows are the model's. The nodes take a parameter \`friction_adaptation\` (default true, under
+\`adaptation\`; \`pneumatic run --no-friction-adaptation\`), report \`coulomb friction estimate
+(N)\`, \`coulomb friction last sample\` (\`updated\` or the gate that skipped it) and \`coulomb
+friction updates\` on \`/diagnostics\`, and record the value in \`controller/diagnostics\` (above).
+The study of the first block with the flow gain estimated alone (\`--no-friction-adaptation\`;
+compare the friction rows and the Monte Carlo):
+
+FRICTION
+study --monte-carlo $MC --no-friction-adaptation --quiet ${SHORT[@]+"${SHORT[@]}"}
+cat <<'IDENT'
 
 ## Identification
 
