@@ -55,8 +55,8 @@ measured pressures gives the lumped force (``model.lumped_force``, the estimate'
     F_L = p1 A1 - p2 A2 - m a_hat - b v_hat  ~  F_c sign(v) + F_0     (F_0: load, anything constant)
 
 The estimate keeps one forgetting mean of ``F_L`` per direction of motion (:data:`FRICTION_FORGETTING`),
-each updated only while the piston moves that way, so ``F_c = (mean_out - mean_in) / 2`` and
-``F_0 = (mean_out + mean_in) / 2``; a single least-squares fit of ``F_c sign(v) + F_0`` cannot tell
+each updated only while the piston moves that way, so ``F_c = (mean_out - mean_in) / 2`` (``F_0``
+cancels); a single least-squares fit of ``F_c sign(v) + F_0`` cannot tell
 the two apart during a long stroke one way (case 2's 10 s ramps), and its forgetting lets them
 drift. Until each direction has :data:`FRICTION_SAMPLES_MIN` samples the model's value stays. A
 sample is used only when the force balance describes sliding friction: a voltage applied (not a
@@ -231,12 +231,13 @@ S_THETA, S_COV, S_XV, S_DXV, S_REASON, S_UPDATES, S_FROZEN = range(7)
 S_EDGE = 7  #: ``edges`` mode: the four edge factors (order of ``model.EDGE``), then their covariances
 S_EDGE_COV = 11
 S_DNUM, S_DDEN, S_CHANGES = 15, 16, 17  #: change detector: short-memory sums, resets so far
-#: friction estimate: Coulomb friction N, constant force N, the weight and the mean lumped force
-#: (N) moving out (v > 0) and in (v < 0), reason, updates
-S_FC, S_F0, S_FWP, S_FMP, S_FWN, S_FMN, S_FREASON, S_FUPDATES = range(18, 26)
+#: friction estimate: Coulomb friction N, the weight and the mean lumped force (N) moving out
+#: (v > 0) and in (v < 0), reason, updates
+S_FC, S_FWP, S_FMP, S_FWN, S_FMN, S_FREASON, S_FUPDATES = range(18, 25)
 #: friction estimate: positions seen (m, a ring of :data:`FRICTION_WINDOW`), how many so far
-S_FRING, S_FSEEN = 26, 26 + 10
-N_STATE = 26 + 10 + 1
+S_FRING = 25
+S_FSEEN = S_FRING + FRICTION_WINDOW
+N_STATE = S_FSEEN + 1
 _C = IDX["sonic_conductance"]
 _G = IDX["paper_flow_gain"]
 _FC = IDX["coulomb_friction"]
@@ -302,9 +303,9 @@ def _friction_config(fc: float, enabled: bool, forgetting: float, velocity_min: 
               (0.0 <= lo <= 1.0 <= hi, f"friction_bounds must satisfy 0 <= lo <= 1 <= hi, got {bounds}"),
               (rate_max > 0.0, f"friction_rate_max must be > 0 (x the model's per s), got {rate_max}"),
               (samples_min >= 1.0, f"friction_samples_min must be >= 1, got {samples_min}"))
+    if not all(math.isfinite(v) for v in values):
+        raise ValueError("friction adaptation settings must be finite")
     for ok, msg in checks:
-        if not all(math.isfinite(v) for v in values):
-            raise ValueError("friction adaptation settings must be finite")
         if not ok:
             raise ValueError(msg)
     on = bool(enabled) and fc > 0.0
@@ -620,7 +621,6 @@ def friction_update(state: np.ndarray, cfg: np.ndarray, P: np.ndarray, y: float,
     if state[S_FWP] < cfg[C_FWMIN] or state[S_FWN] < cfg[C_FWMIN]:
         return fc  # not both directions seen yet: the model's value stays
     new = 0.5 * (state[S_FMP] - state[S_FMN])
-    state[S_F0] = 0.5 * (state[S_FMP] + state[S_FMN])
     step = cfg[C_FRATE] * dt
     new = min(max(new, fc - step), fc + step)
     new = min(max(new, cfg[C_FLO]), cfg[C_FHI])
