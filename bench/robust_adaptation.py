@@ -8,19 +8,22 @@ Prints, with the machine and the command (asserts nothing; docs/ROBUSTNESS.md qu
 1. per case, the BSMC (default preset, design model nominal, supply measured, seed 0) without and
    with adaptation on the nominal plant, conductance x0.7 and x1.3 and the ``paper`` valve law
    (a flow that goes as sqrt(dp) where the design model's ISO 6358 law is choked): RMSE, x the
-   BSMC's nominal RMSE without adaptation, BSMC / PID (PID on the same plant) and the estimate
-   at the end of the run;
-2. the estimator's other settings on the same plants: per metering edge (``rows: edges``), a
+   BSMC's nominal RMSE without adaptation, BSMC / PID (PID on the same plant), the estimate
+   and the design model's valve law at the end of the run;
+2. the estimator's other settings on the same plants: the valve law kept (``law_selection:
+   false``: the flow gain alone on the model's law), per metering edge (``rows: edges``), a
    covariance floor (``covariance_min: 1``), change detection (``change_threshold: 0.1``), and,
    for contrast, the design model set to the ``paper`` law itself (no adaptation);
-3. convergence on case 1 from conductance x0.7 and x1.3: the time at which the estimate enters
-   and stays within 10 % of the truth, and its end value (``--plot``: the estimate and the
-   tracking error against time);
+3. convergence on case 1 from conductance x0.7 and x1.3 and on the ``paper`` valve law: the time
+   at which the estimate enters and stays within 10 % of the truth (1 on the ``paper`` law: the
+   plant's ``g`` is the model's), its end value, when the valve law switched (``--plot``: the
+   estimate and the tracking error against time);
 4. cost: ``simulate`` of case 1 (best of ``--repeat`` in this process) and ``simulate_batch`` of
-   100 plants (best of 3), without adaptation, with the flow gain estimated alone and with both
-   estimates (the default).
+   100 plants (best of 3), without adaptation, with the flow gain estimated alone (the law
+   kept), with the Coulomb friction too, and with the valve law chosen too (the default).
 
-"With adaptation" in tables 1-3 is the default: the flow gain and the Coulomb friction estimated.
+"With adaptation" in tables 1-3 is the default: the flow gain and the Coulomb friction estimated,
+the valve law chosen.
 """
 from __future__ import annotations
 
@@ -34,6 +37,7 @@ import numpy as np
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 
+from pneumatic_control.core import adaptation as ad  # noqa: E402
 from pneumatic_control.core import robustness as rb  # noqa: E402
 from pneumatic_control.core.model import DesignModel  # noqa: E402
 from pneumatic_control.core.scenarios import get_scenario  # noqa: E402
@@ -43,7 +47,8 @@ from pneumatic_control.core.simulate import simulate, simulate_batch  # noqa: E4
 PLANTS = {"nominal": {}, "conductance x0.7": {"sonic_conductance": 0.7},
           "conductance x1.3": {"sonic_conductance": 1.3}, "`paper` valve law": "paper"}
 #: label -> adaptation settings of the variants table (``simulate(adaptation=...)``).
-VARIANTS = {"default (one weighted row)": True, "per edge (`rows: edges`)": {"rows": "edges"},
+VARIANTS = {"default (one weighted row)": True,
+            "law kept (`law_selection: false`)": {"law_selection": False}, "per edge (`rows: edges`)": {"rows": "edges"},
             "covariance floor (`covariance_min: 1`)": {"covariance_min": 1.0},
             "change detection (`change_threshold: 0.1`)": {"change_threshold": 0.1}}
 
@@ -76,8 +81,8 @@ def main() -> int:
 
     print("\n1. BSMC without and with adaptation (default preset, design model nominal, supply measured, seed 0)")
     print("| case | true plant | RMSE mm without | x nominal | bsmc/pid | RMSE mm with | x nominal | bsmc/pid "
-          "| estimate at the end |")
-    print("|---|---|---:|---:|---:|---:|---:|---:|---:|")
+          "| estimate at the end | valve law at the end |")
+    print("|---|---|---:|---:|---:|---:|---:|---:|---:|---|")
     for c in cases:
         sc = get_scenario(c)
         nom = nom_on = None
@@ -89,7 +94,8 @@ def main() -> int:
             nom = off if nom is None else nom
             nom_on = _mm(r) if nom_on is None else nom_on  # (each column's x nominal: its own nominal row)
             print(f"| {c} | {label} | {off:.3f} | {off / nom:.2f} | {off / pid:.2f} | {_mm(r):.3f} | "
-                  f"{_mm(r) / nom_on:.2f} | {_mm(r) / pid:.2f} | {r.metrics['flow_gain_final']:.3f} |", flush=True)
+                  f"{_mm(r) / nom_on:.2f} | {_mm(r) / pid:.2f} | {r.metrics['flow_gain_final']:.3f} | "
+                  f"{r.valve_law} |", flush=True)
 
     print("\n2. BSMC RMSE mm with the estimator's settings (x the nominal RMSE without adaptation), "
           "and with the design model on the `paper` law")
@@ -109,31 +115,40 @@ def main() -> int:
                                                      for v in cells) + " |", flush=True)
 
     print("\n3. Convergence, case 1, BSMC with adaptation (within 10 % of the truth from then on)")
-    print("| true plant | within 10 % after s | estimate at the end | RMSE mm |")
-    print("|---|---:|---:|---:|")
+    print("| true plant | within 10 % after s | estimate at the end | valve law (switched at s) | RMSE mm |")
+    print("|---|---:|---:|---|---:|")
     sc = get_scenario("1")
     runs = {}
-    for f in (0.7, 1.3):
-        r = simulate(sc, "bsmc", plant=_plant(sc, {"sonic_conductance": f}), duration=d, adaptation=True)
+    for label, change, f in (("conductance x0.7", {"sonic_conductance": 0.7}, 0.7),
+                             ("conductance x1.3", {"sonic_conductance": 1.3}, 1.3),
+                             ("`paper` valve law", "paper", 1.0)):
+        r = simulate(sc, "bsmc", plant=_plant(sc, change), duration=d, adaptation=True)
         t, g = r["t"], r["flow_gain"]
         out = np.nonzero(np.abs(g / f - 1.0) > 0.1)[0]
         t_in = float(t[out[-1] + 1]) if out.size and out[-1] + 1 < t.size else (float(t[0]) if not out.size else float("nan"))
-        runs[f] = r
-        print(f"| conductance x{f:g} | {t_in:.2f} | {g[-1]:.3f} | {_mm(r):.3f} |")
+        switched = _switches(sc, r)
+        runs[label] = (r, f, switched)
+        law = r.valve_law + (f" ({', '.join(f'{x:.2f}' for x in switched)})" if switched else "")
+        within = f"{t_in:.2f}" if change != "paper" else "-"  # (its factor is on the law in use)
+        print(f"| {label} | {within} | {g[-1]:.3f} | {law} | {_mm(r):.3f} |")
     if args.plot:
         import matplotlib
         matplotlib.use("Agg")
         import matplotlib.pyplot as plt
         fig, (a1, a2) = plt.subplots(2, 1, sharex=True, figsize=(8, 5.5))
-        for f, r in runs.items():
-            a1.plot(r["t"], r["flow_gain"], label=f"conductance x{f:g}")
+        for i, (label, (r, f, switched)) in enumerate(runs.items()):
+            name = label.replace("`", "")
+            a1.plot(r["t"], r["flow_gain"], color=f"C{i}", label=name)
             a1.axhline(f, color="grey", lw=0.6, ls="--")
-            a2.plot(r["t"], (r["position"] - r["ref_position"]) * 1e3, lw=0.8, label=f"conductance x{f:g}")
-        a1.set_ylabel("flow-gain estimate (1)")
+            a2.plot(r["t"], (r["position"] - r["ref_position"]) * 1e3, color=f"C{i}", lw=0.8, label=name)
+            for x in switched:
+                for ax in (a1, a2):
+                    ax.axvline(x, color=f"C{i}", lw=0.8, ls=":")
+        a1.set_ylabel("flow-gain estimate (1, on the law in use)")
         a1.legend()
         a2.set_ylabel("tracking error (mm)")
         a2.set_xlabel("time (s)")
-        a1.set_title("case 1, BSMC with --adaptation, design model nominal")
+        a1.set_title("case 1, BSMC with --adaptation, design model nominal (dotted: the valve law switched)")
         fig.tight_layout()
         fig.savefig(args.plot, dpi=100)
         print(f"figure: {args.plot}")
@@ -141,12 +156,15 @@ def main() -> int:
     print(f"\n4. Cost, case 1, BSMC: simulate best of {args.repeat}, simulate_batch of 100 plants best of 3")
     print("| adaptation | simulate ms | x real time | simulate_batch s | scenario-s per s |")
     print("|---|---:|---:|---:|---:|")
-    labels = {False: "off", "flow": "flow gain only", True: "flow gain and friction (default)"}
+    labels = {False: "off", "flow": "flow gain only (law kept)", "friction": "flow gain and friction (law kept)",
+              True: "flow gain, friction and valve law (default)"}
+    settings = {False: False, "flow": {"friction": False, "law_selection": False},
+                "friction": {"law_selection": False}, True: True}
     dur = d if d is not None else sc.duration
     rng = np.random.default_rng(0)
     plants = [rb.changed_plant(sc.plant, {"mass": m}, sc.duration) for m in rng.uniform(0.5, 2.0, 100)]
-    for key in (False, "flow", True):
-        a = {"friction": False} if key == "flow" else key
+    for key in (False, "flow", "friction", True):
+        a = settings[key]
         simulate(sc, "bsmc", duration=d, adaptation=a)  # compiled / cached before timing
         simulate_batch(sc, "bsmc", plants=plants[:2], adaptation=a)
         best = min(_timed(lambda: simulate(sc, "bsmc", duration=d, adaptation=a)) for _ in range(args.repeat))
@@ -154,6 +172,20 @@ def main() -> int:
         print(f"| {labels[key]} | {best * 1e3:.1f} | {dur / best:.0f} | {batch:.2f} | "
               f"{100 * sc.duration / batch:.0f} |", flush=True)
     return 0
+
+
+def _switches(sc, r) -> list[float]:
+    """When the valve law switched in run ``r``: FlowGainEstimator (the same kernel as the
+    compiled loop, test_law_selection.py) replayed on its measurements, s."""
+    est = ad.FlowGainEstimator(DesignModel(sc.plant))
+    law, out = est.valve_law, []
+    for k in range(len(r["t"])):
+        est.update(r["position"][k], r["pressure_1"][k], r["pressure_2"][k],
+                   r["voltage"][k - 1] if k else 0.0, sc.dt)
+        if est.valve_law != law:
+            law = est.valve_law
+            out.append(float(r["t"][k]))
+    return out
 
 
 def _timed(fn) -> float:

@@ -96,7 +96,8 @@ cat <<'HEAD'
 A real cylinder never matches its design model: the payload, the supply regulator, the valve and
 the seals all differ from the datasheet. This page measures what that does to BSMC+ESO and to the
 PID baseline, why, what the presets and the design model do about it, and how a drive is
-commissioned on its own cylinder (identification, online flow-gain and friction estimation). It is generated
+commissioned on its own cylinder (identification, online flow-gain and friction estimation, the
+valve law chosen online). It is generated
 by `scripts/make_robustness.sh`: every block is the output of the command printed in it, at the
 commit below, with its wall time under the block (timings vary with the machine's load; the
 tables are deterministic for a seed). Run the commands from the repository root after `make
@@ -134,8 +135,9 @@ without a supply sensor).
   ones not met.
 * `--model-file plant.yaml` (a model file, e.g. from `pneumatic identify`) is the design model of
   every case, so the study measures robustness around an identified model.
-* The BSMC's design model takes the online flow-gain and Coulomb friction estimates (below; on by
-  default, as in the nodes; `--no-friction-adaptation`: the flow gain alone; `--no-adaptation`:
+* The BSMC's design model takes the online flow-gain and Coulomb friction estimates and the valve
+  law chosen online (below; on by default, as in the nodes; `--no-friction-adaptation`: no friction
+  estimate; `--no-law-selection`: the model's own valve law; `--no-adaptation`:
   neither, the model's own values); `--cluster`,
   `--checkpoint` and `--chunk-size` run the sweep on a Dask cluster and resume it
   (docs/RESULTS.md, "Sweeps on a cluster"; the same result to the bit).
@@ -366,6 +368,7 @@ targets that the default presets can miss:
 |---|---|---|
 | conductance x0.7 / x1.3 | the command-proportional disturbance of an input-gain error (\`robust_why.py\`); no sensor sees the valve's flow gain | the online flow-gain estimate (on by default, below) or identification; the RMSE with it includes the start, before the estimate is within 10 % of the truth (0.4 s in case 1, below) |
 | friction x2, x3 | 2x or 3x larger friction impulses at every reversal than the feedforward expects, the rest followed at the observer's bandwidth; even with the true friction in the model the impulses are 2x or 3x larger, and so is what the observer must follow | the online Coulomb friction estimate (on by default, below) brings cases 1 and 4 within 12 % of the RMSE with the true friction in the model, which is itself above 2x nominal at x2 and x3 (\`bench/robust_friction.py\`); cases 2 and 3 move too slowly or too briefly for it |
+| the \`paper\` valve law, <= 2x nominal per case (not in the study: its one-at-a-time rows scale the plant's own law) | a flow whose pressure dependence is not the model's; no factor removes it | the valve law chosen online (on by default, below): table 1 of \`robust_adaptation.py\`, column "x nominal" with adaptation, gives each case's ratio (case 4 the closest to 2x) |
 | mass x4 (\`osc\` or \`stop\`) | the heavier plant's pneumatic resonance, lowest at case 4's 3 MPa (\`robust_why.py --case 4\`) | an identified mass (matched model) |
 | Monte Carlo p95 <= 2x nominal | the joint draws combine flow-gain errors with sensor and friction changes that raise the RMSE even for a model that knows the plant | only in part: compare the matched row of \`robust_means.py\` |
 
@@ -396,7 +399,20 @@ What it fits, per sample interval (previous to new measurement):
   covariance frozen, the reason kept) on a 0 V command (watchdog, e-stop, hold), a spool under
   \`OPENING_MIN\` open or crossing its centre (the leakage, not in the model, dominates), a
   saturated command, the piston within \`END_STOP_MARGIN\` of an end stop, implausible pressures
-  (the constants of \`core/adaptation.py\`).
+  (the constants of \`core/adaptation.py\`);
+* the valve law (\`law_selection\`, on by default; \`--no-law-selection\`, node parameter
+  \`valve_law_selection\`): a factor scales a law, it cannot turn one pressure dependence into
+  another. A second least squares fits a factor on the other law (\`gas\`: ISO 6358, choked;
+  \`paper\`: an orifice, \`g sqrt(dp)\`, Eqs. 4-9) from the same measured left sides. Both laws'
+  rows are summed over blocks of \`LAW_BLOCK\` = 10 consecutive samples (the logarithms of the
+  pressures telescope, so a block has the noise of two samples and the flow of ten) into
+  forgetting sums, from which the misfit of each law is what its best single factor leaves of the
+  blocks' flow (\`1 - r^2\`, whatever the factor). When the other law's misfit is below
+  \`LAW_RATIO\` = 0.4 times the law in use's, after \`LAW_SAMPLES_MIN\` = 5 blocks, the design model
+  takes the other law with its factor (\`DesignModel.set_valve_law\`; only the valve's flows
+  change, not the chamber modulus or the force balance). On the gas plant the smallest ratio of
+  the two misfits over a run was 1.7 (case 4, a valve 2.5x the model's) to 130, on the \`paper\`
+  plant it ends at 0.00-0.01 (the constants' comments, \`core/adaptation.py\`).
 
 In the offline loop the estimate enters after each observer update: the observer's prediction
 over an interval and the controller at its end use the estimate of the measurements so far.
@@ -414,7 +430,7 @@ DESIGN
 run "${PY[@]}" bench/robust_adaptation.py ${SHORT[@]+"${SHORT[@]}"} --repeat $REPEAT --plot $figdir/flow_gain_convergence.png
 cat <<ADAPT
 
-![flow-gain estimate and tracking error, case 1, conductance x0.7 and x1.3](${fig}/flow_gain_convergence.png)
+![flow-gain estimate and tracking error, case 1, conductance x0.7 and x1.3, the paper valve law](${fig}/flow_gain_convergence.png)
 
 How to read it:
 
@@ -427,12 +443,19 @@ How to read it:
   the estimate pays for itself as soon as the valve is a few per cent off;
 * case 2 (two slow ramps: the valve hardly opens) learns little or nothing: almost every sample is
   gated as a closed valve or 0 V;
-* the \`paper\` valve law improves but stays well above nominal: a single factor cannot turn one
-  pressure dependence into the other. Per edge (\`rows: edges\`: one factor for each metering edge,
-  supply -> 1, 2 -> exhaust, 1 -> exhaust, supply -> 2, each learnt only while its edge is open)
-  does not close the gap and converges more slowly on the conductance rows, because each edge
-  waits for its direction; the design model set to the \`paper\` law itself shows that the
-  remaining error is the law's shape, not its scale. The default stays one weighted row;
+* the \`paper\` valve law: with the law kept (table 2, \`law_selection: false\`) the factor alone
+  improves it but stays well above nominal, since a single factor cannot turn one pressure
+  dependence into the other; the law selection takes the \`paper\` law after 0.65 s in case 1
+  (table 3) and brings cases 1, 3 and 4 near the design model set to the \`paper\` law from the
+  start (table 2, last column). Case 2 (the valve hardly opens) fills no block and keeps the gas
+  law. On the plants with the model's own law it never switched: every other row of tables 1
+  and 2 equals the run without law selection, and so do the one-at-a-time rows and 300 Monte
+  Carlo plants per case of the study (\`test_law_selection.py\` checks this on cases 1-4 and on
+  60 drawn plants);
+* per edge (\`rows: edges\`: one factor for each metering edge, supply -> 1, 2 -> exhaust, 1 ->
+  exhaust, supply -> 2, each learnt only while its edge is open; no law selection) does not close
+  the \`paper\` law's gap and converges more slowly on the conductance rows, because each edge
+  waits for its direction. The default stays one weighted row;
 * a covariance floor (\`covariance_min\`) follows a changing valve faster but lets the estimate
   follow noise; change detection (\`change_threshold\`: the covariance goes back to its initial
   value when the estimate's recent error exceeds the threshold) follows a step in the valve
@@ -443,7 +466,7 @@ How to read it:
 
 Held at mid-stroke for 60 s on a x0.7 valve the estimate hardly moves (test_adaptation.py: the
 valve stays under \`OPENING_MIN\` open and nothing is learnt). In these tables "with" is the
-default, both estimates; the friction estimate alone is the next section's. The study of the
+default, both estimates and the valve law chosen; the friction estimate alone is the next section's. The study of the
 first block without either estimate (\`--no-adaptation\`; compare row by row):
 
 ADAPT

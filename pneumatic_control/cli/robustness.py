@@ -102,7 +102,8 @@ def _model_text(args: argparse.Namespace, res: Any) -> str:
     return (text + (", supply pressure measured (each true plant's)" if res.measured_supply
                     else ", supply pressure the model's (not measured)")
             + ((", flow gain and Coulomb friction estimated online (BSMC)" if res.friction_adaptation
-                else ", flow gain estimated online (BSMC)") if res.adaptation else ""))
+                else ", flow gain estimated online (BSMC)") if res.adaptation else "")
+            + (", valve law chosen online" if res.adaptation and res.law_selection else ""))
 
 
 def _header(args: argparse.Namespace, res: Any) -> list[str]:
@@ -114,7 +115,8 @@ def _header(args: argparse.Namespace, res: Any) -> list[str]:
         f"--monte-carlo {args.monte_carlo} --seed {args.seed}"
         f"{'' if res.measured_supply else ' --no-measured-supply'}"
         f"{' --adaptation' if res.adaptation else ''}"
-        f"{' --no-friction-adaptation' if res.adaptation and not res.friction_adaptation else ''}   ({machine()})",
+        f"{' --no-friction-adaptation' if res.adaptation and not res.friction_adaptation else ''}"
+        f"{' --no-law-selection' if res.adaptation and not res.law_selection else ''}   ({machine()})",
         f"design model: {_model_text(args, res)}; "
         f"gains: {presets}; command latency {1e3 * res.latency:g} ms; seed {res.seed} "
         f"(noise and draws); {res.wall_time_s:.1f} s wall, load average {res.load_average:.2f} (1 min) "
@@ -146,7 +148,8 @@ def study_json(res: Any) -> dict[str, Any]:
     return {"cases": list(res.cases), "controllers": list(res.controllers), "presets": res.presets,
             "design_model": res.model, "model_file": res.model_file,
             "measured_supply": res.measured_supply, "adaptation": res.adaptation,
-            "friction_adaptation": res.friction_adaptation, "seed": res.seed, "latency_s": res.latency,
+            "friction_adaptation": res.friction_adaptation, "law_selection": res.law_selection,
+            "seed": res.seed, "latency_s": res.latency,
             "duration_s": res.duration, "envelope": res.envelope.to_dict(),
             "thresholds": {"oscillation_amplitude_m": rb.OSCILLATION_AMPLITUDE,
                            "oscillation_flag_hz": rb.OSCILLATION_FLAG_HZ,

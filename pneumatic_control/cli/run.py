@@ -62,7 +62,8 @@ def cmd_run(args: argparse.Namespace) -> int:
             params.setdefault(node, {})["measured_supply"] = False
     for node in ("eso_node", "controller_node"):  # (both ways: the nodes' default is the same)
         params.setdefault(node, {}).update(adaptation=bool(args.adaptation),
-                                           friction_adaptation=bool(args.friction_adaptation))
+                                           friction_adaptation=bool(args.friction_adaptation),
+                                           valve_law_selection=bool(args.law_selection))
     res = run_graph(sc.name, args.controller or sc.controller, duration=args.duration, seed=args.seed,
                     preset=args.preset, rate_hz=args.rate, namespace=args.namespace,
                     domain_id=args.domain_id, record_dir=args.record, record_force=args.force,

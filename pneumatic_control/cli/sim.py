@@ -162,6 +162,9 @@ def cmd_simulate(args: argparse.Namespace) -> int:
                   f"(the model's {fc0:g} N; "
                   + ("estimated online, --no-friction-adaptation: the model's own)"
                      if args.friction_adaptation and fc0 > 0.0 else "not estimated)"))
+            if res.valve_law_selection:
+                print(f"valve law at the end {res.valve_law} (the model's {res.model.params.model}; "
+                      "chosen online, --no-law-selection: the model's own)")
     print(f"{sc.duration:g} s at {1.0 / sc.dt:g} Hz, seed {args.seed}, command latency "
           f"{1e3 * args.latency:g} ms, simulated in {wall * 1e3:.0f} ms wall")
     print(metrics_table(res.metrics))
@@ -205,7 +208,7 @@ def add_adaptation_argument(p: argparse.ArgumentParser) -> None:
     """``--adaptation`` / ``--no-adaptation`` (the online flow-gain estimate, BSMC only)."""
     from pneumatic_control.core.adaptation import DEFAULT
 
-    from pneumatic_control.core.adaptation import FRICTION_DEFAULT
+    from pneumatic_control.core.adaptation import FRICTION_DEFAULT, LAW_SELECTION_DEFAULT
 
     p.add_argument("--adaptation", action=argparse.BooleanOptionalAction, default=DEFAULT,
                    help="the BSMC's design model takes the online estimates of the valve's flow "
@@ -216,13 +219,19 @@ def add_adaptation_argument(p: argparse.ArgumentParser) -> None:
                    help="with --adaptation, the Coulomb friction (the friction feedforward's "
                         "magnitude) is estimated too (default); --no-friction-adaptation: the "
                         "flow gain alone")
+    p.add_argument("--law-selection", action=argparse.BooleanOptionalAction,
+                   default=LAW_SELECTION_DEFAULT,
+                   help="with --adaptation, the valve law of the design model (gas: ISO 6358, "
+                        "paper: orifice) is chosen online, the one that predicts the chamber flows "
+                        "better (default); --no-law-selection: the model's own")
 
 
 def adaptation_choice(args: argparse.Namespace) -> "bool | dict":
-    """The ``adaptation=`` value of ``--adaptation`` and ``--friction-adaptation``."""
+    """The ``adaptation=`` value of ``--adaptation``, ``--friction-adaptation`` and
+    ``--law-selection``."""
     from pneumatic_control.core.adaptation import choice
 
-    return choice(args.adaptation, args.friction_adaptation)
+    return choice(args.adaptation, args.friction_adaptation, args.law_selection)
 
 
 def add_model_file_argument(p: argparse.ArgumentParser) -> None:

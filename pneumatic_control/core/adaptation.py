@@ -72,6 +72,28 @@ estimate is projected onto :data:`FRICTION_BOUNDS` times the model's value, move
 nothing else of the model reads it. A viscous friction unlike the model's biases it (the means
 then differ by ``2 (b_true - b) mean|v|``).
 
+The valve's law (:func:`_select_law`). A factor scales a law; it cannot turn one pressure
+dependence into another. The design model's ``gas`` law (ISO 6358: choked flow, nearly
+independent of the downstream pressure) and the ``paper`` law (an orifice, ``g sqrt(dp)``,
+Eqs. 4-9) are the two shapes a proportional valve's flow is usually written in, and a valve
+between or unlike them leaves a state-dependent error no factor removes (case 1 on a ``paper``
+valve: 6.3x the nominal RMSE with the factor estimated, 1.4x with the model on the right law). So
+a second scalar least squares, with the same forgetting, bounds and rate, fits a factor on the
+other law from the same measured left sides, sample by sample. To compare the two, the rows
+and left sides are summed over blocks of :data:`LAW_BLOCK` consecutive samples both laws fit
+(the logarithms of the pressures telescope, so the sensor noise of a block is that of two
+samples while its flow is ten samples' worth: case 1 on a gas / a ``paper`` plant, the right
+law's least-squares error relative to the flow is 0.019 / 0.037 per sample and 0.0006 / 0.0003
+per block, the wrong law's 0.035 / 0.062 and 0.017 / 0.026); each
+law's blocks go into forgetting sums (:data:`LAW_FORGETTING` per block) of ``f^2, f z, z^2``,
+from which :func:`_misfit` is what the best single factor over them leaves of the left sides
+(``1 - r^2``: the law's shape, whatever its factor; the factors' own convergence does not enter).
+When the other law's misfit is below :data:`LAW_RATIO` times the law in use's, after
+:data:`LAW_SAMPLES_MIN` (discounted) blocks, the design model takes the other law
+(:data:`model.LAW`) with its factor, the two swap, and the
+comparison starts again. Only the valve's flows change with the law: the chamber modulus and
+the force balance stay the model's. With ``rows`` other than ``force`` nothing is selected.
+
 The same rule runs offline (:func:`flow_gain_update` then :func:`friction_update` inside the
 compiled loop, after each observer update) and in the nodes (:class:`FlowGainEstimator`, the same
 kernels), so eso_node and controller_node, fed the same measurements and estimates, hold the same
@@ -88,7 +110,7 @@ from pneumatic_sim._jit import jit
 from pneumatic_sim.dynamics import chamber_volumes, iso6358_flow, sqrt_reg, valve_opening
 from pneumatic_sim.params import IDX
 
-from pneumatic_control.core.model import EDGE, N_EDGES, DesignModel, lumped_force
+from pneumatic_control.core.model import EDGE, LAW, N_EDGES, VALVE_LAWS, DesignModel, lumped_force
 
 _MODEL = IDX["model"]
 _MODULUS = IDX["modulus"]
@@ -204,6 +226,36 @@ FRICTION_REASONS = ("updated", "off", "zero_voltage", "implausible_pressure", "e
                     "not_moving", "accelerating")
 F_UPDATED, F_OFF, F_ZERO, F_PRESSURE, F_STOP, F_SLOW, F_STILL, F_ACCEL = range(len(FRICTION_REASONS))
 
+#: Valve-law selection (module docstring, "The valve's law"): a second recursive least squares
+#: fits the flow gain on the other valve law (:data:`model.VALVE_LAWS`) from the same rows, and
+#: the design model takes that law when what its best factor leaves of the flow over blocks of
+#: samples is below :data:`LAW_RATIO` times the law in use's. On unless told
+#: (``adaptation={"law_selection": False}``, the nodes' ``valve_law_selection``,
+#: ``--no-law-selection``): on the model's own law it never switched (cases 1-4 on the study's
+#: one-at-a-time rows and 300 Monte Carlo plants each, every RMSE equal to the bit), on a
+#: ``paper`` valve it switched after 0.6 .. 2.6 s (docs/ROBUSTNESS.md).
+LAW_SELECTION_DEFAULT = True
+#: Consecutive samples summed into one block of the comparison (50 ms at 200 Hz). Per sample the
+#: pressure noise hides the law's shape (relative errors 0.019 / 0.035 on the gas / paper law,
+#: case 1 on a gas plant); over 5 samples 0.001 / 0.018, over 20 0.0004 / 0.017.
+LAW_BLOCK = 10
+#: Forgetting of the comparison's sums, per block (memory about 20 blocks, 1 s of learning).
+LAW_FORGETTING = 0.95
+#: The other law is taken when its misfit (:func:`_misfit`) is below this factor times the law in
+#: use's. The smallest ratio over a run (other / in use, once 5 blocks are in), measured on the
+#: gas plant with the conductance x0.4 .. x2.5 (cases 1, 3, 4; case 2 fills no block): 1.7 .. 130;
+#: on the ``paper`` plant it ends at 0.00 .. 0.01. Case 4 on the ``paper`` plant switched after
+#: 2.13 s with 0.1 (0.404 mm), 0.76 s with 0.25 (0.339 mm), 0.60 s with 0.4 (0.329 mm).
+LAW_RATIO = 0.4
+#: Blocks (discounted) each comparison needs before it may switch. With 2 case 4's nominal plant
+#: switched to the ``paper`` law at 0.42 s and back at 0.57 s (0.168 -> 0.206 mm); 5 never switched
+#: a gas plant; 10 switched a ``paper`` valve 0.9 .. 2.1 s later than 5 (case 4 0.329 -> 0.348 mm).
+LAW_SAMPLES_MIN = 5.0
+#: Description of the nodes' ``valve_law_selection`` parameter.
+LAW_HELP = ("with adaptation, the design model's valve law (gas: ISO 6358, paper: orifice) is "
+            "chosen online, the one whose flow gain predicts the chamber flows better "
+            "(core/adaptation.py); false: the model's own")
+
 #: Description of the nodes' ``adaptation`` parameter.
 ADAPTATION_HELP = ("the design model's valve flow gain is estimated online from the measurements "
                    "(recursive least squares, core/adaptation.py; eso_node and controller_node run "
@@ -226,7 +278,9 @@ C_ENABLED, C_LAMBDA, C_PMAX, C_LO, C_HI, C_RATE, C_OPEN, C_MARGIN, C_ROW, C_BASE
 #: friction estimate: enabled, forgetting, velocity min m/s, acceleration max m/s^2, bounds N,
 #: rate N/s, weight (samples) each direction needs, the design model's Coulomb friction N
 C_FRIC, C_FLAMBDA, C_FVMIN, C_FAMAX, C_FLO, C_FHI, C_FRATE, C_FWMIN, C_FC0 = range(15, 24)
-N_CFG = 24
+#: valve-law selection: enabled, the model's own law (0 gas, 1 paper), ratio, forgetting, weight
+C_LAW, C_LAW0, C_LRATIO, C_LLAMBDA, C_LWMIN = range(24, 29)
+N_CFG = 29
 S_THETA, S_COV, S_XV, S_DXV, S_REASON, S_UPDATES, S_FROZEN = range(7)
 S_EDGE = 7  #: ``edges`` mode: the four edge factors (order of ``model.EDGE``), then their covariances
 S_EDGE_COV = 11
@@ -237,7 +291,17 @@ S_FC, S_FWP, S_FMP, S_FWN, S_FMN, S_FREASON, S_FUPDATES = range(18, 25)
 #: friction estimate: positions seen (m, a ring of :data:`FRICTION_WINDOW`), how many so far
 S_FRING = 25
 S_FSEEN = S_FRING + FRICTION_WINDOW
-N_STATE = S_FSEEN + 1
+#: valve-law selection: the law in use (0 gas, 1 paper), the other law's estimate and covariance,
+#: the residual and signal energies of the law in use and of the other, their weight, switches
+S_LAW = S_FSEEN + 1
+S_ALT_THETA, S_ALT_COV, S_LW, S_LSWITCHES = range(S_LAW + 1, S_LAW + 5)
+#: valve-law selection: forgetting sums of the blocks' f^2, f z, z^2, law in use then the other
+S_FFA = S_LSWITCHES + 1
+S_FFB = S_FFA + 3
+#: valve-law selection: the block's sums of row and left side, law in use then the other, and
+#: how many samples it has
+S_BFA, S_BZA, S_BFB, S_BZB, S_LCOUNT = range(S_FFB + 3, S_FFB + 8)
+N_STATE = S_LCOUNT + 1
 _C = IDX["sonic_conductance"]
 _G = IDX["paper_flow_gain"]
 _FC = IDX["coulomb_friction"]
@@ -254,11 +318,15 @@ def config(model: DesignModel, *, enabled: bool = True, forgetting: float = FORG
            friction_acceleration_max: float = FRICTION_ACCELERATION_MAX,
            friction_bounds: tuple[float, float] = FRICTION_BOUNDS,
            friction_rate_max: float = FRICTION_RATE_MAX,
-           friction_samples_min: float = FRICTION_SAMPLES_MIN) -> np.ndarray:
+           friction_samples_min: float = FRICTION_SAMPLES_MIN,
+           law_selection: bool = LAW_SELECTION_DEFAULT, law_ratio: float = LAW_RATIO,
+           law_forgetting: float = LAW_FORGETTING,
+           law_samples_min: float = LAW_SAMPLES_MIN) -> np.ndarray:
     """The configuration vector of :func:`flow_gain_update` and :func:`friction_update` for
     ``model`` (validated). ``enabled``: the flow-gain estimate; ``friction``: the Coulomb friction
     estimate (off whatever is asked when the design model has no Coulomb friction: its bounds are
-    factors on it)."""
+    factors on it); ``law_selection``: with the flow-gain estimate (not ``rows: edges``), the valve
+    law too."""
     lo, hi = (float(b) for b in bounds)
     checks = ((0.0 < forgetting <= 1.0, f"forgetting must be in (0, 1], got {forgetting}"),
               (covariance_max > 0.0, f"covariance_max must be > 0, got {covariance_max}"),
@@ -287,7 +355,22 @@ def config(model: DesignModel, *, enabled: bool = True, forgetting: float = FORG
     return np.array(flow + _friction_config(p.coulomb_friction, friction, friction_forgetting,
                                             friction_velocity_min, friction_acceleration_max,
                                             friction_bounds, friction_rate_max,
-                                            friction_samples_min))
+                                            friction_samples_min)
+                    + _law_config(p.model, enabled and rows == "force" and bool(law_selection),
+                                  law_ratio, law_forgetting, law_samples_min))
+
+
+def _law_config(own: str, enabled: bool, ratio: float, forgetting: float,
+                samples_min: float) -> list[float]:
+    """The valve-law part of :func:`config` (validated)."""
+    if not all(math.isfinite(v) for v in (ratio, forgetting, samples_min)):
+        raise ValueError("law selection settings must be finite")
+    for ok, msg in ((0.0 < ratio <= 1.0, f"law_ratio must be in (0, 1], got {ratio}"),
+                    (0.0 < forgetting < 1.0, f"law_forgetting must be in (0, 1), got {forgetting}"),
+                    (samples_min >= 1.0, f"law_samples_min must be >= 1, got {samples_min}")):
+        if not ok:
+            raise ValueError(msg)
+    return [1.0 if enabled else 0.0, float(VALVE_LAWS.index(own)), ratio, forgetting, samples_min]
 
 
 def _friction_config(fc: float, enabled: bool, forgetting: float, velocity_min: float,
@@ -325,13 +408,27 @@ def settings(adaptation: "bool | None | Mapping[str, float]") -> dict | None:
     return {}
 
 
-def choice(adaptation: bool, friction: bool = FRICTION_DEFAULT) -> "bool | dict":
-    """The ``adaptation=`` value of the two switches the nodes and the CLI have: ``adaptation``
-    (both estimates; False: neither) and, under it, ``friction`` (the Coulomb friction
-    estimate)."""
+def choice(adaptation: bool, friction: bool = FRICTION_DEFAULT,
+           law_selection: bool = LAW_SELECTION_DEFAULT) -> "bool | dict":
+    """The ``adaptation=`` value of the switches the nodes and the CLI have: ``adaptation``
+    (every estimate; False: none) and, under it, ``friction`` (the Coulomb friction estimate) and
+    ``law_selection`` (the valve law)."""
     if not adaptation:
         return False
-    return True if bool(friction) == FRICTION_DEFAULT else {"friction": bool(friction)}
+    out = {}
+    if bool(friction) != FRICTION_DEFAULT:
+        out["friction"] = bool(friction)
+    if bool(law_selection) != LAW_SELECTION_DEFAULT:
+        out["law_selection"] = bool(law_selection)
+    return out or True
+
+
+def law_selection_on(adaptation: "bool | None | Mapping[str, float]") -> bool:
+    """Whether an ``adaptation=`` value selects the valve law (the flow-gain estimate on, in its
+    ``force`` rows)."""
+    s = settings(adaptation)
+    return (s is not None and bool(s.get("enabled", True)) and s.get("rows", ROWS) == "force"
+            and bool(s.get("law_selection", LAW_SELECTION_DEFAULT)))
 
 
 def friction_on(adaptation: "bool | None | Mapping[str, float]") -> bool:
@@ -360,6 +457,9 @@ def initial_state(cfg: np.ndarray) -> np.ndarray:
         s[S_EDGE_COV + i] = cfg[C_P0]
     s[S_FC] = cfg[C_FC0]
     s[S_FREASON] = float(F_OFF)
+    s[S_LAW] = cfg[C_LAW0]
+    s[S_ALT_THETA] = 1.0
+    s[S_ALT_COV] = cfg[C_P0]
     return s
 
 
@@ -410,15 +510,16 @@ def spool_interval(state: np.ndarray, u: float, dt: float, P: np.ndarray) -> tup
 
 
 @jit
-def unit_flows(P: np.ndarray, p1: float, p2: float, opening: float, xv: float,
+def unit_flows(P: np.ndarray, law: float, p1: float, p2: float, opening: float, xv: float,
                base_c: float, base_g: float) -> tuple:
-    """The design model's volume flows (m^3/s) into chambers 1 and 2 at the base conductance
-    (theta = 1), pressures ``p1, p2`` (Pa) and mean opening ``opening`` (fraction, signed; the
-    ``paper`` law uses the mean spool position ``xv``, V), with the model's (measured) supply.
-    Also returns the full-open reference flow that scales the rows."""
+    """The design model's volume flows (m^3/s) into chambers 1 and 2 on valve law ``law`` (0
+    ``gas``, 1 ``paper``) at the base conductance (theta = 1), pressures ``p1, p2`` (Pa) and mean
+    opening ``opening`` (fraction, signed; the ``paper`` law uses the mean spool position ``xv``,
+    V), with the model's (measured) supply. Also returns the full-open reference flow that scales
+    the rows."""
     ps = P[_PS]
     pr = P[_PR]
-    if P[_MODEL] == 0.0:
+    if law == 0.0:
         rt = P[_R] * P[_T]
         if opening >= 0.0:
             q1 = iso6358_flow(ps, p1, base_c, P) * rt / p1
@@ -442,13 +543,115 @@ def unit_flows(P: np.ndarray, p1: float, p2: float, opening: float, xv: float,
 
 
 @jit
+def _rows(P: np.ndarray, cfg: np.ndarray, law: float, p1: float, p2: float, mean_o: float,
+          mean_xv: float, z1: float, z2: float, w1: float, w2: float, dt: float) -> tuple:
+    """The regression rows ``(f1, z1, f2, z2)`` of valve law ``law`` (scaled by its full-open
+    flow; one stiffness-weighted row in ``f1, z1`` in the ``force`` mode, ``f2 = z2 = 0``) from the
+    measured left sides ``z1, z2`` (m^3); and whether any row carries flow (:data:`ROW_MIN`)."""
+    q1, q2, ref = unit_flows(P, law, p1, p2, mean_o, mean_xv, cfg[C_BASE_C], cfg[C_BASE_G])
+    scale = 1.0 / (ref * dt)
+    f1 = q1 * dt * scale
+    f2 = q2 * dt * scale
+    z1 *= scale
+    z2 *= scale
+    flows = abs(f1) >= cfg[C_ROW] or abs(f2) >= cfg[C_ROW]
+    if cfg[C_FORCE] == 1.0:  # one row: the stiffness-weighted sum, R3 u of Eq. (10) (per m)
+        wn = 1.0 / (w1 + w2)
+        f1 = (w1 * f1 - w2 * f2) * wn
+        z1 = (w1 * z1 - w2 * z2) * wn
+        f2 = 0.0
+        z2 = 0.0
+    return f1, z1, f2, z2, flows
+
+
+@jit
+def _rls(theta: float, cov: float, cfg: np.ndarray, f1: float, z1: float, f2: float, z2: float,
+         dt: float) -> tuple:
+    """One recursive least-squares step of a factor ``theta`` from the prior covariance ``cov``
+    (already discounted) over the rows at least :data:`ROW_MIN`, the covariance floored, the step
+    bounded (:data:`RATE_MAX`) and projected (:data:`THETA_BOUNDS`). Returns (theta, covariance)."""
+    t = theta
+    for k in range(2):
+        f = f1 if k == 0 else f2
+        z = z1 if k == 0 else z2
+        if abs(f) < cfg[C_ROW]:
+            continue
+        gain = cov * f / (1.0 + f * cov * f)
+        t += gain * (z - f * t)
+        cov -= gain * f * cov
+    cov = max(cov, cfg[C_PMIN])
+    step = cfg[C_RATE] * dt
+    t = min(max(t, theta - step), theta + step)
+    t = min(max(t, cfg[C_LO]), cfg[C_HI])
+    return t, cov
+
+
+@jit
+def _misfit(state: np.ndarray, first: int) -> float:
+    """What a least-squares factor on one law leaves of its blocks' left sides (1 - r^2 of the
+    sums at ``first``: f^2, f z, z^2); 1 without data."""
+    ff, fz, zz = state[first], state[first + 1], state[first + 2]
+    if ff <= 0.0 or zz <= 0.0:
+        return 1.0
+    return max(zz - fz * fz / ff, 0.0) / zz
+
+
+@jit
+def _select_law(state: np.ndarray, cfg: np.ndarray, P: np.ndarray, f: float, z: float,
+                p1: float, p2: float, mean_o: float, mean_xv: float, z1: float, z2: float,
+                w1: float, w2: float, dt: float) -> None:
+    """The other valve law's estimate and the comparison of the two laws (module docstring, "The
+    valve's law") after the law in use's update on its row ``f, z``; switches the valve law of
+    ``P`` (:data:`model.LAW`) when the other predicts the blocks' flow better."""
+    alt = 1.0 - state[S_LAW]
+    fa, za, _, _, flows = _rows(P, cfg, alt, p1, p2, mean_o, mean_xv, z1, z2, w1, w2, dt)
+    if not flows or abs(fa) < cfg[C_ROW] or abs(f) < cfg[C_ROW]:
+        state[S_LCOUNT] = 0.0  # a block is consecutive samples both laws fit
+        return
+    cov = min(state[S_ALT_COV] / cfg[C_LAMBDA], cfg[C_PMAX])
+    state[S_ALT_THETA], state[S_ALT_COV] = _rls(state[S_ALT_THETA], cov, cfg, fa, za, 0.0, 0.0, dt)
+    if state[S_LCOUNT] == 0.0:
+        state[S_BFA] = 0.0
+        state[S_BZA] = 0.0
+        state[S_BFB] = 0.0
+        state[S_BZB] = 0.0
+    state[S_BFA] += f
+    state[S_BZA] += z
+    state[S_BFB] += fa
+    state[S_BZB] += za
+    state[S_LCOUNT] += 1.0
+    if state[S_LCOUNT] < LAW_BLOCK:
+        return
+    state[S_LCOUNT] = 0.0
+    lam = cfg[C_LLAMBDA]
+    for first, f, z in ((S_FFA, state[S_BFA], state[S_BZA]), (S_FFB, state[S_BFB], state[S_BZB])):
+        state[first] = lam * state[first] + f * f  # each law's block sums, least squares
+        state[first + 1] = lam * state[first + 1] + f * z
+        state[first + 2] = lam * state[first + 2] + z * z
+    state[S_LW] = lam * state[S_LW] + 1.0
+    if state[S_LW] >= cfg[C_LWMIN] and _misfit(state, S_FFB) < cfg[C_LRATIO] * _misfit(state, S_FFA):
+        t_in, c_in = state[S_THETA], state[S_COV]
+        state[S_THETA] = state[S_ALT_THETA]
+        state[S_COV] = state[S_ALT_COV]
+        state[S_ALT_THETA] = t_in
+        state[S_ALT_COV] = c_in
+        for i in range(S_FFA, S_FFA + 6):
+            state[i] = 0.0
+        state[S_LW] = 0.0
+        state[S_LAW] = alt
+        state[S_LSWITCHES] += 1.0
+        P[LAW] = alt
+
+
+@jit
 def flow_gain_update(state: np.ndarray, cfg: np.ndarray, P: np.ndarray,
                      ya: float, p1a: float, p2a: float, yb: float, p1b: float, p2b: float,
                      u: float, dt: float) -> float:
     """One sample of the estimator in place: the interval from measurement ``a`` to measurement
     ``b`` with the voltage ``u`` (V) held over it (``b``'s ``applied_voltage``). ``P`` is the
     design model's packed vector (its supply is used; its flow gain is not read). Writes the
-    estimate into ``P`` (conductance and ``paper`` gain times theta) and returns it."""
+    estimate into ``P`` (the conductance and the ``paper`` gain, each times its law's factor; with
+    law selection also the valve law in use) and returns the factor of the law in use."""
     theta = state[S_THETA]
     mean_o, lo_o, hi_o, mean_xv = spool_interval(state, u, dt, P)
     if cfg[C_ENABLED] == 0.0:
@@ -486,26 +689,26 @@ def flow_gain_update(state: np.ndarray, cfg: np.ndarray, P: np.ndarray,
         n = P[_KAPPA]
         z1 = v1 / n * math.log(p1b / p1a) + P[_A1] * dy
         z2 = v2 / n * math.log(p2b / p2a) - P[_A2] * dy
+        w1 = P[_KAPPA] * p1 * P[_A1] / v1  # the chambers' stiffness (force mode)
+        w2 = P[_KAPPA] * p2 * P[_A2] / v2
     else:
         z1 = v1 / P[_BETA] * (p1b - p1a) + P[_A1] * dy
         z2 = v2 / P[_BETA] * (p2b - p2a) - P[_A2] * dy
-    q1, q2, ref = unit_flows(P, p1, p2, mean_o, mean_xv, cfg[C_BASE_C], cfg[C_BASE_G])
-    scale = 1.0 / (ref * dt)
-    f1 = q1 * dt * scale
-    f2 = q2 * dt * scale
-    z1 *= scale
-    z2 *= scale
-    if abs(f1) < cfg[C_ROW] and abs(f2) < cfg[C_ROW]:
-        state[S_REASON] = R_NOFLOW
-        state[S_FROZEN] += 1.0
-        return theta
+        w1 = P[_BETA] * P[_A1] / v1
+        w2 = P[_BETA] * P[_A2] / v2
     if cfg[C_FORCE] == 2.0:  # edges: each row updates the factor of the edge it flows through
+        f1, z1e, f2, z2e, flows = _rows(P, cfg, cfg[C_LAW0], p1, p2, mean_o, mean_xv, z1, z2,
+                                        w1, w2, dt)
+        if not flows:
+            state[S_REASON] = R_NOFLOW
+            state[S_FROZEN] += 1.0
+            return theta
         first = 0 if mean_o >= 0.0 else 2
         step = cfg[C_RATE] * dt
         total = 0.0
         for k in range(2):
             f = f1 if k == 0 else f2
-            z = z1 if k == 0 else z2
+            z = z1e if k == 0 else z2e
             i = first + k
             if abs(f) >= cfg[C_ROW]:
                 th = state[S_EDGE + i]
@@ -524,50 +727,39 @@ def flow_gain_update(state: np.ndarray, cfg: np.ndarray, P: np.ndarray,
         state[S_REASON] = R_UPDATED
         state[S_UPDATES] += 1.0
         return state[S_THETA]
-    if cfg[C_FORCE] == 1.0:  # one row: the stiffness-weighted sum, R3 u of Eq. (10) (per m)
-        if P[_MODEL] == 0.0 or P[_MODULUS] == 0.0:
-            w1 = P[_KAPPA] * p1 * P[_A1] / v1
-            w2 = P[_KAPPA] * p2 * P[_A2] / v2
-        else:
-            w1 = P[_BETA] * P[_A1] / v1
-            w2 = P[_BETA] * P[_A2] / v2
-        wn = 1.0 / (w1 + w2)
-        f1 = (w1 * f1 - w2 * f2) * wn
-        z1 = (w1 * z1 - w2 * z2) * wn
-        f2 = 0.0
-        z2 = 0.0
+    f1, zr1, f2, zr2, flows = _rows(P, cfg, state[S_LAW], p1, p2, mean_o, mean_xv, z1, z2, w1, w2,
+                                    dt)
+    if not flows:
+        state[S_REASON] = R_NOFLOW
+        state[S_FROZEN] += 1.0
+        return theta
     cov = min(state[S_COV] / cfg[C_LAMBDA], cfg[C_PMAX])
-    t = theta
     if cfg[C_CHANGE] > 0.0:
         state[S_DNUM] *= CHANGE_FORGETTING
         state[S_DDEN] *= CHANGE_FORGETTING
         for k in range(2):
             f = f1 if k == 0 else f2
             if abs(f) >= cfg[C_ROW]:
-                state[S_DNUM] += (z1 if k == 0 else z2) * f - f * f * t
+                state[S_DNUM] += (zr1 if k == 0 else zr2) * f - f * f * theta
                 state[S_DDEN] += f * f
         if (state[S_DDEN] >= CHANGE_MIN_INFO
-                and abs(state[S_DNUM] / state[S_DDEN]) > cfg[C_CHANGE] * abs(t)):
+                and abs(state[S_DNUM] / state[S_DDEN]) > cfg[C_CHANGE] * abs(theta)):
             cov = max(cov, cfg[C_P0])
             state[S_DNUM] = 0.0
             state[S_DDEN] = 0.0
             state[S_CHANGES] += 1.0
-    for k in range(2):
-        f = f1 if k == 0 else f2
-        z = z1 if k == 0 else z2
-        if abs(f) < cfg[C_ROW]:
-            continue
-        gain = cov * f / (1.0 + f * cov * f)
-        t += gain * (z - f * t)
-        cov -= gain * f * cov
-    cov = max(cov, cfg[C_PMIN])
-    step = cfg[C_RATE] * dt
-    t = min(max(t, theta - step), theta + step)
-    t = min(max(t, cfg[C_LO]), cfg[C_HI])
+    t, cov = _rls(theta, cov, cfg, f1, zr1, f2, zr2, dt)
     state[S_THETA] = t
     state[S_COV] = cov
     state[S_REASON] = R_UPDATED
     state[S_UPDATES] += 1.0
+    if cfg[C_LAW] != 0.0:
+        _select_law(state, cfg, P, f1, zr1, p1, p2, mean_o, mean_xv, z1, z2, w1, w2, dt)
+        t = state[S_THETA]
+        gas_t, paper_t = (t, state[S_ALT_THETA]) if state[S_LAW] == 0.0 else (state[S_ALT_THETA], t)
+        P[_C] = cfg[C_BASE_C] * gas_t
+        P[_G] = cfg[C_BASE_G] * paper_t
+        return t
     P[_C] = cfg[C_BASE_C] * t
     P[_G] = cfg[C_BASE_G] * t
     return t
@@ -669,6 +861,17 @@ class FlowGainEstimator:
         return int(self.state[S_FROZEN])
 
     @property
+    def valve_law(self) -> str:
+        """The valve law in use (:data:`model.VALVE_LAWS`; the design model's own unless law
+        selection switched it)."""
+        return VALVE_LAWS[int(self.state[S_LAW])]
+
+    @property
+    def law_switches(self) -> int:
+        """How often law selection switched the valve law since the reset."""
+        return int(self.state[S_LSWITCHES])
+
+    @property
     def friction_enabled(self) -> bool:
         return bool(self.cfg[C_FRIC])
 
@@ -694,6 +897,7 @@ class FlowGainEstimator:
         self._interval = False
         self.model.set_flow_gain(1.0)
         self.model.set_edge_gains((1.0,) * N_EDGES)
+        self.model.set_valve_law(self.model.params.model)
         self.model.set_coulomb_friction(self.model.params.coulomb_friction)
 
     def restart(self) -> None:
@@ -712,6 +916,8 @@ class FlowGainEstimator:
             "flow gain estimate (x the model's)": self.value, "flow gain last sample": self.reason,
             "flow gain updates": self.updates, "flow gain frozen samples": self.frozen,
             "flow gain covariance (1)": float(self.state[S_COV])}
+        if self.cfg[C_LAW]:
+            out.update({"valve law in use": self.valve_law, "valve law switches": self.law_switches})
         if self.friction_enabled:
             out.update({"coulomb friction estimate (N)": self.friction,
                         "coulomb friction last sample": self.friction_reason,

@@ -63,6 +63,14 @@ _FC = IDX["coulomb_friction"]
 #: vector has none and ``r_terms`` then uses the law as written.
 EDGE = len(ARRAY_FIELDS)
 N_EDGES = 4
+#: After the edge factors, the valve law the design model's flows use: 0 the ``gas`` law (ISO
+#: 6358), 1 the ``paper`` law (``g sqrt(dp)``, Eqs. 4-9); at construction the model's own
+#: (``params.model``). The flow-gain estimator's law selection may switch it
+#: (:meth:`DesignModel.set_valve_law`); only the valve's flows read it (the chamber modulus and the
+#: force balance stay the model's). A plant's vector has none and uses its own ``model``.
+LAW = EDGE + N_EDGES
+#: The valve laws, in the order of the :data:`LAW` entry.
+VALVE_LAWS = ("gas", "paper")
 
 #: Floor of R3 (m/s^3 per V): keeps u = -N/R3 finite if both chambers' flows vanish.
 R3_MIN = 1.0
@@ -98,7 +106,8 @@ def r_terms(P: np.ndarray, y: float, p1: float, p2: float) -> tuple:
         b2 = P[_BETA]
     r1 = -(b1 * a1 * a1 / v1 + b2 * a2 * a2 / v2) / m
     r2 = -P[_B] / m
-    if P[_MODEL] == 0.0:
+    law = P[LAW] if P.shape[0] > LAW else P[_MODEL]
+    if law == 0.0:
         # volume flow per volt = (dqm/du) * R T / p, with dqm/du = qm(full open) / u_max
         k = P[_R] * P[_T] / P[_UMAX]
         c = P[_C]
@@ -163,7 +172,9 @@ class DesignModel:
         return cls(params=params)
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "_array", np.concatenate([self.params.to_array(), np.ones(N_EDGES)]))
+        own = float(VALVE_LAWS.index(self.params.model))
+        object.__setattr__(self, "_array", np.concatenate([self.params.to_array(), np.ones(N_EDGES),
+                                                           [own]]))
 
     def copy(self) -> "DesignModel":
         """An independent model with the same parameters and the same packed vector (measured
@@ -181,9 +192,24 @@ class DesignModel:
 
     @property
     def flow_gain(self) -> float:
-        """The flow-gain factor in use: the packed conductance over the design value (1 = the
-        design model's valve)."""
-        return float(self.array[_C] / self.params.sonic_conductance)
+        """The flow-gain factor in use on the valve law in use: the packed conductance over the
+        design value (``gas`` law) or the packed ``g`` over the design value (``paper`` law); 1 =
+        the design model's valve."""
+        if self.array[LAW] == 0.0:
+            return float(self.array[_C] / self.params.sonic_conductance)
+        return float(self.array[_G] / self.params.paper_flow_gain)
+
+    @property
+    def valve_law(self) -> str:
+        """The valve law in use (:data:`VALVE_LAWS`; the model's own unless the flow-gain
+        estimator's law selection switched it)."""
+        return VALVE_LAWS[int(self.array[LAW])]
+
+    def set_valve_law(self, law: str) -> None:
+        """Use the valve law ``law`` (:data:`VALVE_LAWS`) for the model's flows from now on."""
+        if law not in VALVE_LAWS:
+            raise ValueError(f"valve law must be one of {list(VALVE_LAWS)}, got {law!r}")
+        self.array[LAW] = float(VALVE_LAWS.index(law))
 
     def set_flow_gain(self, theta: float) -> None:
         """Scale the model's valve by ``theta`` (> 0): the sonic conductance (``gas`` law) and the

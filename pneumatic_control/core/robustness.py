@@ -261,6 +261,7 @@ class StudyResult:
     measured_supply: bool = True  #: the design model's supply is each true plant's (a supply sensor)
     adaptation: bool = False  #: the BSMC's design model takes the online flow-gain estimate
     friction_adaptation: bool = False  #: ... and the online Coulomb friction estimate
+    law_selection: bool = False  #: ... and the valve law chosen online
 
     @property
     def n_rows(self) -> int:
@@ -316,7 +317,8 @@ def run_study(cases: Sequence[str], controllers: Sequence[str], envelope: Envelo
     res = StudyResult(tuple(cases), tuple(controllers), envelope, draws, dict(presets or {}), seed,
                       latency, duration, label, measured_supply=bool(measured_supply),
                       adaptation=bool(adaptation),
-                      friction_adaptation=_adapt.friction_on(adaptation))
+                      friction_adaptation=_adapt.friction_on(adaptation),
+                      law_selection=_adapt.law_selection_on(adaptation))
     res.load_average = os.getloadavg()[0]
     t0 = time.perf_counter()
     runner = runner or Runner()

@@ -41,7 +41,7 @@ from pneumatic_control.core import eso as eso_mod
 from pneumatic_control.core.controllers import ControllerSpec, bsmc_law, pid_law, preset_eso_bandwidth
 from pneumatic_control.errors import UsageError
 from pneumatic_control.core.metrics import tracking_metrics
-from pneumatic_control.core.model import DesignModel, lumped_force, r_terms
+from pneumatic_control.core.model import LAW, VALVE_LAWS, DesignModel, lumped_force, r_terms
 from pneumatic_control.core.scenarios import Scenario
 from pneumatic_control.core.supply import with_measured_supply
 from pneumatic_control.core.trajectories import evaluate
@@ -338,6 +338,10 @@ class SimResult:
     adaptation: bool = False
     #: ... and with the online Coulomb friction estimate (column ``coulomb_friction`` moves)
     friction_adaptation: bool = False
+    #: ... and with the valve law chosen online (``adaptation.LAW_SELECTION_DEFAULT``)
+    valve_law_selection: bool = False
+    #: the design model's valve law at the end of the run (``model.VALVE_LAWS``)
+    valve_law: str = "gas"
     #: the design model's supply pressure was the measured one (``simulate(measured_supply=...)``)
     measured_supply: bool = True
 
@@ -459,17 +463,20 @@ def simulate(scenario: Scenario, controller: str = "bsmc", *, preset: str | None
     n = scenario.n_samples
     out = np.empty((n, N_COLS))
     L = eso_mod.discrete_gains(eso_bandwidth, scenario.dt)
-    closed_loop(plant_p.to_array(), model.array.copy(), scenario.reference.kind_id, scenario.reference.array,
+    pm = model.array.copy()  # the run's own design model vector (the estimates write into it)
+    closed_loop(plant_p.to_array(), pm, scenario.reference.kind_id, scenario.reference.array,
                 CTRL_BSMC if controller == "bsmc" else CTRL_PID, spec.array(), L,
                 noise_stream(seed, n + 1), n, scenario.dt, int(substeps), out, True, float(latency),
                 _adapt_config(model, adaptation))
     res = SimResult(scenario.name, controller, preset, spec.gains, float(eso_bandwidth), int(seed), out,
                     plant_p, model, measured_supply=bool(measured_supply))
-    return _with_metrics(res, scenario.dt, adaptation)
+    return _with_metrics(res, scenario.dt, adaptation, VALVE_LAWS[int(pm[LAW])])
 
 
-def _with_metrics(res: SimResult, dt: float, adaptation: bool | Mapping[str, float]) -> SimResult:
-    """``res`` with the metrics of :func:`simulate` (u_max and half stroke of ``res.plant``)."""
+def _with_metrics(res: SimResult, dt: float, adaptation: bool | Mapping[str, float],
+                  valve_law: str) -> SimResult:
+    """``res`` with the metrics of :func:`simulate` (u_max and half stroke of ``res.plant``) and
+    the design model's valve law at the end."""
     out, n = res.data, len(res.data)
     res.metrics = tracking_metrics(out[:, COL["t"]], out[:, COL["position"]], out[:, COL["ref_position"]],
                                    out[:, COL["voltage"]], u_max=res.plant.u_max)
@@ -478,6 +485,8 @@ def _with_metrics(res: SimResult, dt: float, adaptation: bool | Mapping[str, flo
     res.metrics["end_stop_margin_m"] = end_stop_margin(out, n, res.plant.half_stroke)
     res.adaptation = bool(adaptation) and res.controller == "bsmc"
     res.friction_adaptation = res.adaptation and _adapt.friction_on(adaptation)
+    res.valve_law_selection = res.adaptation and _adapt.law_selection_on(adaptation)
+    res.valve_law = valve_law
     if res.adaptation:
         res.metrics["flow_gain_final"] = float(out[-1, COL["flow_gain"]])
         res.metrics["coulomb_friction_final_n"] = float(out[-1, COL["coulomb_friction"]])
@@ -539,7 +548,7 @@ def run_plant(scenario: Scenario, plant: PlantInterface, spec: ControllerSpec, *
                     int(getattr(plant, "seed", -1)), out,
                     params if isinstance(params, PlantParams) else used.params, used, plant_object=plant,
                     measured_supply=bool(measured_supply))
-    return _with_metrics(res, dt, adaptation)
+    return _with_metrics(res, dt, adaptation, stack.valve_law)
 
 
 def _truth_row(row: np.ndarray, plant: Any, meas: Any) -> None:

@@ -352,6 +352,12 @@ class ControlStack:
         the friction estimate)."""
         return self.controller.model.coulomb_friction
 
+    @property
+    def valve_law(self) -> str:
+        """The valve law the controller's model uses now (``model.VALVE_LAWS``; the design
+        model's own unless the flow-gain estimate's law selection switched it)."""
+        return self.controller.model.valve_law
+
     def step(self, ref: Reference, meas: Measurement, dt: float) -> Command:
         """The valve command for measurement ``meas`` (``applied_voltage``: the voltage held over
         the ``dt`` s that ended at it) and reference ``ref`` at its instant.

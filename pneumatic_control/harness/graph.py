@@ -362,6 +362,7 @@ def _start_recorder(plan: _Plan, record_dir: str | Path, force: bool, logs: Path
                                                               ESO_BANDWIDTH_PRESETS.get(plan.preset)),
             "adaptation": str(bool(_adaptation(plan))).lower(),
             "friction_adaptation": str(_friction_on(_adaptation(plan))).lower(),
+            "valve_law_selection": str(_law_on(_adaptation(plan))).lower(),
             "measured_supply": str(bool(plan.node_params["eso_node"].get("measured_supply", True))).lower()}
     model_file = plan.node_params["eso_node"].get("model_file")
     if model_file:  # the design model the observer ran with (analyze --rerun-observer uses it)
@@ -608,10 +609,17 @@ def _result(plan: _Plan, monitor: Monitor, info: Mapping[str, tuple[str, list[st
 def _adaptation(plan: _Plan) -> Any:
     """The ``adaptation=`` value of eso_node's ``adaptation`` and ``friction_adaptation``
     parameters in this run (the nodes' defaults unless given)."""
-    from pneumatic_control.core.adaptation import DEFAULT, FRICTION_DEFAULT, choice
+    from pneumatic_control.core.adaptation import DEFAULT, FRICTION_DEFAULT, LAW_SELECTION_DEFAULT, choice
 
     p = plan.node_params["eso_node"]
-    return choice(bool(p.get("adaptation", DEFAULT)), bool(p.get("friction_adaptation", FRICTION_DEFAULT)))
+    return choice(bool(p.get("adaptation", DEFAULT)), bool(p.get("friction_adaptation", FRICTION_DEFAULT)),
+                  bool(p.get("valve_law_selection", LAW_SELECTION_DEFAULT)))
+
+
+def _law_on(adaptation: Any) -> bool:
+    from pneumatic_control.core.adaptation import law_selection_on
+
+    return law_selection_on(adaptation)
 
 
 def _friction_on(adaptation: Any) -> bool:

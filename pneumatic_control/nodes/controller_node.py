@@ -51,7 +51,8 @@ from pneumatic_control.core.scenarios import SCENARIO_NAMES, get_scenario
 from pneumatic_control.core.stack import ControllerHalf
 from pneumatic_control.core.supply import MEASURED_SUPPLY_HELP
 from pneumatic_control.core.adaptation import ADAPTATION_HELP, DEFAULT as ADAPTATION_DEFAULT
-from pneumatic_control.core.adaptation import FRICTION_DEFAULT, FRICTION_HELP, choice as adaptation_choice
+from pneumatic_control.core.adaptation import (FRICTION_DEFAULT, FRICTION_HELP, LAW_HELP,
+                                               LAW_SELECTION_DEFAULT, choice as adaptation_choice)
 from pneumatic_msgs_py import cdr
 from pneumatic_msgs_py import topics as tp
 
@@ -90,6 +91,7 @@ class ControllerNode(Node):
             ParamSpec("measured_supply", True, MEASURED_SUPPLY_HELP),
             ParamSpec("adaptation", ADAPTATION_DEFAULT, ADAPTATION_HELP + " (bsmc only)"),
             ParamSpec("friction_adaptation", FRICTION_DEFAULT, FRICTION_HELP),
+            ParamSpec("valve_law_selection", LAW_SELECTION_DEFAULT, LAW_HELP),
             ParamSpec("stale_after", 20, "samples of a backlog more than this many periods older "
                       "than its newest are not answered (20 = 0.1 s, the plant's command_timeout)",
                       0, 100000)])
@@ -104,7 +106,8 @@ class ControllerNode(Node):
         # same measurements), then the law
         self.half = ControllerHalf(self.name_, design_model(sc, p["model_file"]), self._gains(values),
                                    dt=1.0 / p["rate_hz"], measured_supply=p["measured_supply"],
-                                   adaptation=adaptation_choice(p["adaptation"], p["friction_adaptation"]))
+                                   adaptation=adaptation_choice(p["adaptation"], p["friction_adaptation"],
+                                              p["valve_law_selection"]))
         self.model, self.supply, self.adaptation = self.half.model, self.half.supply, self.half.adaptation
         self.ctl = self.half.ctl
         self.params.on_change(self._apply_gains)

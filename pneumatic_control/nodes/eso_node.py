@@ -20,7 +20,8 @@ from typing import Any
 from rclpy.node import Node
 
 from pneumatic_control.core.adaptation import ADAPTATION_HELP, DEFAULT as ADAPTATION_DEFAULT
-from pneumatic_control.core.adaptation import FRICTION_DEFAULT, FRICTION_HELP, choice as adaptation_choice
+from pneumatic_control.core.adaptation import (FRICTION_DEFAULT, FRICTION_HELP, LAW_HELP,
+                                               LAW_SELECTION_DEFAULT, choice as adaptation_choice)
 from pneumatic_control.core.controllers import ESO_BANDWIDTH_PRESETS, preset_eso_bandwidth
 from pneumatic_control.core.eso import DIVERGENCE_SAMPLES, DIVERGENCE_THRESHOLD
 from pneumatic_control.core.model_file import MODEL_FILE_HELP, design_model
@@ -59,13 +60,15 @@ class EsoNode(Node):
                       "stay above divergence_threshold before the observer is reset", 1, 10000),
             ParamSpec("measured_supply", True, MEASURED_SUPPLY_HELP),
             ParamSpec("adaptation", ADAPTATION_DEFAULT, ADAPTATION_HELP),
-            ParamSpec("friction_adaptation", FRICTION_DEFAULT, FRICTION_HELP)]))
+            ParamSpec("friction_adaptation", FRICTION_DEFAULT, FRICTION_HELP),
+            ParamSpec("valve_law_selection", LAW_SELECTION_DEFAULT, LAW_HELP)]))
         dt = 1.0 / p["rate_hz"]
         # the control stack's observer half (core/stack.py), on its own copy of the design model
         self.stream = ObserverStream.build(
             design_model(sc, p["model_file"]), dt=dt, bandwidth=p["bandwidth"],
             measured_supply=p["measured_supply"],
-            adaptation=adaptation_choice(p["adaptation"], p["friction_adaptation"]),
+            adaptation=adaptation_choice(p["adaptation"], p["friction_adaptation"],
+                                              p["valve_law_selection"]),
             divergence_threshold=p["divergence_threshold"], divergence_samples=p["divergence_samples"])
         self.eso, self.supply, self.adaptation = self.stream.eso, self.stream.supply, self.stream.adaptation
         self.drops = DropLog(self.get_logger().warning)

@@ -137,3 +137,4 @@ def test_both_nodes_report_the_flow_gain_estimate(ros_context, node_env):
         assert int(v["flow gain updates"]) > 0 and v["flow gain last sample"] in REASONS, (n, v)
         assert float(v["coulomb friction estimate (N)"]) > 0.0, (n, v)  # (friction_adaptation: default)
         assert v["coulomb friction last sample"] in FRICTION_REASONS, (n, v)
+        assert v["valve law in use"] == "gas" and v["valve law switches"] == "0", (n, v)  # (its own law)

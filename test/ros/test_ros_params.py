@@ -61,6 +61,8 @@ def test_every_parameter_has_a_description_and_numbers_a_range(ros_context, kind
     (EsoNode, {"bandwidth": float("nan")}, r"bandwidth"),
     (EsoNode, {"friction_adaptation": "yes"}, r"friction_adaptation must be a bool"),
     (ControllerNode, {"friction_adaptation": 1.5}, r"friction_adaptation must be a bool"),
+    (EsoNode, {"valve_law_selection": "no"}, r"valve_law_selection must be a bool"),
+    (ControllerNode, {"valve_law_selection": 0}, r"valve_law_selection must be a bool"),
     (ReferenceNode, {"time_origin": -1.0}, r"time_origin.*out of range"),
 ])
 def test_bad_startup_parameter_is_refused(ros_context, cls, overrides, match):
