@@ -1,8 +1,8 @@
 #!/usr/bin/env python3
 """The control stack's own cost per sample, in this process, without ROS: ``ControlStack.step``
 (observer half and controller half, as eso_node and controller_node run them) over the
-measurements of an offline run of case 1, with neither online estimate, the flow gain's alone,
-and both (the default). Best of ``--repeat`` passes over 10 s (2000 samples) each.
+measurements of an offline run of case 1, with neither online estimate, the flow gain's alone
+(the valve law kept), both (the law kept), and both with the valve law chosen (the default). Best of ``--repeat`` passes over 10 s (2000 samples) each.
 
 Usage: python bench/bench_stack.py [--repeat N]
 
@@ -23,8 +23,10 @@ from pneumatic_control.core.simulate import simulate  # noqa: E402
 from pneumatic_control.core.stack import ControlStack  # noqa: E402
 from pneumatic_msgs_py.samples import Measurement  # noqa: E402
 
-VARIANTS = (("neither estimate (--no-adaptation)", False), ("flow gain only", {"friction": False}),
-            ("flow gain and friction (the default)", True))
+VARIANTS = (("neither estimate (--no-adaptation)", False),
+            ("flow gain only", {"friction": False, "law_selection": False}),
+            ("flow gain and friction", {"law_selection": False}),
+            ("flow gain, friction, valve law (the default)", True))
 
 
 def main() -> int:
@@ -51,7 +53,7 @@ def main() -> int:
             for m, q in zip(meas, refs):
                 stack.step(q, m, sc.dt)
             best = min(best, (time.perf_counter() - t0) / n)
-        print(f"  {label:40s} {best * 1e6:6.1f} us per sample (best of {args.repeat} x {n} samples)")
+        print(f"  {label:46s} {best * 1e6:6.1f} us per sample (best of {args.repeat} x {n} samples)")
     return 0
 
 

@@ -487,7 +487,11 @@ sample, a gap or a restart (for `controller_node`: any answered sample not one p
 previous one) keeps the estimate and starts a new interval; the observer's divergence reset
 leaves it (the controller cannot see that reset). The tasks `observer` and `control` on
 `/diagnostics` report the estimate, what the last sample did (updated, or which gate froze it),
-the updates, the frozen samples and the covariance. Every `controller/diagnostics` message of a
+the updates, the frozen samples and the covariance, and, with the valve law chosen online
+(parameter `valve_law_selection`, default true; `pneumatic run --no-law-selection`), `valve law
+in use` (`gas` or `paper`) and `valve law switches`; both halves switch at the same sample (the
+same kernel on the same measurements; `test_law_selection.py` runs the stack's halves against
+each other). Every `controller/diagnostics` message of a
 BSMC with adaptation on ends with the labels `flow_gain` (no unit) and `coulomb_friction` (N):
 the flow-gain factor and the Coulomb friction the command of that sample used, so a recording
 (and `pneumatic simulate --record`) carries both estimates sample for sample, and `pneumatic

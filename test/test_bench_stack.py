@@ -15,7 +15,8 @@ def test_prints_each_variant_with_its_cost():
     assert r.returncode == 0, r.stderr
     costs = re.findall(r"^\s+(.+?)\s+([0-9.]+) us per sample", r.stdout, flags=re.M)
     assert [c[0] for c in costs] == ["neither estimate (--no-adaptation)", "flow gain only",
-                                     "flow gain and friction (the default)"]
+                                     "flow gain and friction",
+                                     "flow gain, friction, valve law (the default)"]
     assert all(float(c[1]) > 0 for c in costs)
 
 

@@ -138,6 +138,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
                           "gains": res.gains, "eso_bandwidth_rad_s": res.eso_bandwidth, "seed": args.seed,
                           "duration_s": sc.duration, "dt_s": sc.dt, "latency_s": args.latency,
                           "metrics": res.metrics, "plant_changes": _changes(sc.plant, plant),
+                          "valve_law": res.valve_law if args.controller == "bsmc" else None,
                           "model_file": str(args.model_file) if args.model_file else None,
                           "wall_time_s": wall, "plot": args.plot,
                           "bag": str(args.record) if args.record else None}, indent=2))
@@ -146,7 +147,8 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     print(f"plant model {sc.plant.model}" + (f" (modulus {sc.plant.modulus})" if sc.plant.model == "paper" else ""))
     changed = _changes(sc.plant, plant)
     if changed:
-        print("simulated plant differs from the case's: " + ", ".join(f"{k} = {v:g}" for k, v in changed.items()))
+        print("simulated plant differs from the case's: "
+              + ", ".join(f"{k} = {v}" if isinstance(v, str) else f"{k} = {v:g}" for k, v in changed.items()))
     if args.model_file:
         print(f"design model: {args.model_file}")
     elif changed:
@@ -179,10 +181,10 @@ def _stderr(line: str) -> None:
     print(line, file=sys.stderr, flush=True)
 
 
-def _changes(base: Any, plant: Any) -> dict[str, float]:
-    """Numeric fields in which ``plant`` differs from ``base``."""
+def _changes(base: Any, plant: Any) -> dict[str, float | str]:
+    """Fields (numbers and the model choices) in which ``plant`` differs from ``base``."""
     return {k: v for k, v in plant.to_dict().items()
-            if isinstance(v, float) and v != getattr(base, k)}
+            if isinstance(v, (float, str)) and v != getattr(base, k)}
 
 
 def simulated_plant_and_model(sc: Any, args: argparse.Namespace) -> tuple[Any, Any]:

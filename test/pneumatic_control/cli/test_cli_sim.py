@@ -63,3 +63,21 @@ def test_help_everywhere():
     for cmd in ("simulate", "compare", "tune"):
         r = run(cmd, "--help")
         assert r.returncode == 0 and "usage:" in r.stdout
+
+
+@pytest.mark.parametrize("flag, line", [
+    (None, "valve law at the end paper (the model's gas; chosen online"),
+    ("--no-law-selection", None),
+])
+def test_simulate_says_which_valve_law_it_ended_on(flag, line):
+    """On the paper valve law (``--plant-set model=paper``: the simulated plant only, the design
+    model the case's, gas) the default run ends on the paper law and says so;
+    ``--no-law-selection`` keeps the model's and prints no such line."""
+    r = run("simulate", "--case", "1", "--plant-set", "model=paper", "--duration", "3",
+            *([flag] if flag else []))
+    assert r.returncode == 0, r.stderr
+    assert "simulated plant differs from the case's: model = paper" in r.stdout
+    if line:
+        assert line in r.stdout
+    else:
+        assert "valve law at the end" not in r.stdout
