@@ -20,7 +20,11 @@ Prints, with the machine and the command (asserts nothing; docs/ROBUSTNESS.md qu
    estimate and the tracking error against time);
 4. cost: ``simulate`` of case 1 (best of ``--repeat`` in this process) and ``simulate_batch`` of
    100 plants (best of 3), without adaptation, with the flow gain estimated alone (the law
-   kept), with the Coulomb friction too, and with the valve law chosen too (the default).
+   kept), with the Coulomb friction too, and with the valve law chosen too (the default);
+5. the valve law's choice on the robustness study's plants (the one-at-a-time rows and
+   ``--law-plants`` Monte Carlo plants per case, seed 0, the gas law's plants), with the supply
+   measured and without: how many runs differ with and without law selection (a run differs only
+   if the law switched), and how many of them are more than 5 % better or worse.
 
 "With adaptation" in tables 1-3 is the default: the flow gain and the Coulomb friction estimated,
 the valve law chosen.
@@ -69,11 +73,15 @@ def main() -> int:
     ap.add_argument("--duration", type=float, default=None, help="override every case's duration, s")
     ap.add_argument("--plot", default=None, help="PNG of the convergence runs")
     ap.add_argument("--repeat", type=int, default=15, help="runs timed per figure of the cost table")
+    ap.add_argument("--law-plants", type=int, default=300,
+                    help="Monte Carlo plants per case of table 5 (default 300)")
     args = ap.parse_args()
     if args.duration is not None and not (np.isfinite(args.duration) and args.duration > 0):
         ap.error("--duration must be a positive number of seconds")
     if args.repeat < 1:
         ap.error("--repeat must be >= 1")
+    if args.law_plants < 0:
+        ap.error("--law-plants must be >= 0")
     cases = [c for c in args.cases.split(",") if c]
     print(f"command: python {' '.join(sys.argv)}")
     print(f"machine: {platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}")
@@ -171,7 +179,33 @@ def main() -> int:
         batch = min(_timed(lambda: simulate_batch(sc, "bsmc", plants=plants, adaptation=a)) for _ in range(3))
         print(f"| {labels[key]} | {best * 1e3:.1f} | {dur / best:.0f} | {batch:.2f} | "
               f"{100 * sc.duration / batch:.0f} |", flush=True)
+    _law_table(cases, args.law_plants, d)
     return 0
+
+
+def _law_table(cases: list[str], n: int, duration: float | None) -> None:
+    """Table 5: the runs of the study's plants that law selection changes."""
+    print(f"\n5. The valve law's choice on the study's plants (one-at-a-time rows and {n} Monte Carlo "
+          "plants per case, seed 0; BSMC, with and without law selection)")
+    print("| case | supply | runs | differ | > 5 % better | > 5 % worse | Monte Carlo p95 mm without / with |")
+    print("|---|---|---:|---:|---:|---:|---|")
+    env = rb.DEFAULT_ENVELOPE
+    draws = rb.draw_factors(env, n, 0) if n else {}
+    for c in cases:
+        sc = get_scenario(c)
+        sc = sc.with_duration(duration) if duration is not None else sc
+        plants = rb.study_plants(sc, env, draws)
+        mc = slice(1 + len(env.rows()), None)
+        for measured in (True, False):
+            runs = [simulate_batch(sc, "bsmc", plants=plants, measured_supply=measured, adaptation=a)["rmse_m"]
+                    for a in ({"law_selection": False}, True)]
+            off, on = runs
+            p95 = (f"{np.percentile(off[mc], 95) * 1e3:.3f} / {np.percentile(on[mc], 95) * 1e3:.3f}"
+                   if n else "-")
+            supply = "measured" if measured else "the model's (--no-measured-supply)"
+            print(f"| {c} | {supply} | {len(on)} | "
+                  f"{int(np.sum(on != off))} | {int(np.sum(on < 0.95 * off))} | {int(np.sum(on > 1.05 * off))} | "
+                  f"{p95} |", flush=True)
 
 
 def _switches(sc, r) -> list[float]:

@@ -424,7 +424,7 @@ estimate sample for sample (test_adaptation.py).
 \`bench/robust_adaptation.py\` runs the BSMC without and with the estimate on the plants it is
 for (the conductance rows and the \`paper\` valve law: a flow that goes as \`sqrt(dp)\` where the
 model's ISO 6358 law is choked), then the estimator's other settings, the convergence on case 1
-(the plot), and what it costs:
+(the plot), what it costs, and what the valve law's choice does on the study's plants:
 
 DESIGN
 run "${PY[@]}" bench/robust_adaptation.py ${SHORT[@]+"${SHORT[@]}"} --repeat $REPEAT --plot $figdir/flow_gain_convergence.png
@@ -448,10 +448,12 @@ How to read it:
   dependence into the other; the law selection takes the \`paper\` law after 0.65 s in case 1
   (table 3) and brings cases 1, 3 and 4 near the design model set to the \`paper\` law from the
   start (table 2, last column). Case 2 (the valve hardly opens) fills no block and keeps the gas
-  law. On the plants with the model's own law it never switched: every other row of tables 1
-  and 2 equals the run without law selection, and so do the one-at-a-time rows and 300 Monte
-  Carlo plants per case of the study (\`test_law_selection.py\` checks this on cases 1-4 and on
-  60 drawn plants);
+  law. On the plants with the model's own law it never switched with the supply measured: every
+  other row of tables 1 and 2 equals the run without law selection, and so does every run of
+  the study's plants in table 5 (\`test_law_selection.py\` checks this on cases 1-4, six plant
+  changes each, and on 60 drawn plants). Without a supply sensor (\`--no-measured-supply\`) the
+  model's supply is not the plant's, so its gas law has the wrong pressure dependence too: a few
+  runs of cases 3 and 4 switch (table 5), none more than 5 % worse;
 * per edge (\`rows: edges\`: one factor for each metering edge, supply -> 1, 2 -> exhaust, 1 ->
   exhaust, supply -> 2, each learnt only while its edge is open; no law selection) does not close
   the \`paper\` law's gap and converges more slowly on the conductance rows, because each edge

@@ -48,11 +48,14 @@ def _check_run(res, controller: str, n: int) -> None:
     assert res.timing["lost_commands"] == 0, _logs(res)
     assert res.timing["rate_hz"] == pytest.approx(200.0, rel=0.02)
     # timing: the median is the graph's own cost (four processes: 0.7 ms in a fast hour of this
-    # VM, 1.3-1.6 ms in a slow one, 3.1 ms once in a CI run of a slow hour; the bound catches a
+    # VM, 1.3-2.1 ms in a slow one, 3.1 ms once in a CI run of a slow hour; the bound catches a
     # loop that waits a period per hop, not the VM's speed); the tail is the host's (a bare
-    # sleep loop on the development VM is > 2.5 ms late on 0.25-1.7 % of its wake-ups)
+    # sleep loop on the development VM is > 2.5 ms late on 0.25-1.7 % of its wake-ups, and the
+    # four-process BSMC graph alone had 1-6.2 % of its commands late in slow hours). A loop that
+    # waits a period per hop makes every command late; the bound is a quarter, not the hour's
+    # share (docs/ROS.md has the measured shares, with the bare loop beside them)
     assert res.timing["latency_p50_ms"] < 5.0, res.timing
-    assert res.timing["late_fraction"] < 0.05, res.timing
+    assert res.timing["late_fraction"] < 0.25, res.timing
     diag = res.samples["controller/diagnostics"]
     flow_gain = ((tp.FLOW_GAIN_FIELD[0], tp.FRICTION_FIELD[0])  # (the default)
                  if controller == "bsmc" and res.adaptation else ())
