@@ -404,8 +404,9 @@ What it fits, per sample interval (previous to new measurement):
   \`valve_law_selection\`): a factor scales a law, it cannot turn one pressure dependence into
   another. A second least squares fits a factor on the other law (\`gas\`: ISO 6358, choked;
   \`paper\`: an orifice, \`g sqrt(dp)\`, Eqs. 4-9) from the same measured left sides. Both laws'
-  rows are summed over blocks of \`LAW_BLOCK\` = 10 consecutive samples (the logarithms of the
-  pressures telescope, so a block has the noise of two samples and the flow of ten) into
+  rows are summed over blocks of \`LAW_BLOCK\` = 10 samples that both fit (over consecutive
+  samples the logarithms of the pressures telescope, so a block has the noise of about two
+  samples and the flow of ten; a skipped sample leaves the block open) into
   forgetting sums, from which the misfit of each law is what its best single factor leaves of the
   blocks' flow (\`1 - r^2\`, whatever the factor). When the other law's misfit is below
   \`LAW_RATIO\` = 0.4 times the law in use's, after \`LAW_SAMPLES_MIN\` = 5 blocks, the design model

@@ -80,11 +80,13 @@ between or unlike them leaves a state-dependent error no factor removes (case 1 
 valve: 6.3x the nominal RMSE with the factor estimated, 1.4x with the model on the right law). So
 a second scalar least squares, with the same forgetting, bounds and rate, fits a factor on the
 other law from the same measured left sides, sample by sample. To compare the two, the rows
-and left sides are summed over blocks of :data:`LAW_BLOCK` consecutive samples both laws fit
-(the logarithms of the pressures telescope, so the sensor noise of a block is that of two
-samples while its flow is ten samples' worth: case 1 on a gas / a ``paper`` plant, the right
-law's least-squares error relative to the flow is 0.019 / 0.037 per sample and 0.0006 / 0.0003
-per block, the wrong law's 0.035 / 0.062 and 0.017 / 0.026); each
+and left sides are summed over blocks of :data:`LAW_BLOCK` samples that both laws fit (a
+sample the estimator skips, a gate or no flow, leaves the block open; one that only the law in
+use fits ends it). Over a run of consecutive samples the logarithms of the pressures telescope,
+so the sensor noise of a block is about that of two samples while its flow is ten samples'
+worth: case 1 on a gas / a ``paper`` plant, with blocks of strictly consecutive samples, the
+right law's least-squares error relative to the flow was 0.019 / 0.037 per sample and 0.0006 /
+0.0003 per block, the wrong law's 0.035 / 0.062 and 0.017 / 0.026. Each
 law's blocks go into forgetting sums (:data:`LAW_FORGETTING` per block) of ``f^2, f z, z^2``,
 from which :func:`_misfit` is what the best single factor over them leaves of the left sides
 (``1 - r^2``: the law's shape, whatever its factor; the factors' own convergence does not enter).
@@ -235,7 +237,7 @@ F_UPDATED, F_OFF, F_ZERO, F_PRESSURE, F_STOP, F_SLOW, F_STILL, F_ACCEL = range(l
 #: one-at-a-time rows and 300 Monte Carlo plants each, every RMSE equal to the bit), on a
 #: ``paper`` valve it switched after 0.6 .. 2.6 s (docs/ROBUSTNESS.md).
 LAW_SELECTION_DEFAULT = True
-#: Consecutive samples summed into one block of the comparison (50 ms at 200 Hz). Per sample the
+#: Samples summed into one block of the comparison (50 ms at 200 Hz when none is skipped). Per sample the
 #: pressure noise hides the law's shape (relative errors 0.019 / 0.035 on the gas / paper law,
 #: case 1 on a gas plant); over 5 samples 0.001 / 0.018, over 20 0.0004 / 0.017.
 LAW_BLOCK = 10
@@ -606,7 +608,7 @@ def _select_law(state: np.ndarray, cfg: np.ndarray, P: np.ndarray, f: float, z: 
     alt = 1.0 - state[S_LAW]
     fa, za, _, _, flows = _rows(P, cfg, alt, p1, p2, mean_o, mean_xv, z1, z2, w1, w2, dt)
     if not flows or abs(fa) < cfg[C_ROW] or abs(f) < cfg[C_ROW]:
-        state[S_LCOUNT] = 0.0  # a block is consecutive samples both laws fit
+        state[S_LCOUNT] = 0.0  # a sample only the law in use fits ends the block
         return
     cov = min(state[S_ALT_COV] / cfg[C_LAMBDA], cfg[C_PMAX])
     state[S_ALT_THETA], state[S_ALT_COV] = _rls(state[S_ALT_THETA], cov, cfg, fa, za, 0.0, 0.0, dt)
