@@ -294,7 +294,7 @@ S_FC, S_FWP, S_FMP, S_FWN, S_FMN, S_FREASON, S_FUPDATES = range(18, 25)
 S_FRING = 25
 S_FSEEN = S_FRING + FRICTION_WINDOW
 #: valve-law selection: the law in use (0 gas, 1 paper), the other law's estimate and covariance,
-#: the residual and signal energies of the law in use and of the other, their weight, switches
+#: the comparison's weight (discounted blocks), switches
 S_LAW = S_FSEEN + 1
 S_ALT_THETA, S_ALT_COV, S_LW, S_LSWITCHES = range(S_LAW + 1, S_LAW + 5)
 #: valve-law selection: forgetting sums of the blocks' f^2, f z, z^2, law in use then the other
@@ -626,10 +626,10 @@ def _select_law(state: np.ndarray, cfg: np.ndarray, P: np.ndarray, f: float, z: 
         return
     state[S_LCOUNT] = 0.0
     lam = cfg[C_LLAMBDA]
-    for first, f, z in ((S_FFA, state[S_BFA], state[S_BZA]), (S_FFB, state[S_BFB], state[S_BZB])):
-        state[first] = lam * state[first] + f * f  # each law's block sums, least squares
-        state[first + 1] = lam * state[first + 1] + f * z
-        state[first + 2] = lam * state[first + 2] + z * z
+    for first, bf, bz in ((S_FFA, state[S_BFA], state[S_BZA]), (S_FFB, state[S_BFB], state[S_BZB])):
+        state[first] = lam * state[first] + bf * bf  # each law's block sums, least squares
+        state[first + 1] = lam * state[first + 1] + bf * bz
+        state[first + 2] = lam * state[first + 2] + bz * bz
     state[S_LW] = lam * state[S_LW] + 1.0
     if state[S_LW] >= cfg[C_LWMIN] and _misfit(state, S_FFB) < cfg[C_LRATIO] * _misfit(state, S_FFA):
         t_in, c_in = state[S_THETA], state[S_COV]
@@ -706,20 +706,14 @@ def flow_gain_update(state: np.ndarray, cfg: np.ndarray, P: np.ndarray,
             state[S_FROZEN] += 1.0
             return theta
         first = 0 if mean_o >= 0.0 else 2
-        step = cfg[C_RATE] * dt
         total = 0.0
         for k in range(2):
             f = f1 if k == 0 else f2
             z = z1e if k == 0 else z2e
             i = first + k
             if abs(f) >= cfg[C_ROW]:
-                th = state[S_EDGE + i]
                 c = min(state[S_EDGE_COV + i] / cfg[C_LAMBDA], cfg[C_PMAX])
-                gain = c * f / (1.0 + f * c * f)
-                t = th + gain * (z - f * th)
-                c = max(c - gain * f * c, cfg[C_PMIN])
-                t = min(max(t, th - step), th + step)
-                t = min(max(t, cfg[C_LO]), cfg[C_HI])
+                t, c = _rls(state[S_EDGE + i], c, cfg, f, z, 0.0, 0.0, dt)
                 state[S_EDGE + i] = t
                 state[S_EDGE_COV + i] = c
                 P[EDGE + i] = t
