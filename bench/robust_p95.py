@@ -12,7 +12,8 @@ those five; the median column shows how far the envelope's middle already is fro
 Prints, per variant, p95 / nominal and median / nominal of the BSMC (default presets, the study's
 design model: nominal, supply measured, flow gain, Coulomb friction and valve law estimated
 online), the same draws (seed) in every row, and a last row with the design model equal to each
-true plant (matched: what no estimation can beat). Deterministic; asserts nothing.
+true plant (matched: what no estimation can beat), then the package's other BSMC gain presets on
+the full draws, with each design model. Deterministic; asserts nothing.
 """
 from __future__ import annotations
 
@@ -31,13 +32,17 @@ from pneumatic_control.core.scenarios import get_scenario  # noqa: E402
 from pneumatic_control.core.simulate import MATCHED, NOMINAL, simulate_batch  # noqa: E402
 from pneumatic_control.errors import UsageError  # noqa: E402
 
+#: Other BSMC gain presets compared on the full draws (each against its own nominal RMSE).
+OTHER_PRESETS = ("200hz-nominal", "200hz-sim", "bandwidth-100")
 #: Groups held at the case's value together (besides every factor alone).
 GROUPS = (("friction", "viscous_friction"), ("friction", "viscous_friction", "load_step"),
           ("friction", "viscous_friction", "load_step", "encoder_coarser", "pressure_noise"))
 
 
-def _ratios(cases: list[str], held: tuple[str, ...], n: int, seed: int, model: str) -> dict[str, tuple[float, float]]:
-    """(p95 / nominal, median / nominal) per case, the factors ``held`` at the case's value.
+def _ratios(cases: list[str], held: tuple[str, ...], n: int, seed: int, model: str,
+            preset: str | None = None) -> dict[str, tuple[float, float]]:
+    """(p95 / nominal, median / nominal) per case, the factors ``held`` at the case's value, the
+    BSMC on gain preset ``preset`` (default: each case's).
 
     The draws of the other factors are those of the full envelope (``draw_factors`` draws every
     factor in order from one generator; held ones are dropped after the draw)."""
@@ -51,7 +56,7 @@ def _ratios(cases: list[str], held: tuple[str, ...], n: int, seed: int, model: s
                                for i in range(n)]
         # (matched: the true plant in the model, nothing to estimate; nominal: the study's default)
         m = simulate_batch(sc, "bsmc", plants=plants, models=model, seed=seed, measured_supply=True,
-                           adaptation=model is not MATCHED)
+                           adaptation=model is not MATCHED, preset=preset)
         r = np.asarray(m["rmse_m"])
         out[case] = (rb.percentile(r[1:], 95.0) / r[0], float(np.median(r[1:])) / r[0])
     return out
@@ -79,13 +84,15 @@ def main() -> int:
     print("| held at the case's value | design model | " + " | ".join(f"case {c} p95 x nominal" for c in cases)
           + " | " + " | ".join(f"case {c} median x nominal" for c in cases) + " |")
     print("|---|---|" + "---:|" * (2 * len(cases)))
-    rows = [((), NOMINAL)] + [((k,), NOMINAL) for k in rb.DEFAULT_ENVELOPE.monte_carlo] + [(g, NOMINAL) for g in GROUPS]
-    rows += [((), MATCHED)]
+    rows = [((), NOMINAL, None)] + [((k,), NOMINAL, None) for k in rb.DEFAULT_ENVELOPE.monte_carlo]
+    rows += [(g, NOMINAL, None) for g in GROUPS] + [((), MATCHED, None)]
+    rows += [((), model, p) for p in OTHER_PRESETS for model in (NOMINAL, MATCHED)]
     t0 = time.perf_counter()
-    for held, model in rows:
-        r = _ratios(cases, held, args.monte_carlo, args.seed, model)
+    for held, model, preset in rows:
+        r = _ratios(cases, held, args.monte_carlo, args.seed, model, preset)
         label = ", ".join(held) if held else "nothing (the study's draws)"
-        print(f"| {label} | {'matched' if model is MATCHED else 'nominal, estimated online'} | "
+        design = "matched" if model is MATCHED else "nominal, estimated online"
+        print(f"| {label} | {design}{f'; gains {preset}' if preset else ''} | "
               + " | ".join(f"{r[c][0]:.2f}" for c in cases) + " | " + " | ".join(f"{r[c][1]:.2f}" for c in cases)
               + " |", flush=True)
         print(f"  ({time.perf_counter() - t0:.0f} s elapsed)", file=sys.stderr, flush=True)
