@@ -88,6 +88,17 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
 
 
 @pytest.fixture(scope="session", autouse=True)
+def _shared_memory_left_as_found() -> Iterator[None]:
+    """The Fast DDS segments of the processes the tests kill are removed when the session ends
+    (set up before the fork server, so torn down after it: every node process has exited)."""
+    from pneumatic_control.harness import shm
+
+    before = shm.segment_names()
+    yield
+    shm.remove_zombie_segments(before)
+
+
+@pytest.fixture(scope="session", autouse=True)
 def _fork_server() -> Iterator[object]:
     if os.environ.get("PNEUMATIC_TEST_FORK", "1") == "0":
         yield None

@@ -40,7 +40,7 @@ from pathlib import Path
 from typing import IO, Any, Callable, Mapping
 
 from pneumatic_control.errors import PneumaticError, UsageError
-from pneumatic_control.harness import forkserver
+from pneumatic_control.harness import forkserver, shm
 from pneumatic_control.harness.monitor import MONITORED, Monitor, decode_raw
 from pneumatic_control.harness.processes import cpu_seconds, last_line, pdeathsig, ros_args, stop_processes
 from pneumatic_control.harness.run_metrics import arrays_from_samples, metrics_from_arrays
@@ -220,6 +220,7 @@ def run_graph(case: str, controller: str, *, duration: float, seed: int = 0, pre
     logs = Path(tempfile.mkdtemp(prefix="pneumatic_run_")) if own_logs else Path(log_dir)
     logs.mkdir(parents=True, exist_ok=True)
     t_start = time.monotonic()
+    shm_before = shm.segment_names()  # (a killed node's shared memory is removed at the end)
     monitor = Monitor(plan.domain_id, plan.namespace, plan.env, depth=_reader_depth(plan))
     procs: dict[str, subprocess.Popen] = {}
     files: list[IO[bytes]] = []
@@ -250,6 +251,7 @@ def run_graph(case: str, controller: str, *, duration: float, seed: int = 0, pre
         for f in files:
             f.close()
         monitor.close()
+        shm.remove_zombie_segments(shm_before)
     res = _result(plan, monitor, info, exits, logs, time.monotonic() - t_start, record_dir)
     res.cpu = cpu
     if own_logs and res.clean_stop:
