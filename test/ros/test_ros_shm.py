@@ -16,8 +16,17 @@ NODE = node_cmd("pneumatic_control.nodes.reference_node", "-p", "case:=1")
 
 
 def _segment_of(pid: int) -> str | None:
-    m = re.search(r"/dev/shm/(fastrtps_[0-9a-z]{16})\n", Path(f"/proc/{pid}/maps").read_text())
-    return m.group(1) if m else None
+    """The process's own segment: of those it maps (its peers' too), the one whose lock file it
+    holds (an ``flock`` in /proc/locks: ``N: FLOCK ADVISORY WRITE PID MAJ:MIN:INODE ...``)."""
+    held = {line.split()[5].rsplit(":", 1)[1] for line in Path("/proc/locks").read_text().splitlines()
+            if line.split()[1:2] == ["FLOCK"] and line.split()[4] == str(pid)}
+    for name in sorted(set(re.findall(r"/dev/shm/(fastrtps_[0-9a-z]{16})\n", Path(f"/proc/{pid}/maps").read_text()))):
+        try:
+            if str((shm.SHM_DIR / f"{name}_el").stat().st_ino) in held:
+                return name
+        except OSError:
+            continue
+    return None
 
 
 def test_a_killed_nodes_segment_is_removed_and_a_live_ones_kept(domain_id):
