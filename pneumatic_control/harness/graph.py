@@ -315,6 +315,13 @@ def _plan(case: str, controller: str, *, duration: float, seed: int, preset: str
         for name in ("eso_node", "reference_node", "controller_node"):
             node_params[name]["use_sim_time"] = True
         node_params["controller_node"]["exact_reference"] = True
+        # each node's first sample waits for its output's readers (the harness's monitor, the
+        # recorder, and the node that takes it): a volatile reader matched after sample 0 never
+        # gets it, and the lockstep plant would wait out its timeout for that command
+        listeners = 1 + int(recording)
+        node_params["reference_node"]["wait_for_subscribers"] = listeners + 1  # + controller
+        node_params["eso_node"]["wait_for_subscribers"] = listeners + int(controller == "bsmc")
+        node_params["controller_node"]["wait_for_subscribers"] = listeners + 1  # + plant
     for name, extra in (params or {}).items():
         if name not in node_params:
             raise UsageError(f"params for unknown node {name!r}; nodes: {', '.join(node_params)}")

@@ -30,7 +30,7 @@ from pneumatic_control.core.supply import MEASURED_SUPPLY_HELP
 from pneumatic_control.nodes import diagnostics as dg
 from pneumatic_control.nodes.guard import DropLog, GuardedInput, StampGate
 from pneumatic_control.nodes.hotloop import HotGroup
-from pneumatic_control.nodes.intra import hot_publisher, hot_subscription
+from pneumatic_control.nodes.intra import first_hold_help, hot_publisher, hot_subscription
 from pneumatic_control.nodes.observing import ObserverStream
 from pneumatic_control.nodes.params import ParameterTable, ParamSpec, exit_process, run_node
 from pneumatic_msgs_py import cdr
@@ -61,7 +61,8 @@ class EsoNode(Node):
             ParamSpec("measured_supply", True, MEASURED_SUPPLY_HELP),
             ParamSpec("adaptation", ADAPTATION_DEFAULT, ADAPTATION_HELP),
             ParamSpec("friction_adaptation", FRICTION_DEFAULT, FRICTION_HELP),
-            ParamSpec("valve_law_selection", LAW_SELECTION_DEFAULT, LAW_HELP)]))
+            ParamSpec("valve_law_selection", LAW_SELECTION_DEFAULT, LAW_HELP),
+            ParamSpec("wait_for_subscribers", 0, first_hold_help(tp.ESTIMATE.name), 0, 1000)]))
         dt = 1.0 / p["rate_hz"]
         # the control stack's observer half (core/stack.py), on its own copy of the design model
         self.stream = ObserverStream.build(
@@ -77,6 +78,7 @@ class EsoNode(Node):
         self.health = dg.InputMonitor(tp.MEASUREMENT.name, rate_hz=p["rate_hz"])
         hot = HotGroup()  # the 200 Hz path (and its QoS events): served by HotLoop
         self.pub = hot_publisher(self, tp.ESTIMATE, tp.PUBLISHER_QOS, hot)
+        self.pub.hold_first(p["wait_for_subscribers"], warn=self.get_logger().warning)
         hot_subscription(self, tp.MEASUREMENT, self.on_measurement, tp.subscription_qos(real_time=self._real_time()),
                          hot, event_callbacks=self.health.event_callbacks())
         self.diag = dg.Updater(self, hardware_id=f"pneumatic cylinder {self.get_namespace()}")

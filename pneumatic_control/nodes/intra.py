@@ -165,6 +165,11 @@ def bus_of(node_or_context: Any) -> LocalBus | None:
         return None
 
 
+#: s the first sample of a :meth:`HotPublisher.hold_first` publisher waits for its readers at most
+#: (under the lockstep plant's 5 s wait for a sample's command).
+FIRST_HOLD_S = 4.0
+
+
 class HotPublisher:
     """A 200 Hz publisher: local subscriptions first (composed graph), DDS when someone is there.
 
@@ -177,14 +182,45 @@ class HotPublisher:
         self.bus = bus
         self.topic_name = publisher.topic_name
         self.gid = publisher_gid(publisher) if bus is not None else None
+        self._hold: tuple[int, float, Callable[[str], None] | None] | None = None
         if bus is not None:
             bus.publishers.setdefault(self.topic_name, []).append(self)
+
+    def hold_first(self, readers: int, *, timeout_s: float = FIRST_HOLD_S,
+                   warn: Callable[[str], None] | None = None) -> None:
+        """Make the first :meth:`publish` wait (up to ``timeout_s`` s) until ``readers``
+        subscriptions get this publisher's messages (:meth:`get_subscription_count`, the writer's
+        own count of matched readers). For a lockstep start: the nodes' subscriptions are volatile,
+        so a reader the writer matches after sample 0 never gets sample 0, and the lockstep plant
+        waits for that sample's command in vain. ``warn`` gets one line if the time runs out (the
+        sample is then published to the readers there are). 0 readers: no wait.
+
+        Raises:
+            ValueError: ``readers`` < 0 or ``timeout_s`` not finite and >= 0.
+        """
+        if readers < 0 or not (0.0 <= timeout_s < float("inf")):
+            raise ValueError(f"readers must be >= 0 and timeout_s finite >= 0, got {readers}, {timeout_s}")
+        self._hold = (int(readers), float(timeout_s), warn) if readers else None
+
+    def _wait_for_readers(self) -> None:
+        n, timeout_s, warn = self._hold  # type: ignore[misc]
+        self._hold = None
+        deadline = time.monotonic() + timeout_s
+        while self.get_subscription_count() < n:  # (DDS matches in its own threads meanwhile)
+            if time.monotonic() >= deadline:
+                if warn is not None:
+                    warn(f"{self.topic_name}: {self.get_subscription_count()} of {n} subscribers "
+                         f"{timeout_s:g} s after the first sample; publishing to those")
+                return
+            time.sleep(0.002)
 
     def wanted(self) -> bool:
         """Somebody would get a message published now (a local or a DDS subscription)."""
         return self.get_subscription_count() > 0
 
     def publish(self, data: Any) -> None:
+        if self._hold is not None:
+            self._wait_for_readers()
         bus = self.bus
         if bus is not None and isinstance(data, bytes):
             bus.deliver(self.topic_name, data, self.gid)
@@ -202,6 +238,13 @@ class HotPublisher:
 
     def __getattr__(self, name: str) -> Any:  # (handle, destroy, assert_liveliness, ...)
         return getattr(self.pub, name)
+
+
+def first_hold_help(topic: str) -> str:
+    """The description of a node's ``wait_for_subscribers`` parameter (:meth:`HotPublisher.hold_first`)."""
+    return (f"before its first {topic} sample, wait until it has this many subscribers (at most "
+            f"{FIRST_HOLD_S:g} s; the harness sets it in lockstep, where a subscriber matched after "
+            f"sample 0 would never get it; 0 = no wait)")
 
 
 def hot_publisher(node: Any, topic: Any, qos: Any, group: Any, msg_type: Any = None) -> HotPublisher:

@@ -20,7 +20,7 @@ from pneumatic_control.core.scenarios import SCENARIO_NAMES, get_scenario
 from pneumatic_control.nodes import diagnostics as dg
 from pneumatic_control.nodes.guard import RESTART, DropLog, GuardedInput, StampGate
 from pneumatic_control.nodes.hotloop import HotGroup
-from pneumatic_control.nodes.intra import hot_publisher, hot_subscription
+from pneumatic_control.nodes.intra import first_hold_help, hot_publisher, hot_subscription
 from pneumatic_control.nodes.params import ParameterTable, ParamSpec, exit_process, run_node
 from pneumatic_msgs_py import cdr
 from pneumatic_msgs_py import topics as tp
@@ -36,7 +36,8 @@ class ReferenceNode(Node):
             ParamSpec("case", "1", "scenario whose reference is published", choices=SCENARIO_NAMES),
             ParamSpec("time_origin", 0.0, "time of tau = 0, s on the node clock (0 = the first "
                       "measurement's stamp)", 0.0, 1.0e10),
-            ParamSpec("rate_hz", tp.RATE_HZ, "sample rate of the measurements, Hz", 1.0, 2000.0)])
+            ParamSpec("rate_hz", tp.RATE_HZ, "sample rate of the measurements, Hz", 1.0, 2000.0),
+            ParamSpec("wait_for_subscribers", 0, first_hold_help(tp.REFERENCE.name), 0, 1000)])
         self.trajectory = get_scenario(p["case"]).reference
         self.trajectory.sample(0.0)  # compile the kernel now, not on the first sample
         self.fixed_t0 = p["time_origin"] > 0
@@ -50,6 +51,7 @@ class ReferenceNode(Node):
         self.health = dg.InputMonitor(tp.MEASUREMENT.name, rate_hz=p["rate_hz"])
         hot = HotGroup()  # the 200 Hz path (and its QoS events): served by HotLoop
         self.pub = hot_publisher(self, tp.REFERENCE, tp.PUBLISHER_QOS, hot)
+        self.pub.hold_first(p["wait_for_subscribers"], warn=self.get_logger().warning)
         hot_subscription(self, tp.MEASUREMENT, self.on_measurement, tp.subscription_qos(real_time=self._real_time()),
                          hot, event_callbacks=self.health.event_callbacks())
         self.diag = dg.Updater(self, hardware_id=f"pneumatic cylinder {self.get_namespace()}")

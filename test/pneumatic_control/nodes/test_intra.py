@@ -166,3 +166,52 @@ def test_drain_returns_when_the_time_is_up_even_without_a_drained_group():
     bus.deliver("/measurement", b"m", None)
     bus.drain(until_ns=time.monotonic_ns() + 2_000_000)
     assert bus.pending == 1 and bus.delivered > 1
+
+
+class JoiningPublisher(FakePublisher):
+    """Its subscription count rises to ``final`` after ``after`` queries (DDS matching meanwhile)."""
+
+    def __init__(self, final: int, after: int) -> None:
+        super().__init__(0)
+        self.final, self.after, self.queries = final, after, 0
+
+    def get_subscription_count(self) -> int:
+        self.queries += 1
+        return self.final if self.queries > self.after else 0
+
+
+def test_the_first_sample_waits_for_its_readers_and_only_the_first():
+    pub = JoiningPublisher(final=2, after=5)
+    hot, warnings = HotPublisher(pub, None), []
+    hot.hold_first(2, timeout_s=10.0, warn=warnings.append)
+    hot.publish(b"sample 0")
+    assert pub.sent == [b"sample 0"] and pub.queries > 5 and warnings == []
+    queried = pub.queries
+    hot.publish(b"sample 1")  # (no wait any more: one count query, the send's own)
+    assert pub.sent == [b"sample 0", b"sample 1"] and pub.queries == queried
+
+
+def test_readers_that_do_not_come_cost_the_timeout_once_and_a_line():
+    pub, warnings = FakePublisher(1), []
+    hot = HotPublisher(pub, None)
+    hot.hold_first(3, timeout_s=0.05, warn=warnings.append)
+    t0 = time.monotonic()
+    hot.publish(b"sample 0")
+    assert time.monotonic() - t0 >= 0.05 and pub.sent == [b"sample 0"]
+    assert len(warnings) == 1 and "1 of 3 subscribers" in warnings[0] and "/measurement" in warnings[0]
+    hot.publish(b"sample 1")
+    assert len(warnings) == 1
+
+
+def test_no_readers_asked_for_is_no_wait():
+    pub = JoiningPublisher(final=1, after=1000)
+    hot = HotPublisher(pub, None)
+    hot.hold_first(0, timeout_s=10.0)
+    hot.publish(b"x")
+    assert pub.queries == 0 and pub.sent == [b"x"]  # (a separate node: DDS send without a count)
+
+
+@pytest.mark.parametrize("readers, timeout_s", [(-1, 1.0), (1, -0.1), (1, float("inf")), (1, float("nan"))])
+def test_a_bad_hold_is_refused(readers, timeout_s):
+    with pytest.raises(ValueError, match="readers must be >= 0"):
+        HotPublisher(FakePublisher(), None).hold_first(readers, timeout_s=timeout_s)
