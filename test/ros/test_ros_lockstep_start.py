@@ -11,7 +11,7 @@ import subprocess
 import time
 
 import pytest
-from rostest_helpers import child_env, node_cmd
+from rostest_helpers import child_env, node_cmd, stop_process
 
 from pneumatic_msgs_py import cdr
 from pneumatic_msgs_py import topics as tp
@@ -63,9 +63,4 @@ def test_a_reader_matched_after_sample_0_gets_it_when_the_node_waits(ros_context
     finally:
         ex.shutdown()
         me.destroy_node()
-        node.terminate()
-        try:
-            node.wait(timeout=20)
-        except subprocess.TimeoutExpired:
-            node.kill()
-            node.wait()
+        stop_process(node)

@@ -8,7 +8,7 @@ import subprocess
 import time
 from pathlib import Path
 
-from rostest_helpers import child_env, node_cmd
+from rostest_helpers import child_env, node_cmd, stop_process
 
 from pneumatic_control.harness import shm
 
@@ -50,10 +50,4 @@ def test_a_killed_nodes_segment_is_removed_and_a_live_ones_kept(domain_id):
         assert (shm.SHM_DIR / live_seg).exists()
     finally:
         for p in (killed, live):
-            if p.poll() is None:
-                p.terminate()
-                try:
-                    p.wait(timeout=20)
-                except subprocess.TimeoutExpired:
-                    p.kill()
-                    p.wait()
+            stop_process(p)
