@@ -319,9 +319,9 @@ def _plan(case: str, controller: str, *, duration: float, seed: int, preset: str
         # recorder, and the node that takes it): a volatile reader matched after sample 0 never
         # gets it, and the lockstep plant would wait out its timeout for that command
         listeners = 1 + int(recording)
-        node_params["reference_node"]["wait_for_subscribers"] = listeners + 1  # + controller
-        node_params["eso_node"]["wait_for_subscribers"] = listeners + int(controller == "bsmc")
-        node_params["controller_node"]["wait_for_subscribers"] = listeners + 1  # + plant
+        node_params["reference_node"]["first_sample_subscribers"] = listeners + 1  # + controller
+        node_params["eso_node"]["first_sample_subscribers"] = listeners + int(controller == "bsmc")
+        node_params["controller_node"]["first_sample_subscribers"] = listeners + 1  # + plant
     for name, extra in (params or {}).items():
         if name not in node_params:
             raise UsageError(f"params for unknown node {name!r}; nodes: {', '.join(node_params)}")

@@ -95,7 +95,7 @@ class ControllerNode(Node):
             ParamSpec("stale_after", 20, "samples of a backlog more than this many periods older "
                       "than its newest are not answered (20 = 0.1 s, the plant's command_timeout)",
                       0, 100000),
-            ParamSpec("wait_for_subscribers", 0, first_hold_help(tp.VALVE_COMMAND.name), 0, 1000)])
+            ParamSpec("first_sample_subscribers", 0, first_hold_help(tp.VALVE_COMMAND.name), 0, 1000)])
         self.name_, sc = p["controller"], get_scenario(p["case"])
         defaults = resolve_gains(self.name_, p["preset"] or sc.controller_preset)
         self.gain_params = {f"{self.name_}.{g}": g for g in defaults}
@@ -126,7 +126,7 @@ class ControllerNode(Node):
         real_time = not self.get_parameter("use_sim_time").value  # best effort on a real-time clock
         qos, hot = tp.subscription_qos(real_time=real_time), HotGroup(on_drained=self._drained)  # the 200 Hz path: HotLoop
         self.pub_cmd = hot_publisher(self, tp.VALVE_COMMAND, tp.PUBLISHER_QOS, hot)
-        self.pub_cmd.hold_first(p["wait_for_subscribers"], warn=self.get_logger().warning)
+        self.pub_cmd.hold_first(p["first_sample_subscribers"], warn=self.get_logger().warning)
         self.pub_diag = hot_publisher(self, tp.CONTROLLER_DIAGNOSTICS, tp.PUBLISHER_QOS, hot)
         m = self.matcher
         inputs = [(tp.REFERENCE, m.reference), (tp.MEASUREMENT, m.measurement)]  # (the order served)

@@ -62,7 +62,7 @@ class EsoNode(Node):
             ParamSpec("adaptation", ADAPTATION_DEFAULT, ADAPTATION_HELP),
             ParamSpec("friction_adaptation", FRICTION_DEFAULT, FRICTION_HELP),
             ParamSpec("valve_law_selection", LAW_SELECTION_DEFAULT, LAW_HELP),
-            ParamSpec("wait_for_subscribers", 0, first_hold_help(tp.ESTIMATE.name), 0, 1000)]))
+            ParamSpec("first_sample_subscribers", 0, first_hold_help(tp.ESTIMATE.name), 0, 1000)]))
         dt = 1.0 / p["rate_hz"]
         # the control stack's observer half (core/stack.py), on its own copy of the design model
         self.stream = ObserverStream.build(
@@ -78,7 +78,7 @@ class EsoNode(Node):
         self.health = dg.InputMonitor(tp.MEASUREMENT.name, rate_hz=p["rate_hz"])
         hot = HotGroup()  # the 200 Hz path (and its QoS events): served by HotLoop
         self.pub = hot_publisher(self, tp.ESTIMATE, tp.PUBLISHER_QOS, hot)
-        self.pub.hold_first(p["wait_for_subscribers"], warn=self.get_logger().warning)
+        self.pub.hold_first(p["first_sample_subscribers"], warn=self.get_logger().warning)
         hot_subscription(self, tp.MEASUREMENT, self.on_measurement, tp.subscription_qos(real_time=self._real_time()),
                          hot, event_callbacks=self.health.event_callbacks())
         self.diag = dg.Updater(self, hardware_id=f"pneumatic cylinder {self.get_namespace()}")

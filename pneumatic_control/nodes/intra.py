@@ -241,7 +241,7 @@ class HotPublisher:
 
 
 def first_hold_help(topic: str) -> str:
-    """The description of a node's ``wait_for_subscribers`` parameter (:meth:`HotPublisher.hold_first`)."""
+    """The description of a node's ``first_sample_subscribers`` parameter (:meth:`HotPublisher.hold_first`)."""
     return (f"before its first {topic} sample, wait until it has this many subscribers (at most "
             f"{FIRST_HOLD_S:g} s; the harness sets it in lockstep, where a subscriber matched after "
             f"sample 0 would never get it; 0 = no wait)")

@@ -37,7 +37,7 @@ class ReferenceNode(Node):
             ParamSpec("time_origin", 0.0, "time of tau = 0, s on the node clock (0 = the first "
                       "measurement's stamp)", 0.0, 1.0e10),
             ParamSpec("rate_hz", tp.RATE_HZ, "sample rate of the measurements, Hz", 1.0, 2000.0),
-            ParamSpec("wait_for_subscribers", 0, first_hold_help(tp.REFERENCE.name), 0, 1000)])
+            ParamSpec("first_sample_subscribers", 0, first_hold_help(tp.REFERENCE.name), 0, 1000)])
         self.trajectory = get_scenario(p["case"]).reference
         self.trajectory.sample(0.0)  # compile the kernel now, not on the first sample
         self.fixed_t0 = p["time_origin"] > 0
@@ -51,7 +51,7 @@ class ReferenceNode(Node):
         self.health = dg.InputMonitor(tp.MEASUREMENT.name, rate_hz=p["rate_hz"])
         hot = HotGroup()  # the 200 Hz path (and its QoS events): served by HotLoop
         self.pub = hot_publisher(self, tp.REFERENCE, tp.PUBLISHER_QOS, hot)
-        self.pub.hold_first(p["wait_for_subscribers"], warn=self.get_logger().warning)
+        self.pub.hold_first(p["first_sample_subscribers"], warn=self.get_logger().warning)
         hot_subscription(self, tp.MEASUREMENT, self.on_measurement, tp.subscription_qos(real_time=self._real_time()),
                          hot, event_callbacks=self.health.event_callbacks())
         self.diag = dg.Updater(self, hardware_id=f"pneumatic cylinder {self.get_namespace()}")

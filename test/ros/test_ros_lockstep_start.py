@@ -1,4 +1,4 @@
-"""A lockstep start: a node's first sample waits for its readers (``wait_for_subscribers``, which
+"""A lockstep start: a node's first sample waits for its readers (``first_sample_subscribers``, which
 ``run_graph`` sets in lockstep), so a reader that matches after the input of sample 0 arrived still
 gets sample 0; without the wait it never does (the nodes' subscriptions are volatile).
 
@@ -31,7 +31,7 @@ def test_a_reader_matched_after_sample_0_gets_it_when_the_node_waits(ros_context
     from rclpy.node import Node
 
     node = subprocess.Popen(node_cmd("pneumatic_control.nodes.reference_node", "-p", "case:=1",
-                                     "-p", "use_sim_time:=true", "-p", f"wait_for_subscribers:={wait_for}"),
+                                     "-p", "use_sim_time:=true", "-p", f"first_sample_subscribers:={wait_for}"),
                             env=child_env(domain_id), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     me = Node("lockstep_start_test", context=ros_context)
     ex = SingleThreadedExecutor(context=ros_context)
