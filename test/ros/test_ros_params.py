@@ -64,6 +64,9 @@ def test_every_parameter_has_a_description_and_numbers_a_range(ros_context, kind
     (EsoNode, {"valve_law_selection": "no"}, r"valve_law_selection must be a bool"),
     (ControllerNode, {"valve_law_selection": 0}, r"valve_law_selection must be a bool"),
     (ReferenceNode, {"time_origin": -1.0}, r"time_origin.*out of range"),
+    (ReferenceNode, {"first_sample_subscribers": -1}, r"first_sample_subscribers.*out of range"),
+    (EsoNode, {"first_sample_subscribers": 1001}, r"first_sample_subscribers.*out of range"),
+    (ControllerNode, {"first_sample_subscribers": 1.5}, r"first_sample_subscribers must be an integer"),
 ])
 def test_bad_startup_parameter_is_refused(ros_context, cls, overrides, match):
     with pytest.raises(ValueError, match=match):  # UsageError or PlantError: one line in main()
