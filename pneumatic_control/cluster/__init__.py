@@ -30,6 +30,8 @@ the scheduler runs them again on the others (Dask's ``allowed-failures``, 3 by d
 """
 from __future__ import annotations
 
+import asyncio
+import contextlib
 import logging
 import os
 import re
@@ -39,7 +41,7 @@ import threading
 import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any, Callable, Mapping, Sequence
+from typing import Any, Callable, Iterator, Mapping, Sequence
 
 import numpy as np
 
@@ -55,6 +57,12 @@ ROW_ARGS = ("plants", "gains", "eso_bandwidths", "models")
 MAX_LOCAL_WORKERS = 256
 #: s to wait for a scheduler to answer and for its first worker.
 CONNECT_TIMEOUT_S = 30.0
+#: s to wait for the engine to close (distributed's default is twice the connect timeout, 60 s);
+#: a client or local cluster that takes longer is left to the scheduler, which drops a lost
+#: client's tasks itself.
+CLOSE_TIMEOUT_S = 5.0
+#: s between looks at the cluster's finished chunks (and at a Ctrl-C) while none is ready.
+POLL_S = 0.05
 
 _ADDRESS = re.compile(r"^(?:(?:tcp|tls|ws|wss)://)?[A-Za-z0-9_.\-\[\]:]+:\d{1,5}$")
 
@@ -253,14 +261,25 @@ class Runner:
         return self._client
 
     def close(self) -> None:
-        """Write the checkpoint and stop the engine (a local cluster) or leave it (an address)."""
+        """Write the checkpoint and stop the engine (a local cluster) or leave it (an address).
+
+        Closing the engine never raises: it runs on the way out of a run, often of a Ctrl-C, and
+        an engine that does not close within ``CLOSE_TIMEOUT_S`` (distributed's own limit is
+        60 s) or fails to is logged and left, not put in the place of the run's own result or
+        its KeyboardInterrupt. A second Ctrl-C still stops the wait."""
         if self.checkpoint is not None:
             self.checkpoint.flush()
         # A local cluster first: its scheduler would otherwise tell a closed client of the results
         # its stopping workers held (distributed logs that as CRITICAL after a Ctrl-C).
-        for obj in (self._local, self._client):
-            if obj is not None:
-                obj.close()
+        for what, obj in (("local cluster", self._local), ("client", self._client)):
+            if obj is None:
+                continue
+            try:
+                obj.close(timeout=CLOSE_TIMEOUT_S)
+            except Exception as exc:  # noqa: BLE001 - distributed's TimeoutError, CommClosedError, ...
+                if self.log:
+                    self.log(f"cluster {self.cluster}: the {what} did not close within {CLOSE_TIMEOUT_S:g} s "
+                             f"({type(exc).__name__}); left to the scheduler")
         self._client = self._local = None
 
     # --- jobs --------------------------------------------------------------------------------
@@ -342,21 +361,86 @@ class Runner:
         from distributed.scheduler import KilledWorker
 
         client = self._connect()
-        futures = {client.submit(run_call, chunks[i][1], pure=False): i for i in todo}
+        futures: dict[Any, int] = {}
+        with _sigint_deferred() as interrupted:
+            try:
+                for i in todo:
+                    futures[client.submit(run_call, chunks[i][1], pure=False)] = i
+                    _raise_if(interrupted)
+                pending = as_completed(list(futures))
+                while not pending.is_empty():
+                    _raise_if(interrupted)
+                    batch = pending.next_batch(block=False)
+                    for fut, metrics in zip(batch, _gathered(client, batch, interrupted)):
+                        finished(futures[fut], metrics)
+                    if not batch:  # (as_completed notifies this condition as a future comes back)
+                        with pending.thread_condition:
+                            if not pending.has_ready():
+                                pending.thread_condition.wait(POLL_S)
+                _raise_if(interrupted)  # (a Ctrl-C as the last chunk came back: honoured too)
+            except (CancelledError, OSError) as exc:  # FutureCancelledError, CommClosedError
+                raise ClusterError(f"--cluster {self.cluster}: lost the scheduler mid-run "
+                                   f"({type(exc).__name__})") from None
+            except KilledWorker as exc:
+                raise ClusterError(f"--cluster {self.cluster}: a chunk's workers died too often, the "
+                                   f"scheduler gave it up ({type(exc).__name__})") from None
+            finally:
+                try:  # the finished ones too: their results are ours now, the cluster need not keep them
+                    client.cancel(list(futures))
+                except Exception:  # noqa: BLE001 - the scheduler may be gone; nothing left to cancel
+                    pass
+
+
+@contextlib.contextmanager
+def _sigint_deferred() -> Iterator[threading.Event]:
+    """While the run waits on the cluster, SIGINT (Ctrl-C) sets the event yielded here instead of
+    raising KeyboardInterrupt wherever the main thread is: inside distributed's client calls
+    (whose state after an exception thrown into them is not this code's to vouch for) or inside a
+    checkpoint write. The run loop raises
+    it itself between calls (:func:`_raise_if`, within ``POLL_S``), or this context as it ends; a
+    second SIGINT raises at once. Only where Python's own handler is in place, in the main thread
+    (elsewhere no signal comes; an ignored SIGINT stays ignored)."""
+    hit = threading.Event()
+    if (threading.current_thread() is not threading.main_thread()
+            or signal.getsignal(signal.SIGINT) is not signal.default_int_handler):
+        yield hit
+        return
+
+    def on_sigint(signum: int, frame: Any) -> None:
+        if hit.is_set():
+            raise KeyboardInterrupt
+        hit.set()
+
+    signal.signal(signal.SIGINT, on_sigint)
+    try:
+        yield hit
+    finally:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+    _raise_if(hit)
+
+
+def _raise_if(interrupted: threading.Event) -> None:
+    if interrupted.is_set():
+        raise KeyboardInterrupt
+
+
+def _gathered(client: Any, batch: Sequence[Any], interrupted: threading.Event) -> list[Any]:
+    """The results of these finished futures (their exceptions raised as ``gather`` raises
+    them), fetched on the client's event loop while this thread looks at ``interrupted`` every
+    ``POLL_S``: a worker that holds a result and stops answering cannot hold a Ctrl-C up."""
+    if not batch:
+        return []
+    job = asyncio.run_coroutine_threadsafe(client.gather(list(batch), asynchronous=True),
+                                           client.loop.asyncio_loop)
+    while True:
         try:
-            for fut in as_completed(list(futures)):
-                finished(futures[fut], fut.result())
-        except (CancelledError, OSError) as exc:  # FutureCancelledError, CommClosedError
-            raise ClusterError(f"--cluster {self.cluster}: lost the scheduler mid-run "
-                               f"({type(exc).__name__})") from None
-        except KilledWorker as exc:
-            raise ClusterError(f"--cluster {self.cluster}: a chunk's workers died too often, the scheduler "
-                               f"gave it up ({type(exc).__name__})") from None
-        finally:
-            try:  # the finished ones too: their results are ours now, the cluster need not keep them
-                client.cancel(list(futures))
-            except Exception:  # noqa: BLE001 - the scheduler may be gone; nothing left to cancel
-                pass
+            return job.result(timeout=POLL_S)
+        except TimeoutError:  # (concurrent.futures.TimeoutError: the builtin since Python 3.11)
+            if job.done():  # (the gather's own: a comm timeout, an OSError for the caller)
+                raise
+            if interrupted.is_set():
+                job.cancel()
+                raise KeyboardInterrupt from None
 
 
 def runner_from_args(args: Any, *, log: Callable[[str], None] | None = None) -> Runner:

@@ -9,6 +9,7 @@ one cluster serves the module (its start is most of the cost), the lost-schedule
 The tests of real processes are marked ``slow``."""
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import signal
@@ -19,6 +20,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import psutil
 import pytest
 
 from pneumatic_control import cluster
@@ -130,6 +132,89 @@ def test_rows_of_unequal_length_are_refused():
         BatchCall(sc, "pid", {"plants": [sc.plant], "gains": [{}, {}]}).rows
 
 
+@pytest.fixture
+def python_sigint():
+    """Python's own SIGINT handler in place for the test (as in a command), the old one after."""
+    old = signal.signal(signal.SIGINT, signal.default_int_handler)
+    yield
+    signal.signal(signal.SIGINT, old)
+
+
+def _sigint_self() -> None:
+    os.kill(os.getpid(), signal.SIGINT)
+    time.sleep(0.01)  # (the handler runs in the main thread at its next bytecode)
+
+
+def test_a_ctrl_c_while_waiting_on_the_cluster_is_raised_where_the_run_loop_says(python_sigint):
+    with pytest.raises(KeyboardInterrupt) as raised, cluster._sigint_deferred() as hit:
+        _sigint_self()  # not raised here (in distributed's calls, in a checkpoint write) ...
+        assert hit.is_set()
+        cluster._raise_if(hit)  # ... but by the run loop's own check
+    assert raised.traceback[-1].name == "_raise_if"
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+
+
+def test_a_ctrl_c_nobody_checked_is_raised_as_the_wait_ends(python_sigint):
+    with pytest.raises(KeyboardInterrupt), cluster._sigint_deferred():
+        _sigint_self()
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+
+
+def test_a_second_ctrl_c_while_waiting_raises_at_once(python_sigint):
+    with pytest.raises(KeyboardInterrupt), cluster._sigint_deferred():
+        _sigint_self()
+        with pytest.raises(KeyboardInterrupt):
+            _sigint_self()
+        assert signal.getsignal(signal.SIGINT) is not signal.default_int_handler  # (still deferring)
+
+
+def test_an_ignored_ctrl_c_stays_ignored_and_a_thread_defers_nothing(python_sigint):
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    with cluster._sigint_deferred() as hit:
+        _sigint_self()
+    assert not hit.is_set() and signal.getsignal(signal.SIGINT) is signal.SIG_IGN
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+    seen: list = []
+
+    def in_thread():
+        with cluster._sigint_deferred() as hit:
+            seen.append((hit.is_set(), signal.getsignal(signal.SIGINT)))
+
+    t = threading.Thread(target=in_thread)
+    t.start()
+    t.join()
+    assert seen == [(False, signal.default_int_handler)]
+
+
+class _Engine:
+    def __init__(self, exc: BaseException | None) -> None:
+        self.exc, self.timeout = exc, None
+
+    def close(self, timeout=None):
+        self.timeout = timeout
+        if self.exc is not None:
+            raise self.exc
+
+
+@pytest.mark.parametrize("exc", [TimeoutError("timed out after 5 s"), OSError("connection reset"), None])
+def test_an_engine_that_fails_to_close_is_logged_and_left(exc):
+    lines: list[str] = []
+    r = Runner(log=lines.append)
+    r._client = engine = _Engine(exc)
+    r.close()  # (never in the place of the run's own result or KeyboardInterrupt)
+    assert engine.timeout == cluster.CLOSE_TIMEOUT_S and r._client is None
+    assert lines == ([] if exc is None else
+                     [f"cluster None: the client did not close within {cluster.CLOSE_TIMEOUT_S:g} s "
+                      f"({type(exc).__name__}); left to the scheduler"])
+
+
+def test_a_second_ctrl_c_while_the_engine_closes_is_not_swallowed():
+    r = Runner()
+    r._client = _Engine(KeyboardInterrupt())
+    with pytest.raises(KeyboardInterrupt):
+        r.close()
+
+
 def test_interrupted_serial_run_resumes_from_its_checkpoint(tmp_path, monkeypatch):
     ck = tmp_path / "ck.npz"
     want = rb.run_study(["1"], ["pid"], ENVELOPE, **STUDY)
@@ -158,12 +243,33 @@ def _env() -> dict:
     return dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
 
 
-def _wait(what: str, ok, deadline_s: float = DEADLINE_S) -> None:
+def _wait(what: str, ok, deadline_s: float = DEADLINE_S, poll_s: float = 0.05) -> None:
     end = time.monotonic() + deadline_s
     while not ok():
         if time.monotonic() > end:
             raise AssertionError(f"timed out waiting for {what}")
-        time.sleep(0.05)
+        time.sleep(poll_s)
+
+
+@contextlib.contextmanager
+def _paused(pids):
+    """The processes stopped (SIGSTOP) inside, continued after: a run on their workers cannot
+    finish meanwhile, so a signal sent to its head lands mid-run, however fast the machine."""
+    stopped = []
+    for pid in pids:
+        with contextlib.suppress(ProcessLookupError):
+            os.kill(pid, signal.SIGSTOP)
+            stopped.append(pid)
+    try:
+        yield
+    finally:
+        for pid in stopped:
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(pid, signal.SIGCONT)
+
+
+def _first_checkpoint(ck: Path) -> None:
+    _wait("the first checkpoint", ck.exists, poll_s=0.005)
 
 
 class Cluster:
@@ -287,11 +393,12 @@ def test_an_interrupted_run_resumes_from_its_checkpoint_with_the_same_result(das
     args = [*(TUNE_ARGS if job == "tune" else STUDY_ARGS), "--cluster", dask_cluster.address, "--checkpoint", str(ck)]
     cmd, kw = _cli(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     first = forkserver.popen(cmd, **kw)
-    _wait("the first checkpoint", ck.exists)
-    first.send_signal(stop)
-    _, err = first.communicate(timeout=DEADLINE_S)
+    _first_checkpoint(ck)
+    with _paused(w.pid for w in dask_cluster.workers if w.poll() is None):
+        first.send_signal(stop)
+        _, err = first.communicate(timeout=DEADLINE_S)
     if stop == signal.SIGINT:  # stopped before the end, saying so
-        assert first.returncode == 130 and "interrupted" in err
+        assert first.returncode == 130 and "interrupted" in err, f"status {first.returncode}: {err}"
     else:
         assert first.returncode == -signal.SIGKILL
     cmd, kw = _cli(args, capture_output=True, timeout=DEADLINE_S)
@@ -342,8 +449,9 @@ def test_ctrl_c_on_local_workers_stops_in_one_line_and_resumes(tmp_path):
     cmd, kw = _cli([*STUDY_ARGS, "--cluster", "local:2", "--checkpoint", str(ck)],
                    stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True)
     first = forkserver.popen(cmd, **kw)
-    _wait("the first checkpoint", ck.exists)
-    os.killpg(first.pid, signal.SIGINT)
+    _first_checkpoint(ck)
+    with _paused(p.pid for p in psutil.Process(first.pid).children(recursive=True)):
+        os.killpg(first.pid, signal.SIGINT)  # (the workers go on before the command stops them)
     _, err = first.communicate(timeout=DEADLINE_S)
     assert first.returncode == 130, err
     assert err.strip().splitlines() == ["pneumatic robustness: interrupted"]  # --quiet: nothing else
