@@ -214,8 +214,13 @@ address where no scheduler answers within 30 s, is one line on stderr and exit s
   chunks it held: the scheduler runs them again on the others. A lost scheduler (or a chunk the
   scheduler gives up after its workers died three times) stops the command with one line, exit
   status 1, naming the checkpoint and the chunks it keeps; the same command, on any engine,
-  resumes from them. The tests kill a worker, the command's process and the scheduler mid-run and
-  interrupt tune and `robustness --monte-carlo` with Ctrl-C. A worker on other code (kernel
+  resumes from them. Ctrl-C is taken between the client's calls, never inside one: while it waits
+  on the cluster the command looks for it every 0.05 s, also while a worker that holds a result
+  has stopped answering, then stops with exit status 130 and "interrupted", its checkpoint
+  written; the client gets 5 s to close and is then left to the scheduler (a second Ctrl-C
+  stops the wait at once). The tests kill a worker, the command's process and the scheduler
+  mid-run, and interrupt tune and `robustness --monte-carlo` with Ctrl-C while every worker is
+  stopped (SIGSTOP), so the signal lands mid-run on any machine. A worker on other code (kernel
   sources) is refused when the command connects.
 * **Workers.** Each worker compiles the batch kernel once (or loads it from numba's cache) before
   its first chunk and runs one chunk at a time on its own threads (`dask worker --nthreads K`:
