@@ -396,10 +396,10 @@ def _sigint_deferred() -> Iterator[threading.Event]:
     """While the run waits on the cluster, SIGINT (Ctrl-C) sets the event yielded here instead of
     raising KeyboardInterrupt wherever the main thread is: inside distributed's client calls
     (whose state after an exception thrown into them is not this code's to vouch for) or inside a
-    checkpoint write. The run loop raises
-    it itself between calls (:func:`_raise_if`, within ``POLL_S``), or this context as it ends; a
-    second SIGINT raises at once. Only where Python's own handler is in place, in the main thread
-    (elsewhere no signal comes; an ignored SIGINT stays ignored)."""
+    checkpoint write. The run loop raises it itself between calls (:func:`_raise_if`, within
+    ``POLL_S``), or this context as it ends; a second SIGINT raises at once. Only where Python's
+    own handler is in place, in the main thread (elsewhere no signal comes; an ignored SIGINT
+    stays ignored)."""
     hit = threading.Event()
     if (threading.current_thread() is not threading.main_thread()
             or signal.getsignal(signal.SIGINT) is not signal.default_int_handler):

@@ -374,10 +374,11 @@ def test_a_worker_killed_mid_run_costs_its_chunks_not_the_result(dask_cluster):
         run = threading.Thread(target=lambda: out.update(
             res=rb.run_study(["1"], ["bsmc", "pid"], ENVELOPE, runner=r, **STUDY)))
         run.start()
-        _wait("a first chunk", lambda: r.computed >= 1)
-        done_at_kill = r.computed
-        doomed.send_signal(signal.SIGKILL)
-        doomed.wait()
+        _wait("a first chunk", lambda: r.computed >= 1, poll_s=0.005)
+        with _paused(w.pid for w in dask_cluster.workers if w.poll() is None):  # (mid-run, surely)
+            done_at_kill = r.computed
+            doomed.send_signal(signal.SIGKILL)
+            doomed.wait()
         run.join(DEADLINE_S)
         assert not run.is_alive()
         assert len(r._client.scheduler_info()["workers"]) == 2  # the run finished on the others
@@ -425,8 +426,10 @@ def test_a_lost_scheduler_stops_the_run_in_one_line_and_it_resumes(tmp_path):
         cmd, kw = _cli([*STUDY_ARGS, "--cluster", lone.address, "--checkpoint", str(ck)],
                        stdout=subprocess.PIPE, stderr=subprocess.PIPE)
         first = forkserver.popen(cmd, **kw)
-        _wait("the first checkpoint", ck.exists)
-        lone.scheduler.send_signal(signal.SIGKILL)
+        _first_checkpoint(ck)
+        with _paused(w.pid for w in lone.workers):  # (the run cannot end before the scheduler does)
+            lone.scheduler.send_signal(signal.SIGKILL)
+            lone.scheduler.wait()
         _, err = first.communicate(timeout=DEADLINE_S)
     finally:
         lone.close()
