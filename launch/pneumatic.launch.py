@@ -2,7 +2,8 @@
 
 Arguments: ``case`` (sim, 1-4, ident), ``controller`` (bsmc, pid), ``namespace`` (of the whole graph),
 ``lockstep`` (simulated time: the plant publishes /clock and waits for each command; the other
-nodes on use_sim_time), ``composed`` (default true: the four nodes in one graph_node process;
+nodes on use_sim_time; the plant and each node's first sample wait for the readers that take
+them, as ``pneumatic run --lockstep`` does), ``composed`` (default true: the four nodes in one graph_node process;
 false: one process per node), ``params_file``
 (default: the case's file in share/pneumatic_control/config), ``rt_priority`` (SCHED_FIFO priority 1-99
 of every node process, with mlockall; 0 = the normal scheduler; needs root or CAP_SYS_NICE, else
@@ -13,7 +14,8 @@ Jazzy install); without them, ``pneumatic run`` starts the same graph.
 from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument
 from launch.conditions import IfCondition, UnlessCondition
-from launch.substitutions import IfElseSubstitution, LaunchConfiguration, PathJoinSubstitution
+from launch.substitutions import (AllSubstitution, EqualsSubstitution, IfElseSubstitution, LaunchConfiguration,
+                                  PathJoinSubstitution)
 from launch_ros.actions import Node
 from launch_ros.parameter_descriptions import ParameterValue
 from launch_ros.substitutions import FindPackageShare
@@ -23,22 +25,38 @@ PACKAGE = "pneumatic_control"
 NODES = ("plant_node", "eso_node", "reference_node", "controller_node")
 
 
+def _in_lockstep(count: str | IfElseSubstitution) -> ParameterValue:
+    """``count`` readers (an integer) in lockstep, else 0."""
+    return ParameterValue(IfElseSubstitution(LaunchConfiguration("lockstep"), count, "0"), value_type=int)
+
+
 def generate_launch_description() -> LaunchDescription:
     case, lockstep = LaunchConfiguration("case"), LaunchConfiguration("lockstep")
     sim_time = ParameterValue(lockstep, value_type=bool)
+    bsmc = EqualsSubstitution(LaunchConfiguration("controller"), "bsmc")
     shared = {"case": ParameterValue(case, value_type=str),  # (rt_priority, cpu_affinity: declared by run_node)
               "rt_priority": ParameterValue(LaunchConfiguration("rt_priority"), value_type=int),
               "cpu_affinity": ParameterValue(LaunchConfiguration("cpu_affinity"), value_type=str)}
+    # In lockstep a reader matched after sample 0 never gets it (the subscriptions are volatile) and
+    # the plant would wait out its timeout for that command: the plant starts once the observer,
+    # reference and controller read its measurement, and each of those holds its first sample
+    # (at most 4 s) until the node that takes it reads it (as `pneumatic run --lockstep` does).
     extra = {
-        "plant_node": {"clock": IfElseSubstitution(lockstep, "lockstep", "realtime")},
-        "eso_node": {"use_sim_time": sim_time},
-        "reference_node": {"use_sim_time": sim_time},
+        "plant_node": {"clock": IfElseSubstitution(lockstep, "lockstep", "realtime"),
+                       "wait_for_subscribers": _in_lockstep("3")},
+        "eso_node": {"use_sim_time": sim_time,
+                     "first_sample_subscribers": _in_lockstep(IfElseSubstitution(bsmc, "1", "0"))},
+        "reference_node": {"use_sim_time": sim_time, "first_sample_subscribers": _in_lockstep("1")},
         "controller_node": {"controller": LaunchConfiguration("controller"), "use_sim_time": sim_time,
-                            "exact_reference": sim_time},
+                            "exact_reference": sim_time, "first_sample_subscribers": _in_lockstep("1")},
     }
     files = [LaunchConfiguration("params_file")]
-    # graph_node: one process, so one set for all four (it keeps the plant off use_sim_time)
+    # graph_node: one process, so one set for all four (it keeps the plant off use_sim_time); its
+    # readers are in the process: the first samples wait under the BSMC (each of the three outputs
+    # has a reader), not under the PID (no reader of the estimate: the observer would wait 4 s)
     composed_params = {k: v for d in (shared, *extra.values()) for k, v in d.items()}
+    composed_params["first_sample_subscribers"] = ParameterValue(
+        IfElseSubstitution(AllSubstitution(lockstep, bsmc), "1", "0"), value_type=int)
     args = [
         DeclareLaunchArgument("case", default_value="1", choices=["sim", "1", "2", "3", "4", "ident"],
                               description="scenario whose plant, reference and gains are used"),
