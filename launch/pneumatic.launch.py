@@ -1,6 +1,8 @@
 """One cylinder's graph: ``ros2 launch pneumatic_control pneumatic.launch.py [arg:=value ...]``.
 
-Arguments: ``case`` (sim, 1-4, ident), ``controller`` (bsmc, pid), ``namespace`` (of the whole graph),
+Arguments: ``case`` (sim, 1-4, ident), ``controller`` (bsmc, pid; default: the case's, pid for ident;
+given as the controller node's own entry, config/launch_controller.yaml, so that it outranks the
+case file's), ``namespace`` (of the whole graph),
 ``lockstep`` (simulated time: the plant publishes /clock and waits for each command; the other
 nodes on use_sim_time; the plant and each node's first sample wait for the readers that take
 them, as ``pneumatic run --lockstep`` does), ``composed`` (default true: the four nodes in one graph_node process;
@@ -17,7 +19,7 @@ from launch.conditions import IfCondition, UnlessCondition
 from launch.substitutions import (AllSubstitution, EqualsSubstitution, IfElseSubstitution, LaunchConfiguration,
                                   PathJoinSubstitution)
 from launch_ros.actions import Node
-from launch_ros.parameter_descriptions import ParameterValue
+from launch_ros.parameter_descriptions import ParameterFile, ParameterValue
 from launch_ros.substitutions import FindPackageShare
 
 PACKAGE = "pneumatic_control"
@@ -33,7 +35,8 @@ def _in_lockstep(count: str | IfElseSubstitution) -> ParameterValue:
 def generate_launch_description() -> LaunchDescription:
     case, lockstep = LaunchConfiguration("case"), LaunchConfiguration("lockstep")
     sim_time = ParameterValue(lockstep, value_type=bool)
-    bsmc = EqualsSubstitution(LaunchConfiguration("controller"), "bsmc")
+    controller = LaunchConfiguration("controller")
+    bsmc = EqualsSubstitution(controller, "bsmc")
     shared = {"case": ParameterValue(case, value_type=str),  # (rt_priority, cpu_affinity: declared by run_node)
               "rt_priority": ParameterValue(LaunchConfiguration("rt_priority"), value_type=int),
               "cpu_affinity": ParameterValue(LaunchConfiguration("cpu_affinity"), value_type=str)}
@@ -47,10 +50,14 @@ def generate_launch_description() -> LaunchDescription:
         "eso_node": {"use_sim_time": sim_time,
                      "first_sample_subscribers": _in_lockstep(IfElseSubstitution(bsmc, "1", "0"))},
         "reference_node": {"use_sim_time": sim_time, "first_sample_subscribers": _in_lockstep("1")},
-        "controller_node": {"controller": LaunchConfiguration("controller"), "use_sim_time": sim_time,
-                            "exact_reference": sim_time, "first_sample_subscribers": _in_lockstep("1")},
+        "controller_node": {"use_sim_time": sim_time, "exact_reference": sim_time,
+                            "first_sample_subscribers": _in_lockstep("1")},
     }
-    files = [LaunchConfiguration("params_file")]
+    # the case's params file, then the control law as the controller node's own entry (a dict's
+    # '/**' entry would lose to the case file's '/**/controller_node' one: config/launch_controller.yaml)
+    share = FindPackageShare(PACKAGE)
+    files = [LaunchConfiguration("params_file"),
+             ParameterFile(PathJoinSubstitution([share, "config", "launch_controller.yaml"]), allow_substs=True)]
     # graph_node: one process, so one set for all four (it keeps the plant off use_sim_time); its
     # readers are in the process: the first samples wait under the BSMC (each of the three outputs
     # has a reader), not under the PID (no reader of the estimate: the observer would wait 4 s)
@@ -60,8 +67,9 @@ def generate_launch_description() -> LaunchDescription:
     args = [
         DeclareLaunchArgument("case", default_value="1", choices=["sim", "1", "2", "3", "4", "ident"],
                               description="scenario whose plant, reference and gains are used"),
-        DeclareLaunchArgument("controller", default_value="bsmc", choices=["bsmc", "pid"],
-                              description="control law"),
+        DeclareLaunchArgument("controller", choices=["bsmc", "pid"],
+                              default_value=IfElseSubstitution(EqualsSubstitution(case, "ident"), "pid", "bsmc"),
+                              description="control law (default: the case's, pid for ident, else bsmc)"),
         DeclareLaunchArgument("namespace", default_value="", description="namespace of the graph"),
         DeclareLaunchArgument("lockstep", default_value="false", choices=["true", "false"],
                               description="run on simulated time (plant clock:=lockstep, /clock)"),

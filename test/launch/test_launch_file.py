@@ -13,6 +13,8 @@ from pathlib import Path
 
 import pytest
 
+from test.launch.launch_eval import evaluated as _evaluated
+
 REPO = Path(__file__).resolve().parents[2]
 LAUNCH = REPO / "launch" / "pneumatic.launch.py"
 ARGUMENTS = {"case", "controller", "namespace", "lockstep", "composed", "params_file", "rt_priority",
@@ -123,112 +125,14 @@ def test_builds_a_launch_description_where_launch_ros_is_installed():
     assert {a.name for a in ld.get_launch_arguments()} == ARGUMENTS
 
 
-# --- the file evaluated: launch's substitutions as Jazzy's launch 3.4 performs them ---------------
-class _Subst:
-    """A substitution of launch (``perform(context)`` -> text), as its Jazzy sources define it."""
-
-    def __init__(self, *args, **kw):
-        self.args, self.kw = args, kw
-
-
-def _text(x, ctx) -> str:  # (launch.utilities.perform_substitutions)
-    if isinstance(x, str):
-        return x
-    if isinstance(x, (list, tuple)):
-        return "".join(_text(i, ctx) for i in x)
-    return x.perform(ctx)
-
-
-def _bool(x, ctx) -> bool:  # (perform_typed_substitution(..., bool): yaml, with '1' / '0' as well)
-    import yaml
-
-    text = _text(x, ctx)
-    value = yaml.safe_load({"1": "true", "0": "false"}.get(text, text))
-    if not isinstance(value, bool):
-        raise ValueError(f"not a bool: {text!r}")
-    return value
-
-
-class _LaunchConfiguration(_Subst):
-    def perform(self, ctx):
-        return ctx[self.args[0]]
-
-
-class _IfElse(_Subst):
-    def perform(self, ctx):
-        cond, if_value, else_value = self.args
-        return _text(if_value if _bool(cond, ctx) else else_value, ctx)
-
-
-class _Equals(_Subst):
-    def perform(self, ctx):
-        left, right = (_text(a, ctx) for a in self.args)
-        if {left.lower(), right.lower()} <= {"true", "false", "1", "0"}:
-            return str((left.lower() in ("true", "1")) == (right.lower() in ("true", "1"))).lower()
-        return str(left == right).lower()
-
-
-class _All(_Subst):
-    def perform(self, ctx):
-        return str(all(_bool(a, ctx) for a in self.args)).lower()
-
-
-class _ParameterValue(_Subst):
-    def perform(self, ctx):
-        text = _text(self.args[0], ctx)
-        return {int: int, bool: lambda t: _bool(t, ctx), str: str}[self.kw["value_type"]](text)
-
-
-class _Condition(_Subst):
-    def holds(self, ctx) -> bool:
-        return _bool(self.args[0], ctx) != self.kw.get("negate", False)
-
-
-def _evaluated(**config: str) -> dict[str, dict]:
-    """The parameters (from the file's dicts: not the params file) of every executable the launch
-    file starts with these arguments (the others at their defaults)."""
-    import sys
-    import types
-
-    names = {
-        "launch": {"LaunchDescription": lambda entities: entities},
-        "launch.actions": {"DeclareLaunchArgument": _Subst},
-        "launch.conditions": {"IfCondition": _Condition,
-                              "UnlessCondition": lambda x: _Condition(x, negate=True)},
-        "launch.substitutions": {"AllSubstitution": _All, "EqualsSubstitution": _Equals,
-                                 "IfElseSubstitution": _IfElse, "LaunchConfiguration": _LaunchConfiguration,
-                                 "PathJoinSubstitution": _Subst},
-        "launch_ros.actions": {"Node": _Subst},
-        "launch_ros.parameter_descriptions": {"ParameterValue": _ParameterValue},
-        "launch_ros.substitutions": {"FindPackageShare": _Subst},
-    }
-    saved = {m: sys.modules.get(m) for m in (*names, "launch_ros")}
-    try:
-        for mod, attrs in names.items():
-            sys.modules[mod] = types.SimpleNamespace(**attrs)
-        sys.modules["launch_ros"] = types.SimpleNamespace()
-        spec = importlib.util.spec_from_file_location("pneumatic_launch_evaluated", LAUNCH)
-        module = importlib.util.module_from_spec(spec)
-        spec.loader.exec_module(module)
-        entities = module.generate_launch_description()
-    finally:
-        for mod, old in saved.items():
-            if old is None:
-                sys.modules.pop(mod, None)
-            else:
-                sys.modules[mod] = old
-    ctx = {a.args[0]: a.kw.get("default_value") for a in entities if "executable" not in a.kw}
-    ctx.update(config)
-    started = {}
-    for node in (e for e in entities if "executable" in e.kw and e.kw["condition"].holds(ctx)):
-        params = {k: (v.perform(ctx) if hasattr(v, "perform") else v)
-                  for d in node.kw["parameters"] if isinstance(d, dict) for k, v in d.items()}
-        started[node.kw["executable"]] = params
-    return started
-
-
 WAITS = ("wait_for_subscribers", "first_sample_subscribers")
 NODE_NAMES = ("plant_node", "eso_node", "reference_node", "controller_node")
+
+
+def _nodes(started) -> dict[str, dict]:
+    """Each node's parameters, of whichever executable runs it (graph_node runs all four)."""
+    return {n: s.node_params(n) for s in started.values() for n in (NODE_NAMES if s.executable == "graph_node"
+                                                                      else (s.executable,))}
 
 
 @pytest.mark.parametrize("controller", ["bsmc", "pid"])
@@ -242,18 +146,19 @@ def test_a_lockstep_launch_of_separate_processes_waits_as_pneumatic_run_does(con
                  start_delay=0.0, python="python3", rt_priority=None, lockstep=True)
     started = _evaluated(controller=controller, lockstep="true", composed="false")
     assert set(started) == set(NODE_NAMES)
+    nodes = _nodes(started)
     for name in NODE_NAMES:
         want = {k: v - 1 if k in WAITS else v for k, v in plan.node_params[name].items()
-                if k in (*WAITS, "clock", "use_sim_time", "exact_reference")}
-        got = {k: v for k, v in started[name].items() if k in want}
+                if k in (*WAITS, "clock", "use_sim_time", "exact_reference", "controller", "case")}
+        got = {k: v for k, v in nodes[name].items() if k in want}
         assert got == want, name
-    assert started["eso_node"]["first_sample_subscribers"] == int(controller == "bsmc")
+    assert nodes["eso_node"]["first_sample_subscribers"] == int(controller == "bsmc")
 
 
 @pytest.mark.parametrize("composed", ["true", "false"])
 @pytest.mark.parametrize("controller", ["bsmc", "pid"])
 def test_a_real_time_launch_waits_for_nothing(controller, composed):
-    for name, params in _evaluated(controller=controller, composed=composed).items():
+    for name, params in _nodes(_evaluated(controller=controller, composed=composed)).items():
         assert {k: params[k] for k in WAITS if k in params} == {k: 0 for k in WAITS if k in params}, name
         assert params.get("clock", "realtime") == "realtime" and params.get("use_sim_time", False) is False
 
@@ -262,6 +167,49 @@ def test_a_real_time_launch_waits_for_nothing(controller, composed):
 def test_a_composed_lockstep_launch_waits_where_every_output_has_a_reader(controller, first):
     started = _evaluated(controller=controller, lockstep="true")  # (composed: the default)
     assert list(started) == ["graph_node"]
-    params = started["graph_node"]
-    assert (params["wait_for_subscribers"], params["first_sample_subscribers"]) == (3, first)
-    assert params["clock"] == "lockstep" and params["use_sim_time"] is True
+    nodes = _nodes(started)
+    assert nodes["plant_node"]["wait_for_subscribers"] == 3 and nodes["plant_node"]["clock"] == "lockstep"
+    for name in ("eso_node", "reference_node", "controller_node"):
+        assert nodes[name]["first_sample_subscribers"] == first and nodes[name]["use_sim_time"] is True
+
+
+@pytest.mark.parametrize("composed", ["true", "false"])
+@pytest.mark.parametrize("case, controller, law", [
+    ("1", None, "bsmc"), ("1", "pid", "pid"), ("1", "bsmc", "bsmc"),
+    ("ident", None, "pid"), ("ident", "bsmc", "bsmc"), ("3", "pid", "pid"),
+])
+def test_the_control_law_argument_outranks_the_case_file(case, controller, law, composed):
+    """The case file names the case's law as the controller node's own entry; the launch's
+    choice, another own entry after it, is the one the node gets (a dict's ``/**`` would lose)."""
+    given = {"controller": controller} if controller else {}
+    nodes = _nodes(_evaluated(case=case, composed=composed, **given))
+    assert nodes["controller_node"]["controller"] == law
+    assert nodes["controller_node"]["case"] == case
+
+
+@pytest.mark.ros
+@pytest.mark.parametrize("controller", ["pid", "bsmc"])
+@pytest.mark.parametrize("with_template", [True, False], ids=["as-launched", "dict-only"])
+def test_the_evaluators_ranking_is_rclpys(ros_context, tmp_path, controller, with_template):
+    """The parameters rclpy gives a node from the launch's files, in order, equal the evaluator's:
+    without the template the dict's law loses to the case file (the reason for the template)."""
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.node import Node
+
+    started = _evaluated(controller=controller, case="1", composed="false")["controller_node"]
+    if not with_template:
+        started.files = started.files[:1]
+        started.params["controller"] = controller
+    want = started.node_params("controller_node")
+    ctx = Context()
+    rclpy.init(context=ctx, args=["x", "--ros-args", *started.param_files(tmp_path)],
+               domain_id=int(ros_context.get_domain_id()))
+    try:
+        node = Node("controller_node", context=ctx, automatically_declare_parameters_from_overrides=True)
+        got = {name: node.get_parameter(name).value for name in want}
+        node.destroy_node()
+    finally:
+        rclpy.try_shutdown(context=ctx)
+    assert got == want
+    assert got["controller"] == (controller if with_template else "bsmc")

@@ -22,6 +22,7 @@ from pathlib import Path
 import pytest
 
 from rostest_helpers import REPO, child_env
+from test.launch.launch_eval import evaluated
 
 pytestmark = pytest.mark.ros
 
@@ -35,6 +36,12 @@ LAYOUTS = {
     "composed": {"graph_node": ["-p", "duration:=1.0", "-p", "wait_for_subscribers:=3", "-p", "case:=2",
                                 "-p", "controller:=pid"]},
 }
+#: ``ros2 launch pneumatic_control pneumatic.launch.py lockstep:=true controller:=...``: its
+#: executables with the params files it would pass (test/launch/launch_eval.py evaluates it without
+#: launch), the plant's run 1 s: the law asked for runs, every sample answered, none waited out.
+LAUNCHED = {f"launch-lockstep-{c}-{'composed' if composed == 'true' else 'separate'}":
+            dict(lockstep="true", controller=c, composed=composed)
+            for c, composed in (("bsmc", "false"), ("pid", "false"), ("pid", "true"))}
 SOURCES = ("setup.py", "setup.cfg", "package.xml", "resource", "scripts", "config", "launch",
            "pneumatic_control", "pneumatic_sim", "pneumatic_msgs_py")
 
@@ -131,7 +138,7 @@ def test_install_layout_and_resolution(prefix, monkeypatch):
         assert path.is_file() and os.access(path, os.X_OK), path
 
 
-@pytest.mark.parametrize("layout", sorted(LAYOUTS))
+@pytest.mark.parametrize("layout", sorted([*LAYOUTS, *LAUNCHED]))
 def test_ros2_run_executables_run_the_graph(prefix, domain_id, tmp_path, layout):
     from ament_index_python.packages import get_package_prefix
 
@@ -147,8 +154,13 @@ def test_ros2_run_executables_run_the_graph(prefix, domain_id, tmp_path, layout)
     r = subprocess.run([str(prefix / "bin" / "python3"), "-c", "import pneumatic_control; print(pneumatic_control.__file__)"],
                        env=env, capture_output=True, text=True, timeout=60, cwd=tmp_path)
     assert r.stdout.strip().startswith(str(prefix)), r.stdout + r.stderr
-    args = LAYOUTS[layout]
-    plant = "plant_node" if layout == "separate" else "graph_node"  # whose log has the plant's lines
+    if layout in LAUNCHED:
+        started = evaluated(**LAUNCHED[layout])
+        args = {exe: [*st.param_files(tmp_path), *(["-p", "duration:=1.0"] if exe in ("plant_node", "graph_node") else [])]
+                for exe, st in started.items()}
+    else:
+        args = LAYOUTS[layout]
+    plant = "plant_node" if "plant_node" in args else "graph_node"  # whose log has the plant's lines
     procs, logs = {}, {}
     try:
         for exe in args:
@@ -175,3 +187,8 @@ def test_ros2_run_executables_run_the_graph(prefix, domain_id, tmp_path, layout)
         text = logs[exe].read_text()
         assert "Traceback" not in text, text
     assert "200 samples, 200 commands" in logs[plant].read_text()
+    if layout in LAUNCHED:
+        law = LAUNCHED[layout]["controller"]
+        controller = logs["controller_node" if "controller_node" in args else "graph_node"].read_text()
+        assert f"controller_node] {law}: 200 samples answered" in controller, controller
+        assert "0 samples advanced on the 5 s wall-clock timeout" in logs[plant].read_text()
