@@ -333,18 +333,23 @@ def _plan(case: str, controller: str, *, duration: float, seed: int, preset: str
 
 
 def _node_commands(plan: _Plan, logs: Path) -> dict[str, list[str]]:
-    """Process name -> command line: one per node, or the one ``graph_node`` (composed), whose
-    node parameters go in a params file (``/**/<node>`` keys: rcl applies ``-p`` to every node)."""
-    if not plan.composed:
-        return {name: [plan.python, "-m", module] + ros_args(plan.namespace, plan.node_params[name], plan.params_file)
-                for name, module in NODE_MODULES.items()}
+    """Process name -> command line: one per node, or the one ``graph_node`` (composed). The node
+    parameters go in a params file after ``params_file``, under ``/**/<node>`` keys: rcl ranks a
+    node's own entries above ``/**`` ones, which ``-p`` gives, so a ``-p controller:=pid`` would
+    lose to a params file's ``/**/controller_node`` entry (the shipped case files have one); of
+    two own entries the later one counts. (In one process ``-p`` would also reach every node.)"""
     import yaml
 
-    path = logs / "graph_node_params.yaml"
-    path.write_text(yaml.safe_dump({f"/**/{name}": {"ros__parameters": dict(values)}
-                                    for name, values in plan.node_params.items()}, sort_keys=False))
-    args = ros_args(plan.namespace, {}, plan.params_file) + ["--params-file", str(path)]
-    return {"graph_node": [plan.python, "-m", COMPOSED_MODULE] + args}
+    def params_file(name: str, nodes: Mapping[str, Mapping[str, Any]]) -> list[str]:
+        path = logs / f"{name}_params.yaml"
+        path.write_text(yaml.safe_dump({f"/**/{n}": {"ros__parameters": dict(values)} for n, values in nodes.items()},
+                                       sort_keys=False))
+        return ros_args(plan.namespace, {}, plan.params_file) + ["--params-file", str(path)]
+
+    if not plan.composed:
+        return {name: [plan.python, "-m", module] + params_file(name, {name: plan.node_params[name]})
+                for name, module in NODE_MODULES.items()}
+    return {"graph_node": [plan.python, "-m", COMPOSED_MODULE] + params_file("graph_node", plan.node_params)}
 
 
 def _reader_depth(plan: _Plan) -> int:

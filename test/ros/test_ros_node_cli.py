@@ -111,3 +111,30 @@ def test_params_files_match_the_scenarios(path):
             assert v == pytest.approx(getattr(sc.plant, k)), k
     for node in ("/**/eso_node", "/**/controller_node"):
         assert doc[node]["ros__parameters"]["preset"] == sc.controller_preset
+
+
+@pytest.mark.parametrize("composed", [False, True], ids=["separate", "composed"])
+@pytest.mark.parametrize("law", ["pid", "bsmc"])
+def test_run_graphs_law_outranks_a_params_file(ros_context, tmp_path, composed, law):
+    """`run_graph(..., params_file=...)` with a case file, whose controller node entry names the
+    BSMC: the controller node gets the law asked for (the harness's own entries come after it;
+    a ``-p`` would lose to the file's, as rcl ranks them)."""
+    import rclpy
+    from rclpy.context import Context
+
+    from pneumatic_control.harness.graph import _node_commands, _plan
+    from pneumatic_control.nodes.controller_node import ControllerNode
+
+    plan = _plan("3", law, duration=1.0, seed=0, preset=None, rate_hz=200.0, namespace="/cyl_a", params=None,
+                 params_file=str(CONFIG / "case_3.yaml"), recording=False, env={"ROS_DOMAIN_ID": "0"}, domain_id=None,
+                 start_delay=0.0, python="python3", rt_priority=None, composed=composed)
+    cmd = _node_commands(plan, tmp_path)["graph_node" if composed else "controller_node"]
+    ctx = Context()
+    rclpy.init(context=ctx, args=["x", *cmd[cmd.index("--ros-args"):]], domain_id=int(ros_context.get_domain_id()))
+    try:
+        node = ControllerNode(context=ctx)
+        assert (node.get_namespace(), node.get_parameter("controller").value) == ("/cyl_a", law)
+        assert node.get_parameter("case").value == "3"
+        node.destroy_node()
+    finally:
+        rclpy.try_shutdown(context=ctx)

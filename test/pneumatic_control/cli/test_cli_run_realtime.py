@@ -4,6 +4,7 @@ processes: ``-p``; composed: the graph_node params file)."""
 from __future__ import annotations
 
 import subprocess
+from pathlib import Path
 import sys
 
 import pytest
@@ -56,12 +57,12 @@ def _plan_with(tmp_path, **kw):
 def test_the_values_reach_every_node_as_parameters(tmp_path, composed):
     plan = _plan_with(tmp_path, rt_priority=10, cpu_affinity="0", composed=composed)
     cmds = _node_commands(plan, tmp_path)
-    if composed:
-        doc = yaml.safe_load((tmp_path / "graph_node_params.yaml").read_text())
-        got = {k.removeprefix("/**/"): v["ros__parameters"] for k, v in doc.items()}
-    else:
-        got = {name: dict(a.split(":=", 1) for a in cmd if ":=" in a) for name, cmd in cmds.items()}
-        got = {n: {k: yaml.safe_load(v) for k, v in d.items()} for n, d in got.items()}
+    assert set(cmds) == ({"graph_node"} if composed else set(NODES))
+    got = {}
+    for cmd in cmds.values():  # (every node's own entries, in a params file of its process)
+        for path in (cmd[i + 1] for i, a in enumerate(cmd) if a == "--params-file"):
+            doc = yaml.safe_load(Path(path).read_text())
+            got.update({k.removeprefix("/**/"): v["ros__parameters"] for k, v in doc.items()})
     assert set(got) == set(NODES)
     for name in NODES:
         assert (got[name]["rt_priority"], str(got[name]["cpu_affinity"])) == (10, "0"), name
