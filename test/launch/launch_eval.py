@@ -1,8 +1,9 @@
 """launch/pneumatic.launch.py evaluated without launch (not on PyPI): stand-ins for the launch and
-launch_ros names it uses, whose substitutions perform as Jazzy's launch 3.4 defines them (its
-sources: IfElseSubstitution, EqualsSubstitution, AllSubstitution, LaunchConfiguration,
-perform_typed_substitution's bool rule), give the parameters each executable it starts gets for
-given launch arguments. test/launch/test_launch_file.py checks them; test/ros/test_ros_run_install.py
+launch_ros names it uses, whose substitutions perform as Jazzy's launch 3.4 and launch_ros define
+them (their sources: IfElseSubstitution, EqualsSubstitution, AllSubstitution, LaunchConfiguration,
+perform_typed_substitution's bool rule, ParameterFile's ``$(var NAME)`` with allow_substs; a
+dict becomes a ``/**`` params file), give the params files and parameters each executable it
+starts gets for given launch arguments; FindPackageShare is the source tree. test/launch/test_launch_file.py checks them; test/ros/test_ros_run_install.py
 runs the installed executables with them."""
 from __future__ import annotations
 
