@@ -332,24 +332,28 @@ def _plan(case: str, controller: str, *, duration: float, seed: int, preset: str
                  bool(composed))
 
 
-def _node_commands(plan: _Plan, logs: Path) -> dict[str, list[str]]:
-    """Process name -> command line: one per node, or the one ``graph_node`` (composed). The node
-    parameters go in a params file after ``params_file``, under ``/**/<node>`` keys: rcl ranks a
-    node's own entries above ``/**`` ones, which ``-p`` gives, so a ``-p controller:=pid`` would
-    lose to a params file's ``/**/controller_node`` entry (the shipped case files have one); of
-    two own entries the later one counts. (In one process ``-p`` would also reach every node.)"""
+def _node_command(plan: _Plan, logs: Path, process: str, module: str,
+                  nodes: Mapping[str, Mapping[str, Any]]) -> list[str]:
+    """The command line of one process (``python -m module``, its log name ``process``) running
+    ``nodes`` (node name -> parameters). The parameters go in a params file after
+    ``params_file``, under ``/**/<node>`` keys: rcl ranks a node's own entries above ``/**``
+    ones, which ``-p`` gives, so a ``-p controller:=pid`` would lose to a params file's
+    ``/**/controller_node`` entry (the shipped case files have one); of two own entries the
+    later one counts. (In one process ``-p`` would also reach every node.)"""
     import yaml
 
-    def params_file(name: str, nodes: Mapping[str, Mapping[str, Any]]) -> list[str]:
-        path = logs / f"{name}_params.yaml"
-        path.write_text(yaml.safe_dump({f"/**/{n}": {"ros__parameters": dict(values)} for n, values in nodes.items()},
-                                       sort_keys=False))
-        return ros_args(plan.namespace, {}, plan.params_file) + ["--params-file", str(path)]
+    path = logs / f"{process}_params.yaml"
+    path.write_text(yaml.safe_dump({f"/**/{n}": {"ros__parameters": dict(values)} for n, values in nodes.items()},
+                                   sort_keys=False))
+    return [plan.python, "-m", module] + ros_args(plan.namespace, {}, plan.params_file) + ["--params-file", str(path)]
 
+
+def _node_commands(plan: _Plan, logs: Path) -> dict[str, list[str]]:
+    """Process name -> command line: one per node, or the one ``graph_node`` (composed)."""
     if not plan.composed:
-        return {name: [plan.python, "-m", module] + params_file(name, {name: plan.node_params[name]})
+        return {name: _node_command(plan, logs, name, module, {name: plan.node_params[name]})
                 for name, module in NODE_MODULES.items()}
-    return {"graph_node": [plan.python, "-m", COMPOSED_MODULE] + params_file("graph_node", plan.node_params)}
+    return {"graph_node": _node_command(plan, logs, "graph_node", COMPOSED_MODULE, plan.node_params)}
 
 
 def _reader_depth(plan: _Plan) -> int:
@@ -508,9 +512,8 @@ class RunHandle:
 
     def _cmd(self, name: str) -> list[str]:
         if name not in self._cmds:
-            module = NODE_MODULES[name]
-            self._cmds[name] = [self.plan.python, "-m", module] + ros_args(
-                self.plan.namespace, self.plan.node_params[name], self.plan.params_file)
+            self._cmds[name] = _node_command(self.plan, self.logs, name, NODE_MODULES[name],
+                                             {name: self.plan.node_params[name]})
         return self._cmds[name]
 
     def signal(self, name: str, sig: int) -> None:
@@ -568,8 +571,8 @@ class RunHandle:
     def add(self, name: str, node: str, params: Mapping[str, Any]) -> subprocess.Popen:
         """Start one more process of ``node`` (a NODE_MODULES name) as ``name`` in the graph's
         namespace, with the run's parameters for it updated by ``params`` (a second controller)."""
-        cmd = [self.plan.python, "-m", NODE_MODULES[node]] + ros_args(
-            self.plan.namespace, {**self.plan.node_params[node], **params}, self.plan.params_file)
+        cmd = _node_command(self.plan, self.logs, name, NODE_MODULES[node],
+                            {node: {**self.plan.node_params[node], **params}})
         self.procs[name] = _spawn(cmd, self.plan.node_env, self.logs / f"{name}.log", self._files)
         return self.procs[name]
 

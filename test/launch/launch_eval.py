@@ -15,6 +15,7 @@ import types
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
+from unittest import mock
 
 import yaml
 
@@ -144,21 +145,12 @@ def evaluated(**config: str) -> dict[str, Started]:
         "launch_ros.parameter_descriptions": {"ParameterFile": _ParameterFile, "ParameterValue": _ParameterValue},
         "launch_ros.substitutions": {"FindPackageShare": _FindPackageShare},
     }
-    saved = {m: sys.modules.get(m) for m in (*names, "launch_ros")}
-    try:
-        for mod, attrs in names.items():
-            sys.modules[mod] = types.SimpleNamespace(**attrs)
-        sys.modules["launch_ros"] = types.SimpleNamespace()
+    stand_ins = {mod: types.SimpleNamespace(**attrs) for mod, attrs in names.items()}
+    with mock.patch.dict(sys.modules, {**stand_ins, "launch_ros": types.SimpleNamespace()}):
         spec = importlib.util.spec_from_file_location("pneumatic_launch_evaluated", LAUNCH)
         module = importlib.util.module_from_spec(spec)
         spec.loader.exec_module(module)
         entities = module.generate_launch_description()
-    finally:
-        for mod, old in saved.items():
-            if old is None:
-                sys.modules.pop(mod, None)
-            else:
-                sys.modules[mod] = old
     ctx: dict[str, str] = {}
     for arg in (e for e in entities if "executable" not in e.kw):
         name = arg.args[0]

@@ -2,7 +2,6 @@
 from __future__ import annotations
 
 import os
-import subprocess
 import sys
 from pathlib import Path
 
@@ -23,15 +22,3 @@ def child_env(domain_id: int) -> dict[str, str]:
 def node_cmd(module: str, *ros_args: str) -> list[str]:
     """``python -m module --ros-args ...`` with this interpreter."""
     return [sys.executable, "-m", module, *(("--ros-args", *ros_args) if ros_args else ())]
-
-
-def stop_process(proc: "subprocess.Popen", timeout: float = 20.0) -> None:
-    """SIGTERM a node process still running, SIGKILL it if it has not exited within ``timeout`` s."""
-    if proc.poll() is not None:
-        return
-    proc.terminate()
-    try:
-        proc.wait(timeout=timeout)
-    except subprocess.TimeoutExpired:
-        proc.kill()
-        proc.wait()

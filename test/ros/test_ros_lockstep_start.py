@@ -11,7 +11,9 @@ import subprocess
 import time
 
 import pytest
-from rostest_helpers import child_env, node_cmd, stop_process
+
+from pneumatic_control.harness.processes import stop_processes
+from rostest_helpers import child_env, node_cmd
 
 from pneumatic_msgs_py import cdr
 from pneumatic_msgs_py import topics as tp
@@ -63,4 +65,4 @@ def test_a_reader_matched_after_sample_0_gets_it_when_the_node_waits(ros_context
     finally:
         ex.shutdown()
         me.destroy_node()
-        stop_process(node)
+        stop_processes({"node": node}, grace=20.0)

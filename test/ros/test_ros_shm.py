@@ -8,9 +8,9 @@ import subprocess
 import time
 from pathlib import Path
 
-from rostest_helpers import child_env, node_cmd, stop_process
-
 from pneumatic_control.harness import shm
+from pneumatic_control.harness.processes import stop_processes
+from rostest_helpers import child_env, node_cmd
 
 NODE = node_cmd("pneumatic_control.nodes.reference_node", "-p", "case:=1")
 
@@ -49,5 +49,4 @@ def test_a_killed_nodes_segment_is_removed_and_a_live_ones_kept(domain_id):
         assert not (shm.SHM_DIR / dead_seg).exists() and not (shm.SHM_DIR / f"{dead_seg}_el").exists()
         assert (shm.SHM_DIR / live_seg).exists()
     finally:
-        for p in (killed, live):
-            stop_process(p)
+        stop_processes({"killed": killed, "live": live}, grace=20.0)
