@@ -96,7 +96,9 @@ def _env(side: str, domain_id: int) -> dict[str, str]:
 
 def _commands(lockstep: bool, bag: Path) -> dict[str, list[str]]:
     common = {"case": "1"}
-    sim = {"use_sim_time": True} if lockstep else {}
+    # in lockstep each node's first sample waits for its two readers (the node that takes it and
+    # the recorder), as run_graph has it: a volatile reader matched after sample 0 never gets it
+    sim = {"use_sim_time": True, "first_sample_subscribers": 2} if lockstep else {}
     params = {
         "plant_node": {**common, "seed": SEED, "duration": DURATION, "wait_for_subscribers": 4,
                        "clock": "lockstep" if lockstep else "realtime", "start_delay": 0.5},
